@@ -1,0 +1,42 @@
+"""The data model: an animated triangle mesh with fixed connectivity."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Animation:
+    """T frames of V vertex positions sharing one triangle list.
+
+    faces:     (F, 3) int64, 0-based vertex indices, the same in every frame.
+    positions: (T, V, 3) float64, model units.
+    fps:       frames per second of the timeline.
+    source:    the path the animation was read from (used in error messages).
+    """
+
+    faces: np.ndarray
+    positions: np.ndarray
+    fps: float = 30.0
+    source: str = "<memory>"
+    frame_names: tuple[str, ...] = field(default=())
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def frame_label(self, t: int) -> str:
+        """A human name for frame t: its file name when read from files, else 'frame t'."""
+        if self.frame_names and t < len(self.frame_names):
+            return self.frame_names[t]
+        return f"frame {t}"
