@@ -1,0 +1,156 @@
+"""Lay the boundary of the cut mesh onto the square (paper section 3, "Boundary parametrization").
+
+The boundary loop splits at cut-nodes (vertices where the cut graph does not simply pass
+through) into segments. Every interior cut segment appears twice, in opposite directions; both
+copies get the same integer length in pixels, a multiple of 2^L so that cut-nodes stay on the
+grid after L decimations. Positions along the perimeter are measured in pixels from the corner
+(0, 0), counter-clockwise: u along the first side, then v.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import GvbError
+
+
+@dataclass
+class Segment:
+    """One run of the boundary loop between two cut-nodes.
+
+    loop_start: index in the loop of its first vertex; n_edges: loop edges it spans.
+    vertices:   (n_edges + 1,) original vertex ids along it.
+    t:          (n_edges + 1,) arc-length fraction of each vertex, 0 to 1.
+    kind:       "cut" (a cut path, seen twice) or "border" (a boundary loop of the input).
+    mate:       index of the other copy of a cut segment, -1 for border segments.
+    start, length: perimeter position and length in pixels (set by lay_out).
+    """
+
+    loop_start: int
+    n_edges: int
+    vertices: np.ndarray
+    t: np.ndarray
+    kind: str
+    mate: int = -1
+    length3d: float = 0.0
+    start: int = 0
+    length: int = 0
+
+
+def split_segments(loop_orig: np.ndarray, is_node: np.ndarray, is_border_edge, edge_length) -> list[Segment]:
+    """Segments of the boundary loop.
+
+    loop_orig: (B,) original vertex ids around the loop, starting at a cut-node.
+    is_node: (V,) bool; is_border_edge(a, b) / edge_length(a, b): vectorized edge queries.
+    """
+    n = len(loop_orig)
+    starts = np.flatnonzero(is_node[loop_orig])
+    if len(starts) == 0 or starts[0] != 0:
+        raise ValueError("the loop must start at a cut-node")
+    ends = np.append(starts[1:], n)
+    segments = []
+    index_of = {}
+    for s, e in zip(starts, ends):
+        idx = np.arange(s, e + 1) % n
+        verts = loop_orig[idx]
+        lengths = edge_length(verts[:-1], verts[1:])
+        total = float(lengths.sum())
+        t = np.concatenate([[0.0], np.cumsum(lengths)]) / (total if total > 0 else 1.0)
+        t[-1] = 1.0
+        kind = "border" if is_border_edge(verts[:1], verts[1:2])[0] else "cut"
+        seg = Segment(loop_start=int(s), n_edges=int(e - s), vertices=verts, t=t, kind=kind, length3d=total)
+        if kind == "cut":
+            key = tuple(verts.tolist())
+            mate = index_of.pop(key[::-1], None)
+            if mate is None:
+                index_of[key] = len(segments)
+            else:
+                seg.mate = mate
+                segments[mate].mate = len(segments)
+        segments.append(seg)
+    if index_of:
+        raise ValueError(f"{len(index_of)} cut segments have no mate on the boundary")
+    return segments
+
+
+def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
+    """Integer lengths in units of 2^L, proportional to 3D length, >= 1, mates equal, summing to total_units.
+
+    Raises ValueError when the perimeter cannot give every segment one unit.
+    """
+    n = len(segments)
+    if n > total_units:
+        raise ValueError("perimeter too short")
+    lengths = np.array([max(s.length3d, 1e-12) for s in segments])
+    target = lengths / lengths.sum() * total_units
+    units = np.maximum(1, np.floor(target)).astype(np.int64)
+    for s, seg in enumerate(segments):  # mates: the same length
+        if seg.mate >= 0:
+            units[s] = units[seg.mate] = max(units[s], units[seg.mate])
+    cost = np.array([2 if seg.mate >= 0 else 1 for seg in segments])
+    while units.sum() != total_units:
+        excess = units.sum() - total_units
+        if excess > 0:
+            slack = np.where(units > 1, units - target, -np.inf)
+            if excess == 1 and np.isfinite(np.where(cost == 1, slack, -np.inf)).any():
+                slack = np.where(cost == 1, slack, -np.inf)  # an odd excess is best taken off a border
+            s = int(np.argmax(slack))
+            if not np.isfinite(slack[s]):
+                raise ValueError("perimeter too short")
+        else:
+            need = target - units
+            if excess == -1:
+                need = np.where(cost == 1, need, -np.inf)
+            s = int(np.argmax(need))
+        step = 1 if excess < 0 else -1
+        units[s] += step
+        if segments[s].mate >= 0:
+            units[segments[s].mate] += step
+    return units.tolist()
+
+
+def perimeter_to_uv(p: np.ndarray, side: int) -> np.ndarray:
+    """Pixel coordinates (n, 2) as (u = column, v = row) of perimeter positions p (n,), side = N - 1."""
+    p = np.asarray(p, dtype=np.float64) % (4 * side)
+    k = np.minimum((p // side).astype(np.int64), 3)
+    r = p - k * side
+    u = np.choose(k, [r, np.full_like(r, side), side - r, np.zeros_like(r)])
+    v = np.choose(k, [np.zeros_like(r), r, np.full_like(r, side), side - r])
+    return np.stack([u, v], axis=1)
+
+
+def lay_out(segments: list[Segment], size: int, levels: int, path: object) -> int:
+    """Give each segment its perimeter start and length in pixels; return the levels L used.
+
+    Tries L = levels, levels - 1, ... 0 and raises GvbError naming the smallest workable
+    size when even single pixels do not fit.
+    """
+    side = size - 1
+    need = len(segments)
+    for level in range(levels, -1, -1):
+        step = 2 ** level
+        if side % step:
+            continue
+        try:
+            units = allocate_lengths(segments, 4 * side // step)
+        except ValueError:
+            continue
+        pos = 0
+        for seg, u in zip(segments, units):
+            seg.start, seg.length = pos, u * step
+            pos += u * step
+        return level
+    smallest = 2 ** int(np.ceil(np.log2(max(need / 4, 2)))) + 1
+    raise GvbError(f"the cut has {need} boundary segments and does not fit on the perimeter of a "
+                   f"{size}x{size} image; use --size {smallest} or larger", path)
+
+
+def vertex_perimeter_positions(segments: list[Segment], n_loop: int) -> np.ndarray:
+    """Perimeter position (B,) in pixels of every loop vertex, from the segments' layout."""
+    pos = np.zeros(n_loop)
+    for seg in segments:
+        idx = (seg.loop_start + np.arange(seg.n_edges)) % n_loop
+        pos[idx] = seg.start + seg.length * seg.t[:-1]
+    return pos

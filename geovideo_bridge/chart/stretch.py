@@ -1,0 +1,49 @@
+"""Geometric stretch of a map from the parameter domain to the surface (Sander et al. 2001)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-face stretch of the piecewise-linear map uv -> verts.
+
+    uv: (V, 2) parameter positions; verts: (V, 3) or (T, V, 3) surface positions; faces: (F, 3).
+    Returns (l2, linf, area3d), each (F,) or (T, F): the root-mean-square and the largest singular
+    value of the Jacobian (undersampling), and the face's surface area. Faces with no
+    parametric area get infinite stretch.
+    """
+    p = uv[faces]  # (F, 3, 2)
+    s, t = p[..., 0], p[..., 1]
+    area2 = ((s[:, 1] - s[:, 0]) * (t[:, 2] - t[:, 0]) - (s[:, 2] - s[:, 0]) * (t[:, 1] - t[:, 0])) / 2
+    q = verts[..., faces, :]  # (..., F, 3, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / (2 * area2)
+        ss = (q[..., 0, :] * (t[:, 1] - t[:, 2])[:, None] + q[..., 1, :] * (t[:, 2] - t[:, 0])[:, None]
+              + q[..., 2, :] * (t[:, 0] - t[:, 1])[:, None]) * inv[:, None]
+        st = (q[..., 0, :] * (s[:, 2] - s[:, 1])[:, None] + q[..., 1, :] * (s[:, 0] - s[:, 2])[:, None]
+              + q[..., 2, :] * (s[:, 1] - s[:, 0])[:, None]) * inv[:, None]
+        a = np.einsum("...i,...i->...", ss, ss)
+        b = np.einsum("...i,...i->...", ss, st)
+        c = np.einsum("...i,...i->...", st, st)
+        l2 = np.sqrt((a + c) / 2)
+        linf = np.sqrt(np.maximum((a + c + np.sqrt((a - c) ** 2 + 4 * b * b)) / 2, 0))
+    flat = ~(area2 > 0)
+    l2 = np.where(flat, np.inf, l2)
+    linf = np.where(flat, np.inf, linf)
+    area3 = 0.5 * np.linalg.norm(np.cross(q[..., 1, :] - q[..., 0, :], q[..., 2, :] - q[..., 0, :]), axis=-1)
+    return l2, linf, area3
+
+
+def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted L2 stretch of the whole map, 1.0 for an isometry up to scale.
+
+    verts (V, 3) gives a float; (T, V, 3) gives (T,) one value per frame.
+    L2(M) = sqrt(sum l2^2 A3 / sum A3) * sqrt(sum A2 / sum A3)  (Sander et al. 2001, eq. 2 normalized).
+    """
+    l2, _, area3 = face_stretch(uv, verts, faces)
+    p = uv[faces]
+    area2 = np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])) / 2
+    a3 = area3.sum(axis=-1)
+    with np.errstate(invalid="ignore"):
+        return np.sqrt((l2 ** 2 * area3).sum(axis=-1) / a3) * np.sqrt(area2.sum() / a3)

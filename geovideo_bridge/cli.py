@@ -1,0 +1,184 @@
+"""The `gvb` command line: pack, unpack, info, demo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from .errors import GvbError
+
+
+@contextmanager
+def progress_bar(desc: str, quiet: bool):
+    """A tqdm bar on a terminal (silent when not a TTY or quiet); yields update(done, total)."""
+    if quiet or not sys.stderr.isatty():
+        yield lambda done, total: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(desc=desc, unit="frame", leave=False, dynamic_ncols=True)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        bar.close()
+
+
+def _say(quiet: bool):
+    return (lambda msg: None) if quiet else (lambda msg: print(f"gvb: {msg}", file=sys.stderr))
+
+
+def cmd_pack(args) -> int:
+    from .formats import load_animation
+    from .pipeline import pack
+
+    say = _say(args.quiet)
+    with progress_bar("reading", args.quiet) as bar:
+        anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar)
+    say(f"read {anim.n_frames} frames of {anim.n_vertices} vertices, {anim.n_faces} faces")
+    with progress_bar("encoding", args.quiet) as bar:
+        result = pack(anim, args.output, preset=args.preset, size=args.size, sidecar=args.sidecar,
+                      say=say, progress=bar)
+    info = result.sideband["chart"]
+    print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, "
+          f"{anim.n_frames} frames at {result.sideband['image']['size']}x{result.sideband['image']['size']} "
+          f"({info['cut_steps']} cut growth steps, mean stretch {info['mean_l2_stretch']:.3g}; "
+          f"chart {result.seconds['chart']:.2f} s, encode {anim.n_frames / max(result.seconds['encode'], 1e-9):.1f} frames/s)")
+    return 0
+
+
+def cmd_unpack(args) -> int:
+    from .formats import write_animation
+    from .pipeline import unpack
+
+    with progress_bar("decoding", args.quiet) as bar:
+        decoded = unpack(args.input, progress=bar)
+    g = decoded.grid
+    with progress_bar("writing", args.quiet) as bar:
+        written = write_animation(args.output, g.faces, decoded.positions, g.uv, g.faces_uv, args.format,
+                                  decoded.fps, progress=bar)
+    print(f"{args.output}: {len(written)} file(s), {decoded.positions.shape[0]} frames of "
+          f"{decoded.positions.shape[1]} vertices and {len(g.faces)} triangles")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .pipeline import file_info
+
+    info = file_info(args.input)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    c = info["chart"]
+    lines = [
+        f"file:        {info['file']} ({info['bytes']} bytes, format version {info['version']})",
+        f"codec:       {info['codec']['name']} {info['codec']['pix_fmt']} "
+        f"({'lossless' if info['codec']['lossless'] else 'lossy'}, preset {info['codec']['preset']})",
+        f"image:       {info['image_size']}x{info['image_size']}, {info['quantization']['bits']}-bit XYZ",
+        f"frames:      {info['frames']} at {info['fps']:g} fps ({info['frames'] / info['fps']:.2f} s), "
+        f"types {info['frame_types'][:40]}{'...' if len(info['frame_types']) > 40 else ''}",
+        f"mesh:        {info['mesh']['vertices']} vertices, {info['mesh']['faces']} faces per frame",
+        f"rate:        {info['bpv']:.3f} bits per vertex ({info['bytes'] * 8 / info['frames'] / 1000:.1f} kbit/frame)",
+        f"seams:       {info['seam_groups']} seam-mate groups, {info['cut_nodes']} cut-nodes",
+        f"bounding box: {info['quantization']['bbox_min']} .. {info['quantization']['bbox_max']}",
+    ]
+    if c:
+        lines.append(f"chart:       cut {c.get('cut')} ({c.get('cut_steps')} growth steps, {c.get('cut_edges')} cut edges), "
+                     f"param {c.get('param')}, mean L2 stretch {c.get('mean_l2_stretch', float('nan')):.3g}, "
+                     f"LOD levels {c.get('lod_levels')}")
+    print("\n".join(lines))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    import numpy as np
+
+    from .formats import write_animation
+    from .metrics import surface_distance
+    from .pipeline import pack, unpack
+    from .samples import deforming_sphere
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    say = _say(args.quiet)
+    anim = deforming_sphere()
+    say(f"sample: a deforming sphere, {anim.n_frames} frames of {anim.n_vertices} vertices")
+    t0 = time.perf_counter()
+    result = pack(anim, out / "sphere.mkv", size=args.size, say=say)
+    t_pack = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    decoded = unpack(out / "sphere.mkv")
+    t_unpack = time.perf_counter() - t0
+    g = decoded.grid
+    write_animation(out / "unpacked", g.faces, decoded.positions, g.uv, g.faces_uv, "obj", decoded.fps)
+    errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], g.faces)
+              for t in range(anim.n_frames)]
+    rms = np.array([e["rms_rel"] for e in errors]) * 100
+    psnr = np.array([e["psnr"] for e in errors])
+    print(f"packed   {result.path}: {result.bytes} bytes, {result.bpv:.2f} bits per vertex "
+          f"({t_pack:.1f} s, FFV1 lossless, {args.size}x{args.size})")
+    print(f"unpacked {out / 'unpacked'}: {anim.n_frames} OBJ frames of {decoded.positions.shape[1]} vertices "
+          f"({t_unpack:.1f} s)")
+    print(f"error    RMS surface distance mean {rms.mean():.4f}%, worst {rms.max():.4f}% of the bounding-box "
+          f"diagonal; PSNR mean {psnr.mean():.1f} dB")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
+    pk.add_argument("input", help="folder or glob of OBJ/PLY frames, .npz, or .pc2 (with --base)")
+    pk.add_argument("-o", "--output", required=True, help="output .mkv")
+    pk.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name or .toml path")
+    pk.add_argument("--size", type=int, default=257, help="image side, 2^k + 1 (default 257)")
+    pk.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
+    pk.add_argument("--base", help="mesh giving the faces of a .pc2 point cache")
+    pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
+    pk.add_argument("-q", "--quiet", action="store_true")
+    pk.set_defaults(run=cmd_pack)
+
+    up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
+    up.add_argument("input")
+    up.add_argument("-o", "--output", required=True, help="output folder (obj, ply) or .npz file")
+    up.add_argument("--format", choices=["obj", "ply", "npz"], default="obj")
+    up.add_argument("-q", "--quiet", action="store_true")
+    up.set_defaults(run=cmd_unpack)
+
+    inf = sub.add_parser("info", help="describe a .mkv geometry video")
+    inf.add_argument("input")
+    inf.add_argument("--json", action="store_true", help="machine-readable output")
+    inf.set_defaults(run=cmd_info)
+
+    de = sub.add_parser("demo", help="pack and unpack a procedural sample, print size and error")
+    de.add_argument("-o", "--output", default="gvb-demo", help="folder for the demo files (default gvb-demo)")
+    de.add_argument("--size", type=int, default=257)
+    de.add_argument("-q", "--quiet", action="store_true")
+    de.set_defaults(run=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except GvbError as err:
+        print(f"gvb: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gvb: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""Running the ffmpeg executable: argument lists only, never a shell string.
+
+stderr goes to an anonymous temporary file (no pipe to drain, so no deadlock while we stream
+stdin or stdout); on failure its first non-empty line (the cause) becomes the GvbError message.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+
+from ..errors import GvbError
+
+BASE_FLAGS = ["-hide_banner", "-loglevel", "error", "-nostdin", "-y"]
+
+
+def ffmpeg_exe() -> str:
+    """Path of the ffmpeg to run: ``$GVB_FFMPEG`` if set, else imageio-ffmpeg's static build."""
+    exe = os.environ.get("GVB_FFMPEG")
+    if exe:
+        return exe
+    try:
+        import imageio_ffmpeg
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as err:  # missing package or binary
+        raise GvbError(f"no ffmpeg found ({err}); install imageio-ffmpeg or set GVB_FFMPEG") from None
+
+
+def _first_error(stderr_file) -> str:
+    """The first non-empty stderr line, without ffmpeg's "[name @ 0xADDR] " prefixes.
+
+    ffmpeg logs the cause first and its consequences after (the last line is typically
+    "Nothing was written into output file ..."), so the first line is the useful one.
+    """
+    stderr_file.seek(0)
+    for line in stderr_file.read().decode("utf-8", "replace").splitlines():
+        line = re.sub(r"\[[^\]]* @ 0x[0-9a-f]+\] ", "", line).strip()
+        if line:
+            return line
+    return "no message"
+
+
+def _popen(args: Sequence[str], stdin, stdout, stderr) -> subprocess.Popen:
+    cmd = [ffmpeg_exe(), *BASE_FLAGS, *map(str, args)]
+    if stdin is None:
+        # -nostdin alone is enough; keep ffmpeg off our terminal anyway.
+        stdin = subprocess.DEVNULL
+    try:
+        return subprocess.Popen(cmd, stdin=stdin, stdout=stdout, stderr=stderr)
+    except OSError as err:
+        raise GvbError(f"cannot run ffmpeg: {err.strerror or err}", cmd[0]) from None
+
+
+def run_ffmpeg(args: Sequence[str], stdin_bytes_iter: Iterable[bytes] | None = None,
+               path: object | None = None) -> None:
+    """Run ``ffmpeg <BASE_FLAGS> <args>`` to completion, writing each chunk of
+    ``stdin_bytes_iter`` (if given) to its stdin as it arrives.
+
+    Raises GvbError (naming ``path``, if given) with ffmpeg's last stderr line on failure.
+    An exception raised by the iterator kills ffmpeg and propagates unchanged.
+    """
+    with tempfile.TemporaryFile() as err:
+        proc = _popen(args, subprocess.PIPE if stdin_bytes_iter is not None else None,
+                      subprocess.DEVNULL, err)
+        try:
+            if stdin_bytes_iter is not None:
+                try:
+                    for chunk in stdin_bytes_iter:
+                        proc.stdin.write(chunk)
+                    proc.stdin.close()
+                except BrokenPipeError:
+                    pass  # ffmpeg quit early: its exit status and stderr say why
+            rc = proc.wait()
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        finally:
+            if proc.stdin is not None and not proc.stdin.closed:
+                try:
+                    proc.stdin.close()
+                except BrokenPipeError:
+                    pass
+        if rc != 0:
+            raise GvbError(f"ffmpeg failed: {_first_error(err)}", path)
+
+
+def read_ffmpeg(args: Sequence[str], chunk_size: int, path: object | None = None) -> Iterator[bytes]:
+    """Run ffmpeg and yield its stdout in chunks of exactly ``chunk_size`` bytes.
+
+    Memory stays bounded by one chunk. A trailing partial chunk or a non-zero exit raises
+    GvbError; closing the generator early kills ffmpeg.
+    """
+    with tempfile.TemporaryFile() as err:
+        proc = _popen(args, None, subprocess.PIPE, err)
+        try:
+            while True:
+                buf = proc.stdout.read(chunk_size)
+                if not buf:
+                    break
+                if len(buf) != chunk_size:
+                    proc.wait()
+                    raise GvbError(f"truncated output from ffmpeg ({len(buf)} of {chunk_size} bytes): "
+                                   f"{_first_error(err)}", path)
+                yield buf
+            rc = proc.wait()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+        if rc != 0:
+            raise GvbError(f"ffmpeg failed: {_first_error(err)}", path)
+
+
+class AtomicOutput:
+    """Context manager giving a temporary path next to ``out_path``; on success it is moved onto
+    ``out_path`` with os.replace, on any error it (and any ``extra`` temporaries) is removed.
+
+        with AtomicOutput(out) as tmp:
+            run_ffmpeg([..., "-f", "matroska", tmp])
+    """
+
+    def __init__(self, out_path: object, suffix: str = ".mkv"):
+        self.out_path = os.fspath(out_path)
+        self.suffix = suffix
+        self.extra: list[str] = []
+
+    def temp(self, suffix: str) -> str:
+        """Another temporary file in the same folder, removed on exit either way."""
+        p = self._mkstemp(suffix)
+        self.extra.append(p)
+        return p
+
+    def _mkstemp(self, suffix: str) -> str:
+        folder = os.path.dirname(os.path.abspath(self.out_path))
+        try:
+            fd, p = tempfile.mkstemp(prefix=".gvb-", suffix=suffix, dir=folder)
+        except OSError as err:
+            raise GvbError(f"cannot write here: {err.strerror or err}", self.out_path) from None
+        os.close(fd)
+        return p
+
+    def __enter__(self) -> str:
+        self.tmp = self._mkstemp(".tmp" + self.suffix)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        try:
+            if exc_type is None:
+                try:
+                    os.replace(self.tmp, self.out_path)
+                except OSError as err:
+                    raise GvbError(f"cannot write: {err.strerror or err}", self.out_path) from None
+        finally:
+            for p in [self.tmp, *self.extra]:
+                try:
+                    os.remove(p)
+                except FileNotFoundError:
+                    pass
+        return False

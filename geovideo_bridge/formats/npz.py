@@ -1,0 +1,64 @@
+"""NumPy .npz animations: keys `positions` (T, V, 3), `faces` (F, 3), optional `fps`, `uv`, `faces_uv`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..animation import Animation
+from ..errors import GvbError
+from ._atomic import atomic_file
+from .validate import check_faces, check_positions
+
+
+def read_npz(path: str | Path, fps: float | None = None) -> Animation:
+    """Read an .npz with `positions` (T, V, 3) and `faces` (F, 3, 0-based).
+
+    fps: used if given, else the file's `fps` key, else 30.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise GvbError("does not exist", path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("positions", "faces") if k not in z.files]
+            if missing:
+                raise GvbError(f"missing key {' and '.join(map(repr, missing))} "
+                               f"(has: {', '.join(sorted(z.files)) or 'nothing'})", path)
+            positions, faces = z["positions"], z["faces"]
+            file_fps = z["fps"] if "fps" in z.files else None
+    except GvbError:
+        raise
+    except Exception as e:  # not a zip, damaged member, pickled object arrays ...
+        raise GvbError(f"cannot read npz file ({type(e).__name__}: {str(e)[:120]})", path) from None
+    if positions.ndim != 3 or positions.shape[2] != 3:
+        raise GvbError(f"positions must be T x V x 3, got shape {positions.shape}", path)
+    if not (np.issubdtype(positions.dtype, np.floating) or np.issubdtype(positions.dtype, np.integer)):
+        raise GvbError(f"positions must be numbers, got {positions.dtype}", path)
+    if positions.shape[0] == 0:
+        raise GvbError("contains 0 frames", path)
+    faces = check_faces(faces, positions.shape[1], path)
+    check_positions(positions, path)
+    if fps is None:
+        fps = 30.0
+        if file_fps is not None:
+            if file_fps.size != 1 or not np.isfinite(file_fps).all() or float(file_fps) <= 0:
+                raise GvbError(f"fps must be one positive number, got {file_fps!r}", path)
+            fps = float(file_fps)
+    return Animation(faces=faces, positions=positions.astype(np.float64), fps=float(fps),
+                     source=str(path))
+
+
+def write_npz(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
+              faces_uv: np.ndarray | None, fps: float) -> Path:
+    """Write one .npz: positions float32 (T, N, 3), faces int32 (F, 3), uv float32 (U, 2),
+    faces_uv int32 (F, 3) (the uv keys only if uv is given) and fps. Returns the path."""
+    arrays = {"positions": np.asarray(positions, np.float32), "faces": np.asarray(faces, np.int32),
+              "fps": np.float64(fps)}
+    if uv is not None:
+        arrays["uv"] = np.asarray(uv, np.float32)
+        arrays["faces_uv"] = np.asarray(faces_uv, np.int32)
+    with atomic_file(out) as f:
+        np.savez(f, **arrays)
+    return out

@@ -1,0 +1,60 @@
+"""The mesh of a geometry image: grid triangulated along one fixed diagonal, seam mates welded."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GridMesh:
+    """Connectivity shared by every decoded frame.
+
+    vertex_pixels: (M,) flat pixel id (row * N + column) read for each output vertex.
+    faces:         (F, 3) int64 over output vertices.
+    uv:            (U, 2) float64 texture coordinates in [0, 1] of the pixels the faces use.
+    faces_uv:      (F, 3) int64 into uv: each face corner's own texture coordinate (the two
+                   sides of a seam share a vertex but keep their own uv).
+    """
+
+    vertex_pixels: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    faces_uv: np.ndarray
+
+
+def grid_faces(size: int) -> np.ndarray:
+    """(2 (N-1)^2, 3) triangles over flat pixel ids, every quad split along the same diagonal.
+
+    Counter-clockwise in (u = column, v = row), the orientation of the chart.
+    """
+    r, c = np.meshgrid(np.arange(size - 1), np.arange(size - 1), indexing="ij")
+    a = (r * size + c).ravel()
+    b, d = a + 1, a + size
+    cc = d + 1
+    return np.concatenate([np.stack([a, b, cc], 1), np.stack([a, cc, d], 1)]).astype(np.int64)
+
+
+def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
+    """Triangulate the grid of an N x N image, decimated by `step`, welding every seam group.
+
+    Faces that collapse after welding (two corners in one group) are dropped; pixels no face
+    uses are left out.
+    """
+    coarse = np.arange(0, size, step)
+    n = len(coarse)
+    pixel_of = (coarse[:, None] * size + coarse[None, :]).ravel()  # coarse index -> flat pixel
+    rep = np.arange(size * size)
+    for g in groups:
+        rep[g] = min(g)
+    tri_px = pixel_of[grid_faces(n)]
+    welded = rep[tri_px]
+    ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
+    tri_px, welded = tri_px[ok], welded[ok]
+    used, faces = np.unique(welded, return_inverse=True)
+    uv_pixels, faces_uv = np.unique(tri_px, return_inverse=True)
+    r, c = np.divmod(uv_pixels, size)
+    uv = np.stack([c, r], axis=1) / (size - 1)
+    return GridMesh(vertex_pixels=used, faces=faces.reshape(-1, 3).astype(np.int64), uv=uv,
+                    faces_uv=faces_uv.reshape(-1, 3).astype(np.int64))

@@ -1,0 +1,29 @@
+"""Quantization of geometry images into unsigned integer planes with one box for the sequence."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def sequence_bbox(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min (3,), max (3,)) over all frames of positions (T, V, 3)."""
+    flat = positions.reshape(-1, 3)
+    return flat.min(axis=0), flat.max(axis=0)
+
+
+def _scale(lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
+    extent = np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)
+    return np.where(extent > 0, ((1 << bits) - 1) / np.where(extent > 0, extent, 1.0), 0.0)
+
+
+def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
+    """Geometry image (..., 3) float in model units -> uint16 codes in [0, 2^bits - 1]."""
+    q = np.rint((image - np.asarray(lo)) * _scale(lo, hi, bits))
+    return np.clip(q, 0, (1 << bits) - 1).astype(np.uint16)
+
+
+def dequantize(codes: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
+    """uint codes (..., 3) -> float64 positions in model units (the centre of each code's bin)."""
+    scale = _scale(lo, hi, bits)
+    inv = np.where(scale > 0, 1.0 / np.where(scale > 0, scale, 1.0), 0.0)
+    return np.asarray(lo, dtype=np.float64) + codes.astype(np.float64) * inv

@@ -1,0 +1,52 @@
+"""Small procedural animations the project makes itself: for the demo, the tests and samples/."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from .animation import Animation
+
+
+def deforming_sphere(frames: int = 16, subdivisions: int = 3) -> Animation:
+    """Closed genus-0 surface: an icosphere that grows a bump and wobbles. (T, 642, 3) at 3 subdivisions."""
+    base = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = np.asarray(base.vertices, dtype=np.float64)
+    t = np.arange(frames)[:, None] / max(frames, 1)
+    bump = np.exp(-8 * np.sum((v - [0, 0, 1]) ** 2, axis=1))[None, :]
+    radius = 1 + 0.5 * bump * np.sin(np.pi * t) + 0.08 * np.sin(3 * v[None, :, 0] + 2 * np.pi * t)
+    pos = v[None] * radius[..., None]
+    pos[..., 0] *= 1.3  # an ellipsoid, so the surface is not too symmetric
+    return Animation(np.asarray(base.faces, dtype=np.int64), pos, 30.0, "sample:sphere")
+
+
+def bending_torus(frames: int = 16, major: int = 48, minor: int = 16) -> Animation:
+    """Closed genus-1 surface: a torus that bends like a taco and breathes. (T, major*minor, 3)."""
+    base = trimesh.creation.torus(1.0, 0.35, major_sections=major, minor_sections=minor)
+    v = np.asarray(base.vertices, dtype=np.float64)
+    out = []
+    for k in range(frames):
+        phase = np.sin(2 * np.pi * k / max(frames, 1))
+        bend = 0.4 * phase * v[:, 0] ** 2
+        p = v.copy()
+        p[:, 2] += bend
+        p[:, 1] *= 1 + 0.15 * phase
+        out.append(p)
+    return Animation(np.asarray(base.faces, dtype=np.int64), np.stack(out), 30.0, "sample:torus")
+
+
+def waving_sheet(frames: int = 16, n: int = 24) -> Animation:
+    """Open surface with one boundary loop: a square sheet with a travelling wave. (T, n*n, 3)."""
+    r, c = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    grid = np.arange(n * n).reshape(n, n)
+    a, b, d = grid[:-1, :-1].ravel(), grid[:-1, 1:].ravel(), grid[1:, :-1].ravel()
+    e = grid[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, e], 1), np.stack([a, e, d], 1)]).astype(np.int64)
+    pos = []
+    for k in range(frames):
+        z = 0.15 * np.sin(2 * np.pi * (c.ravel() * 1.5 - k / max(frames, 1))) * r.ravel()
+        pos.append(np.stack([c.ravel() * 1.6, r.ravel(), z], axis=1))
+    return Animation(faces, np.stack(pos), 30.0, "sample:sheet")
+
+
+SAMPLES = {"sphere": deforming_sphere, "torus": bending_torus, "sheet": waving_sheet}
