@@ -39,8 +39,8 @@ def grid_faces(size: int) -> np.ndarray:
 def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     """Triangulate the grid of an N x N image, decimated by `step`, welding every seam group.
 
-    Faces that collapse after welding (two corners in one group) are dropped; pixels no face
-    uses are left out.
+    Faces that collapse after welding (two corners in one group) are dropped, and so are pairs
+    of faces folded onto each other; pixels no face uses are left out.
     """
     coarse = np.arange(0, size, step)
     n = len(coarse)
@@ -52,6 +52,11 @@ def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     welded = rep[tri_px]
     ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
     tri_px, welded = tri_px[ok], welded[ok]
+    # where a cut ends at a corner of the square, welding folds the corner quad into two
+    # coincident triangles of opposite orientation: drop both, the seam closes without them
+    _, inverse, counts = np.unique(np.sort(welded, axis=1), axis=0, return_inverse=True, return_counts=True)
+    single = counts[inverse.ravel()] == 1
+    tri_px, welded = tri_px[single], welded[single]
     used, faces = np.unique(welded, return_inverse=True)
     uv_pixels, faces_uv = np.unique(tri_px, return_inverse=True)
     r, c = np.divmod(uv_pixels, size)
