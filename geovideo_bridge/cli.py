@@ -120,7 +120,7 @@ def cmd_demo(args) -> int:
     t_unpack = time.perf_counter() - t0
     g = decoded.grid
     write_animation(out / "unpacked", g.faces, decoded.positions, g.uv, g.faces_uv, "obj", decoded.fps)
-    errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], g.faces)
+    errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], g.faces, samples=50_000)
               for t in range(anim.n_frames)]
     rms = np.array([e["rms_rel"] for e in errors]) * 100
     psnr = np.array([e["psnr"] for e in errors])
@@ -178,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gvb: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head and the like
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":
