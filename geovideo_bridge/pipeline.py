@@ -13,7 +13,7 @@ import numpy as np
 from .animation import Animation
 from .chart.chart import Chart, build_chart
 from .coding import get_codec
-from .coding.ffmpeg import AtomicOutput
+from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
 from .container.mkv import read_sideband, sideband_bytes, write_mkv
 from .errors import GvbError

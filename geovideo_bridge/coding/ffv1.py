@@ -12,7 +12,8 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from .ffmpeg import AtomicOutput, read_ffmpeg, run_ffmpeg
+from ..atomic import AtomicOutput
+from .ffmpeg import read_ffmpeg, run_ffmpeg
 
 CODEC = {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 import json
 import os
 
-from ..coding.ffmpeg import AtomicOutput, run_ffmpeg
+from ..atomic import AtomicOutput
+from ..coding.ffmpeg import run_ffmpeg
 from ..errors import GvbError
 
 SIDEBAND_NAME = "gvb-sideband.json"

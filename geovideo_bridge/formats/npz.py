@@ -8,7 +8,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import GvbError
-from ._atomic import atomic_file
+from ..atomic import AtomicOutput
 from .validate import check_faces, check_positions
 
 
@@ -59,6 +59,6 @@ def write_npz(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarra
     if uv is not None:
         arrays["uv"] = np.asarray(uv, np.float32)
         arrays["faces_uv"] = np.asarray(faces_uv, np.int32)
-    with atomic_file(out) as f:
+    with AtomicOutput(out, suffix=".npz") as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)
     return out

@@ -15,7 +15,7 @@ from trimesh.exchange.ply import load_ply
 
 from ..animation import Animation
 from ..errors import GvbError
-from ._atomic import atomic_dir
+from ..atomic import atomic_dir
 from .validate import check_faces, check_finite, check_same_as_first
 
 Progress = Callable[[int, int], None]

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import GvbError
-from ._atomic import atomic_file
+from ..atomic import AtomicOutput
 from .objply import read_mesh
 from .validate import check_positions
 
@@ -74,7 +74,7 @@ def write_pc2(path: str | Path, positions: np.ndarray, start_frame: float = 0.0,
     if pos.ndim != 3 or pos.shape[2] != 3:
         raise ValueError(f"positions must be T x P x 3, got shape {pos.shape}")
     path = Path(path)
-    with atomic_file(path) as f:
+    with AtomicOutput(path, suffix=".pc2") as tmp, open(tmp, "wb") as f:
         f.write(HEADER.pack(SIGNATURE, 1, pos.shape[1], start_frame, sample_rate, pos.shape[0]))
         f.write(pos.tobytes())
     return path

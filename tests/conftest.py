@@ -1,0 +1,75 @@
+"""Shared fixtures: small procedural animations, a session cache of packed files, the shared data folder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import pytest
+
+from geovideo_bridge.animation import Animation
+from geovideo_bridge.chart.chart import Chart, build_chart
+from geovideo_bridge.pipeline import PackResult, pack
+from geovideo_bridge.samples import bending_torus, deforming_sphere, waving_sheet
+
+SAMPLE_FRAMES = 6
+SAMPLE_FPS = 25.0  # not the default 30, so a test can tell the input's rate from a default
+SAMPLE_NAMES = ("sphere", "torus", "sheet")
+CLOSED = {"sphere": 0, "torus": 1}  # closed samples and their genus
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def make_sample(name: str, frames: int = SAMPLE_FRAMES) -> Animation:
+    """One of the three procedural samples with few frames, at SAMPLE_FPS."""
+    make = {"sphere": deforming_sphere, "torus": bending_torus, "sheet": waving_sheet}[name]
+    return replace(make(frames=frames), fps=SAMPLE_FPS, source=f"sample:{name}")
+
+
+@pytest.fixture(scope="session")
+def sample_anims() -> dict[str, Animation]:
+    """name -> Animation for sphere (genus 0, closed), torus (genus 1, closed), sheet (open)."""
+    return {name: make_sample(name) for name in SAMPLE_NAMES}
+
+
+@dataclass
+class Packed:
+    """A sample packed once per session: the input, the chart it was packed with, the result."""
+
+    anim: Animation
+    chart: Chart
+    result: PackResult
+
+    @property
+    def path(self) -> Path:
+        return self.result.path
+
+    @property
+    def sideband(self) -> dict:
+        return self.result.sideband
+
+
+@pytest.fixture(scope="session")
+def packed(sample_anims, tmp_path_factory):
+    """packed(name, size) -> Packed; each (name, size) is charted and packed once per session."""
+    cache: dict[tuple[str, int], Packed] = {}
+    folder = tmp_path_factory.mktemp("packed")
+
+    def get(name: str, size: int = 129) -> Packed:
+        key = (name, size)
+        if key not in cache:
+            anim = sample_anims[name]
+            chart = build_chart(anim, size)
+            result = pack(anim, folder / f"{name}-{size}.mkv", size=size, chart=chart)
+            cache[key] = Packed(anim=anim, chart=chart, result=result)
+        return cache[key]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """../shared/data next to the repository (real research meshes); skips the test if absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data not present")
+    return SHARED_DATA
