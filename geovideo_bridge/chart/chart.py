@@ -15,7 +15,7 @@ from .boundary import Segment, lay_out, perimeter_to_uv, split_segments, vertex_
 from .cut import check_disk, edge_id_matrix, grow_cut, initial_cut, lookup_edges
 from .cutmesh import open_along_cut
 from .floater import mean_value_weights, solve_fixed_boundary
-from .stretch import face_stretch, mean_l2_stretch
+from .stretch import face_stretch, mean_l2_stretch, signed_areas
 from .topology import boundary_loops, check_chartable, edge_topology
 
 
@@ -156,8 +156,7 @@ def build_chart(anim: Animation, size: int = 257, levels: int | None = None, cut
     weights = mean_value_weights(verts, cut_faces)
     uv = solve_fixed_boundary(weights, loop, perimeter_to_uv(pos, side))
     _, linf, area3 = face_stretch(uv, verts, cut_faces)
-    p = uv[cut_faces]
-    area = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) / 2
+    area = signed_areas(uv, cut_faces)
     if not (area > 0).all():
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
                        f"{len(area)} triangles", anim.source)

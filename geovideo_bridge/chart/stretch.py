@@ -5,6 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 
+def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) signed parametric area of each face, positive when counter-clockwise in (u, v)."""
+    p = uv[faces]
+    d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    return (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / 2
+
+
 def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-face stretch of the piecewise-linear map uv -> verts.
 
@@ -15,7 +22,7 @@ def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[
     """
     p = uv[faces]  # (F, 3, 2)
     s, t = p[..., 0], p[..., 1]
-    area2 = ((s[:, 1] - s[:, 0]) * (t[:, 2] - t[:, 0]) - (s[:, 2] - s[:, 0]) * (t[:, 1] - t[:, 0])) / 2
+    area2 = signed_areas(uv, faces)
     q = verts[..., faces, :]  # (..., F, 3, 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / (2 * area2)
@@ -42,8 +49,7 @@ def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.
     L2(M) = sqrt(sum l2^2 A3 / sum A3) * sqrt(sum A2 / sum A3)  (Sander et al. 2001, eq. 2 normalized).
     """
     l2, _, area3 = face_stretch(uv, verts, faces)
-    p = uv[faces]
-    area2 = np.abs(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])) / 2
+    area2 = np.abs(signed_areas(uv, faces))
     a3 = area3.sum(axis=-1)
     with np.errstate(invalid="ignore"):
         return np.sqrt((l2 ** 2 * area3).sum(axis=-1) / a3) * np.sqrt(area2.sum() / a3)
