@@ -37,22 +37,64 @@ def _say(quiet: bool):
     return (lambda msg: None) if quiet else (lambda msg: print(f"gvb: {msg}", file=sys.stderr))
 
 
-def cmd_pack(args) -> int:
+def _read_input(args, say):
     from .formats import load_animation
-    from .pipeline import pack
 
-    say = _say(args.quiet)
     with progress_bar("reading", args.quiet) as bar:
         anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar)
     say(f"read {anim.n_frames} frames of {anim.n_vertices} vertices, {anim.n_faces} faces")
+    return anim
+
+
+def _chart_options(args):
+    from .chart.chart import ChartOptions
+
+    cut = args.cut or ("frame" if args.cut_frame is not None else "global")  # --cut-frame K implies --cut frame
+    return ChartOptions(cut=cut, cut_frame=args.cut_frame if args.cut_frame is not None else 0,
+                        cut_frames=args.cut_frames, param=args.param, param_frame=args.param_frame)
+
+
+def _describe_chart(info: dict) -> str:
+    frames = info.get("cut_frames") or []
+    judged = f" over {len(frames)} frames" if info.get("cut") == "global" else ""
+    return (f"cut {info['cut']}{judged}: {info['cut_steps']} growth steps, {info['segments']} boundary segments; "
+            f"param {info['param']}: mean L2 stretch {info['mean_l2_stretch']:.3f}, "
+            f"worst face {info['max_l2_stretch']:.3g}; {info['cut_seconds'] + info['param_seconds']:.2f} s")
+
+
+def cmd_pack(args) -> int:
+    from .chart.io import load_chart
+    from .pipeline import pack
+
+    say = _say(args.quiet)
+    anim = _read_input(args, say)
+    chart = load_chart(args.chart, anim) if args.chart else None
     with progress_bar("encoding", args.quiet) as bar:
-        result = pack(anim, args.output, preset=args.preset, size=args.size, sidecar=args.sidecar,
+        result = pack(anim, args.output, preset=args.preset, size=args.size, chart=chart,
+                      chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
                       say=say, progress=bar)
-    info = result.sideband["chart"]
-    print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, "
-          f"{anim.n_frames} frames at {result.sideband['image']['size']}x{result.sideband['image']['size']} "
-          f"({info['cut_steps']} cut growth steps, mean stretch {info['mean_l2_stretch']:.3g}; "
-          f"chart {result.seconds['chart']:.2f} s, encode {anim.n_frames / max(result.seconds['encode'], 1e-9):.1f} frames/s)")
+    say(_describe_chart(result.sideband["chart"]))
+    n = result.sideband["image"]["size"]
+    print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
+          f"{n}x{n} (chart {result.seconds['chart']:.2f} s, encode "
+          f"{anim.n_frames / max(result.seconds['encode'], 1e-9):.1f} frames/s)")
+    return 0
+
+
+def cmd_chart(args) -> int:
+    from .chart.chart import build_chart, chart_grid
+    from .chart.io import save_chart
+
+    say = _say(args.quiet)
+    anim = _read_input(args, say)
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise GvbError("the output folder does not exist", out.parent)
+    chart = build_chart(anim, chart_grid(args.size, args.lod_levels), _chart_options(args),
+                        max_grid=args.size - 1, progress=say)
+    save_chart(chart, anim, out)
+    print(f"{out}: {_describe_chart(chart.info)}; boundary grid {chart.grid} "
+          f"(serves sizes {chart.grid + 1}, {2 * chart.grid + 1}, {4 * chart.grid + 1}, ...)")
     return 0
 
 
@@ -137,16 +179,35 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
 
+    def input_args(sp_):
+        sp_.add_argument("input", help="folder or glob of OBJ/PLY frames, .npz, or .pc2 (with --base)")
+        sp_.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
+        sp_.add_argument("--base", help="mesh giving the faces of a .pc2 point cache")
+        sp_.add_argument("--size", type=int, default=257, help="image side, 2^k + 1 (default 257)")
+        sp_.add_argument("--lod-levels", type=int, default=None,
+                         help="levels of detail L: cut-nodes on multiples of 2^L (default: 65 is the coarsest)")
+        sp_.add_argument("--cut", choices=["global", "frame", "minimal"], default=None,
+                         help="global: stretch over all frames (default); frame: grow on --cut-frame; minimal: no growth")
+        sp_.add_argument("--cut-frame", type=int, default=None, help="the frame a --cut frame grows on (default 0)")
+        sp_.add_argument("--cut-frames", type=int, default=8,
+                         help="frames (evenly spaced) that judge the global cut (default 8)")
+        sp_.add_argument("--param", choices=["stretch", "floater"], default="stretch",
+                         help="interior: stretch-minimizing (default) or Floater's mean-value map")
+        sp_.add_argument("--param-frame", type=int, default=0, help="reference frame of the parametrization")
+        sp_.add_argument("-q", "--quiet", action="store_true")
+
     pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
-    pk.add_argument("input", help="folder or glob of OBJ/PLY frames, .npz, or .pc2 (with --base)")
+    input_args(pk)
     pk.add_argument("-o", "--output", required=True, help="output .mkv")
     pk.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name or .toml path")
-    pk.add_argument("--size", type=int, default=257, help="image side, 2^k + 1 (default 257)")
-    pk.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
-    pk.add_argument("--base", help="mesh giving the faces of a .pc2 point cache")
+    pk.add_argument("--chart", help="reuse a chart saved by gvb chart")
     pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
-    pk.add_argument("-q", "--quiet", action="store_true")
     pk.set_defaults(run=cmd_pack)
+
+    ch = sub.add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
+    input_args(ch)
+    ch.add_argument("-o", "--output", required=True, help="output chart .npz")
+    ch.set_defaults(run=cmd_chart)
 
     up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
     up.add_argument("input")

@@ -11,7 +11,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .animation import Animation
-from .chart.chart import Chart, build_chart
+from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale
 from .coding import get_codec
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
@@ -32,22 +32,22 @@ def geometry_images(anim: Animation, sampling, size: int) -> Iterator[np.ndarray
         yield (sampling @ anim.positions[t]).reshape(size, size, 3)
 
 
-def make_sideband(anim: Animation, chart: Chart, preset: dict, codec_meta: dict, lo, hi, bits: int) -> dict:
+def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_meta: dict, lo, hi, bits: int) -> dict:
     """The JSON sideband (schema in container/sideband.py) for a packed animation."""
     return {
         "format": "geovideo-bridge",
         "version": sideband_schema.FORMAT_VERSION,
         "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta["pix_fmt"],
                   "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"]},
-        "image": {"size": chart.size, "padding": 0},
+        "image": {"size": size, "padding": 0},
         "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
         "fps": float(anim.fps),
         "frames": anim.n_frames,
         "frame_types": ["I"] * anim.n_frames,
         "mesh": {"vertices": anim.n_vertices, "faces": anim.n_faces},
-        "seams": {"groups": seam_groups(chart)},
-        "cut_nodes": cut_nodes(chart),
-        "chart": chart.info,
+        "seams": {"groups": seam_groups(chart, size)},
+        "cut_nodes": cut_nodes(chart, size),
+        "chart": {**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size)))},
     }
 
 
@@ -61,9 +61,12 @@ class PackResult:
 
 
 def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 257, chart: Chart | None = None,
-         sidecar: bool = False, say: Callable[[str], None] | None = None, progress: Progress | None = None) -> PackResult:
+         chart_options: ChartOptions = ChartOptions(), levels: int | None = None, sidecar: bool = False,
+         say: Callable[[str], None] | None = None, progress: Progress | None = None) -> PackResult:
     """Pack anim into out_path (.mkv): chart, sample, quantize, encode, attach the sideband.
 
+    chart: a chart computed before (build_chart / load_chart); else one is built with
+    chart_options on a boundary grid that leaves `levels` levels of detail (default: 65 coarsest).
     Nothing is written at out_path unless every step succeeds.
     """
     say = say or (lambda msg: None)
@@ -76,16 +79,16 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t0 = time.perf_counter()
     if chart is None:
         say(f"cutting and parametrizing {anim.n_vertices} vertices onto {size}x{size}")
-        chart = build_chart(anim, size, progress=say)
+        chart = build_chart(anim, chart_grid(size, levels), chart_options, max_grid=size - 1, progress=say)
     t_chart = time.perf_counter() - t0
     t1 = time.perf_counter()
-    sampling = sampling_matrix(chart, anim.n_vertices)
+    sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
-    sideband = make_sideband(anim, chart, settings, codec.CODEC, lo, hi, bits)
+    sideband = make_sideband(anim, chart, size, settings, codec.CODEC, lo, hi, bits)
     sideband_schema.validate(sideband, out_path)
 
     def frames():
-        for t, image in enumerate(geometry_images(anim, sampling, chart.size)):
+        for t, image in enumerate(geometry_images(anim, sampling, size)):
             yield quantize(image, lo, hi, bits)
             if progress:
                 progress(t + 1, anim.n_frames)
@@ -93,7 +96,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     atomic = AtomicOutput(out_path)
     with atomic:
         video = atomic.temp(".video.mkv")
-        codec.encode(frames(), chart.size, anim.fps, video, settings.get(settings["codec"], {}))
+        codec.encode(frames(), size, anim.fps, video, settings.get(settings["codec"], {}))
         t_encode = time.perf_counter() - t1
         write_mkv(video, sideband, atomic.tmp)
         if sidecar:

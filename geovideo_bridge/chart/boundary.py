@@ -2,9 +2,9 @@
 
 The boundary loop splits at cut-nodes (vertices where the cut graph does not simply pass
 through) into segments. Every interior cut segment appears twice, in opposite directions; both
-copies get the same integer length in pixels, a multiple of 2^L so that cut-nodes stay on the
-grid after L decimations. Positions along the perimeter are measured in pixels from the corner
-(0, 0), counter-clockwise: u along the first side, then v.
+copies get the same integer length on a coarse G x G grid, so that at image side
+N = G * 2^L + 1 cut-nodes stay on the grid after L decimations. Positions along the perimeter are
+measured in grid units from the corner (0, 0), counter-clockwise: u along the first side, then v.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import GvbError
 
 
 @dataclass
@@ -25,7 +24,7 @@ class Segment:
     t:          (n_edges + 1,) arc-length fraction of each vertex, 0 to 1.
     kind:       "cut" (a cut path, seen twice) or "border" (a boundary loop of the input).
     mate:       index of the other copy of a cut segment, -1 for border segments.
-    start, length: perimeter position and length in pixels (set by lay_out).
+    start, length: perimeter position and length in grid units (set by lay_out).
     """
 
     loop_start: int
@@ -112,7 +111,7 @@ def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
 
 
 def perimeter_to_uv(p: np.ndarray, side: int) -> np.ndarray:
-    """Pixel coordinates (n, 2) as (u = column, v = row) of perimeter positions p (n,), side = N - 1."""
+    """Coordinates (n, 2) as (u = column, v = row) of perimeter positions p (n,) on a square of this side."""
     p = np.asarray(p, dtype=np.float64) % (4 * side)
     k = np.minimum((p // side).astype(np.int64), 3)
     r = p - k * side
@@ -121,34 +120,36 @@ def perimeter_to_uv(p: np.ndarray, side: int) -> np.ndarray:
     return np.stack([u, v], axis=1)
 
 
-def lay_out(segments: list[Segment], size: int, levels: int, path: object) -> int:
-    """Give each segment its perimeter start and length in pixels; return the levels L used.
+def perimeter_pixels(size: int) -> np.ndarray:
+    """Flat pixel ids (4(N-1),) = row * N + column of perimeter positions 0, 1, ... of an N x N image."""
+    uv = perimeter_to_uv(np.arange(4 * (size - 1)), size - 1).round().astype(np.int64)
+    return uv[:, 1] * size + uv[:, 0]
 
-    Tries L = levels, levels - 1, ... 0 and raises GvbError naming the smallest workable
-    size when even single pixels do not fit.
+
+def lay_out(segments: list[Segment], grid: int) -> bool:
+    """Give each segment its perimeter start and length in units of a G x G grid.
+
+    Returns False (and changes nothing) when the 4G units of the perimeter cannot give every
+    segment at least one.
     """
-    side = size - 1
-    need = len(segments)
-    for level in range(levels, -1, -1):
-        step = 2 ** level
-        if side % step:
-            continue
-        try:
-            units = allocate_lengths(segments, 4 * side // step)
-        except ValueError:
-            continue
-        pos = 0
-        for seg, u in zip(segments, units):
-            seg.start, seg.length = pos, u * step
-            pos += u * step
-        return level
-    smallest = 2 ** int(np.ceil(np.log2(max(need / 4, 2)))) + 1
-    raise GvbError(f"the cut has {need} boundary segments and does not fit on the perimeter of a "
-                   f"{size}x{size} image; use --size {smallest} or larger", path)
+    try:
+        units = allocate_lengths(segments, 4 * grid)
+    except ValueError:
+        return False
+    pos = 0
+    for seg, u in zip(segments, units):
+        seg.start, seg.length = pos, u
+        pos += u
+    return True
+
+
+def smallest_grid(n_segments: int) -> int:
+    """The smallest power-of-two grid G whose perimeter 4G holds n segments."""
+    return max(2, 1 << int(np.ceil(np.log2(max(1.0, n_segments / 4)))))
 
 
 def vertex_perimeter_positions(segments: list[Segment], n_loop: int) -> np.ndarray:
-    """Perimeter position (B,) in pixels of every loop vertex, from the segments' layout."""
+    """Perimeter position (B,) in grid units of every loop vertex, from the segments' layout."""
     pos = np.zeros(n_loop)
     for seg in segments:
         idx = (seg.loop_start + np.arange(seg.n_edges)) % n_loop

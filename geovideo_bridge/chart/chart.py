@@ -11,36 +11,56 @@ import scipy.sparse as sp
 
 from ..animation import Animation
 from ..errors import GvbError
-from .boundary import Segment, lay_out, perimeter_to_uv, split_segments, vertex_perimeter_positions
+from .boundary import (Segment, lay_out, perimeter_to_uv, smallest_grid, split_segments,
+                       vertex_perimeter_positions)
 from .cut import check_disk, edge_id_matrix, grow_cut, initial_cut, lookup_edges
 from .cutmesh import open_along_cut
 from .floater import mean_value_weights, solve_fixed_boundary
 from .stretch import face_stretch, mean_l2_stretch, signed_areas
-from .topology import boundary_loops, check_chartable, edge_topology
+from .stretch_param import stretch_minimize
+from .topology import check_chartable, edge_topology
 
 
 @dataclass
 class Chart:
-    """A square parametrization of the whole sequence.
+    """A square parametrization of the whole sequence, independent of the image size.
 
-    size:     image side N (pixels), 2^k + 1.
+    grid:     G, the boundary grid: cut-nodes and corners sit on integer positions of a G x G
+              square, so the chart serves every image of side N with (N - 1) a multiple of G.
     faces:    (Fc, 3) int64 triangles of the cut mesh (with any split triangles).
-    lift:     (Vc, V) csr: cut-mesh vertex positions = lift @ original positions (T x V x 3 per frame).
-    uv:       (Vc, 2) float64 pixel coordinates (u = column, v = row), in [0, N-1].
+    lift:     (Vc, V) csr: cut-mesh vertex positions = lift @ original positions (V, 3) of a frame.
+    uv:       (Vc, 2) float64 in grid units, u along columns and v along rows, in [0, G].
     loop:     (B,) cut-mesh vertex ids of the boundary, counter-clockwise from corner (0, 0).
-    segments: the boundary segments with their perimeter layout.
-    level:    L, cut-nodes lie on multiples of 2^L.
+    segments: the boundary segments with their perimeter layout in grid units.
     info:     figures for reports (cut steps, timings, stretch).
     """
 
-    size: int
+    grid: int
     faces: np.ndarray
     lift: sp.csr_matrix
     uv: np.ndarray
     loop: np.ndarray
     segments: list[Segment]
-    level: int
     info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ChartOptions:
+    """How to cut and parametrize (paper sections 4.1 and 4.2).
+
+    cut:         "global" (stretch averaged over frames), "frame" (grow on cut_frame only) or
+                 "minimal" (a topologically sufficient cut, no growth).
+    cut_frames:  at most this many evenly spaced frames judge the global cut.
+    param:       "stretch" (iteratively reweighted, stretch-minimizing) or "floater".
+    param_frame: the reference frame of the interior parametrization.
+    """
+
+    cut: str = "global"
+    cut_frame: int = 0
+    cut_frames: int = 8
+    param: str = "stretch"
+    param_frame: int = 0
+    iterations: int = 8
 
 
 def default_levels(size: int) -> int:
@@ -52,6 +72,24 @@ def check_size(size: int) -> None:
     side = size - 1
     if size < 9 or side & (side - 1):
         raise GvbError(f"--size must be 2^k + 1 and at least 9 (such as 65, 129, 257, 513), not {size}")
+
+
+def chart_grid(size: int, levels: int | None = None) -> int:
+    """G = (N - 1) / 2^L for image side N and L levels of detail (default: 65 is the coarsest)."""
+    check_size(size)
+    lv = default_levels(size) if levels is None else levels
+    if lv < 0 or (size - 1) >> lv < 2:
+        raise GvbError(f"--lod-levels {lv} is too many for --size {size}")
+    return (size - 1) >> lv
+
+
+def pixel_scale(chart: Chart, size: int) -> int:
+    """Pixels per grid unit of the chart at image side N; GvbError when N - 1 is not a multiple of G."""
+    check_size(size)
+    if (size - 1) % chart.grid:
+        raise GvbError(f"this chart has a {chart.grid}-unit boundary grid and cannot be sampled at size {size}; "
+                       f"use a size of k * {chart.grid} + 1")
+    return (size - 1) // chart.grid
 
 
 def proxy_edge_lengths(positions: np.ndarray, edges: np.ndarray, max_frames: int = 64) -> np.ndarray:
@@ -72,21 +110,45 @@ def split_edge(faces: np.ndarray, a: int, b: int, m: int) -> np.ndarray:
     return np.concatenate([keep, np.asarray(out, dtype=np.int64).reshape(-1, 3)])
 
 
-def build_chart(anim: Animation, size: int = 257, levels: int | None = None, cut_frame: int = 0,
-                grow: bool = True, progress: Callable[[str], None] | None = None) -> Chart:
-    """Cut, lay out and parametrize anim on an N x N square (N = size)."""
-    check_size(size)
+def cut_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
+    """Indices of the frames that judge the cut growth."""
+    if options.cut == "frame":
+        return np.array([options.cut_frame])
+    k = max(1, min(n_frames, options.cut_frames))
+    return np.unique(np.linspace(0, n_frames - 1, k).round().astype(int))
+
+
+def check_options(options: ChartOptions, n_frames: int) -> None:
+    if options.cut not in ("global", "frame", "minimal"):
+        raise GvbError(f"--cut must be global, frame or minimal, not {options.cut!r}")
+    if options.param not in ("stretch", "floater"):
+        raise GvbError(f"--param must be stretch or floater, not {options.param!r}")
+    for name, frame in (("--cut-frame", options.cut_frame), ("--param-frame", options.param_frame)):
+        if not 0 <= frame < n_frames:
+            raise GvbError(f"{name} {frame} is outside the animation's frames 0..{n_frames - 1}")
+    if options.cut_frames < 1:
+        raise GvbError("--cut-frames must be at least 1")
+
+
+def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,
+                progress: Callable[[str], None] | None = None) -> Chart:
+    """Cut anim into a disk, lay its boundary on a G x G grid and parametrize the interior.
+
+    grid: G, see Chart; when the cut has too many segments for G, G doubles up to max_grid
+    (default G) before a GvbError names the size needed.
+    """
+    check_options(options, anim.n_frames)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     faces = check_chartable(anim.faces, anim.n_vertices, anim.source)
     topo = edge_topology(faces)
-    ref = anim.positions[cut_frame]
     lengths = proxy_edge_lengths(anim.positions, topo.edges)
-    cut = initial_cut(faces, topo, ref, anim.source)
-    steps = 0
-    if grow:
-        grown = grow_cut(faces, topo, cut, anim.positions[cut_frame:cut_frame + 1], lengths, anim.source,
-                         progress=lambda k, s: say(f"cut growth step {k}: mean stretch {s:.3g}"))
+    cut = initial_cut(faces, topo, anim.positions[options.cut_frame], anim.source)
+    steps, judges = 0, np.array([], dtype=int)
+    if options.cut != "minimal":
+        judges = cut_frames(anim.n_frames, options)
+        grown = grow_cut(faces, topo, cut, anim.positions[judges], lengths, anim.source,
+                         progress=lambda k, m: say(f"cut growth step {k}: mean stretch {m:.3g}"))
         cut, steps = grown.cut, grown.steps
     t_cut = time.perf_counter() - t0
 
@@ -110,21 +172,27 @@ def build_chart(anim: Animation, size: int = 257, levels: int | None = None, cut
         return lengths[lookup_edges(ids, a, b)]
 
     segments = split_segments(loop_orig, is_node, is_border, edge_length)
-    level = lay_out(segments, size, default_levels(size) if levels is None else levels, anim.source)
-    side = size - 1
+    requested, top = grid, max(grid, max_grid or grid)
+    while not lay_out(segments, grid):
+        if grid * 2 > top:
+            need = smallest_grid(len(segments))
+            raise GvbError(f"the cut has {len(segments)} boundary segments, too many for the perimeter of this "
+                           f"image; use --size {need * (top // requested) + 1} or larger (or --size {need + 1} "
+                           "with --lod-levels 0)", anim.source)
+        grid *= 2
     pos = vertex_perimeter_positions(segments, len(loop))
 
     # corners of the square must be vertices: split the boundary edges they fall on
     parents = []  # (a, b, lam) for each new vertex, a and b cut-mesh ids
     n_c = len(source)
     loop_l, pos_l = loop.tolist(), pos.tolist()
-    for corner in (side, 2 * side, 3 * side):
+    for corner in (grid, 2 * grid, 3 * grid):
         i = int(np.searchsorted(np.asarray(pos_l), corner))
         if i < len(pos_l) and abs(pos_l[i] - corner) < 1e-9:
             pos_l[i] = float(corner)
             continue
         a, b = loop_l[i - 1], loop_l[i % len(loop_l)]
-        nxt = pos_l[i] if i < len(pos_l) else 4 * side
+        nxt = pos_l[i] if i < len(pos_l) else 4 * grid
         lam = (corner - pos_l[i - 1]) / (nxt - pos_l[i - 1])
         m = n_c + len(parents)
         parents.append((a, b, lam))
@@ -152,27 +220,47 @@ def build_chart(anim: Animation, size: int = 257, levels: int | None = None, cut
         rows.append((1 - lam) * stacked[a] + lam * stacked[b])
     lift = sp.vstack(rows).tocsr()
 
-    verts = lift @ anim.positions[cut_frame]
+    verts = lift @ anim.positions[options.param_frame]
     weights = mean_value_weights(verts, cut_faces)
-    uv = solve_fixed_boundary(weights, loop, perimeter_to_uv(pos, side))
-    _, linf, area3 = face_stretch(uv, verts, cut_faces)
+    boundary_uv = perimeter_to_uv(pos, grid)
+    if options.param == "stretch":
+        uv, history = stretch_minimize(verts, cut_faces, weights, loop, boundary_uv, options.iterations)
+    else:
+        uv = solve_fixed_boundary(weights, loop, boundary_uv)
+        history = [float(mean_l2_stretch(uv, verts, cut_faces))]
     area = signed_areas(uv, cut_faces)
     if not (area > 0).all():
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
                        f"{len(area)} triangles", anim.source)
     t_param = time.perf_counter() - t1
-    info = {
-        "cut": "frame-growth" if grow else "minimal",
-        "cut_frame": cut_frame,
+    chart = Chart(grid=grid, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments)
+    chart.info = {
+        "cut": options.cut,
+        "cut_frames": judges.tolist(),
         "cut_steps": steps,
         "cut_edges": int(cut.sum()),
         "segments": len(segments),
-        "param": "floater",
-        "lod_levels": level,
+        "cut_nodes": int(is_node.sum()),
+        "param": options.param,
+        "param_frame": options.param_frame,
+        "param_history": [round(h, 6) for h in history],
+        "grid": grid,
         "split_vertices": len(parents),
-        "mean_l2_stretch": float(mean_l2_stretch(uv, verts, cut_faces)),
-        "max_linf_stretch": float(linf.max() * np.sqrt(area.sum() / area3.sum())),
         "cut_seconds": round(t_cut, 4),
         "param_seconds": round(t_param, 4),
+        **stretch_summary(chart, anim.positions[[options.param_frame]])[0],
     }
-    return Chart(size=size, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments, level=level, info=info)
+    return chart
+
+
+def stretch_summary(chart: Chart, frames: np.ndarray) -> list[dict]:
+    """Per frame of frames (K, V, 3): mean L2 stretch (1 = isometry up to scale) and the worst face's
+    L2 and L-infinity stretch on the same scale."""
+    out = []
+    for positions in frames:
+        verts = chart.lift @ positions
+        l2, linf, area3 = face_stretch(chart.uv, verts, chart.faces)
+        scale = np.sqrt(np.abs(signed_areas(chart.uv, chart.faces)).sum() / area3.sum())
+        out.append({"mean_l2_stretch": float(mean_l2_stretch(chart.uv, verts, chart.faces)),
+                    "max_l2_stretch": float(l2.max() * scale), "max_linf_stretch": float(linf.max() * scale)})
+    return out

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..chart.boundary import perimeter_to_uv
-from ..chart.chart import Chart
+from ..chart.boundary import perimeter_pixels
+from ..chart.chart import Chart, pixel_scale
 
 
 def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
@@ -61,24 +61,24 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -
     return best_tri, clamped / clamped.sum(axis=1, keepdims=True)
 
 
-def boundary_rows(chart: Chart, n_vertices: int) -> tuple[np.ndarray, sp.csr_matrix]:
+def boundary_rows(chart: Chart, n_vertices: int, size: int) -> tuple[np.ndarray, sp.csr_matrix]:
     """Pixel ids (4(N-1),) of the perimeter and their rows (4(N-1), V) over original vertices.
 
     Pixel k of a cut segment and pixel length - k of its mate get the same row, computed once
     on the segment with the lower index, so both decode to bit-identical positions.
     """
-    side = chart.size - 1
-    rows, cols, vals, perim = [], [], [], []
+    side, scale = size - 1, pixel_scale(chart, size)
+    rows, cols, vals = [], [], []
     for s, seg in enumerate(chart.segments):
-        k = np.arange(seg.length)
-        canon, kk = (chart.segments[seg.mate], seg.length - k) if 0 <= seg.mate < s else (seg, k)
-        t = kk / seg.length
+        length = seg.length * scale
+        k = np.arange(length)
+        canon, kk = (chart.segments[seg.mate], length - k) if 0 <= seg.mate < s else (seg, k)
+        t = kk / length
         j = np.clip(np.searchsorted(canon.t, t, side="right") - 1, 0, canon.n_edges - 1)
         span = canon.t[j + 1] - canon.t[j]
         lam = np.where(span > 0, (t - canon.t[j]) / np.where(span > 0, span, 1), 0.0)
         lam = np.clip(lam, 0.0, 1.0)
-        r = seg.start + k
-        perim.append(r)
+        r = seg.start * scale + k
         rows += [r, r]
         cols += [canon.vertices[j], canon.vertices[j + 1]]
         vals += [1 - lam, lam]
@@ -86,19 +86,18 @@ def boundary_rows(chart: Chart, n_vertices: int) -> tuple[np.ndarray, sp.csr_mat
     m = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(n_perim, n_vertices))
     m.eliminate_zeros()
-    uv = perimeter_to_uv(np.arange(n_perim), side).round().astype(np.int64)
-    return uv[:, 1] * chart.size + uv[:, 0], m
+    return perimeter_pixels(size), m
 
 
-def sampling_matrix(chart: Chart, n_vertices: int) -> sp.csr_matrix:
-    """S (N*N, V): row r holds the weights of original vertices for pixel r = row * N + column."""
-    n_pix = chart.size * chart.size
-    tri, bary = rasterize(chart.uv, chart.faces, chart.size)
+def sampling_matrix(chart: Chart, n_vertices: int, size: int) -> sp.csr_matrix:
+    """S (N*N, V) at image side N: row r holds the weights of original vertices for pixel r = row * N + column."""
+    n_pix = size * size
+    tri, bary = rasterize(chart.uv * pixel_scale(chart, size), chart.faces, size)
     corners = chart.faces[tri]  # (N*N, 3) cut-mesh vertices
     b = sp.csr_matrix((bary.ravel(), (np.repeat(np.arange(n_pix), 3), corners.ravel())),
                       shape=(n_pix, chart.lift.shape[0]))
     interior = (b @ chart.lift).tocsr()
-    pix, rows = boundary_rows(chart, n_vertices)
+    pix, rows = boundary_rows(chart, n_vertices, size)
     keep = np.ones(n_pix)
     keep[pix] = 0
     place = sp.csr_matrix((np.ones(len(pix)), (pix, np.arange(len(pix)))), shape=(n_pix, len(pix)))

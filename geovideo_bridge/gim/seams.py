@@ -6,48 +6,42 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..chart.boundary import perimeter_to_uv
-from ..chart.chart import Chart
+from ..chart.boundary import perimeter_pixels
+from ..chart.chart import Chart, pixel_scale
 
 
-def perimeter_pixels(size: int) -> np.ndarray:
-    """Flat pixel ids (4(N-1),) of the perimeter positions 0, 1, ... counter-clockwise from (0, 0)."""
-    uv = perimeter_to_uv(np.arange(4 * (size - 1)), size - 1).round().astype(np.int64)
-    return uv[:, 1] * size + uv[:, 0]
-
-
-def seam_groups(chart: Chart) -> list[list[int]]:
+def seam_groups(chart: Chart, size: int) -> list[list[int]]:
     """Groups of >= 2 flat pixel ids (row * N + column) that must hold the same position.
 
     Pixel k of a cut segment mates with pixel length - k of the other copy; chains of mates
     through cut-nodes merge into one group.
     """
-    n_perim = 4 * (chart.size - 1)
+    n_perim, scale = 4 * (size - 1), pixel_scale(chart, size)
     a, b = [], []
     for s, seg in enumerate(chart.segments):
         if seg.mate > s:
             mate = chart.segments[seg.mate]
-            k = np.arange(seg.length + 1)
-            a.append((seg.start + k) % n_perim)
-            b.append((mate.start + seg.length - k) % n_perim)
+            k = np.arange(seg.length * scale + 1)
+            a.append((seg.start * scale + k) % n_perim)
+            b.append((mate.start * scale + seg.length * scale - k) % n_perim)
     if not a:
         return []
     a, b = np.concatenate(a), np.concatenate(b)
     graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n_perim, n_perim))
     _, label = connected_components(graph, directed=False)
-    pix = perimeter_pixels(chart.size)
+    pix = perimeter_pixels(size)
     order = np.argsort(label, kind="stable")
     cuts = np.flatnonzero(np.diff(label[order])) + 1
     groups = [sorted(pix[g].tolist()) for g in np.split(order, cuts) if len(g) > 1]
     return sorted(groups)
 
 
-def cut_nodes(chart: Chart) -> list[dict]:
+def cut_nodes(chart: Chart, size: int) -> list[dict]:
     """Each cut-node's original vertex id and the flat pixel ids where it sits on the perimeter."""
-    pix = perimeter_pixels(chart.size)
+    pix, scale = perimeter_pixels(size), pixel_scale(chart, size)
     nodes: dict[int, list[int]] = {}
     for seg in chart.segments:
-        nodes.setdefault(int(seg.vertices[0]), []).append(int(pix[seg.start % len(pix)]))
+        nodes.setdefault(int(seg.vertices[0]), []).append(int(pix[(seg.start * scale) % len(pix)]))
     return [{"vertex": v, "pixels": sorted(p)} for v, p in sorted(nodes.items())]
 
 
