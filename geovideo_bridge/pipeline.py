@@ -11,7 +11,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .animation import Animation
-from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale
+from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
 from .coding import get_codec
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
@@ -47,8 +47,15 @@ def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_
         "mesh": {"vertices": anim.n_vertices, "faces": anim.n_faces},
         "seams": {"groups": seam_groups(chart, size)},
         "cut_nodes": cut_nodes(chart, size),
-        "chart": {**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size)))},
+        "chart": {**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size))),
+                  "stretch_all_frames": frames_stretch(chart, anim)},
     }
+
+
+def frames_stretch(chart: Chart, anim: Animation) -> dict:
+    """Mean L2 stretch of the chart in every frame, summarized: mean, worst and the worst frame."""
+    per_frame = np.array([x["mean_l2_stretch"] for x in stretch_summary(chart, anim.positions)])
+    return {"mean": float(per_frame.mean()), "worst": float(per_frame.max()), "worst_frame": int(per_frame.argmax())}
 
 
 @dataclass
@@ -79,7 +86,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t0 = time.perf_counter()
     if chart is None:
         say(f"cutting and parametrizing {anim.n_vertices} vertices onto {size}x{size}")
-        chart = build_chart(anim, chart_grid(size, levels), chart_options, max_grid=size - 1, progress=say)
+        # default levels may give way to fewer when the cut has many segments; explicit ones may not
+        chart = build_chart(anim, chart_grid(size, levels), chart_options,
+                            max_grid=size - 1 if levels is None else None, progress=say)
     t_chart = time.perf_counter() - t0
     t1 = time.perf_counter()
     sampling = sampling_matrix(chart, anim.n_vertices, size)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.chart.chart import Chart, build_chart
+from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart, chart_grid
 from geovideo_bridge.pipeline import PackResult, pack
 from geovideo_bridge.samples import bending_torus, deforming_sphere, waving_sheet
 
@@ -38,6 +38,7 @@ class Packed:
 
     anim: Animation
     chart: Chart
+    size: int
     result: PackResult
 
     @property
@@ -47,6 +48,17 @@ class Packed:
     @property
     def sideband(self) -> dict:
         return self.result.sideband
+
+
+def chart_for(anim: Animation, size: int) -> Chart:
+    """The chart pack() builds by default for an N x N image (N = size)."""
+    return build_chart(anim, chart_grid(size), ChartOptions(), max_grid=size - 1)
+
+
+@pytest.fixture(scope="session")
+def make_chart():
+    """make_chart(anim, size) -> the Chart pack() would build for anim at size x size."""
+    return chart_for
 
 
 @pytest.fixture(scope="session")
@@ -59,9 +71,9 @@ def packed(sample_anims, tmp_path_factory):
         key = (name, size)
         if key not in cache:
             anim = sample_anims[name]
-            chart = build_chart(anim, size)
+            chart = chart_for(anim, size)
             result = pack(anim, folder / f"{name}-{size}.mkv", size=size, chart=chart)
-            cache[key] = Packed(anim=anim, chart=chart, result=result)
+            cache[key] = Packed(anim=anim, chart=chart, size=size, result=result)
         return cache[key]
 
     return get

@@ -115,26 +115,27 @@ def circle_map_quality(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, f
 
 
 def grow_cut(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, frames: np.ndarray,
-             edge_lengths: np.ndarray, path: object, max_steps: int = 64,
+             edge_lengths: np.ndarray, path: object, max_steps: int = 64, patience: int = 2,
              progress: Callable[[int, float], None] | None = None) -> CutResult:
     """Greedy cut growth (paper section 3, "Cutting").
 
     faces (F, 3); cut (E,) initial cut; frames (K, V, 3) whose stretch is averaged;
     edge_lengths (E,) lengths of the proxy mesh used for shortest paths.
-    Stops when a new path does not lower the mean L2 stretch; returns the best cut seen.
+    The paper stops at the first path that does not lower the mean L2 stretch; a single bad
+    path can stall it at the minimal cut, so up to `patience` paths in a row may fail to improve
+    before it stops. Returns the best cut seen, never one worse than the initial cut.
     """
     n_v = frames.shape[1]
     ids = edge_id_matrix(topo, n_v)
     graph = vertex_adjacency(topo.edges, n_v, np.maximum(edge_lengths, 1e-12))
-    best, best_scores = circle_map_quality(faces, topo, cut, frames, path)
-    history = [best]
-    steps = 0
-    for _ in range(max_steps):
+    quality, scores = circle_map_quality(faces, topo, cut, frames, path)
+    best_cut, best, history, steps, failures = cut, quality, [quality], 0, 0
+    for k in range(max_steps):
         on_cut = np.zeros(n_v, dtype=bool)
         on_cut[topo.edges[cut | (topo.edge_faces == 1)].ravel()] = True
         dist, pred, _ = dijkstra(graph, indices=np.flatnonzero(on_cut), min_only=True, return_predecessors=True)
         start = -1
-        for f in np.argsort(-best_scores, kind="stable"):
+        for f in np.argsort(-scores, kind="stable"):
             corner = faces[f]
             if dist[corner].max() > 0:
                 start = int(corner[np.argmax(dist[corner])])
@@ -144,14 +145,16 @@ def grow_cut(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, frames: np.
         chain = [start]
         while not on_cut[chain[-1]]:
             chain.append(int(pred[chain[-1]]))
-        trial = cut.copy()
-        trial[lookup_edges(ids, np.array(chain[:-1]), np.array(chain[1:]))] = True
-        quality, scores = circle_map_quality(faces, topo, trial, frames, path)
-        if not quality < best:
-            break
-        cut, best, best_scores = trial, quality, scores
-        history.append(best)
-        steps += 1
-        if progress:
-            progress(steps, best)
-    return CutResult(cut=cut, steps=steps, history=history)
+        cut = cut.copy()
+        cut[lookup_edges(ids, np.array(chain[:-1]), np.array(chain[1:]))] = True
+        quality, scores = circle_map_quality(faces, topo, cut, frames, path)
+        if quality < best:
+            best_cut, best, steps, failures = cut, quality, k + 1, 0
+            history.append(best)
+            if progress:
+                progress(steps, best)
+        else:
+            failures += 1
+            if failures > patience:
+                break
+    return CutResult(cut=best_cut, steps=steps, history=history)

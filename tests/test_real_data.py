@@ -1,0 +1,119 @@
+"""Real research sequences from ../shared/data (skipped when absent): pack at 129, unpack, compare."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from geovideo_bridge.cli import main
+from geovideo_bridge.coding import get_codec
+from geovideo_bridge.formats import load_animation
+from geovideo_bridge.gim.sampling import sampling_matrix
+from geovideo_bridge.metrics import surface_distance
+from geovideo_bridge.pipeline import pack, unpack
+
+SIZE = 129
+# Real meshes at 129 x 129: symmetric RMS surface distance below 1 % of the bounding-box diagonal
+# (horse, cow and face measure about 0.1 %).
+RMS_REL_MAX = 0.01
+DIST_SAMPLES = 30000
+
+# name -> (path inside shared/data, frames to pack)
+DATASETS = {
+    "horse-gallop": ("horse-gallop/000[1-8].obj", 8),  # a glob: frames 0001 .. 0008
+    "pcow": ("pcow.npz", 8),
+    "face-poses": ("face-poses.npz", 3),
+}
+
+
+def boundary_loop_count(faces: np.ndarray, n_vertices: int) -> int:
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    edges, counts = np.unique(e, axis=0, return_counts=True)
+    b = edges[counts == 1]
+    if len(b) == 0:
+        return 0
+    g = sp.coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n_vertices, n_vertices))
+    _, label = connected_components(g, directed=False)
+    return len(np.unique(label[np.unique(b)]))
+
+
+@pytest.fixture(scope="module")
+def real(shared_data, tmp_path_factory, make_chart):
+    """name -> (Animation, Chart, packed path, Decoded); each dataset packed once per module."""
+    folder = tmp_path_factory.mktemp("real")
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            rel, n = DATASETS[name]
+            src = shared_data / rel
+            anim = load_animation(src if "*" not in rel and "[" not in rel else str(src))
+            if anim.n_frames > n:
+                anim = replace(anim, positions=anim.positions[:n])
+            assert anim.n_frames == n
+            chart = make_chart(anim, SIZE)
+            result = pack(anim, folder / f"{name}.mkv", size=SIZE, chart=chart)
+            cache[name] = (anim, chart, result.path, unpack(result.path))
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", list(DATASETS))
+def test_real_codes_bit_exact(real, name):
+    anim, chart, path, _ = real(name)
+    s = sampling_matrix(chart, anim.n_vertices, SIZE)
+    lo = anim.positions.reshape(-1, 3).min(axis=0)
+    hi = anim.positions.reshape(-1, 3).max(axis=0)
+    t = anim.n_frames // 2
+    expected = np.clip(np.rint(((s @ anim.positions[t]) - lo) * (65535 / (hi - lo))), 0, 65535)
+    expected = expected.astype(np.uint16).reshape(SIZE, SIZE, 3)
+    frames = get_codec("ffv1").decode(path, SIZE)
+    try:
+        for _ in range(t):
+            next(frames)
+        got = next(frames)
+    finally:
+        frames.close()
+    assert np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("name", list(DATASETS))
+def test_real_reconstruction_error(real, name):
+    anim, _, _, dec = real(name)
+    assert dec.positions.shape[0] == anim.n_frames
+    for t in (0, anim.n_frames - 1):
+        e = surface_distance(anim.positions[t], anim.faces, dec.positions[t], dec.grid.faces,
+                             samples=DIST_SAMPLES)
+        assert 0 < e["rms_rel"] < RMS_REL_MAX, f"frame {t}: RMS {100 * e['rms_rel']:.3f}% of diagonal"
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param("horse-gallop", marks=pytest.mark.xfail(strict=True, reason=(
+        "BUG: at 129 the horse's 3-edge boundary loop (around vertex 3648) gets one grid unit = 2 pixels "
+        "and is zipped shut at unpack: 1 boundary loop instead of 2 (257 keeps both)"))),
+    "pcow", "face-poses"])
+def test_real_boundary_loops_kept(real, name):
+    """Cut seams are welded shut; the input's own boundary loops (hoof slits, face rim) stay open."""
+    anim, _, _, dec = real(name)
+    assert boundary_loop_count(dec.grid.faces, dec.positions.shape[1]) == \
+        boundary_loop_count(anim.faces, anim.n_vertices)
+
+
+def test_chicken_crossing_is_refused(shared_data, tmp_path, capsys):
+    src = shared_data / "chickenCrossing.npz"
+    out = tmp_path / "out"
+    out.mkdir()
+    rc = main(["pack", str(src), "-o", str(out / "chicken.mkv"), "--size", str(SIZE), "-q"])
+    stdout, err = capsys.readouterr()
+    assert rc == 2 and stdout == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gvb: error: ")
+    assert str(src) in lines[0]
+    assert "41 separate connected pieces" in lines[0]
+    assert "Traceback" not in err
+    assert list(out.iterdir()) == []
