@@ -64,8 +64,8 @@ def run(anim, name: str, size: int, label: str, options: ChartOptions, eval_fram
     pick = np.unique(np.linspace(0, anim.n_frames - 1, min(anim.n_frames, eval_frames)).round().astype(int))
     stretch = stretch_summary(chart, anim.positions[pick])
     rms, psnr = remeshing_error(anim, chart, size, pick)
-    return {"sequence": name, "size": size, "config": label, "cut_s": chart.info["cut_seconds"],
-            "steps": chart.info["cut_steps"], "param_s": chart.info["param_seconds"], "chart_s": total,
+    return {"sequence": name, "size": size, "config": label, "cut_s": chart.seconds["cut"],
+            "steps": chart.info["cut_steps"], "param_s": chart.seconds["param"], "chart_s": total,
             "mean_l2": float(np.mean([x["mean_l2_stretch"] for x in stretch])),
             "worst_l2": float(np.max([x["max_l2_stretch"] for x in stretch])),
             "rms_mean_pct": float(rms.mean()), "rms_max_pct": float(rms.max()),

@@ -48,7 +48,7 @@ def run_one(anim, size: int, eval_frames: int, workdir: Path) -> dict:
     psnr = np.array([e["psnr"] for e in errs])
     return {
         "size": size, "frames": T, "vertices": anim.n_vertices,
-        "cut_s": chart.info["cut_seconds"], "param_s": chart.info["param_seconds"], "chart_s": t_chart,
+        "cut_s": chart.seconds["cut"], "param_s": chart.seconds["param"], "chart_s": t_chart,
         "cut_steps": chart.info["cut_steps"], "mean_l2_stretch": chart.info["mean_l2_stretch"],
         "pack_fps": T / t_pack, "unpack_fps": T / t_unpack,
         "bytes": result.bytes, "bpv": result.bpv,

@@ -38,7 +38,10 @@ def _say(quiet: bool):
 
 
 def _read_input(args, say):
+    from .chart.chart import chart_grid
     from .formats import load_animation
+
+    chart_grid(args.size, args.lod_levels)  # bad --size / --lod-levels fail before a long read
 
     with progress_bar("reading", args.quiet) as bar:
         anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar)
@@ -54,12 +57,12 @@ def _chart_options(args):
                         cut_frames=args.cut_frames, param=args.param, param_frame=args.param_frame)
 
 
-def _describe_chart(info: dict) -> str:
+def _describe_chart(info: dict, seconds: float | None = None) -> str:
     frames = info.get("cut_frames") or []
     judged = f" over {len(frames)} frames" if info.get("cut") == "global" else ""
     return (f"cut {info['cut']}{judged}: {info['cut_steps']} growth steps, {info['segments']} boundary segments; "
             f"param {info['param']}: mean L2 stretch {info['mean_l2_stretch']:.3f}, "
-            f"worst face {info['max_l2_stretch']:.3g}; {info['cut_seconds'] + info['param_seconds']:.2f} s")
+            f"worst face {info['max_l2_stretch']:.3g}" + ("" if seconds is None else f"; {seconds:.2f} s"))
 
 
 def cmd_pack(args) -> int:
@@ -73,7 +76,7 @@ def cmd_pack(args) -> int:
         result = pack(anim, args.output, preset=args.preset, size=args.size, chart=chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
                       say=say, progress=bar)
-    say(_describe_chart(result.sideband["chart"]))
+    say(_describe_chart(result.sideband["chart"], None if chart else result.seconds["chart"]))
     n = result.sideband["image"]["size"]
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
           f"{n}x{n} (chart {result.seconds['chart']:.2f} s, encode "
@@ -93,7 +96,7 @@ def cmd_chart(args) -> int:
     chart = build_chart(anim, chart_grid(args.size, args.lod_levels), _chart_options(args),
                         max_grid=args.size - 1, progress=say)
     save_chart(chart, anim, out)
-    print(f"{out}: {_describe_chart(chart.info)}; boundary grid {chart.grid} "
+    print(f"{out}: {_describe_chart(chart.info, sum(chart.seconds.values()))}; boundary grid {chart.grid} "
           f"(serves sizes {chart.grid + 1}, {2 * chart.grid + 1}, {4 * chart.grid + 1}, ...)")
     return 0
 

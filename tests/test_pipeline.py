@@ -117,25 +117,6 @@ def test_unpacked_positions_are_dequantized_samples(packed, name):
         assert (err <= half_step * (1 + 1e-9) + 1e-12).all(), (t, err, half_step)
 
 
-def without_timings(sideband: dict) -> dict:
-    out = dict(sideband)
-    out["chart"] = {k: v for k, v in sideband["chart"].items() if not k.endswith("_seconds")}
-    return out
-
-
-def test_packing_is_deterministic_apart_from_timings(tmp_path, sample_anims):
-    """Same input, same options -> same codes and same sideband (chart computed afresh each time)."""
-    anim = sample_anims["torus"]
-    a = pack(anim, tmp_path / "a.mkv", size=65)
-    b = pack(anim, tmp_path / "b.mkv", size=65)
-    assert without_timings(read_header(a.path)) == without_timings(read_header(b.path))
-    for x, y in zip(raw_codes(a.path, a.sideband), raw_codes(b.path, b.sideband), strict=True):
-        assert np.array_equal(x, y)
-
-
-@pytest.mark.xfail(strict=True, reason="BUG: build_chart puts wall-clock timings (chart.info cut_seconds, "
-                   "param_seconds) into the sideband, so packing the same input twice gives different "
-                   "files although the FFV1/Matroska layers are bit-exact")
 def test_packed_file_does_not_depend_on_the_clock(tmp_path, sample_anims, monkeypatch):
     """Same input -> byte-identical .mkv, however long charting took (clock faked: deterministic)."""
     import time
@@ -196,13 +177,9 @@ def sphere_with_two_tiny_holes() -> Animation:
     return Animation(f[keep], np.stack([v, v * [1.1, 1.0, 0.9]]), 30.0, "sample:holes")
 
 
-BUG_TINY_LOOPS = ("BUG: a boundary loop of the input that the layout gives a single segment of fewer than "
-                  "3 pixels is zipped shut by the seam welding at unpack (output has fewer boundary loops "
-                  "than the input)")
 
 
-@pytest.mark.parametrize("size", [pytest.param(65, marks=pytest.mark.xfail(strict=True, reason=BUG_TINY_LOOPS)),
-                                  129])
+@pytest.mark.parametrize("size", [65, 129])
 def test_small_holes_stay_open(tmp_path, size):
     anim = sphere_with_two_tiny_holes()
     assert boundary_loop_count(anim.faces, anim.n_vertices) == 2

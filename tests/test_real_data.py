@@ -93,9 +93,7 @@ def test_real_reconstruction_error(real, name):
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param("horse-gallop", marks=pytest.mark.xfail(strict=True, reason=(
-        "BUG: at 129 the horse's 3-edge boundary loop (around vertex 3648) gets one grid unit = 2 pixels "
-        "and is zipped shut at unpack: 1 boundary loop instead of 2 (257 keeps both)"))),
+    "horse-gallop",
     "pcow", "face-poses"])
 def test_real_boundary_loops_kept(real, name):
     """Cut seams are welded shut; the input's own boundary loops (hoof slits, face rim) stay open."""

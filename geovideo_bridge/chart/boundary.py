@@ -24,6 +24,7 @@ class Segment:
     t:          (n_edges + 1,) arc-length fraction of each vertex, 0 to 1.
     kind:       "cut" (a cut path, seen twice) or "border" (a boundary loop of the input).
     mate:       index of the other copy of a cut segment, -1 for border segments.
+    min_length: fewest grid units it may get (3 where fewer would close a loop; see keep_loops_open).
     start, length: perimeter position and length in grid units (set by lay_out).
     """
 
@@ -36,6 +37,7 @@ class Segment:
     length3d: float = 0.0
     start: int = 0
     length: int = 0
+    min_length: int = 1
 
 
 def split_segments(loop_orig: np.ndarray, is_node: np.ndarray, is_border_edge, edge_length) -> list[Segment]:
@@ -74,17 +76,42 @@ def split_segments(loop_orig: np.ndarray, is_node: np.ndarray, is_border_edge, e
     return segments
 
 
-def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
-    """Integer lengths in units of 2^L, proportional to 3D length, >= 1, mates equal, summing to total_units.
+def keep_loops_open(segments: list[Segment], loop_of_vertex: dict[int, int]) -> None:
+    """Raise min_length so no loop of the boundary can collapse when seam mates are welded.
 
-    Raises ValueError when the perimeter cannot give every segment one unit.
+    A segment that starts and ends at the same cut-node, and each boundary loop of the input
+    (all its border segments together), need 3 units: with fewer, the welded loop has no area
+    and the hole (or handle) closes. loop_of_vertex maps a boundary vertex to its input loop.
     """
-    n = len(segments)
-    if n > total_units:
+    for seg in segments:
+        if seg.vertices[0] == seg.vertices[-1]:
+            seg.min_length = max(seg.min_length, 3)
+    by_loop: dict[int, list[Segment]] = {}
+    for seg in segments:
+        if seg.kind == "border":
+            by_loop.setdefault(loop_of_vertex[int(seg.vertices[1])], []).append(seg)
+    for members in by_loop.values():
+        k = 0
+        while sum(m.min_length for m in members) < 3:
+            members[k % len(members)].min_length += 1
+            k += 1
+    for seg in segments:
+        if seg.mate >= 0:
+            seg.min_length = segments[seg.mate].min_length = max(seg.min_length, segments[seg.mate].min_length)
+
+
+def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
+    """Integer lengths in grid units, proportional to 3D length, at least each min_length, mates
+    equal, summing to total_units.
+
+    Raises ValueError when the perimeter cannot give every segment its minimum.
+    """
+    low = np.array([s.min_length for s in segments], dtype=np.int64)
+    if low.sum() > total_units:
         raise ValueError("perimeter too short")
     lengths = np.array([max(s.length3d, 1e-12) for s in segments])
     target = lengths / lengths.sum() * total_units
-    units = np.maximum(1, np.floor(target)).astype(np.int64)
+    units = np.maximum(low, np.floor(target)).astype(np.int64)
     for s, seg in enumerate(segments):  # mates: the same length
         if seg.mate >= 0:
             units[s] = units[seg.mate] = max(units[s], units[seg.mate])
@@ -92,7 +119,7 @@ def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
     while units.sum() != total_units:
         excess = units.sum() - total_units
         if excess > 0:
-            slack = np.where(units > 1, units - target, -np.inf)
+            slack = np.where(units > low, units - target, -np.inf)
             if excess == 1 and np.isfinite(np.where(cost == 1, slack, -np.inf)).any():
                 slack = np.where(cost == 1, slack, -np.inf)  # an odd excess is best taken off a border
             s = int(np.argmax(slack))
@@ -143,9 +170,10 @@ def lay_out(segments: list[Segment], grid: int) -> bool:
     return True
 
 
-def smallest_grid(n_segments: int) -> int:
-    """The smallest power-of-two grid G whose perimeter 4G holds n segments."""
-    return max(2, 1 << int(np.ceil(np.log2(max(1.0, n_segments / 4)))))
+def smallest_grid(segments: list[Segment]) -> int:
+    """The smallest power-of-two grid G whose perimeter 4G holds every segment's minimum length."""
+    need = sum(s.min_length for s in segments)
+    return max(2, 1 << int(np.ceil(np.log2(max(1.0, need / 4)))))
 
 
 def vertex_perimeter_positions(segments: list[Segment], n_loop: int) -> np.ndarray:

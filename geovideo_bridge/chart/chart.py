@@ -11,14 +11,14 @@ import scipy.sparse as sp
 
 from ..animation import Animation
 from ..errors import GvbError
-from .boundary import (Segment, lay_out, perimeter_to_uv, smallest_grid, split_segments,
+from .boundary import (Segment, keep_loops_open, lay_out, perimeter_to_uv, smallest_grid, split_segments,
                        vertex_perimeter_positions)
 from .cut import check_disk, edge_id_matrix, grow_cut, initial_cut, lookup_edges
 from .cutmesh import open_along_cut
 from .floater import mean_value_weights, solve_fixed_boundary
 from .stretch import face_stretch, mean_l2_stretch, signed_areas
 from .stretch_param import stretch_minimize
-from .topology import check_chartable, edge_topology
+from .topology import boundary_loops, check_chartable, edge_topology
 
 
 @dataclass
@@ -32,7 +32,8 @@ class Chart:
     uv:       (Vc, 2) float64 in grid units, u along columns and v along rows, in [0, G].
     loop:     (B,) cut-mesh vertex ids of the boundary, counter-clockwise from corner (0, 0).
     segments: the boundary segments with their perimeter layout in grid units.
-    info:     figures for reports (cut steps, timings, stretch).
+    info:     figures for reports (cut steps, stretch); they go into the sideband.
+    seconds:  how long the cut and the parametrization took (kept out of files: packing is deterministic).
     """
 
     grid: int
@@ -42,6 +43,7 @@ class Chart:
     loop: np.ndarray
     segments: list[Segment]
     info: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -172,10 +174,11 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         return lengths[lookup_edges(ids, a, b)]
 
     segments = split_segments(loop_orig, is_node, is_border, edge_length)
+    keep_loops_open(segments, {int(v): k for k, lp in enumerate(boundary_loops(faces)) for v in lp})
     requested, top = grid, max(grid, max_grid or grid)
     while not lay_out(segments, grid):
         if grid * 2 > top:
-            need = smallest_grid(len(segments))
+            need = smallest_grid(segments)
             raise GvbError(f"the cut has {len(segments)} boundary segments, too many for the perimeter of this "
                            f"image; use --size {need * (top // requested) + 1} or larger (or --size {need + 1} "
                            "with --lod-levels 0)", anim.source)
@@ -233,7 +236,8 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
                        f"{len(area)} triangles", anim.source)
     t_param = time.perf_counter() - t1
-    chart = Chart(grid=grid, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments)
+    chart = Chart(grid=grid, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments,
+                  seconds={"cut": t_cut, "param": t_param})
     chart.info = {
         "cut": options.cut,
         "cut_frames": judges.tolist(),
@@ -246,8 +250,6 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         "param_history": [round(h, 6) for h in history],
         "grid": grid,
         "split_vertices": len(parents),
-        "cut_seconds": round(t_cut, 4),
-        "param_seconds": round(t_param, 4),
         **stretch_summary(chart, anim.positions[[options.param_frame]])[0],
     }
     return chart
