@@ -55,6 +55,8 @@ class ChartOptions:
     cut_frames:  at most this many evenly spaced frames judge the global cut.
     param:       "stretch" (iteratively reweighted, stretch-minimizing) or "floater".
     param_frame: the reference frame of the interior parametrization.
+    iterations:  reweighted solves of the stretch minimization.
+    rotations:   boundary shifts tried to place the square's corners well (1: no search).
     """
 
     cut: str = "global"
@@ -63,6 +65,7 @@ class ChartOptions:
     param: str = "stretch"
     param_frame: int = 0
     iterations: int = 8
+    rotations: int = 8
 
 
 def default_levels(size: int) -> int:
@@ -110,6 +113,77 @@ def split_edge(faces: np.ndarray, a: int, b: int, m: int) -> np.ndarray:
         c, x, y = f[k], f[(k + 1) % 3], f[(k + 2) % 3]  # face = (c, x, y) in cyclic order
         out += [[c, x, m], [c, m, y]]
     return np.concatenate([keep, np.asarray(out, dtype=np.int64).reshape(-1, 3)])
+
+
+def square_mesh(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, pos: np.ndarray, grid: int,
+                n_vertices: int) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray, np.ndarray, int]:
+    """Make the cut mesh ready for a map onto the G x G square.
+
+    Every corner of the square becomes a vertex (the boundary edge it falls on is split), and every
+    interior edge joining two boundary vertices (a chord, which would lie flat on a side) is split
+    at its midpoint. cut_faces (Fc, 3) over cut-mesh vertices with original source (Vc,);
+    loop (B,) and pos (B,) perimeter positions in grid units.
+    Returns (faces, lift (Vc', V) csr, loop (B',), pos (B',), number of vertices added).
+    """
+    order = np.argsort(pos, kind="stable")
+    loop_l, pos_l = loop[order].tolist(), pos[order].tolist()
+    parents = []  # (a, b, lam): a new vertex between cut-mesh vertices a and b
+    n_c = len(source)
+    for corner in (grid, 2 * grid, 3 * grid, 4 * grid):
+        i = int(np.searchsorted(np.asarray(pos_l), corner - 1e-9))
+        if i < len(pos_l) and abs(pos_l[i] - corner) < 1e-9 or (corner == 4 * grid and abs(pos_l[0]) < 1e-9):
+            continue
+        a, b = loop_l[i - 1], loop_l[i % len(loop_l)]
+        nxt = pos_l[i] if i < len(pos_l) else pos_l[0] + 4 * grid
+        lam = (corner - pos_l[i - 1]) / (nxt - pos_l[i - 1])
+        m = n_c + len(parents)
+        parents.append((a, b, lam))
+        cut_faces = split_edge(cut_faces, a, b, m)
+        loop_l.insert(i, m)
+        pos_l.insert(i, float(corner % (4 * grid)))
+    loop, pos = np.asarray(loop_l, dtype=np.int64), np.asarray(pos_l)
+    on_loop = np.zeros(n_c + len(parents), dtype=bool)
+    on_loop[loop] = True
+    loop_edges = {tuple(sorted(e)) for e in zip(loop.tolist(), np.roll(loop, -1).tolist())}
+    for a, b in edge_topology(cut_faces).edges.tolist():
+        if on_loop[a] and on_loop[b] and (a, b) not in loop_edges:
+            parents.append((a, b, 0.5))
+            cut_faces = split_edge(cut_faces, a, b, n_c + len(parents) - 1)
+    lift = sp.csr_matrix((np.ones(n_c), (np.arange(n_c), source)), shape=(n_c, n_vertices))
+    rows = sp.lil_matrix((len(parents), n_vertices))
+    for k, (a, b, lam) in enumerate(parents):  # parents may be new vertices themselves
+        ra = lift[a] if a < n_c else rows[a - n_c].tocsr()
+        rb = lift[b] if b < n_c else rows[b - n_c].tocsr()
+        rows[k] = (1 - lam) * ra + lam * rb
+    return cut_faces, sp.vstack([lift, rows.tocsr()]).tocsr(), loop, pos, len(parents)
+
+
+def parametrize(verts: np.ndarray, faces: np.ndarray, loop: np.ndarray, boundary_uv: np.ndarray, method: str,
+                iterations: int) -> tuple[np.ndarray, list[float]]:
+    """Interior map with the boundary fixed: (uv (V, 2), mean L2 stretch of each iterate)."""
+    weights = mean_value_weights(verts, faces)
+    if method == "stretch":
+        return stretch_minimize(verts, faces, weights, loop, boundary_uv, iterations)
+    uv = solve_fixed_boundary(weights, loop, boundary_uv)
+    return uv, [float(mean_l2_stretch(uv, verts, faces))]
+
+
+def best_rotation(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, pos: np.ndarray, grid: int,
+                  anim: Animation, options: ChartOptions) -> int:
+    """The shift of the boundary along the perimeter (grid units, 0 <= r < G) whose map stretches least.
+
+    Shifting by whole grid units keeps cut-nodes on the grid and moves where the square's
+    corners fall; a shift by G only turns the map by 90 degrees, so shifts below G suffice.
+    Each candidate is judged by a short stretch minimization (2 reweighted solves).
+    """
+    candidates = np.unique(np.linspace(0, grid, options.rotations, endpoint=False).astype(int))
+    scores = []
+    for r in candidates:
+        faces, lift, lp, ps, _ = square_mesh(cut_faces, source, loop, (pos + r) % (4 * grid), grid, anim.n_vertices)
+        verts = lift @ anim.positions[options.param_frame]
+        _, history = parametrize(verts, faces, lp, perimeter_to_uv(ps, grid), "stretch", 2)
+        scores.append(min(history))
+    return int(candidates[int(np.argmin(scores))])
 
 
 def cut_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
@@ -184,53 +258,15 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
                            "with --lod-levels 0)", anim.source)
         grid *= 2
     pos = vertex_perimeter_positions(segments, len(loop))
-
-    # corners of the square must be vertices: split the boundary edges they fall on
-    parents = []  # (a, b, lam) for each new vertex, a and b cut-mesh ids
-    n_c = len(source)
-    loop_l, pos_l = loop.tolist(), pos.tolist()
-    for corner in (grid, 2 * grid, 3 * grid):
-        i = int(np.searchsorted(np.asarray(pos_l), corner))
-        if i < len(pos_l) and abs(pos_l[i] - corner) < 1e-9:
-            pos_l[i] = float(corner)
-            continue
-        a, b = loop_l[i - 1], loop_l[i % len(loop_l)]
-        nxt = pos_l[i] if i < len(pos_l) else 4 * grid
-        lam = (corner - pos_l[i - 1]) / (nxt - pos_l[i - 1])
-        m = n_c + len(parents)
-        parents.append((a, b, lam))
-        cut_faces = split_edge(cut_faces, a, b, m)
-        loop_l.insert(i, m)
-        pos_l.insert(i, float(corner))
-    loop, pos = np.asarray(loop_l, dtype=np.int64), np.asarray(pos_l)
-
-    # interior edges joining two boundary vertices would lie flat on a side: split them
-    on_loop = np.zeros(n_c + len(parents), dtype=bool)
-    on_loop[loop] = True
-    chords = [e for e in edge_topology(cut_faces).edges if on_loop[e].all()]
-    loop_edges = {tuple(sorted(e)) for e in zip(loop_l, np.roll(loop, -1).tolist())}
-    for a, b in chords:
-        if (int(a), int(b)) in loop_edges:
-            continue
-        m = n_c + len(parents)
-        parents.append((int(a), int(b), 0.5))
-        cut_faces = split_edge(cut_faces, int(a), int(b), m)
-
-    lift = sp.csr_matrix((np.ones(n_c), (np.arange(n_c), source)), shape=(n_c, anim.n_vertices))
-    rows = [lift]
-    for a, b, lam in parents:
-        stacked = sp.vstack(rows).tocsr()
-        rows.append((1 - lam) * stacked[a] + lam * stacked[b])
-    lift = sp.vstack(rows).tocsr()
-
+    rotation = 0
+    if options.rotations > 1:
+        rotation = best_rotation(cut_faces, source, loop, pos, grid, anim, options)
+        for seg in segments:
+            seg.start = (seg.start + rotation) % (4 * grid)
+        pos = (pos + rotation) % (4 * grid)
+    cut_faces, lift, loop, pos, n_split = square_mesh(cut_faces, source, loop, pos, grid, anim.n_vertices)
     verts = lift @ anim.positions[options.param_frame]
-    weights = mean_value_weights(verts, cut_faces)
-    boundary_uv = perimeter_to_uv(pos, grid)
-    if options.param == "stretch":
-        uv, history = stretch_minimize(verts, cut_faces, weights, loop, boundary_uv, options.iterations)
-    else:
-        uv = solve_fixed_boundary(weights, loop, boundary_uv)
-        history = [float(mean_l2_stretch(uv, verts, cut_faces))]
+    uv, history = parametrize(verts, cut_faces, loop, perimeter_to_uv(pos, grid), options.param, options.iterations)
     area = signed_areas(uv, cut_faces)
     if not (area > 0).all():
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
@@ -249,7 +285,8 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         "param_frame": options.param_frame,
         "param_history": [round(h, 6) for h in history],
         "grid": grid,
-        "split_vertices": len(parents),
+        "boundary_rotation": rotation,
+        "split_vertices": n_split,
         **stretch_summary(chart, anim.positions[[options.param_frame]])[0],
     }
     return chart

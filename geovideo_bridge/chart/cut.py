@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 from ..errors import GvbError
 from .cutmesh import open_along_cut
 from .floater import circle_boundary, mean_value_weights, solve_fixed_boundary
-from .stretch import face_stretch, mean_l2_stretch
+from .stretch import face_stretch, normalized_l2, signed_areas
 from .topology import EdgeTopology, boundary_loops, euler_genus, vertex_adjacency
 
 
@@ -92,24 +92,25 @@ def check_disk(cut_faces: np.ndarray, path: object) -> np.ndarray:
 
 
 def circle_map_quality(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, frames: np.ndarray,
-                       path: object) -> tuple[float, np.ndarray]:
+                       path: object, check: bool = True) -> tuple[float, np.ndarray]:
     """Mean L2 stretch and per-face undersampling of the Floater circle map of each frame.
 
     frames: (K, V, 3) the frames that judge the cut (one for a single-frame cut).
+    check: verify that the cut opens a disk (growth adds tree paths to a disk, which stays one).
     Returns (mean over frames of the area-weighted L2 stretch, (F,) L-infinity stretch normalized
     by each frame's largest finite value and averaged over frames).
     """
     cut_faces, source = open_along_cut(faces, topo, cut)
-    loop = check_disk(cut_faces, path)
+    loop = check_disk(cut_faces, path) if check else boundary_loops(cut_faces)[0]
     means, scores = [], np.zeros(len(faces))
     for verts in frames:
         v = verts[source]
         uv = solve_fixed_boundary(mean_value_weights(v, cut_faces), loop, circle_boundary(v, loop))
-        _, linf, _ = face_stretch(uv, v, cut_faces)
+        l2, linf, area3 = face_stretch(uv, v, cut_faces)
         finite = np.isfinite(linf)
         top = linf[finite].max() if finite.any() else 1.0
         scores += np.where(finite, linf / top, 1.0)
-        m = float(mean_l2_stretch(uv, v, cut_faces))
+        m = float(normalized_l2(l2, area3, np.abs(signed_areas(uv, cut_faces))))
         means.append(m if np.isfinite(m) else np.inf)
     return float(np.mean(means)), scores / len(frames)
 
@@ -147,7 +148,7 @@ def grow_cut(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, frames: np.
             chain.append(int(pred[chain[-1]]))
         cut = cut.copy()
         cut[lookup_edges(ids, np.array(chain[:-1]), np.array(chain[1:]))] = True
-        quality, scores = circle_map_quality(faces, topo, cut, frames, path)
+        quality, scores = circle_map_quality(faces, topo, cut, frames, path, check=False)
         if quality < best:
             best_cut, best, steps, failures = cut, quality, k + 1, 0
             history.append(best)

@@ -49,7 +49,11 @@ def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.
     L2(M) = sqrt(sum l2^2 A3 / sum A3) * sqrt(sum A2 / sum A3)  (Sander et al. 2001, eq. 2 normalized).
     """
     l2, _, area3 = face_stretch(uv, verts, faces)
-    area2 = np.abs(signed_areas(uv, faces))
+    return normalized_l2(l2, area3, np.abs(signed_areas(uv, faces)))
+
+
+def normalized_l2(l2: np.ndarray, area3: np.ndarray, area2: np.ndarray) -> np.ndarray:
+    """The normalized mean L2 stretch from per-face l2 (..., F), surface areas (..., F), parametric areas (F,)."""
     a3 = area3.sum(axis=-1)
     with np.errstate(invalid="ignore"):
         return np.sqrt((l2 ** 2 * area3).sum(axis=-1) / a3) * np.sqrt(area2.sum() / a3)

@@ -78,7 +78,7 @@ def boundary_rows(chart: Chart, n_vertices: int, size: int) -> tuple[np.ndarray,
         span = canon.t[j + 1] - canon.t[j]
         lam = np.where(span > 0, (t - canon.t[j]) / np.where(span > 0, span, 1), 0.0)
         lam = np.clip(lam, 0.0, 1.0)
-        r = seg.start * scale + k
+        r = (seg.start * scale + k) % (4 * side)
         rows += [r, r]
         cols += [canon.vertices[j], canon.vertices[j + 1]]
         vals += [1 - lam, lam]
