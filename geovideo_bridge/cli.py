@@ -73,9 +73,11 @@ def cmd_pack(args) -> int:
     anim = _read_input(args, say)
     chart = load_chart(args.chart, anim) if args.chart else None
     with progress_bar("encoding", args.quiet) as bar:
-        result = pack(anim, args.output, preset=args.preset, size=args.size, chart=chart,
+        overrides = {"gop": args.gop, "bframes": args.bframes, "iframes_only": args.iframes_only,
+                     "bpv": args.bpv, "quality": args.quality}
+        result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
-                      say=say, progress=bar)
+                      overrides={k: v for k, v in overrides.items() if v is not None}, say=say, progress=bar)
     say(_describe_chart(result.sideband["chart"], None if chart else result.seconds["chart"]))
     n = result.sideband["image"]["size"]
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
@@ -113,6 +115,15 @@ def cmd_unpack(args) -> int:
                                   decoded.fps, progress=bar)
     print(f"{args.output}: {len(written)} file(s), {decoded.positions.shape[0]} frames of "
           f"{decoded.positions.shape[1]} vertices and {len(g.faces)} triangles")
+    return 0
+
+
+def cmd_presets(args) -> int:
+    from .presets import load_preset, preset_names
+
+    for name in preset_names():
+        p = load_preset(name)
+        print(f"{name:<16} {p.get('description', '')}")
     return 0
 
 
@@ -205,7 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
     pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
     input_args(pk)
     pk.add_argument("-o", "--output", required=True, help="output .mkv")
-    pk.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name or .toml path")
+    pk.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name (see gvb presets)")
+    pk.add_argument("--preset-file", help="a preset .toml file (instead of -p)")
+    pk.add_argument("--gop", type=int, help="I-frame every N frames (P/B frames between; overrides the preset)")
+    pk.add_argument("--bframes", type=int, help="B-frames between two anchors")
+    pk.add_argument("--iframes-only", action="store_true", help="no prediction: every frame an I-frame")
+    pk.add_argument("--bpv", type=float, help="target bits per vertex for the whole file (lossy presets)")
+    pk.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
     pk.add_argument("--chart", help="reuse a chart saved by gvb chart")
     pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
     pk.set_defaults(run=cmd_pack)
@@ -221,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--format", choices=["obj", "ply", "npz"], default="obj")
     up.add_argument("-q", "--quiet", action="store_true")
     up.set_defaults(run=cmd_unpack)
+
+    pr = sub.add_parser("presets", help="list the codec presets")
+    pr.set_defaults(run=cmd_presets)
 
     inf = sub.add_parser("info", help="describe a .mkv geometry video")
     inf.add_argument("input")

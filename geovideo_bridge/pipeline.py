@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -13,6 +13,9 @@ import numpy as np
 from .animation import Animation
 from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
 from .coding import get_codec
+from .coding.sequence import (RESIDUAL_OFFSET, Coded, Plan, coding_sideband, decode_sequence, encode_sequence,
+                              is_frame_codec)
+from .container.blocktrack import read_blocks, write_block_mkv
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
 from .container.mkv import read_sideband, sideband_bytes, write_mkv
@@ -33,11 +36,11 @@ def geometry_images(anim: Animation, sampling, size: int) -> Iterator[np.ndarray
 
 
 def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_meta: dict, lo, hi, bits: int) -> dict:
-    """The JSON sideband (schema in container/sideband.py) for a packed animation."""
+    """The JSON sideband (schema in container/sideband.py) for a packed animation, before coding."""
     return {
         "format": "geovideo-bridge",
         "version": sideband_schema.FORMAT_VERSION,
-        "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta["pix_fmt"],
+        "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta.get("pix_fmt", "none"),
                   "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"]},
         "image": {"size": size, "padding": 0},
         "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
@@ -67,19 +70,45 @@ class PackResult:
     seconds: dict
 
 
+def coding_plan(settings: dict, overrides: dict) -> Plan:
+    """The preset's [coding] table and codec options, with command-line overrides applied."""
+    coding = {**settings.get("coding", {}), **{k: v for k, v in overrides.items() if k in ("gop", "bframes")}}
+    options = dict(settings.get(settings["codec"], {}))
+    if overrides.get("quality") is not None:
+        options[quality_knob(settings["codec"])["option"]] = overrides["quality"]
+    if overrides.get("iframes_only"):
+        coding["gop"] = 1
+    return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
+                affine_bits=int(coding.get("affine_bits", 11)), lossless=bool(settings.get("lossless", False)),
+                options=options)
+
+
+def quality_knob(codec_name: str) -> dict:
+    """The codec option that trades bytes for error: {option, low, high, better ("low"/"high"), log}."""
+    knob = getattr(get_codec(codec_name), "QUALITY", None)
+    if knob is None:
+        raise GvbError(f"codec {codec_name} has no quality setting to reach a target rate (it is lossless)")
+    return knob
+
+
 def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 257, chart: Chart | None = None,
          chart_options: ChartOptions = ChartOptions(), levels: int | None = None, sidecar: bool = False,
-         say: Callable[[str], None] | None = None, progress: Progress | None = None) -> PackResult:
-    """Pack anim into out_path (.mkv): chart, sample, quantize, encode, attach the sideband.
+         overrides: dict | None = None, say: Callable[[str], None] | None = None,
+         progress: Progress | None = None) -> PackResult:
+    """Pack anim into out_path (.mkv): chart, sample, quantize, code (with prediction), attach the sideband.
 
     chart: a chart computed before (build_chart / load_chart); else one is built with
     chart_options on a boundary grid that leaves `levels` levels of detail (default: 65 coarsest).
-    Nothing is written at out_path unless every step succeeds.
+    overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
+    the knob is searched for). Lossless presets are verified by decoding. Nothing is written at
+    out_path unless every step succeeds.
     """
     say = say or (lambda msg: None)
+    overrides = overrides or {}
     settings = load_preset(preset)
     codec = get_codec(settings["codec"])
-    bits = int(settings.get("bits", codec.CODEC["bits"]))
+    plan = coding_plan(settings, overrides)
+    bits = int(settings.get("bits", 16))
     out_path = Path(out_path)
     if not out_path.parent.is_dir():
         raise GvbError("the output folder does not exist", out_path.parent)
@@ -93,26 +122,77 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t1 = time.perf_counter()
     sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
-    sideband = make_sideband(anim, chart, size, settings, codec.CODEC, lo, hi, bits)
-    sideband_schema.validate(sideband, out_path)
+    base = make_sideband(anim, chart, size, settings, codec.CODEC, lo, hi, bits)
 
-    def frames():
-        for t, image in enumerate(geometry_images(anim, sampling, size)):
-            yield quantize(image, lo, hi, bits)
-            if progress:
-                progress(t + 1, anim.n_frames)
+    def codes_of(t: int) -> np.ndarray:
+        return quantize((sampling @ anim.positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
 
     atomic = AtomicOutput(out_path)
     with atomic:
-        video = atomic.temp(".video.mkv")
-        codec.encode(frames(), size, anim.fps, video, settings.get(settings["codec"], {}))
+        track = Path(atomic.temp(".video.mkv"))
+
+        def write(p: Plan, bar: Progress | None = None) -> tuple[int, dict, Coded]:
+            coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
+            types, coding = coding_sideband(coded, anim.n_frames, p, residual_stream=not is_frame_codec(codec))
+            sideband = {**base, "frame_types": types, "coding": coding}
+            if p.options:
+                sideband["codec"] = {**sideband["codec"], "options": p.options}
+            sideband_schema.validate(sideband, out_path)
+            if coded.blocks is not None:
+                write_block_mkv(atomic.tmp, coded.blocks, codec.CODEC["codec_id"], size, anim.fps, sideband,
+                                keyframes=[t == "I" for t in (types[s.index] for s in coded.specs)])
+            else:
+                write_mkv(track, sideband, atomic.tmp)
+            return os.path.getsize(atomic.tmp), sideband, coded
+
+        if overrides.get("bpv") is not None:
+            target = overrides["bpv"] * anim.n_vertices * anim.n_frames / 8
+            plan = search_rate(write, plan, quality_knob(settings["codec"]), target, settings, say)
+        nbytes, sideband, coded = write(plan, progress)
         t_encode = time.perf_counter() - t1
-        write_mkv(video, sideband, atomic.tmp)
+        if settings.get("lossless"):
+            verify_lossless(atomic.tmp, sideband, codes_of, out_path)
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
-    nbytes = out_path.stat().st_size
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"chart": t_chart, "encode": t_encode})
+
+
+def search_rate(write, plan: Plan, knob: dict, target_bytes: float, settings: dict, say) -> Plan:
+    """The plan whose quality knob makes the file closest to target_bytes (bisection, log scale if asked).
+
+    Bytes fall monotonically as the knob moves away from its "better" end; stops within 2%.
+    """
+    lo, hi = float(knob["low"]), float(knob["high"])
+    log = knob.get("log", False)
+    f = (lambda x: np.log(x)) if log else (lambda x: x)
+    g = (lambda y: float(np.exp(y))) if log else (lambda y: float(y))
+    a, b = f(lo), f(hi)  # a gives more bytes when better == "low"
+    if knob["better"] == "high":
+        a, b = b, a
+    best = None
+    for _ in range(16):
+        q = g((a + b) / 2)
+        trial = replace(plan, options={**plan.options, knob["option"]: q})
+        nbytes, _, _ = write(trial)
+        say(f"rate search: {knob['option']} = {q:.4g} gives {nbytes} bytes (target {target_bytes:.0f})")
+        if best is None or abs(nbytes - target_bytes) < abs(best[0] - target_bytes):
+            best = (nbytes, trial)
+        if abs(nbytes - target_bytes) <= 0.02 * target_bytes:
+            break
+        if nbytes > target_bytes:
+            a = f(q)
+        else:
+            b = f(q)
+    return best[1]
+
+
+def verify_lossless(path, sideband: dict, codes_of, out_path) -> None:
+    """Decode the written file and compare with the quantized samples; GvbError on any difference."""
+    for t, codes in decode_codes(path, sideband):
+        if not np.array_equal(codes, codes_of(t)):
+            raise GvbError(f"the {sideband['codec']['name']} encode is not lossless: frame {t} decodes with "
+                           f"{int((codes != codes_of(t)).sum())} differing samples; nothing was written", out_path)
 
 
 def sidecar_path(mkv_path: Path) -> Path:
@@ -150,23 +230,35 @@ class Decoded:
     images: np.ndarray | None = None
 
 
-def decode_images(path, sideband: dict, progress: Progress | None = None) -> Iterator[np.ndarray]:
-    """Dequantized, seam-closed geometry images (N, N, 3) float64, one per frame."""
+def decode_codes(path, sideband: dict) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) for every frame, in display order."""
     size = sideband["image"]["size"]
-    q = sideband["quantization"]
     codec = get_codec(sideband["codec"]["name"])
+    coding = sideband.get("coding") or {"order": list(range(sideband["frames"])), "residual_offset": 0}
+    types = sideband["frame_types"]
+    if is_frame_codec(codec):
+        offset = RESIDUAL_OFFSET if codec.CODEC.get("input") == "uint16" else 0
+        stored = (codec.decode_frame(block, size, path).astype(np.float64) - (0 if types[f] == "I" else offset)
+                  for f, (_, block) in zip(coding["order"], read_blocks(path)))
+    else:
+        offset = coding.get("residual_offset", 0)
+        stored = (frame.astype(np.float64) - (0 if types[f] == "I" else offset)
+                  for f, frame in zip(coding["order"], codec.decode(path, size)))
+    if "coding" not in sideband:  # all-intra files of the first layout
+        sideband = {**sideband, "coding": {**coding, "references": [[]] * sideband["frames"],
+                                           "transforms": [[]] * sideband["frames"], "affine_bits": 11}}
+    yield from decode_sequence(stored, sideband, path)
+
+
+def decode_images(path, sideband: dict, progress: Progress | None = None) -> Iterator[np.ndarray]:
+    """Dequantized, seam-closed geometry images (N, N, 3) float64, one per frame, in display order."""
+    q = sideband["quantization"]
     groups = sideband["seams"]["groups"]
-    n = 0
-    for codes in codec.decode(path, size):
-        n += 1
-        if n > sideband["frames"]:
-            break
-        yield close_seams(dequantize(codes, q["bbox_min"], q["bbox_max"], q["bits"]), groups)
+    top = (1 << q["bits"]) - 1
+    for t, codes in decode_codes(path, sideband):
+        yield close_seams(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]), groups)
         if progress:
-            progress(n, sideband["frames"])
-    if n != sideband["frames"]:
-        raise GvbError(f"the video track has {n} frames, the sideband says {sideband['frames']} "
-                       "(truncated or damaged file)", path)
+            progress(t + 1, sideband["frames"])
 
 
 def unpack(path, keep_images: bool = False, progress: Progress | None = None) -> Decoded:

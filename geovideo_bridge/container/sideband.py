@@ -11,7 +11,7 @@ from ..errors import GvbError
 
 FORMAT_NAME = "geovideo-bridge"
 FORMAT_VERSION = 1
-FRAME_TYPES = ("I",)  # "P" and "B" join when an inter-frame codec does
+FRAME_TYPES = ("I", "P", "B")  # "P" and "B" join when an inter-frame codec does
 MAX_SIZE, MAX_FRAMES, MAX_BITS = 8193, 1_000_000, 16
 
 
@@ -133,6 +133,41 @@ def _check(s: dict) -> None:
 
     if "chart" in s and not isinstance(s["chart"], dict):
         raise _Bad("chart must be an object")
+    if "coding" in s:
+        _check_coding(_obj(s, "coding"), types)
+
+
+def _check_coding(c: dict, types: list) -> None:
+    """Coding order, references and affine maps: every index in range, references decoded first."""
+    n = len(types)
+    order = _list(_get(c, "order", "coding"), "coding.order")
+    if len(order) != n or sorted(x if isinstance(x, int) and not isinstance(x, bool) else -1 for x in order) != list(range(n)):
+        raise _Bad(f"coding.order must list each of the {n} frames once")
+    bits = _int(_get(c, "affine_bits", "coding"), "coding.affine_bits", 2, 30)
+    if _float(_get(c, "affine_bound", "coding"), "coding.affine_bound") <= 0:
+        raise _Bad("coding.affine_bound must be > 0")
+    _int(_get(c, "residual_offset", "coding"), "coding.residual_offset", 0, 1 << 16)
+    refs = _list(_get(c, "references", "coding"), "coding.references")
+    maps = _list(_get(c, "transforms", "coding"), "coding.transforms")
+    if len(refs) != n or len(maps) != n:
+        raise _Bad(f"coding.references and coding.transforms need {n} entries each")
+    position = {f: k for k, f in enumerate(order)}
+    top = (1 << (bits - 1)) - 1
+    for f in range(n):
+        r = _list(refs[f], f"coding.references[{f}]")
+        need = {"I": 0, "P": 1, "B": 2}[types[f]]
+        if len(r) != need:
+            raise _Bad(f"coding.references[{f}] has {len(r)} frames, a {types[f]}-frame needs {need}")
+        for x in r:
+            if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < n:
+                raise _Bad(f"coding.references[{f}] = {r!r} names a frame outside 0..{n - 1}")
+            if position[x] >= position[f]:
+                raise _Bad(f"coding.references[{f}]: frame {x} is decoded after frame {f}")
+            if types[x] == "B":
+                raise _Bad(f"coding.references[{f}]: frame {x} is a B-frame, which nothing may reference")
+        m = _list(maps[f], f"coding.transforms[{f}]")
+        if len(m) != 12 * need or any(isinstance(v, bool) or not isinstance(v, int) or abs(v) > top for v in m):
+            raise _Bad(f"coding.transforms[{f}] must hold {12 * need} integers within +-{top}")
 
 
 def validate(sideband: dict, path) -> dict:

@@ -1,0 +1,193 @@
+"""Code a sequence of geometry images with any codec, with or without affine prediction.
+
+Two kinds of codec modules (see coding/__init__.py):
+- stream codecs (ffv1, x265, av1): ffmpeg codes the whole sequence into a video track;
+- frame codecs (wavelet, j2k, exr): one self-contained block per frame, in a block track.
+
+Affine I/P/B prediction needs the decoder's reconstruction of every reference while encoding
+(closed loop): frame codecs give it frame by frame, a lossless stream codec gives it exactly.
+Lossy stream codecs use their own inter prediction instead. All images are in code units
+(quantized coordinates, 0..2^bits-1) as float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import ModuleType
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ..errors import GvbError
+from .predict import FrameSpec, choose_maps, gop_structure, predict
+
+RESIDUAL_OFFSET = 32768  # residuals of a 16-bit stream track are stored as residual + 32768
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How to code: frame structure, affine map precision, codec options (quality included)."""
+
+    gop: int = 1
+    bframes: int = 0
+    affine_bits: int = 11
+    affine_bound: float = 2.0
+    lossless: bool = False
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class Coded:
+    """The result of encode_sequence: frames in coding order and where their data went."""
+
+    specs: list[FrameSpec]
+    maps: dict[int, list[int]]
+    blocks: list[bytes] | None = None  # frame codecs
+    track: Path | None = None  # stream codecs: a video-only Matroska file
+
+
+def is_frame_codec(codec: ModuleType) -> bool:
+    return codec.CODEC.get("kind", "stream") == "frame"
+
+
+def predicts(codec: ModuleType, plan: Plan) -> bool:
+    """Affine prediction is possible with frame codecs and with lossless stream codecs."""
+    return plan.gop > 1 and (is_frame_codec(codec) or plan.lossless)
+
+
+def structure(n_frames: int, codec: ModuleType, plan: Plan) -> list[FrameSpec]:
+    if predicts(codec, plan):
+        return gop_structure(n_frames, plan.gop, plan.bframes)
+    return [FrameSpec(t, "I") for t in range(n_frames)]
+
+
+def last_uses(order: list[tuple[int, tuple | list]]) -> dict[int, int]:
+    """Frame index -> the last position in the coding order of a frame that references it."""
+    last: dict[int, int] = {}
+    for k, (_, refs) in enumerate(order):
+        for r in refs:
+            last[r] = k
+    return last
+
+
+def keep_references(recon: dict, index: int, rec: np.ndarray, last_use: dict[int, int], k: int) -> None:
+    """After coding position k: keep rec if a later frame references it; forget references no one needs."""
+    if last_use.get(index, -1) > k:
+        recon[index] = rec
+    for old in [i for i in recon if last_use.get(i, -1) <= k]:
+        del recon[old]
+
+
+def _frame_coder(codec: ModuleType, options: dict, size: int):
+    """(payload float (N, N, 3) -> (block bytes, decoded payload float)) for a frame codec."""
+    takes_uint16 = codec.CODEC.get("input", "float") == "uint16"
+    with_recon = getattr(codec, "encode_frame_with_reconstruction", None)
+
+    def code(payload: np.ndarray, is_residual: bool) -> tuple[bytes, np.ndarray]:
+        if takes_uint16:
+            offset = RESIDUAL_OFFSET if is_residual else 0
+            data = codec.encode_frame(np.clip(payload + offset, 0, 65535).astype(np.uint16), options)
+            return data, codec.decode_frame(data, size).astype(np.float64) - offset
+        if with_recon is not None:
+            return with_recon(payload, options)
+        data = codec.encode_frame(payload, options)
+        return data, codec.decode_frame(data, size).astype(np.float64)
+
+    return code
+
+
+def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
+                    codec: ModuleType, plan: Plan, track_path: Path | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> Coded:
+    """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
+
+    Stream codecs write their track to track_path. Returns the coding order (a P/B frame whose
+    16-bit residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
+    """
+    specs = structure(n_frames, codec, plan)
+    last_use = last_uses([(s.index, s.refs) for s in specs])
+    coded = Coded(specs=[], maps={})
+    recon: dict[int, np.ndarray] = {}
+    frame_coder = _frame_coder(codec, plan.options, size) if is_frame_codec(codec) else None
+    blocks: list[bytes] = []
+
+    def payloads() -> Iterator[np.ndarray]:
+        for k, spec in enumerate(specs):
+            current = codes_of(spec.index)
+            pred, maps = None, []
+            if spec.kind != "I":
+                maps = choose_maps(spec, recon, current, plan.affine_bits)
+                pred = np.rint(predict(spec, recon, maps, plan.affine_bits))
+            payload = current if pred is None else current - pred
+            if frame_coder is None and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
+                spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
+            coded.specs.append(spec)
+            coded.maps[spec.index] = [q for m in maps for q in m]
+            if frame_coder is not None:
+                data, decoded = frame_coder(payload, pred is not None)
+                blocks.append(data)
+            else:
+                decoded = payload  # lossless stream: the decoder gets exactly this back
+                yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
+            rec = decoded if pred is None else pred + decoded
+            keep_references(recon, spec.index, rec, last_use, k)
+            if progress:
+                progress(k + 1, n_frames)
+
+    if frame_coder is not None:
+        for _ in payloads():
+            pass
+        coded.blocks = blocks
+    else:
+        codec.encode(payloads(), size, fps, track_path, plan.options)
+        coded.track = track_path
+    return coded
+
+
+def coding_sideband(coded: Coded, n_frames: int, plan: Plan, residual_stream: bool) -> tuple[list[str], dict]:
+    """(frame_types in display order, the sideband's "coding" object)."""
+    types = ["I"] * n_frames
+    refs: list[list[int]] = [[] for _ in range(n_frames)]
+    for spec in coded.specs:
+        types[spec.index] = spec.kind
+        refs[spec.index] = list(spec.refs)
+    return types, {
+        "order": [s.index for s in coded.specs],
+        "references": refs,
+        "transforms": [coded.maps.get(t, []) for t in range(n_frames)],
+        "affine_bits": plan.affine_bits,
+        "affine_bound": plan.affine_bound,
+        "residual_offset": RESIDUAL_OFFSET if residual_stream else 0,
+    }
+
+
+def decode_sequence(payloads: Iterator[np.ndarray], sideband: dict, path) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) in display order.
+
+    payloads: the decoded data of every stored frame in coding order (float64; residual frames
+    with any stored offset already removed by the caller).
+    """
+    coding = sideband["coding"]
+    types = sideband["frame_types"]
+    n = sideband["frames"]
+    last_use = last_uses([(f, coding["references"][f]) for f in coding["order"]])
+    recon: dict[int, np.ndarray] = {}
+    ready: dict[int, np.ndarray] = {}
+    next_out = 0
+    count = 0
+    for index, payload in zip(coding["order"], payloads):
+        if types[index] == "I":
+            rec = payload
+        else:
+            spec = FrameSpec(index, types[index], tuple(coding["references"][index]))
+            maps = [coding["transforms"][index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
+            rec = np.rint(predict(spec, recon, maps, coding["affine_bits"])) + payload
+        keep_references(recon, index, rec, last_use, count)
+        count += 1
+        ready[index] = rec
+        while next_out in ready:
+            yield next_out, ready.pop(next_out)
+            next_out += 1
+    if count != n:
+        raise GvbError(f"the track has {count} frames, the sideband says {n} (truncated or damaged file)", path)
