@@ -15,7 +15,6 @@ from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_sca
 from .coding import get_codec
 from .coding.sequence import (RESIDUAL_OFFSET, Coded, Plan, coding_sideband, decode_sequence, encode_sequence,
                               is_frame_codec)
-from .container.blocktrack import read_blocks, write_block_mkv
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
 from .container.mkv import read_sideband, sideband_bytes, write_mkv
@@ -139,6 +138,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
                 sideband["codec"] = {**sideband["codec"], "options": p.options}
             sideband_schema.validate(sideband, out_path)
             if coded.blocks is not None:
+                from .container.blocktrack import write_block_mkv
+
                 write_block_mkv(atomic.tmp, coded.blocks, codec.CODEC["codec_id"], size, anim.fps, sideband,
                                 keyframes=[t == "I" for t in (types[s.index] for s in coded.specs)])
             else:
@@ -237,6 +238,8 @@ def decode_codes(path, sideband: dict) -> Iterator[tuple[int, np.ndarray]]:
     coding = sideband.get("coding") or {"order": list(range(sideband["frames"])), "residual_offset": 0}
     types = sideband["frame_types"]
     if is_frame_codec(codec):
+        from .container.blocktrack import read_blocks
+
         offset = RESIDUAL_OFFSET if codec.CODEC.get("input") == "uint16" else 0
         stored = (codec.decode_frame(block, size, path).astype(np.float64) - (0 if types[f] == "I" else offset)
                   for f, (_, block) in zip(coding["order"], read_blocks(path)))
