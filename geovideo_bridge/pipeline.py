@@ -39,7 +39,7 @@ def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_
     return {
         "format": "geovideo-bridge",
         "version": sideband_schema.FORMAT_VERSION,
-        "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta.get("pix_fmt", "none"),
+        "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta.get("pix_fmt") or codec_meta["codec_id"],
                   "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"]},
         "image": {"size": size, "padding": 0},
         "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
@@ -185,15 +185,24 @@ def search_rate(write, plan: Plan, knob: dict, target_bytes: float, settings: di
             a = f(q)
         else:
             b = f(q)
+    if abs(best[0] - target_bytes) > 0.05 * target_bytes:
+        say(f"rate search: the closest this codec gets is {best[0]} bytes, "
+            f"{100 * (best[0] / target_bytes - 1):+.0f}% off the target")
     return best[1]
 
 
 def verify_lossless(path, sideband: dict, codes_of, out_path) -> None:
-    """Decode the written file and compare with the quantized samples; GvbError on any difference."""
+    """Decode the written file and compare with the quantized samples; GvbError on any difference.
+
+    A codec with fewer bits than the samples (x265, AV1: 12) is lossless up to its own rounding.
+    """
+    codec = get_codec(sideband["codec"]["name"])
+    at_depth = getattr(codec, "round_to_depth", lambda codes: codes)
     for t, codes in decode_codes(path, sideband):
-        if not np.array_equal(codes, codes_of(t)):
+        expected = at_depth(codes_of(t))
+        if not np.array_equal(codes, expected):
             raise GvbError(f"the {sideband['codec']['name']} encode is not lossless: frame {t} decodes with "
-                           f"{int((codes != codes_of(t)).sum())} differing samples; nothing was written", out_path)
+                           f"{int((codes != expected).sum())} differing samples; nothing was written", out_path)
 
 
 def sidecar_path(mkv_path: Path) -> Path:
@@ -241,7 +250,8 @@ def decode_codes(path, sideband: dict) -> Iterator[tuple[int, np.ndarray]]:
         from .container.blocktrack import read_blocks
 
         offset = RESIDUAL_OFFSET if codec.CODEC.get("input") == "uint16" else 0
-        stored = (codec.decode_frame(block, size, path).astype(np.float64) - (0 if types[f] == "I" else offset)
+        scale = codec.CODEC.get("scale", 1.0)
+        stored = (codec.decode_frame(block, size, path).astype(np.float64) / scale - (0 if types[f] == "I" else offset)
                   for f, (_, block) in zip(coding["order"], read_blocks(path)))
     else:
         offset = coding.get("residual_offset", 0)
@@ -280,10 +290,16 @@ def unpack(path, keep_images: bool = False, progress: Progress | None = None) ->
 
 def file_info(path) -> dict:
     """What `gvb info` shows: codec, size, frames, fps, bytes, bpv and a sideband summary."""
+    from .container.blocktrack import block_track_info
     from .container.mkv import video_stream_info
 
     sideband = read_header(path)
-    video = video_stream_info(path)
+    if is_frame_codec(get_codec(sideband["codec"]["name"])):
+        track = block_track_info(path)
+        video = {"codec": track["codec_id"], "width": track["size"], "height": track["size"],
+                 "frames": track["n_blocks"], "pix_fmt": None, "fps": track["fps"]}
+    else:
+        video = video_stream_info(path)
     nbytes = os.path.getsize(path)
     return {
         "file": str(path),

@@ -82,8 +82,10 @@ def test_ffv1_decode_is_lazy_and_closable(tmp_path):
 def test_get_codec():
     assert get_codec("ffv1") is ffv1
     assert ffv1.CODEC == {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
-    with pytest.raises(GvbError, match=r"unknown codec 'h264' \(known: ffv1\)"):
+    with pytest.raises(GvbError, match=r"unknown codec 'h264' \(known: av1, exr, ffv1, j2k, wavelet, x265\)"):
         get_codec("h264")
+    for name in ("av1", "exr", "ffv1", "j2k", "wavelet", "x265"):  # every registered codec is a module
+        assert get_codec(name).CODEC["name"] == name
 
 
 def test_gvb_ffmpeg_env(tmp_path, monkeypatch):

@@ -52,8 +52,9 @@ def is_frame_codec(codec: ModuleType) -> bool:
 
 
 def predicts(codec: ModuleType, plan: Plan) -> bool:
-    """Affine prediction is possible with frame codecs and with lossless stream codecs."""
-    return plan.gop > 1 and (is_frame_codec(codec) or plan.lossless)
+    """Affine prediction is possible with frame codecs and with lossless 16-bit stream codecs (whose
+    decoder returns the residuals exactly)."""
+    return plan.gop > 1 and (is_frame_codec(codec) or (plan.lossless and codec.CODEC.get("bits", 16) >= 16))
 
 
 def structure(n_frames: int, codec: ModuleType, plan: Plan) -> list[FrameSpec]:
@@ -83,6 +84,7 @@ def _frame_coder(codec: ModuleType, options: dict, size: int):
     """(payload float (N, N, 3) -> (block bytes, decoded payload float)) for a frame codec."""
     takes_uint16 = codec.CODEC.get("input", "float") == "uint16"
     with_recon = getattr(codec, "encode_frame_with_reconstruction", None)
+    scale = codec.CODEC.get("scale", 1.0)  # a power of two: exact
 
     def code(payload: np.ndarray, is_residual: bool) -> tuple[bytes, np.ndarray]:
         if takes_uint16:
@@ -91,8 +93,8 @@ def _frame_coder(codec: ModuleType, options: dict, size: int):
             return data, codec.decode_frame(data, size).astype(np.float64) - offset
         if with_recon is not None:
             return with_recon(payload, options)
-        data = codec.encode_frame(payload, options)
-        return data, codec.decode_frame(data, size).astype(np.float64)
+        data = codec.encode_frame(payload * scale, options)
+        return data, codec.decode_frame(data, size).astype(np.float64) / scale
 
     return code
 

@@ -17,7 +17,12 @@ clip to 4095 -> 65520; ``c >> 4`` then ``(c << 4) + 8`` loses both end points.)
 
 ``lossless`` means "exact after the 12-bit rounding": decode(encode(f)) == from_12bit(to_12bit(f)).
 x265's ``lossless=1`` was seen to be inexact in inter frames, so lossless is always all-intra
-(keyint 1, no B-frames).
+(keyint 1, no B-frames). Codes quantized at 12 bits survive exactly when passed up as
+``from_12bit(codes12)``: ``to_12bit(from_12bit(c)) == c`` for every c in 0..4095.
+
+Fixed settings: psy-rd off (else x265 codes planes 1 and 2 six QP steps coarser on 4:4:4 input),
+a fixed number of frame threads (so the bytes do not depend on the machine), 16 x 16 CTUs below
+64 pixels (this x265 aborts on inter frames of 33..48 pixels otherwise), no info SEI.
 
 The helpers here (``to_12bit``, ``from_12bit``, ``encode_stream``, ``decode_stream``) are shared
 with the AV1 codec (``av1.py``), which works at the same 12-bit depth.
@@ -84,6 +89,11 @@ def from_12bit(codes12: np.ndarray) -> np.ndarray:
 
 # --- options -----------------------------------------------------------------------------------
 
+def round_to_depth(codes16: np.ndarray) -> np.ndarray:
+    """What a lossless 12-bit encode gives back for 16-bit codes: from_12bit(to_12bit(codes))."""
+    return from_12bit(to_12bit(codes16)).astype(codes16.dtype)
+
+
 def check_bool(name: str, value, path) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise GvbError(f"option {name} = {value!r} must be true or false", path)
@@ -106,6 +116,13 @@ def check_number(name: str, value, lo: float, hi: float, path) -> float:
     if not lo <= value <= hi:
         raise GvbError(f"option {name} = {value!r} is out of range ({lo}..{hi})", path)
     return float(value)
+
+
+def check_rounded(name: str, value, lo: int, hi: int, path) -> int:
+    """An integer option that may come as a real number (a rate search bisects in floats):
+    rounded to the nearest integer, then range-checked."""
+    value = check_number(name, value, lo, hi, path)
+    return int(math.floor(value + 0.5))
 
 
 def merge_options(codec: str, defaults: dict, options: dict | None, path) -> dict:
@@ -149,14 +166,24 @@ def _options(options: dict | None, path) -> dict:
     return opts
 
 
-def _x265_params(opts: dict) -> str:
-    params = ["log-level=error", "info=0", f"frame-threads={FRAME_THREADS}"]
+# Below this size the CTU is 16 x 16 instead of 64 x 64: this x265 (4.3, in imageio-ffmpeg's
+# static ffmpeg 9) corrupts its heap and aborts on 12-bit 4:4:4 frames of 33..48 pixels with
+# inter frames, with 64 or 32 CTUs; with 16 every size from 16 up was fine.
+SMALL_CTU_BELOW = 64
+
+
+def _x265_params(opts: dict, size: int) -> str:
+    # psy-rd: on 4:4:4 input x265 then quantizes planes 1 and 2 with QP + 6 ("halving the quality"
+    # of chroma), which would give Y and Z about 1.5x the error of X; geometry wants all three alike.
+    params = ["log-level=error", "info=0", f"frame-threads={FRAME_THREADS}", "psy-rd=0", "psy-rdoq=0"]
     if opts["lossless"]:
         params.append("lossless=1")
     elif opts["qp"] is not None:
         params.append(f"qp={opts['qp']}")
     else:
         params.append(f"crf={opts['crf']:g}")
+    if size < SMALL_CTU_BELOW:
+        params.append("ctu=16")
     if opts["keyint"] is not None:
         params.append(f"keyint={opts['keyint']}")
         if opts["keyint"] == 1:
@@ -180,7 +207,8 @@ def _frame_bytes(frames: Iterable[np.ndarray], size: int, out_path, count: list)
 
 
 def probe(path) -> dict:
-    """video_stream_info(path) plus ``"profile"`` (the codec profile name, or None)."""
+    """video_stream_info(path) plus ``"codec_id"`` (the canonical codec name, e.g. "av1" whichever
+    decoder PyAV picked, or None) and ``"profile"`` (the codec profile name, or None)."""
     import av
 
     from ..container.mkv import video_stream_info
@@ -188,9 +216,10 @@ def probe(path) -> dict:
     info = video_stream_info(path)
     try:
         with av.open(str(path), "r") as container:
-            info["profile"] = container.streams.video[0].codec_context.profile
-    except (av.error.FFmpegError, OSError, ValueError, IndexError):
-        info["profile"] = None
+            cc = container.streams.video[0].codec_context
+            info["codec_id"], info["profile"] = cc.codec.canonical_name, cc.profile
+    except (av.error.FFmpegError, OSError, ValueError, IndexError, AttributeError):
+        info["codec_id"] = info["profile"] = None
     return info
 
 
@@ -212,29 +241,27 @@ def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size:
         if count[0] == 0:
             raise GvbError("no frames to encode", out_path)
         info = probe(tmp)
-        got = (info["codec"], info["pix_fmt"], info["width"], info["height"])
+        got = (info["codec_id"], info["pix_fmt"], info["width"], info["height"])
         if got != (expect["codec"], PIX_FMT, size, size) or info["profile"] not in expect["profiles"]:
-            raise GvbError(f"encoder wrote {info['codec']} {info['pix_fmt']} {info['width']}x{info['height']} "
-                           f"profile {info['profile']}, expected {expect['codec']} {PIX_FMT} {size}x{size}",
-                           out_path)
+            raise GvbError(f"encoder wrote {info['codec_id']} {info['pix_fmt']} "
+                           f"{info['width']}x{info['height']} profile {info['profile']}, "
+                           f"expected {expect['codec']} {PIX_FMT} {size}x{size}", out_path)
 
 
 def decode_stream(path, size: int, codec: str) -> Iterator[np.ndarray]:
     """Yield the frames of ``path`` (a ``codec`` yuv444p12le track) as uint16 (size, size, 3) arrays
     in 16-bit code units (from_12bit). GvbError before decoding if the track is another codec, pixel
     format or size (ffmpeg would otherwise convert silently)."""
-    from ..container.mkv import video_stream_info
-
-    info = video_stream_info(path)
+    info = probe(path)
     if (info["width"], info["height"]) != (size, size):
         raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-    if info["codec"] != codec or info["pix_fmt"] != PIX_FMT:
-        raise GvbError(f"video is {info['codec']} {info['pix_fmt']}, expected {codec} {PIX_FMT}", path)
+    if info["codec_id"] != codec or info["pix_fmt"] != PIX_FMT:
+        raise GvbError(f"video is {info['codec_id']} {info['pix_fmt']}, expected {codec} {PIX_FMT}", path)
     nbytes = 3 * size * size * 2
     for buf in read_ffmpeg(["-i", str(path), "-map", "0:v:0", "-f", "rawvideo",
                             "-pix_fmt", PIX_FMT, "pipe:1"], nbytes, path=path):
         planes = np.frombuffer(buf, dtype="<u2").reshape(3, size, size)
-        yield from_12bit(planes.transpose(1, 2, 0))
+        yield np.ascontiguousarray(from_12bit(planes.transpose(1, 2, 0)))
 
 
 # --- the codec -----------------------------------------------------------------------------------
@@ -249,7 +276,9 @@ def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, option
     ``bframes`` (x265: 4).
     """
     opts = _options(options, out_path)
-    args = ["-c:v", "libx265", "-preset", opts["preset"], "-x265-params", _x265_params(opts)]
+    if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 16:
+        raise GvbError(f"size = {size!r} must be an integer >= 16 (x265's smallest picture)", out_path)
+    args = ["-c:v", "libx265", "-preset", opts["preset"], "-x265-params", _x265_params(opts, size)]
     encode_stream(args, frames, size, fps, out_path,
                   {"codec": "hevc", "profiles": ("Rext", "Main 4:4:4 12")})
 

@@ -200,6 +200,7 @@ class _ClusterWriter:
     def __init__(self, f, seg_data: int):
         self.f, self.seg_data = f, seg_data
         self.open = False
+        self.blocks = 0
         self.cue_time = array("Q")   # per keyframe: time, Cluster position, relative block position
         self.cue_cluster = array("Q")
         self.cue_rel = array("Q")
@@ -219,9 +220,11 @@ class _ClusterWriter:
         self.bytes += len(data)
 
     def block(self, ts: int, key: bool, payload) -> None:
-        if self.blocks and ((key and ts - self.ts >= KEYFRAME_CLUSTER_MS) or ts - self.ts >= MAX_CLUSTER_MS
-                            or self.bytes + len(payload) > MAX_CLUSTER_BYTES):
-            self.close()
+        if self.open and self.blocks:
+            span = ts - self.ts
+            if (key and span >= KEYFRAME_CLUSTER_MS) or span >= MAX_CLUSTER_MS \
+                    or self.bytes + len(payload) > MAX_CLUSTER_BYTES:
+                self.close()
         if not self.open:
             self.start(ts)
         head = bytes([0x80 | TRACK_NUM]) + struct.pack(">hB", ts - self.ts, 0x80 if key else 0)
@@ -276,6 +279,9 @@ def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int,
             raise GvbError(f"cannot write: {err.strerror or err}", out_path) from None
 
 
+_END = object()
+
+
 def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
     f.write(_el(EBML, b"".join([
         _uint_el(EBML_VERSION, 1), _uint_el(EBML_READ_VERSION, 1), _uint_el(EBML_MAX_ID_LENGTH, 4),
@@ -302,11 +308,13 @@ def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
     for block in blocks:
         if not isinstance(block, (bytes, bytearray, memoryview)):
             raise TypeError(f"block {n} is {type(block).__name__}, not bytes")
+        if isinstance(block, memoryview) and (block.format != "B" or not block.c_contiguous):
+            block = block.tobytes()  # len() must count bytes
         if flags is None:
             key = True
         else:
-            key = next(flags, None)
-            if key is None:
+            key = next(flags, _END)
+            if key is _END:
                 raise GvbError(f"fewer keyframe flags than blocks ({n})", out_path)
             key = bool(key)
         if n == 0 and not key:
@@ -315,7 +323,7 @@ def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
         n += 1
     if n == 0:
         raise GvbError("no blocks to write", out_path)
-    if flags is not None and next(flags, None) is not None:
+    if flags is not None and next(flags, _END) is not _END:
         raise GvbError(f"more keyframe flags than blocks ({n})", out_path)
     clusters.close()
 
@@ -334,6 +342,9 @@ def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
 # =============================================================================================
 # Reading (untrusted input)
 # =============================================================================================
+
+_SAFETY_NET = True  # _guard also maps stray ValueError/IndexError/... to GvbError (never expected)
+
 
 class _Bad(Exception):
     """A malformed file; turned into GvbError(message, path) at the public functions."""
@@ -359,17 +370,23 @@ def _vint(b, i: int, end: int, maxlen: int, what: str) -> tuple[int, int]:
     return int.from_bytes(b[i:i + length], "big"), length
 
 
-def _header(b, i: int, end: int, where: str) -> tuple[int, int, int]:
-    """(id, size, header length) of the element at b[i]; its data must fit before ``end``."""
+def _id_size(b, i: int, end: int, where: str) -> tuple[int, int, int]:
+    """(id, size, header length) of the element header at b[i] (a known size)."""
     eid, n = _vint(b, i, end, 4, f"element ID in {where}")
     raw, m = _vint(b, i + n, end, 8, f"element size in {where}")
     size = raw & ((1 << (7 * m)) - 1)
     if size == (1 << (7 * m)) - 1:
         raise _Bad(f"element 0x{eid:X} in {where} has an unknown size (not supported)")
-    if i + n + m + size > end:
+    return eid, size, n + m
+
+
+def _header(b, i: int, end: int, where: str) -> tuple[int, int, int]:
+    """(id, size, header length) of the element at b[i]; its data must fit before ``end``."""
+    eid, size, hl = _id_size(b, i, end, where)
+    if i + hl + size > end:
         raise _Bad(f"element 0x{eid:X} in {where} extends past the end of its parent "
                    f"({size} bytes; truncated or damaged)")
-    return eid, size, n + m
+    return eid, size, hl
 
 
 def _children(data: bytes, where: str) -> Iterator[tuple[int, bytes]]:
@@ -457,20 +474,12 @@ class _Reader:
     def header(self, pos: int, end: int, where: str) -> tuple[int, int, int]:
         """(id, size, header length) of the element at file offset pos, inside [.., end)."""
         head = self.read(pos, min(12, end - pos)) if pos < end else b""
-        eid, size, hl = _header(head, 0, len(head), where) if False else self._header_at(head, pos, end, where)
+        eid, size, hl = _id_size(head, 0, len(head), where)
+        if pos + hl + size > end:
+            parent = "the file" if end == self.size else "its parent"
+            raise _Bad(f"element 0x{eid:X} in {where} at offset {pos} extends past the end of "
+                       f"{parent} ({size} bytes; truncated or damaged)")
         return eid, size, hl
-
-    @staticmethod
-    def _header_at(head: bytes, pos: int, end: int, where: str):
-        eid, n = _vint(head, 0, len(head), 4, f"element ID in {where}")
-        raw, m = _vint(head, n, len(head), 8, f"element size in {where}")
-        size = raw & ((1 << (7 * m)) - 1)
-        if size == (1 << (7 * m)) - 1:
-            raise _Bad(f"element 0x{eid:X} in {where} at offset {pos} has an unknown size (not supported)")
-        if pos + n + m + size > end:
-            raise _Bad(f"element 0x{eid:X} in {where} at offset {pos} extends past the end of its "
-                       f"parent ({size} bytes; truncated or damaged)")
-        return eid, size, n + m
 
     def level1(self, pos: int) -> tuple[int, int, int]:
         """(id, data start, end) of the Segment child at file offset pos."""
@@ -493,7 +502,7 @@ class _Reader:
         eid, size, hl = self.header(0, self.size, "file")
         if eid != EBML:
             raise _Bad("not a Matroska file (no EBML header)")
-        doctype, read_version, doc_read_version = "matroska", 1, 1
+        doctype, read_version, doc_read_version = None, 1, 1
         for cid, p in _children(self.read(hl, size), "EBML header"):
             if cid == DOC_TYPE:
                 doctype = _text(p, "DocType")
@@ -501,6 +510,8 @@ class _Reader:
                 read_version = _uint(p, "EBMLReadVersion")
             elif cid == DOC_TYPE_READ_VERSION:
                 doc_read_version = _uint(p, "DocTypeReadVersion")
+        if doctype is None:
+            raise _Bad("not a Matroska file (no DocType in the EBML header)")
         if doctype != "matroska":
             raise _Bad(f"not a Matroska file (DocType {doctype[:40]!r})")
         if read_version != 1 or not 1 <= doc_read_version <= 4:
@@ -749,7 +760,7 @@ def _guard(path):
                 raise GvbError(str(err), path) from None
             if issubclass(tp, OSError):
                 raise GvbError(f"cannot read: {err.strerror or err}", path) from None
-            if issubclass(tp, (ValueError, IndexError, struct.error, OverflowError, MemoryError)):
+            if _SAFETY_NET and issubclass(tp, (ValueError, IndexError, struct.error, OverflowError, MemoryError)):
                 # defence in depth: the parser checks everything it reads, so this is not expected
                 raise GvbError(f"malformed Matroska file ({tp.__name__})", path) from None
             return False
@@ -793,6 +804,8 @@ def _read_blocks(path, start: int, stop: int | None) -> Iterator[tuple[int, byte
             for _, cstart, cend in r.clusters(pos):
                 for ts, payload, _key in r.blocks(cstart, cend):
                     i = r.index(ts)
+                    if expected is None and i > start:
+                        raise _Bad(f"block {start} is not where the Cues say (damaged file)")
                     if expected is not None and i != expected:
                         raise _Bad(f"blocks missing or out of order at frame {expected} (damaged file)")
                     expected = last = i
@@ -801,8 +814,8 @@ def _read_blocks(path, start: int, stop: int | None) -> Iterator[tuple[int, byte
                         return
                     if i >= start:
                         yield i, payload
-            want = r.expected_blocks()
-            if want is not None and expected is not None and last + 1 != want and not (stop and stop <= last + 1):
+            want = r.expected_blocks()   # all Clusters up to the Segment's end were read
+            if want is not None and last + 1 != want:
                 raise _Bad(f"the file has {last + 1} blocks, its Duration says {want} (damaged file)")
     finally:
         r.close()

@@ -1,0 +1,112 @@
+"""Rate-distortion and speed of every coding path on the same chart (paper section 5.4).
+
+    python benchmarks/rate_distortion.py                      # pcow and horse-gallop at 257
+    python benchmarks/rate_distortion.py --frames 48 --bpv 1 2 4 8 --configs wavelet-i wavelet-p
+
+For each sequence the chart is computed once (global cut, stretch-minimized). Each lossy
+configuration is packed at every target rate with --bpv (the pipeline searches the codec's
+quality knob), unpacked and measured: file bytes and bpv (all bytes), mean and worst-frame PSNR
+of the symmetric RMS surface distance to the original mesh (pymeshlab both ways, % of the
+bounding-box diagonal), encode and decode frames/s of the final pass (the rate search's extra
+passes are not counted). Every lossless preset is packed once (pack verifies it by decoding).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.formats import load_animation
+from geovideo_bridge.metrics import surface_distance
+from geovideo_bridge.pipeline import decode_images, pack, read_header, unpack
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+LOSSY = {  # name: (preset, overrides)
+    "wavelet-i": ("wavelet", {"gop": 1}),
+    "wavelet-p": ("wavelet", {"gop": 16, "bframes": 0}),
+    "wavelet-pb": ("wavelet", {"gop": 16, "bframes": 1}),
+    "x265": ("x265-crf", {}),
+    "av1": ("av1-crf", {}),
+    "j2k": ("j2k-lossy", {}),
+}
+LOSSLESS = ["ffv1-lossless", "ffv1-affine", "x265-lossless", "av1-lossless", "j2k-lossless", "exr-half", "exr-float"]
+
+
+def measure(anim, path: Path, eval_frames: int) -> dict:
+    t0 = time.perf_counter()
+    dec = unpack(path)
+    t_dec = time.perf_counter() - t0
+    pick = np.unique(np.linspace(0, anim.n_frames - 1, min(anim.n_frames, eval_frames)).round().astype(int))
+    psnr = np.array([surface_distance(anim.positions[t], anim.faces, dec.positions[t], dec.grid.faces,
+                                      samples=100_000)["psnr"] for t in pick])
+    return {"psnr_mean": float(psnr.mean()), "psnr_min": float(psnr.min()), "decode_fps": anim.n_frames / t_dec}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--inputs", nargs="*", default=[str(SHARED / "pcow.npz"), str(SHARED / "horse-gallop")])
+    ap.add_argument("--size", type=int, default=257)
+    ap.add_argument("--frames", type=int, default=0, help="use only the first K frames (0 = all)")
+    ap.add_argument("--bpv", nargs="*", type=float, default=[1, 2, 4, 8])
+    ap.add_argument("--configs", nargs="*", default=list(LOSSY), choices=list(LOSSY))
+    ap.add_argument("--lossless", nargs="*", default=LOSSLESS)
+    ap.add_argument("--eval-frames", type=int, default=8)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    rows = []
+    print(f"{'sequence':<13}{'config':<15}{'target':>7}{'bpv':>8}{'bytes':>10}{'PSNR mean':>10}{'PSNR min':>9}"
+          f"{'enc f/s':>9}{'dec f/s':>9}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for inp in args.inputs:
+            if not Path(inp).exists():
+                print(f"skip {inp}: not found", file=sys.stderr)
+                continue
+            anim = load_animation(inp)
+            if args.frames:
+                anim = replace(anim, positions=anim.positions[:args.frames])
+            name = Path(inp).stem
+            chart = build_chart(anim, chart_grid(args.size), ChartOptions(), max_grid=args.size - 1)
+            out = Path(tmp) / "x.mkv"
+            jobs = [(p, p, {}, None) for p in args.lossless] + [
+                (c, LOSSY[c][0], LOSSY[c][1], b) for c in args.configs for b in args.bpv]
+            for label, preset, overrides, target in jobs:
+                ov = dict(overrides, **({"bpv": target} if target else {}))
+                t0 = time.perf_counter()
+                r = pack(anim, out, preset=preset, size=args.size, chart=chart, overrides=ov)
+                m = measure(anim, out, args.eval_frames)
+                row = {"sequence": name, "config": label, "preset": preset, "target_bpv": target, "bpv": r.bpv,
+                       "bytes": r.bytes, "encode_fps": anim.n_frames / r.seconds["encode"] if not target else None,
+                       "pack_seconds": time.perf_counter() - t0, **m,
+                       "frame_types": "".join(r.sideband["frame_types"][:32]),
+                       "options": r.sideband["codec"].get("options", {})}
+                if target:  # time one more pass with the found quality, without the search
+                    knob = {k: v for k, v in row["options"].items()}
+                    t1 = time.perf_counter()
+                    pack(anim, Path(tmp) / "y.mkv", preset=preset, size=args.size, chart=chart,
+                         overrides=dict(overrides, quality=knob.get(quality_option(preset))))
+                    row["encode_fps"] = anim.n_frames / (time.perf_counter() - t1)
+                rows.append(row)
+                print(f"{name:<13}{label:<15}{target or 0:>7g}{r.bpv:>8.3f}{r.bytes:>10}{m['psnr_mean']:>10.2f}"
+                      f"{m['psnr_min']:>9.2f}{row['encode_fps']:>9.1f}{m['decode_fps']:>9.1f}", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def quality_option(preset: str) -> str:
+    from geovideo_bridge.pipeline import quality_knob
+    from geovideo_bridge.presets import load_preset
+
+    return quality_knob(load_preset(preset)["codec"])["option"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""AV1 (libaom) geometry-video codec, 12 bits per sample 4:4:4, lossy or lossless.
+
+Same scheme as the HEVC codec (``x265.py``, whose helpers this module shares): each uint16
+(size, size, 3) frame in 16-bit code units is rescaled to 12 bits (``x265.to_12bit``) and its
+three channels are fed as the three planes of ``yuv444p12le`` (no colour conversion); decoding
+gives the 12-bit samples back in 16-bit code units (``x265.from_12bit``, round-trip error at most
+8 code units). The encoded stream is checked to really be AV1 Professional profile (the one that
+allows 12-bit 4:4:4), yuv444p12le, size x size.
+
+``lossless`` means exact after the 12-bit rounding. libaom's ``lossless=1`` was seen to be
+inexact in inter frames at the sizes used here (65, 129 and 257, all 2^k + 1: a few samples of the
+last column in some frames, the same with libdav1d and libaom decoding; 33 and 64 were exact, and
+so were all-intra and lag-in-frames 0, i.e. no alt-ref frames), so lossless is always all-intra
+(keyint 1).
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+
+from ..errors import GvbError
+from .x265 import (BITS, PIX_FMT, check_bool, check_int, check_rounded, decode_stream,  # noqa: F401
+                   depth_shift, encode_stream, from_12bit, merge_options, round_to_depth, to_12bit)
+
+CODEC = {"name": "av1", "kind": "stream", "pix_fmt": PIX_FMT, "bits": BITS, "lossless": True}
+
+# The rate knob a size search may bisect: libaom's crf, 0..63, lower = more bytes; an integer
+# (a real number is rounded to the nearest one).
+QUALITY = {"option": "crf", "low": 0, "high": 63, "better": "low", "integer": True}
+
+# libaom's output depends on its thread count (1 thread gave other bytes than 2, 4 or 8), which
+# ffmpeg would otherwise pick from the machine's core count: a fixed count keeps files identical.
+THREADS = 4
+
+# keyint None = libaom's own choice.
+DEFAULT_OPTIONS = {"lossless": False, "crf": 30, "cpu-used": 6, "keyint": None}
+
+
+def _options(options: dict | None, path) -> dict:
+    explicit = set(options or {})
+    opts = merge_options("av1", DEFAULT_OPTIONS, options, path)
+    opts["lossless"] = check_bool("lossless", opts["lossless"], path)
+    opts["cpu-used"] = check_int("cpu-used", opts["cpu-used"], 0, 8, path)
+    if opts["lossless"]:
+        if "crf" in explicit:
+            raise GvbError("option crf cannot be used with lossless", path)
+        if opts["keyint"] not in (None, 1):
+            raise GvbError("lossless av1 is all-intra: keyint must be 1 (or left out)", path)
+        opts["keyint"], opts["crf"] = 1, None
+    else:
+        opts["crf"] = check_rounded("crf", opts["crf"], 0, 63, path)
+    if opts["keyint"] is not None:
+        opts["keyint"] = check_int("keyint", opts["keyint"], 1, None, path)
+    return opts
+
+
+def _codec_args(opts: dict) -> list[str]:
+    args = ["-c:v", "libaom-av1", "-threads", str(THREADS), "-cpu-used", str(opts["cpu-used"]), "-b:v", "0"]
+    if opts["lossless"]:
+        args += ["-crf", "0", "-aom-params", "lossless=1"]
+    else:
+        args += ["-crf", str(opts["crf"])]
+    if opts["keyint"] is not None:
+        args += ["-g", str(opts["keyint"])]
+        if opts["keyint"] == 1:
+            args += ["-keyint_min", "1"]
+    return args
+
+
+def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None = None) -> None:
+    """Encode ``frames`` (iterable of uint16 (size, size, 3) arrays in 16-bit code units, streamed
+    one at a time) into a video-only Matroska file at ``out_path``: AV1 Professional 12-bit 4:4:4,
+    planes = channels, samples rounded to 12 bits.
+
+    ``options``: ``lossless`` (false; true = exact after the 12-bit rounding, all-intra),
+    ``crf`` (0..63, default 30; rounded to an integer), ``cpu-used`` (0..8, default 6; higher = faster),
+    ``keyint`` (libaom's default if left out).
+    """
+    opts = _options(options, out_path)
+    encode_stream(_codec_args(opts), frames, size, fps, out_path,
+                  {"codec": "av1", "profiles": ("Professional",)})
+
+
+def decode(path, size: int) -> Iterator[np.ndarray]:
+    """Yield the frames of ``path`` one at a time as uint16 (size, size, 3) arrays in 16-bit code
+    units. Raises GvbError if the track is not a size x size AV1 yuv444p12le track."""
+    return decode_stream(path, size, "av1")

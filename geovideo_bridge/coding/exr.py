@@ -1,0 +1,168 @@
+"""OpenEXR frame codec: each float (N, N, 3) geometry image becomes one self-contained block.
+
+The image (model units or code units, float64 or any real dtype) is stored as a single-part
+scanline OpenEXR file with three channels X, Y, Z of ``pixel_type`` "float" (32-bit) or "half"
+(16-bit: 11 significant bits, relative error up to 2^-11, largest finite value 65504 so 16-bit
+code units near the top of the range do not fit), compressed with ``compression``:
+
+    "zip" (default), "zips", "piz", "rle", "none": lossless, the decoded values are exactly
+        image.astype(float32 or float16);
+    "pxr24": lossless for half, lossy for float (rounded to 24 bits: 15 stored mantissa bits,
+        relative error about 2^-16).
+
+Block layout (integers little-endian)::
+
+    b"GEXR"  magic
+    u32      CRC-32 of the rest
+    ...      an OpenEXR file
+
+The CRC keeps damaged blocks away from the OpenEXR library, which reports errors of its own on
+stdout/stderr (and decodes uncompressed data with flipped bits silently). The decoder then checks
+the header (one scanline part, data window N x N from 0, channels X, Y, Z of one float type, full
+resolution) before reading pixels; any malformed block raises GvbError. Decoded images are
+float64.
+"""
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+
+import numpy as np
+
+from ..errors import GvbError
+from .x265 import merge_options
+
+MAGIC = b"GEXR"
+HEADER = struct.Struct("<4sI")
+
+# "scale": the pipeline stores code units (0..65535) times 2^-16, in [0, 1): exact in float32 and
+# within half's range (65504 is its largest finite value), with half's 11-bit relative precision.
+CODEC = {"name": "exr", "kind": "frame", "codec_id": "V_GVB/EXR", "bits": None, "lossless": True,
+         "input": "float", "scale": 2.0 ** -16}
+
+QUALITY = None  # no rate knob: the size follows from pixel_type and compression
+
+DEFAULT_OPTIONS = {"pixel_type": "float", "compression": "zip"}
+PIXEL_TYPES = {"float": np.float32, "half": np.float16}
+COMPRESSIONS = ("zip", "zips", "piz", "pxr24", "rle", "none")
+LOSSY = {("float", "pxr24")}
+CHANNELS = ("X", "Y", "Z")
+
+
+def _compression(name: str):
+    import OpenEXR
+
+    return {"zip": OpenEXR.ZIP_COMPRESSION, "zips": OpenEXR.ZIPS_COMPRESSION,
+            "piz": OpenEXR.PIZ_COMPRESSION, "pxr24": OpenEXR.PXR24_COMPRESSION,
+            "rle": OpenEXR.RLE_COMPRESSION, "none": OpenEXR.NO_COMPRESSION}[name]
+
+
+def _options(options: dict | None, path) -> dict:
+    opts = merge_options("exr", DEFAULT_OPTIONS, options, path)
+    if opts["pixel_type"] not in PIXEL_TYPES:
+        raise GvbError(f"option pixel_type = {opts['pixel_type']!r} is not one of "
+                       f"{', '.join(PIXEL_TYPES)}", path)
+    if opts["compression"] not in COMPRESSIONS:
+        raise GvbError(f"option compression = {opts['compression']!r} is not one of "
+                       f"{', '.join(COMPRESSIONS)}", path)
+    return opts
+
+
+def is_lossless(options: dict | None = None) -> bool:
+    """Whether these options store float32/float16 values exactly (all but float + pxr24)."""
+    opts = _options(options, None)
+    return (opts["pixel_type"], opts["compression"]) not in LOSSY
+
+
+def encode_frame(image: np.ndarray, options: dict | None = None, path=None) -> bytes:
+    """One block for a real (N, N, 3) image. ``options``: ``pixel_type`` ("float" or "half"),
+    ``compression`` ("zip", "zips", "piz", "pxr24", "rle", "none")."""
+    import OpenEXR
+
+    opts = _options(options, path)
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] != image.shape[1] or image.shape[0] < 1 \
+            or image.dtype.kind not in "fiu":
+        raise GvbError(f"image is {image.dtype} {image.shape}, expected real (N, N, 3)", path)
+    if not np.isfinite(image).all():
+        raise GvbError("image has NaN or infinite values", path)
+    dtype = PIXEL_TYPES[opts["pixel_type"]]
+    with np.errstate(over="ignore"):
+        stored = image.astype(dtype)
+    if not np.isfinite(stored).all():
+        raise GvbError(f"image values exceed the {opts['pixel_type']} range "
+                       f"(largest finite value {float(np.finfo(dtype).max):g})", path)
+    channels = {name: np.ascontiguousarray(stored[..., k]) for k, name in enumerate(CHANNELS)}
+    header = {"compression": _compression(opts["compression"]), "type": OpenEXR.scanlineimage}
+    out = io.BytesIO()
+    try:
+        OpenEXR.File(header, channels).write(out)
+    except Exception as err:  # the binding raises assorted types
+        raise GvbError(f"OpenEXR encoding failed: {err}", path) from None
+    data = out.getvalue()
+    return HEADER.pack(MAGIC, zlib.crc32(data)) + data
+
+
+def _check_header(header: dict, size: int, path) -> None:
+    import OpenEXR
+
+    if header.get("type") not in (None, OpenEXR.scanlineimage):
+        raise GvbError("EXR block is not a scanline image", path)
+    window = header.get("dataWindow")
+    try:
+        (x0, y0), (x1, y1) = (tuple(int(v) for v in corner) for corner in window)
+    except (TypeError, ValueError):
+        raise GvbError("EXR block has no valid data window", path) from None
+    if (x0, y0, x1 - x0 + 1, y1 - y0 + 1) != (0, 0, size, size):
+        raise GvbError(f"EXR image is {x1 - x0 + 1}x{y1 - y0 + 1} at ({x0}, {y0}), "
+                       f"expected {size}x{size} at (0, 0)", path)
+    names = sorted(getattr(c, "name", None) for c in header.get("channels", ()))
+    if names != list(CHANNELS):
+        raise GvbError(f"EXR channels are {names}, expected {list(CHANNELS)}", path)
+    for c in header["channels"]:
+        if (getattr(c, "xSampling", 1), getattr(c, "ySampling", 1)) != (1, 1):
+            raise GvbError(f"EXR channel {c.name} is subsampled", path)
+
+
+def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
+    """The float64 (size, size, 3) image of one block. Any malformed block raises GvbError."""
+    import OpenEXR
+
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise GvbError(f"EXR block is {type(data).__name__}, not bytes", path)
+    data = bytes(data)
+    if len(data) < HEADER.size:
+        raise GvbError(f"EXR block too short ({len(data)} bytes)", path)
+    magic, crc = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise GvbError("not an EXR block (bad magic)", path)
+    payload = data[HEADER.size:]
+    if zlib.crc32(payload) != crc:
+        raise GvbError("EXR block is damaged (CRC mismatch)", path)
+    try:
+        head = OpenEXR.File(io.BytesIO(payload), header_only=True)
+        if len(head.parts) != 1:
+            raise GvbError(f"EXR block has {len(head.parts)} parts, expected 1", path)
+        header = head.header()
+    except GvbError:
+        raise
+    except Exception as err:  # the binding raises assorted types for damaged data
+        raise GvbError(f"not a readable EXR block ({_reason(err)})", path) from None
+    _check_header(header, size, path)
+    try:
+        channels = OpenEXR.File(io.BytesIO(payload), separate_channels=True).channels()
+        planes = [np.asarray(channels[name].pixels) for name in CHANNELS]
+    except Exception:  # the binding reports the cause itself and raises a vague error after it
+        raise GvbError("EXR pixel data is damaged", path) from None
+    kinds = {p.dtype for p in planes}
+    if len(kinds) != 1 or kinds.pop() not in (np.dtype(np.float16), np.dtype(np.float32)):
+        raise GvbError(f"EXR channels are {[str(p.dtype) for p in planes]}, expected one float type", path)
+    if any(p.shape != (size, size) for p in planes):
+        raise GvbError(f"EXR channels are {[p.shape for p in planes]}, expected ({size}, {size})", path)
+    return np.stack(planes, axis=-1).astype(np.float64)
+
+
+def _reason(err: Exception) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= 120 else text[:117] + "..."
