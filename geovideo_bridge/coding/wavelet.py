@@ -8,38 +8,45 @@ prediction (I/P frames) and the rate control itself.
     decode_frame(data, size, path=None) -> recon
     step_for_bits(image, target_bytes, options) -> step
 
-``image`` is float64 (N, N, 3) in code units (I-frame codes 0..65535, or residuals around 0);
+``image`` is float (N, N, 3) in code units (I-frame codes 0..65535, or residuals around 0);
 ``recon`` is float64 (N, N, 3); ``decode_frame(encode_frame(...))`` is bit for bit the encoder's
-own ``recon`` (same machine, same numpy).
+own ``recon`` (same machine and numpy). ``step`` may also come as ``options["step"]``, and
+``encode_frame(image, options)`` works too (the sequence coder's calling convention); QUALITY
+names ``step`` as the rate knob.
 
 Method (the paper codes geometry images with long biorthogonal wavelets, section 4.4):
 
 * Transform: 2D dyadic DWT (Mallat) with a biorthogonal wavelet of PyWavelets, default
-  ``bior4.4`` (CDF 9/7), with *whole-sample symmetric* boundary extension, which for the
+  ``bior4.4`` (CDF 9/7), with *whole-sample symmetric* boundary extension, which for these
   odd-length symmetric filters is non-expansive: a length-n signal gives ceil(n/2) lowpass and
   floor(n/2) highpass coefficients. For N = 2^k + 1 that is exactly 2^(k-1) + 1 and 2^(k-1),
-  with no boundary seam (unlike ``periodization``) and no extra coefficients (unlike pywt's
+  with no wrap-around seam (unlike ``periodization``) and no extra coefficients (unlike pywt's
   expansive ``symmetric``/``reflect``). ``bior4.4`` and ``bior2.2`` run through their lifting
-  factorizations (numpy, about 3x faster than pywt; equal to ``pywt.dwt(mode="reflect")`` to
-  1e-10 relative); the other wavelets run through ``pywt.dwtn``/``idwtn`` with the mirrored
-  coefficients cropped/restored. Default levels: the coarsest (LL) band is 8..16 samples.
-* Quantizer: dead-zone uniform, zero bin |c| < 0.6 step, reconstruction at (|q| + 0.05) step.
-  Each band's step is ``step`` (the finest LH band's step) scaled by sqrt(g_ref / g_band),
-  g = energy of the band's synthesis basis function, so every band adds the same error per
-  coefficient. The LL band is rounded with its own (scaled) step and coded by planar DPCM.
-* Entropy coding (constriction's ANS coder, ``Categorical`` models, one vectorized call per
+  factorizations in numpy (forward 1.7x faster than pywt's, inverse as fast; equal to
+  ``pywt.dwt(mode="reflect")``, cropped, to 1e-11 relative); the other wavelets run through
+  ``pywt.dwtn``/``idwtn`` with the mirrored coefficients cropped/restored. Default levels: the coarsest (LL) band is 8..16
+  samples (5 levels and 9 x 9 at N = 257). The transform runs in float32 when step >= 2 (its
+  rounding error, ~0.03 code units rms, is then < 1% of the quantization error), else float64.
+* Quantizer: dead-zone uniform, reconstruction at (|q| + 0.05) step. Each band's step is
+  ``step`` (that of the finest LH band) times sqrt(g_ref / g_band), g = energy of the band's
+  synthesis basis function, so that every band adds the same error per coefficient; the LL
+  band is rounded with its own (scaled) step and coded by planar DPCM. The zero bin is
+  |c| < 0.6 step, wider (up to 1.0 step) where the parent's neighbourhood is quiet
+  (QUIET_DEADZONE): such a lone coefficient costs many bits and, in a P-frame residual, is
+  mostly the previous frame's coding noise.
+* Entropy coding (constriction's ANS coder with ``Categorical`` models; one vectorized call per
   context class and level, no per-symbol Python loop): coefficients are coded level by level,
   coarse to fine, along zero trees. Each coefficient of a level that has children carries a
   flag "all descendants are zero"; the children of flagged coefficients are not coded at all
-  (that is what keeps the symbol count, hence the time, low at usual rates). The context class
-  of a coefficient is its parent's magnitude plus the mean magnitude of the parent's 3x3
-  neighbourhood (8 classes; classes with few symbols merge into the one below). Each class has
-  a zero + geometric magnitude model (P(0), mean |q| of nonzeros, P(flag) for |q| = 0, 1, >= 2),
-  fitted per frame and sent as 1-byte parameters. Magnitudes >= 16 are coded as an
-  Exp-Golomb-like bucket symbol plus raw mantissa bits, so any value up to 2^31 is codable;
-  signs are raw bits.
+  (which keeps the symbol count, hence the time, low at usual rates). The context class of a
+  coefficient is its parent's magnitude plus the mean magnitude of the parent's 3x3
+  neighbourhood, on a log scale (14 classes; classes with few symbols merge into the one
+  below). Each class has a zero + geometric magnitude model (P(0), mean |q| of the nonzeros,
+  P(flag) for |q| = 0, 1, >= 2), fitted per frame and sent as 1-byte parameters. Magnitudes
+  >= 16 are coded as an Exp-Golomb-like bucket symbol plus raw mantissa bits, so any value up
+  to 2^31 - 1 is codable (no escape needed); signs are raw bits.
 
-Block format (all little-endian):
+Block format (little-endian):
 
     offset  size  field
     0       4     magic b"GVW1"
@@ -49,12 +56,14 @@ Block format (all little-endian):
     7       1     flags (0; reserved)
     8       2     size N (uint16)
     10      4     step (float32; the finest band's quantization step)
-    14      var   params length P (LEB128)
-    ..      var   ANS word count W (LEB128)
-    ..      P     model parameters, 1 byte each, read in decoding order
+    14      var   P = number of model-parameter bytes (LEB128)
+    ..      var   W = number of ANS words (LEB128)
+    ..      P     model parameters, 1 byte each, in decoding order: per group (the LL band, then
+                  each level that has coefficients to code, coarse to fine) the alphabet size,
+                  then per context class P(0), mean |q| and the zero-tree flag probabilities
     ..      4W    ANS words (uint32)
-    ..      ...   raw bits, MSB first: per band group, the signs of its nonzero values, then its
-                  mantissa bits; zero-padded to a byte
+    ..      ...   raw bits, MSB first: per group, the signs of its nonzero values, then the
+                  mantissa bits of its magnitudes >= 16; zero-padded to a byte
     end-4   4     CRC-32 of everything before it
 """
 from __future__ import annotations
@@ -76,11 +85,12 @@ VERSION = 1
 WAVELETS = ("bior4.4", "bior2.2", "bior2.4", "bior2.6", "bior2.8", "bior6.8",
             "rbio2.2", "rbio2.4", "rbio2.6", "rbio2.8", "rbio4.4", "rbio6.8")
 DEFAULT_STEP = 16.0                   # about 84 dB PSNR on 16-bit I-frame codes
-DEFAULT_OPTIONS = {"step": DEFAULT_STEP, "wavelet": "bior4.4", "levels": None, "deadzone": 0.6}
+DEFAULT_OPTIONS = {"step": DEFAULT_STEP, "wavelet": "bior4.4", "levels": None, "deadzone": 0.6,
+                   "adaptive_deadzone": True}
 # The rate knob a size search may bisect (on a log scale): larger step = fewer bytes.
 QUALITY = {"option": "step", "low": 2.0 ** -4, "high": 2.0 ** 16, "better": "low", "log": True}
 
-MIN_SIZE, MAX_SIZE = 2, 8193          # image side; 8193 = 2^13 + 1
+MIN_SIZE, MAX_SIZE = 2, 4097          # image side; 4097 = 2^12 + 1
 MIN_STEP, MAX_STEP = 1e-6, 1e12
 MAX_MAG = (1 << 31) - 1               # largest codable quantized magnitude
 RECON_BIAS = 0.05                     # reconstruction point (|q| + RECON_BIAS) * step
@@ -88,15 +98,20 @@ SMALL = 16                            # magnitudes below SMALL are coded exactly
 N_BUCKETS = 27                        # buckets [16*2^k, 32*2^k), k < 27: up to 2^31 - 1
 MAX_ALPHABET = SMALL + N_BUCKETS
 # Context classes: 9 * (parent magnitude + mean magnitude of the parent's 3x3 neighbourhood).
-CLASS_EDGES9 = np.array([1, 7, 14, 27, 54, 108, 216], dtype=np.int64)
+CLASS_EDGES9 = np.array([1, 9, 18, 36, 72, 144, 288, 576, 1152, 2304, 4608, 9216, 18000], dtype=np.int64)
 N_CLASSES = len(CLASS_EDGES9) + 1
-MIN_CLASS_COUNT = 24                  # classes with fewer symbols merge into the class below
+MIN_CLASS_COUNT = 384                 # classes with fewer symbols merge into the class below
 LOGIT_SCALE = 12.0                    # probability parameters: uint8 = round(12 * logit(p)) + 128
 MU_SCALE = 16.0                       # mean magnitude of nonzeros: uint8 = round(16 * log2(mu))
 _HEADER = struct.Struct("<4sBBBBHf")
 # The transform runs in float32 (about twice as fast) when its rounding error (~0.03 code units
 # rms on 16-bit codes) is negligible beside the quantization error (~0.25 step rms): step >= 2.
 FLOAT32_MIN_STEP = 2.0
+# Context-adaptive dead zone (encoder only): a coefficient whose parent neighbourhood is quiet
+# (context class 0, 1, ...) is expensive to code and gets a wider zero bin; the rest get the
+# "deadzone" option (0.6). Worth 0.5-0.65 dB at equal bytes over I + 11 P frame groups of real
+# animations (P-frame residuals carry the previous frame's coding noise), 0.1 dB on I-frames.
+QUIET_DEADZONE = (1.0, 0.9, 0.8, 0.7, 0.65)
 
 
 def _work_dtype(step32: float):
@@ -128,10 +143,12 @@ def _sl(axis: int, start, stop):
     return (Ellipsis, slice(start, stop)) if axis == -1 else (Ellipsis, slice(start, stop), slice(None))
 
 
-def _lift_fwd(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2) -> tuple[np.ndarray, np.ndarray]:
-    """Lifting DWT of x along axis (-2 or -1), length >= 2, whole-sample symmetric: (s, d)."""
-    s = x[(Ellipsis, slice(0, None, 2)) if axis == -1 else (Ellipsis, slice(0, None, 2), slice(None))].copy()
-    d = x[(Ellipsis, slice(1, None, 2)) if axis == -1 else (Ellipsis, slice(1, None, 2), slice(None))].copy()
+def _lift_fwd(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2, dtype=None) -> tuple[np.ndarray, np.ndarray]:
+    """Lifting DWT of x along axis (-2 or -1), length >= 2, whole-sample symmetric: (s, d),
+    of dtype (default x's)."""
+    dtype = x.dtype if dtype is None else dtype
+    s = x[(Ellipsis, slice(0, None, 2)) if axis == -1 else (Ellipsis, slice(0, None, 2), slice(None))].astype(dtype)
+    d = x[(Ellipsis, slice(1, None, 2)) if axis == -1 else (Ellipsis, slice(1, None, 2), slice(None))].astype(dtype)
     ns, nd = s.shape[axis], d.shape[axis]
     head, tail = _sl(axis, None, -1), _sl(axis, 1, None)
     buf = np.empty_like(d)
@@ -159,8 +176,10 @@ def _lift_fwd(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2) -> tup
     return s, d
 
 
-def _lift_inv(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: int = -2) -> np.ndarray:
-    """Inverse of _lift_fwd: (s, d) -> x with ns + nd samples along axis."""
+def _lift_inv(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
+              out: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of _lift_fwd: (s, d) -> x with ns + nd samples along axis (written into out if
+    given, any layout and dtype)."""
     s = s * (1.0 / ks)
     d = d * (1.0 / kd)
     ns, nd = s.shape[axis], d.shape[axis]
@@ -187,7 +206,7 @@ def _lift_inv(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: i
             d[_sl(axis, nd - 1, nd)] -= (2.0 * cp) * s[_sl(axis, nd - 1, nd)]
     shape = list(s.shape)
     shape[axis] = ns + nd
-    x = np.empty(shape, dtype=s.dtype)
+    x = np.empty(shape, dtype=s.dtype) if out is None else out
     if axis == -1:
         x[..., 0::2] = s
         x[..., 1::2] = d
@@ -235,17 +254,20 @@ def _pywt_axis(wname: str, n: int):
     return None
 
 
-def _fwd_level(x: np.ndarray, wname: str):
-    """One 2D level of x (C, n, n): (LL, LH, HL, HH); LH is vertically low, horizontally high."""
+def _fwd_level(x: np.ndarray, wname: str, dtype=None):
+    """One 2D level of x (C, n, n), any layout: (LL, LH, HL, HH) of dtype (default x's); LH is
+    vertically low, horizontally high."""
     if wname in _LIFTING:
         steps, ks, kd = _LIFTING[wname]
-        lo, hi = _lift_fwd(x, steps, ks, kd)                                  # vertical
+        lo, hi = _lift_fwd(x, steps, ks, kd, dtype=dtype)                     # vertical
         ll, lh = _lift_fwd(lo.swapaxes(-1, -2), steps, ks, kd)              # horizontal
         hl, hh = _lift_fwd(hi.swapaxes(-1, -2), steps, ks, kd)
         return (np.ascontiguousarray(ll.swapaxes(-1, -2)), lh.swapaxes(-1, -2),
                 hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
     import pywt
 
+    if dtype is not None:
+        x = np.ascontiguousarray(x, dtype=dtype)
     n = x.shape[-1]
     a0, d0, _, _, _ = _pywt_axis(wname, n)
     nl, nh = (n + 1) // 2, n // 2
@@ -255,12 +277,13 @@ def _fwd_level(x: np.ndarray, wname: str):
     return out["aa"], out["ad"], out["da"], out["dd"]
 
 
-def _inv_level(ll, lh, hl, hh, wname: str, n: int) -> np.ndarray:
+def _inv_level(ll, lh, hl, hh, wname: str, n: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of _fwd_level: (C, n, n), written into out (any layout and dtype) if given."""
     if wname in _LIFTING:
         steps, ks, kd = _LIFTING[wname]
         lo = _lift_inv(ll, lh, steps, ks, kd, axis=-1)                      # horizontal
         hi = _lift_inv(hl, hh, steps, ks, kd, axis=-1)
-        return _lift_inv(lo, hi, steps, ks, kd)                             # vertical
+        return _lift_inv(lo, hi, steps, ks, kd, out=out)                    # vertical
     import pywt
 
     _, _, lo_map, hi_map, r0 = _pywt_axis(wname, n)
@@ -268,8 +291,11 @@ def _inv_level(ll, lh, hl, hh, wname: str, n: int) -> np.ndarray:
     full = {}
     for key, band in (("aa", ll), ("ad", lh), ("da", hl), ("dd", hh)):
         full[key] = np.take(np.take(band, maps[key[0]], axis=-2), maps[key[1]], axis=-1)
-    y = pywt.idwtn(full, wname, mode="reflect", axes=(-2, -1))
-    return y[:, r0:r0 + n, r0:r0 + n]
+    y = pywt.idwtn(full, wname, mode="reflect", axes=(-2, -1))[:, r0:r0 + n, r0:r0 + n]
+    if out is None:
+        return y
+    out[...] = y
+    return out
 
 
 def _check_wavelet(wname: str, path=None) -> None:
@@ -332,6 +358,7 @@ class _Plan:
         # zero trees: children[k] (k >= 1) = (nsyms[k], width) flat indices into level k - 1 of
         # the children of each coefficient of level k (-1 = none); nchild[k] their number
         self.children, self.nchild = [None] * levels, [None] * levels
+        self.parent_of = [None] * levels       # parent_of[k]: index in level k + 1 of each parent
         for k in range(1, levels):
             tables = []
             for o in range(3):
@@ -343,6 +370,7 @@ class _Plan:
                 for ch in range(3):
                     tables.append(np.where(t >= 0, t + self.offsets[k - 1][o] + ch * r * c, -1))
             width = max(t.shape[1] for t in tables)
+            width = 4 if width <= 4 else 8          # so that a row of bools is one uint32/uint64
             table = np.full((self.nsyms[k], width), -1, dtype=np.int32)
             row = 0
             for t in tables:
@@ -350,12 +378,16 @@ class _Plan:
                 row += t.shape[0]
             self.children[k] = table
             self.nchild[k] = np.count_nonzero(table >= 0, axis=1)
+            parent_of = np.empty(self.nsyms[k - 1], dtype=np.int32)
+            rows, cols = np.nonzero(table >= 0)
+            parent_of[table[rows, cols]] = rows
+            self.parent_of[k - 1] = parent_of
         self._gains()
         self.scale_vec = []                    # per-coefficient step scale of each level
         for k in range(levels):
             self.scale_vec.append(np.concatenate([np.full(3 * r * c, self.scales[k][o])
                                                   for o, (r, c) in enumerate(self.shapes[k])]))
-        self.inv_scale_vec = [1.0 / v for v in self.scale_vec]
+        self.inv_scale_vec = {dt: [(1.0 / v).astype(dt) for v in self.scale_vec] for dt in (np.float32, np.float64)}
 
     def _gains(self) -> None:
         """Energy of each band's synthesis basis function (impulse at the band centre)."""
@@ -388,23 +420,35 @@ class _Plan:
         off = self.offsets[k]
         return tuple(flat[off[o]:off[o + 1]].reshape(3, r, c) for o, (r, c) in enumerate(self.shapes[k]))
 
-    def forward(self, x: np.ndarray):
-        """x (C, N, N) -> (LL, [flat vector of level k for k = 0 (finest) ..])."""
+    def forward(self, x: np.ndarray, dtype=None):
+        """x (C, N, N), any layout -> (LL, [flat vector of level k for k = 0 (finest) ..]), in
+        dtype (default x's)."""
         flats = []
         a = x
-        for _ in range(self.levels):
-            a, lh, hl, hh = _fwd_level(a, self.wavelet)
-            flats.append(np.concatenate([lh.ravel(), hl.ravel(), hh.ravel()]))
+        if self.levels == 0:
+            return np.array(x, dtype=dtype), flats
+        for k in range(self.levels):
+            a, *bands = _fwd_level(a, self.wavelet, dtype)
+            flat = np.empty(self.nsyms[k], dtype=a.dtype)
+            for view, band in zip(self.bands(k, flat), bands):
+                view[...] = band
+            flats.append(flat)
         return a, flats
 
-    def inverse(self, ll: np.ndarray, details) -> np.ndarray:
-        """details[k] = (LH, HL, HH) arrays or a flat vector."""
+    def inverse(self, ll: np.ndarray, details, out: np.ndarray | None = None) -> np.ndarray:
+        """details[k] = (LH, HL, HH) arrays or a flat vector; the image (C, N, N) is written
+        into out (any layout and dtype) if given."""
         a = ll
+        if self.levels == 0:
+            if out is None:
+                return a
+            out[...] = a
+            return out
         for k in range(self.levels - 1, -1, -1):
             d = details[k]
             if isinstance(d, np.ndarray):
                 d = self.bands(k, d)
-            a = _inv_level(a, *d, self.wavelet, self.lengths[k])
+            a = _inv_level(a, *d, self.wavelet, self.lengths[k], out=out if k == 0 else None)
         return a
 
 
@@ -537,7 +581,7 @@ def _leb128(n: int) -> bytes:
 
 def _read_leb128(data: bytes, pos: int, end: int, data_len: int, path) -> tuple[int, int]:
     value = shift = 0
-    for i in range(5):
+    for _ in range(5):
         if pos >= end:
             raise _fail("truncated header", data_len, path)
         b = data[pos]
@@ -580,6 +624,13 @@ def _classes(plan: _Plan, k: int, mags: np.ndarray) -> np.ndarray:
     return out
 
 
+def _any_child(plan: _Plan, k: int, child_flags: np.ndarray) -> np.ndarray:
+    """For each coefficient of level k: is the flag set for any of its children (level k - 1)?"""
+    table = plan.children[k]
+    rows = np.append(child_flags, False)[table]          # -1 picks the appended False
+    return rows.view(np.uint32 if table.shape[1] == 4 else np.uint64).ravel() != 0
+
+
 def _merge_classes(counts: np.ndarray) -> np.ndarray:
     """Remap table: from the top class down, classes are folded into the next class below until
     at least MIN_CLASS_COUNT symbols are gathered; class 0 always stays."""
@@ -607,11 +658,12 @@ def _children_in_order(plan: _Plan, k: int, parents: np.ndarray, parent_cls: np.
     return positions, [int(x) for x in sizes if x > 0]
 
 
-def _traverse(plan: _Plan, visit, dense) -> None:
+def _traverse(plan: _Plan, visit, dense, classes=None) -> None:
     """Walk the levels coarse to fine along the zero trees. visit(k, positions, groups) codes
     level k's coefficients at `positions` (in that order; `groups` = symbols per model) and
-    returns (their magnitudes, their "all descendants zero" flags or None), in that order;
-    dense[k] must then hold the level's magnitudes (zero where not coded)."""
+    returns their "all descendants zero" flags (None at level 0), in that order;
+    dense[k] must then hold the level's magnitudes (zero where not coded); classes[k], if
+    given, their context classes (else computed from dense[k])."""
     parents = None
     for k in range(plan.levels - 1, -1, -1):
         if k == plan.levels - 1:
@@ -621,10 +673,11 @@ def _traverse(plan: _Plan, visit, dense) -> None:
             if parents.size == 0:
                 return
             positions, groups = _children_in_order(plan, k + 1, parents, parent_cls_all[parents])
-        mags, flags = visit(k, positions, groups)
+        flags = visit(k, positions, groups)
         if k > 0:
             parents = positions[flags == 0]
-            parent_cls_all = _classes(plan, k, dense[k]) if parents.size else None
+            if parents.size:
+                parent_cls_all = classes[k] if classes is not None else _classes(plan, k, dense[k])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -648,6 +701,9 @@ def _options(options: dict | None, path=None) -> dict:
     dz = opts["deadzone"]
     if isinstance(dz, bool) or not isinstance(dz, (int, float)) or not 0.5 <= dz <= 1.0:
         raise GvbError(f"wavelet option deadzone = {dz!r} must be a number in [0.5, 1]", path)
+    if not isinstance(opts["adaptive_deadzone"], bool):
+        raise GvbError(f"wavelet option adaptive_deadzone = {opts['adaptive_deadzone']!r} must be true or false",
+                       path)
     return opts
 
 
@@ -681,15 +737,19 @@ class _Writer:
         alphabet = _alphabet(maxmag)
         self.params.append(alphabet)
         sym, mant, mbits = _split_mag(mags)
+        ng = len(groups)
         starts = np.cumsum([0] + groups[:-1])
         n = np.asarray(groups, dtype=np.float64)
-        zeros = np.add.reduceat((mags == 0).astype(np.int64), starts)
+        cat = np.minimum(mags, 2)
+        key = np.repeat(np.arange(ng) * 6, groups) + 2 * cat
+        if flags is not None:
+            key += flags
+        hist = np.bincount(key, minlength=6 * ng).reshape(ng, 3, 2)      # [group, min(|q|, 2), flag]
+        zeros = hist[:, 0, :].sum(axis=1)
         nz = n - zeros
         sums = np.add.reduceat(mags.astype(np.float64), starts)
+        tot, ones = hist.sum(axis=2).T, hist[:, :, 1].T
         if flags is not None:
-            cat = np.minimum(mags, 2)
-            tot = [np.add.reduceat((cat == t).astype(np.int64), starts) for t in range(3)]
-            ones = [np.add.reduceat(((cat == t) & (flags == 1)).astype(np.int64), starts) for t in range(3)]
             sym = 2 * sym + flags
         sym = sym.astype(np.int32)
         for g, start in enumerate(starts):
@@ -777,19 +837,26 @@ def _encode(image, step, options):
     ll, flats = plan.forward(np.ascontiguousarray(img.transpose(2, 0, 1), dtype=_work_dtype(step32)))
     ll_step = step32 * plan.ll_scale
     biggest = float(np.abs(ll).max()) / ll_step * 4 + 2     # bounds the DPCM residuals
-    mags, negs = [], []
-    for k in range(levels):
+    inv = plan.inv_scale_vec[_work_dtype(step32)]
+    mags, negs, classes = [None] * levels, [None] * levels, [None] * levels
+    for k in range(levels - 1, -1, -1):             # coarse to fine: the dead zone depends on the parent
         u = np.abs(flats[k])
-        u *= plan.inv_scale_vec[k]
+        u *= inv[k]
         u *= 1.0 / step32
         biggest = max(biggest, float(u.max()) + 1)
         if biggest > MAX_MAG:
-            break
-        u += rnd
-        mags.append(np.floor(u).astype(np.int32))
-        negs.append(flats[k] < 0)
-    if biggest > MAX_MAG:
-        raise GvbError(f"wavelet step {step!r} is too small for this frame (values reach {biggest:.3g} steps)")
+            raise GvbError(f"wavelet step {step!r} is too small for this frame (values reach {biggest:.3g} steps)")
+        if k < levels - 1:
+            classes[k + 1] = _classes(plan, k + 1, mags[k + 1])
+        if k < levels - 1 and opts["adaptive_deadzone"]:
+            offset = np.full(N_CLASSES, rnd, dtype=u.dtype)
+            for c, dz in enumerate(QUIET_DEADZONE):
+                offset[c] = min(rnd, 1.0 - dz)
+            u += offset[classes[k + 1][plan.parent_of[k]]]
+        else:
+            u += rnd
+        mags[k] = u.astype(np.int32)              # truncation = floor, u >= 0
+        negs[k] = flats[k] < 0
     qa = np.rint(ll * (1.0 / ll_step)).astype(np.int64)
 
     w = _Writer()
@@ -797,29 +864,33 @@ def _encode(image, step, options):
     w.group(np.abs(res), res < 0, None, [res.size])
     # desc[k]: coefficient of level k has a nonzero descendant
     desc = [None] * levels
-    below = None
     for k in range(1, levels):
         below = mags[k - 1] > 0 if k == 1 else (mags[k - 1] > 0) | desc[k - 1]
-        desc[k] = np.append(below, False)[plan.children[k]].any(axis=1)
+        desc[k] = _any_child(plan, k, below)
 
     def visit(k, positions, groups):
         m = mags[k][positions]
         flags = None if k == 0 else (~desc[k][positions]).astype(np.int64)
         w.group(m, negs[k][positions], flags, groups)
-        return m, flags
+        return flags
 
-    _traverse(plan, visit, mags)
+    _traverse(plan, visit, mags, classes)
     head = _HEADER.pack(MAGIC, VERSION, WAVELETS.index(wname), levels, 0, size, step32)
     return w.finish(head), (plan, step32, qa, mags, negs)
 
 
 def _values(mags: np.ndarray, neg: np.ndarray, dtype) -> np.ndarray:
-    """Dequantized values in units of the band's step: sign * (|q| + RECON_BIAS), 0 for q = 0
-    (the same elementwise operations on the encoder's dense and the decoder's sparse arrays)."""
+    """Dequantized values in units of the band's step: sign * (|q| + RECON_BIAS), 0 for q = 0.
+    Elementwise, so the encoder's and the decoder's (differently gathered) arrays agree bit for
+    bit; neg must be False where |q| = 0 (else -0.0)."""
     v = mags.astype(dtype)
-    v += RECON_BIAS
-    np.negative(v, out=v, where=neg)
-    np.copyto(v, 0, where=mags == 0)
+    t = np.minimum(v, 1)
+    t *= RECON_BIAS
+    v += t
+    sign = neg.astype(dtype)
+    sign *= -2
+    sign += 1
+    v *= sign
     return v
 
 
@@ -834,14 +905,21 @@ def _scale_bands(plan: _Plan, k: int, flat: np.ndarray, step32: float) -> np.nda
 def _reconstruct(plan: _Plan, step32: float, qa: np.ndarray, mags, negs) -> np.ndarray:
     """The reconstruction from dense magnitudes and signs (encoder side)."""
     dt = _work_dtype(step32)
-    flats = [_scale_bands(plan, k, _values(mags[k], negs[k], dt), step32) for k in range(plan.levels)]
+    flats = []
+    for k in range(plan.levels):
+        pos = np.flatnonzero(mags[k])
+        flat = np.zeros(plan.nsyms[k], dtype=dt)
+        flat[pos] = _values(mags[k][pos], negs[k][pos], dt)
+        flats.append(_scale_bands(plan, k, flat, step32))
     return _synthesize(plan, step32, qa, flats)
 
 
 def _synthesize(plan: _Plan, step32: float, qa: np.ndarray, flats) -> np.ndarray:
+    """The float64 (N, N, 3) image: the last inverse step writes straight into its layout."""
     ll = (qa.astype(np.float64) * (step32 * plan.ll_scale)).astype(_work_dtype(step32))
-    x = plan.inverse(ll, flats)
-    return np.ascontiguousarray(x.transpose(1, 2, 0), dtype=np.float64)
+    image = np.empty((plan.size, plan.size, 3), dtype=np.float64)
+    plan.inverse(ll, flats, out=image.transpose(2, 0, 1))
+    return image
 
 
 # ---------------------------------------------------------------------------------------------
@@ -974,7 +1052,7 @@ def _decode_body(data: bytes, n: int, size: int, levels: int, wname: str, step32
         if k > 0:
             dense[k][positions] = m
         flats[k][positions] = _values(m, neg, dt)
-        return m, flags
+        return flags
 
     _traverse(plan, visit, dense)
     r.finish()

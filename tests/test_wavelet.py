@@ -1,0 +1,365 @@
+"""The built-in wavelet frame codec: accuracy, bit-exact reconstruction, rate behaviour, and
+that damaged blocks fail with GvbError (never another exception)."""
+
+from __future__ import annotations
+
+import re
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+from geovideo_bridge.coding import wavelet as W
+from geovideo_bridge.errors import GvbError
+
+
+def torus_codes(n: int, phase: float = 0.0) -> np.ndarray:
+    """A smooth geometry image: a bumpy torus sampled on an n x n grid, as 16-bit codes (float)."""
+    u = np.linspace(0.0, 2 * np.pi, n)
+    U, V = np.meshgrid(u, u, indexing="ij")
+    r = 0.4 + 0.05 * np.sin(2 * U + phase) + 0.02 * np.sin(11 * U + phase) * np.cos(7 * V)
+    xyz = np.stack([(1 + r * np.cos(V)) * np.cos(U), (1 + r * np.cos(V)) * np.sin(U),
+                    r * np.sin(V) + 0.1 * np.sin(3 * U + phase)], axis=-1)
+    return np.rint((xyz + 1.5) / 3.0 * 65535.0)
+
+
+def residual_like(n: int, seed: int = 0) -> np.ndarray:
+    """What a P-frame codes: the small change between two frames plus coding noise."""
+    noise = np.random.default_rng(seed).normal(0.0, 1.0, (n, n, 3))
+    return torus_codes(n, 0.05) - torus_codes(n, 0.0) + noise
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(10 * np.log10(65535.0 ** 2 / np.mean((a - b) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def image() -> np.ndarray:
+    return torus_codes(129)
+
+
+@pytest.fixture(scope="module")
+def block(image) -> bytes:
+    return W.encode_frame(image, 32.0)
+
+
+# --- accuracy and rate ---------------------------------------------------------------------
+
+def test_round_trip_error_is_bounded_by_the_step(image):
+    for step in (1.0, 8.0, 64.0, 512.0):
+        rec = W.decode_frame(W.encode_frame(image, step), 129)
+        assert rec.shape == (129, 129, 3) and rec.dtype == np.float64
+        assert np.abs(rec - image).max() <= 3.0 * step, step
+
+
+def test_quality_and_bytes_move_with_the_step(image):
+    steps = [2.0, 8.0, 32.0, 128.0, 512.0]
+    sizes, quality = [], []
+    for step in steps:
+        data, rec = W.encode_frame_with_reconstruction(image, step)
+        sizes.append(len(data))
+        quality.append(psnr(rec, image))
+    assert all(a > b for a, b in zip(sizes, sizes[1:])), sizes        # bytes fall as step grows
+    assert all(a > b for a, b in zip(quality, quality[1:])), quality  # PSNR falls as step grows
+    assert quality[0] > 95 and quality[-1] > 50
+
+
+def test_reconstruction_is_bit_identical_to_decoding(image):
+    for step in (0.5, 4.0, 100.0):
+        for img in (image, residual_like(129)):
+            data, rec = W.encode_frame_with_reconstruction(img, step)
+            dec = W.decode_frame(data, 129)
+            assert dec.dtype == np.float64 and dec.shape == (129, 129, 3)
+            assert np.array_equal(dec, rec)
+            assert data == W.encode_frame(img, step)          # deterministic, same bytes
+
+
+def test_residuals_code_to_far_fewer_bytes_than_iframes(image):
+    residual = residual_like(129)
+    assert abs(residual.mean()) < 50
+    for step in (4.0, 16.0):
+        i_bytes = len(W.encode_frame(image, step))
+        p_bytes = len(W.encode_frame(residual, step))
+        assert p_bytes * 3 < i_bytes, (step, p_bytes, i_bytes)
+
+
+def test_a_perfect_prediction_costs_a_few_bytes():
+    data, rec = W.encode_frame_with_reconstruction(np.zeros((257, 257, 3)), 1.0)
+    assert len(data) < 40
+    assert not rec.any()
+
+
+@pytest.mark.parametrize("size", [33, 65, 129, 40, 16, 3, 2])
+def test_sizes(size):
+    img = torus_codes(size)
+    data, rec = W.encode_frame_with_reconstruction(img, 4.0)
+    assert np.array_equal(W.decode_frame(data, size), rec)
+    assert rec.shape == (size, size, 3)
+    assert np.abs(rec - img).max() <= 12.0
+
+
+def test_default_levels_leave_a_coarsest_band_of_8_to_16():
+    for size in (33, 65, 129, 257, 513):
+        n = size
+        for _ in range(W.default_levels(size)):
+            n = (n + 1) // 2
+        assert 8 <= n <= 16, (size, n)
+
+
+def test_the_transform_is_non_expansive_and_symmetric():
+    plan = W._plan("bior4.4", 257, 5)
+    assert plan.ll_shape == (9, 9)
+    assert [s[0] for s in plan.shapes] == [(129, 128), (65, 64), (33, 32), (17, 16), (9, 8)]
+    assert 9 * 9 + sum(r * c for sh in plan.shapes for r, c in sh) == 257 * 257
+
+
+@pytest.mark.parametrize("wavelet", W.WAVELETS)
+def test_every_wavelet_round_trips(wavelet):
+    img = torus_codes(65)
+    data, rec = W.encode_frame_with_reconstruction(img, 8.0, {"wavelet": wavelet})
+    assert np.array_equal(W.decode_frame(data, 65), rec)
+    assert np.abs(rec - img).max() <= 24.0
+    assert data[5] == W.WAVELETS.index(wavelet)
+
+
+@pytest.mark.parametrize("wavelet", sorted(W._LIFTING))
+def test_lifting_equals_pywt(wavelet):
+    """The fast lifting path computes pywt's filter bank (mode "reflect", cropped)."""
+    x = np.random.default_rng(1).normal(0, 1000, (3, 33, 33))
+    fast = W._fwd_level(x, wavelet)
+    saved = W._LIFTING.pop(wavelet)
+    try:
+        ref = W._fwd_level(x, wavelet)
+    finally:
+        W._LIFTING[wavelet] = saved
+    for a, b in zip(fast, ref):
+        assert a.shape == b.shape
+        assert np.abs(a - b).max() < 1e-8 * np.abs(x).max()
+    back = W._inv_level(*[np.ascontiguousarray(b) for b in fast], wavelet, 33)
+    assert np.abs(back - x).max() < 1e-9 * np.abs(x).max()
+
+
+def test_levels_option(image):
+    for levels in (0, 1, 3, W.max_levels(129)):
+        data, rec = W.encode_frame_with_reconstruction(image, 16.0, {"levels": levels})
+        assert data[6] == levels
+        assert np.array_equal(W.decode_frame(data, 129), rec)
+
+
+def test_large_outliers_are_coded():
+    """A lone huge value (far beyond any model's main range) still comes back."""
+    img = np.zeros((65, 65, 3))
+    img[10, 20, 1] = 60000.0
+    img[40, 3, 2] = -45000.0
+    rec = W.decode_frame(W.encode_frame(img, 0.25), 65)
+    assert abs(rec[10, 20, 1] - 60000.0) < 1.0 and abs(rec[40, 3, 2] + 45000.0) < 1.0
+    assert np.abs(rec - img).max() < 1.0
+
+
+def test_adaptive_dead_zone_saves_bytes_on_residuals():
+    """Lone coefficients in quiet neighbourhoods (mostly coding noise in a residual) are dropped:
+    fewer bytes, the error still bounded by the step."""
+    residual = residual_like(129)
+    on, rec_on = W.encode_frame_with_reconstruction(residual, 4.0)
+    off, rec_off = W.encode_frame_with_reconstruction(residual, 4.0, {"adaptive_deadzone": False})
+    assert len(on) < 0.9 * len(off)
+    assert np.abs(rec_on - residual).max() <= 3 * 4.0
+    assert np.array_equal(W.decode_frame(off, 129), rec_off)
+
+
+def test_integer_images():
+    codes = torus_codes(65).astype(np.uint16)
+    assert W.encode_frame(codes, 8.0) == W.encode_frame(codes.astype(np.float64), 8.0)
+
+
+def test_options_table_in_second_place(image):
+    """The sequence coder calls frame codecs as encode_frame(image, options)."""
+    assert W.encode_frame(image, {"step": 32.0}) == W.encode_frame(image, 32.0)
+    data, rec = W.encode_frame_with_reconstruction(image, {"step": 32.0})
+    assert np.array_equal(W.decode_frame(data, 129), rec)
+    assert W.QUALITY["option"] in W.DEFAULT_OPTIONS
+
+
+def test_step_for_bits(image):
+    target = 6000
+    step = W.step_for_bits(image, target)
+    n = len(W.encode_frame(image, step))
+    assert 0.9 * target <= n <= target
+    assert len(W.encode_frame(image, step * 0.9)) > n
+
+
+def test_block_header(block):
+    magic, version, wid, levels, flags, size, step = struct.unpack_from("<4sBBBBHf", block)
+    assert (magic, version, wid, levels, flags, size, step) == (b"GVW1", 1, 0, 4, 0, 129, 32.0)
+    assert struct.unpack("<I", block[-4:])[0] == zlib.crc32(block[:-4])
+
+
+# --- bad input -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros((65, 64, 3)), "expected (N, N, 3)"),
+    (np.zeros((65, 65)), "expected (N, N, 3)"),
+    (np.full((65, 65, 3), np.nan), "NaN"),
+])
+def test_bad_images(bad, message):
+    with pytest.raises(GvbError, match=re.escape(message)):
+        W.encode_frame(bad, 1.0)
+
+
+@pytest.mark.parametrize("step", [0.0, -1.0, float("nan"), float("inf"), "8", True, 1e-9])
+def test_bad_steps(image, step):
+    with pytest.raises(GvbError, match="step"):
+        W.encode_frame(image, step)
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"wavlet": "bior4.4"}, "unknown wavelet option"),
+    ({"wavelet": "db4"}, "not supported"),
+    ({"wavelet": "bior3.3"}, "not supported"),
+    ({"levels": 9}, "levels"),
+    ({"levels": -1}, "levels"),
+    ({"levels": 2.5}, "levels"),
+    ({"deadzone": 2.0}, "deadzone"),
+    ({"adaptive_deadzone": 1}, "adaptive_deadzone"),
+    ({"wavelet": 4.4}, "must be a name"),
+])
+def test_bad_options(image, options, message):
+    with pytest.raises(GvbError, match=message):
+        W.encode_frame(image, 8.0, options)
+
+
+def test_a_step_too_small_for_the_values_is_an_error(image):
+    with pytest.raises(GvbError, match="too small"):
+        W.encode_frame(image * 1e4, 1e-5)
+
+
+# --- damaged blocks ------------------------------------------------------------------------
+
+def test_empty_block():
+    with pytest.raises(GvbError, match=r"wavelet block \(0 bytes\): empty"):
+        W.decode_frame(b"", 129, path="clip.mkv")
+
+
+def test_error_names_the_path(block):
+    with pytest.raises(GvbError) as err:
+        W.decode_frame(block[:-1], 129, path="clip.mkv")
+    assert str(err.value).startswith("clip.mkv: wavelet block (")
+
+
+@pytest.mark.parametrize("keep", [1, 3, 10, 17, 25, 100, -1])
+def test_truncated_block(block, keep):
+    cut = block[:keep] if keep > 0 else block[:keep]
+    with pytest.raises(GvbError, match="truncated|checksum"):
+        W.decode_frame(cut, 129)
+
+
+def test_every_truncation_fails_cleanly():
+    data = W.encode_frame(torus_codes(33), 16.0)
+    for keep in range(len(data)):
+        with pytest.raises(GvbError, match="wavelet block"):
+            W.decode_frame(data[:keep], 33)
+
+
+@pytest.mark.parametrize("offset", range(14))
+def test_flipped_header_byte(block, offset):
+    bad = bytearray(block)
+    bad[offset] ^= 0x5A
+    with pytest.raises(GvbError, match="wavelet block"):
+        W.decode_frame(bytes(bad), 129)
+
+
+def test_random_bytes():
+    rng = np.random.default_rng(7)
+    for n in (1, 5, 30, 1000):
+        with pytest.raises(GvbError, match="not a wavelet block"):
+            W.decode_frame(rng.integers(0, 256, n, dtype=np.uint8).tobytes(), 129)
+    # garbage behind a valid magic
+    with pytest.raises(GvbError, match="checksum"):
+        W.decode_frame(b"GVW1" + rng.integers(0, 256, 500, dtype=np.uint8).tobytes(), 129)
+
+
+def test_block_for_another_size(block):
+    with pytest.raises(GvbError, match=r"129x129 frames, expected 65x65"):
+        W.decode_frame(block, 65)
+
+
+@pytest.mark.parametrize("size", [0, 1, -5, 10 ** 9, 2.5, "129"])
+def test_bad_size_argument(block, size):
+    with pytest.raises(GvbError, match="size"):
+        W.decode_frame(block, size)
+
+
+def _with_crc(body: bytes) -> bytes:
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def _mutate(rng, data: bytes) -> bytes:
+    b = bytearray(data)
+    kind = rng.integers(0, 4)
+    if kind == 0:                                   # flip bits
+        for _ in range(rng.integers(1, 4)):
+            b[rng.integers(0, len(b))] ^= 1 << int(rng.integers(0, 8))
+    elif kind == 1:                                 # overwrite a run
+        i = int(rng.integers(0, len(b)))
+        b[i:i + 8] = rng.integers(0, 256, len(b[i:i + 8]), dtype=np.uint8).tobytes()
+    elif kind == 2:                                 # cut
+        b = b[:int(rng.integers(0, len(b)))]
+    else:                                           # insert
+        i = int(rng.integers(0, len(b)))
+        b[i:i] = rng.integers(0, 256, int(rng.integers(1, 6)), dtype=np.uint8).tobytes()
+    return bytes(b)
+
+
+def _decodes_or_gvberror(data: bytes, size: int) -> bool:
+    try:
+        out = W.decode_frame(data, size)
+    except GvbError as err:
+        assert str(err).startswith("wavelet block ("), str(err)
+        return False
+    assert out.shape == (size, size, 3) and out.dtype == np.float64
+    return True
+
+
+def test_random_mutations_fail_cleanly():
+    """Raw mutations: the checksum catches them; decode never raises anything but GvbError."""
+    rng = np.random.default_rng(2024)
+    blocks = [W.encode_frame(torus_codes(65), s) for s in (2.0, 64.0)] + [W.encode_frame(residual_like(65), 4.0)]
+    for i in range(300):
+        _decodes_or_gvberror(_mutate(rng, blocks[i % 3]), 65)
+
+
+def test_random_mutations_behind_a_valid_checksum_fail_cleanly():
+    """Mutations with the checksum recomputed reach the parser and the entropy decoder: each
+    decode either succeeds with the right shape or raises GvbError, quickly."""
+    rng = np.random.default_rng(99)
+    blocks = [W.encode_frame(torus_codes(65), s) for s in (0.5, 8.0, 256.0)] + \
+        [W.encode_frame(residual_like(65), 4.0), W.encode_frame(np.zeros((65, 65, 3)), 1.0)]
+    ok = 0
+    for i in range(400):
+        body = blocks[i % len(blocks)][:-4]
+        ok += _decodes_or_gvberror(_with_crc(_mutate(rng, body)), 65)
+    assert ok < 400       # most mutations are detected
+
+
+def test_header_fields_checked_before_allocating(block):
+    body = bytearray(block[:-4])
+    body[6] = 200                                   # levels
+    with pytest.raises(GvbError, match="levels"):
+        W.decode_frame(_with_crc(bytes(body)), 129)
+    body = bytearray(block[:-4])
+    body[4] = 9                                     # version
+    with pytest.raises(GvbError, match="version 9"):
+        W.decode_frame(_with_crc(bytes(body)), 129)
+    body = bytearray(block[:-4])
+    body[5] = 250                                   # wavelet id
+    with pytest.raises(GvbError, match="wavelet id"):
+        W.decode_frame(_with_crc(bytes(body)), 129)
+    body = bytearray(block[:-4])
+    body[10:14] = struct.pack("<f", float("nan"))   # step
+    with pytest.raises(GvbError, match="step"):
+        W.decode_frame(_with_crc(bytes(body)), 129)
+    body = bytearray(block[:-4])
+    body[14:15] = b"\xff\xff\xff\xff\x7f"           # absurd params length
+    with pytest.raises(GvbError, match="exceed"):
+        W.decode_frame(_with_crc(bytes(body)), 129)
