@@ -55,7 +55,7 @@ class ChartOptions:
     cut_frames:  at most this many evenly spaced frames judge the global cut.
     param:       "stretch" (iteratively reweighted, stretch-minimizing) or "floater".
     param_frame: the reference frame of the interior parametrization.
-    iterations:  reweighted solves of the stretch minimization.
+    iterations:  at most this many reweighted solves of the stretch minimization.
     rotations:   boundary shifts tried to place the square's corners well (1: no search).
     """
 
@@ -64,8 +64,8 @@ class ChartOptions:
     cut_frames: int = 8
     param: str = "stretch"
     param_frame: int = 0
-    iterations: int = 8
-    rotations: int = 8
+    iterations: int = 10
+    rotations: int = 4
 
 
 def default_levels(size: int) -> int:

@@ -8,6 +8,7 @@ when the mean stretch no longer improves.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -102,21 +103,24 @@ def circle_map_quality(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, f
     """
     cut_faces, source = open_along_cut(faces, topo, cut)
     loop = check_disk(cut_faces, path) if check else boundary_loops(cut_faces)[0]
-    means, scores = [], np.zeros(len(faces))
-    for verts in frames:
+
+    def one_frame(verts: np.ndarray) -> tuple[float, np.ndarray]:
         v = verts[source]
         uv = solve_fixed_boundary(mean_value_weights(v, cut_faces), loop, circle_boundary(v, loop))
         l2, linf, area3 = face_stretch(uv, v, cut_faces)
         finite = np.isfinite(linf)
         top = linf[finite].max() if finite.any() else 1.0
-        scores += np.where(finite, linf / top, 1.0)
         m = float(normalized_l2(l2, area3, np.abs(signed_areas(uv, cut_faces))))
-        means.append(m if np.isfinite(m) else np.inf)
-    return float(np.mean(means)), scores / len(frames)
+        return (m if np.isfinite(m) else np.inf), np.where(finite, linf / top, 1.0)
+
+    with ThreadPoolExecutor(2) as pool:  # the sparse factorizations release the GIL: both cores help
+        results = list(pool.map(one_frame, frames))
+    means = [m for m, _ in results]
+    return float(np.mean(means)), np.mean([s for _, s in results], axis=0)
 
 
 def grow_cut(faces: np.ndarray, topo: EdgeTopology, cut: np.ndarray, frames: np.ndarray,
-             edge_lengths: np.ndarray, path: object, max_steps: int = 64, patience: int = 2,
+             edge_lengths: np.ndarray, path: object, max_steps: int = 64, patience: int = 1,
              progress: Callable[[int, float], None] | None = None) -> CutResult:
     """Greedy cut growth (paper section 3, "Cutting").
 

@@ -32,23 +32,32 @@ def vertex_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.n
 
 
 def stretch_minimize(verts: np.ndarray, faces: np.ndarray, weights: sp.csr_matrix, boundary: np.ndarray,
-                     boundary_uv: np.ndarray, iterations: int = 8, power: float = 0.5) -> tuple[np.ndarray, list[float]]:
+                     boundary_uv: np.ndarray, iterations: int = 10, power: float = 0.5,
+                     patience: int = 2) -> tuple[np.ndarray, list[float]]:
     """Reweighted solves from Floater's weights with the boundary fixed.
 
     verts (V, 3) reference-frame positions, faces (F, 3), weights (V, V) positive Floater weights,
-    boundary (B,) ids with boundary_uv (B, 2). Returns (best uv (V, 2), mean L2 stretch of every
-    iterate, the Floater map first).
+    boundary (B,) ids with boundary_uv (B, 2). At most `iterations` solves; stops early once
+    `patience` solves in a row improve the best mean stretch by less than 0.5%; a solve that makes
+    it worse is discarded and the next one steps from the best weights with half the power.
+    Returns (best uv
+    (V, 2), mean L2 stretch of every iterate, the Floater map first).
     """
     w = weights.tocsr().copy()
     uv = solve_fixed_boundary(w, boundary, boundary_uv)
-    best_uv, best = uv, float(mean_l2_stretch(uv, verts, faces))
-    history = [best]
+    best_uv, best, best_w = uv, float(mean_l2_stretch(uv, verts, faces)), w
+    history, stale = [best], 0
     for _ in range(iterations):
-        sigma = vertex_stretch(uv, verts, faces)
-        w = (w @ sp.diags(1.0 / np.maximum(sigma, 1e-12) ** power)).tocsr()
+        sigma = vertex_stretch(best_uv, verts, faces)
+        w = (best_w @ sp.diags(1.0 / np.maximum(sigma, 1e-12) ** power)).tocsr()
         uv = solve_fixed_boundary(w, boundary, boundary_uv)
         m = float(mean_l2_stretch(uv, verts, faces))
         history.append(m)
+        stale = stale + 1 if not m < best * 0.995 else 0
         if np.isfinite(m) and m < best:
-            best_uv, best = uv, m
+            best_uv, best, best_w = uv, m, w
+        else:
+            power *= 0.5  # overshot: step again from the best weights, half as far
+        if stale >= patience:
+            break
     return best_uv, history

@@ -31,11 +31,19 @@ class EdgeTopology:
         return self.edges[self.edge_faces == 1]
 
 
+def unique_pairs(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """np.unique(pairs, axis=0, return_inverse, return_counts) for (n, 2) non-negative ints, via 1D keys (fast)."""
+    width = int(pairs.max()) + 1 if len(pairs) else 1
+    keys, inverse, counts = np.unique(pairs[:, 0].astype(np.int64) * width + pairs[:, 1], return_inverse=True,
+                                      return_counts=True)
+    return np.stack([keys // width, keys % width], axis=1), inverse.ravel(), counts
+
+
 def edge_topology(faces: np.ndarray) -> EdgeTopology:
     """Unique edges, the face-to-edge map and edge valences of faces (F, 3)."""
     corner_edges = np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1)  # (F,3,2)
     flat = np.sort(corner_edges.reshape(-1, 2), axis=1)
-    edges, inverse, counts = np.unique(flat, axis=0, return_inverse=True, return_counts=True)
+    edges, inverse, counts = unique_pairs(flat)
     return EdgeTopology(edges=edges, face_edges=inverse.reshape(-1, 3), edge_faces=counts)
 
 
@@ -64,7 +72,7 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key = np.sort(directed, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = unique_pairs(key)
     boundary = directed[counts[inverse] == 1]
     nxt = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist()))
     loops, seen = [], set()
@@ -106,7 +114,7 @@ def check_chartable(faces: np.ndarray, n_vertices: int, path: object) -> np.ndar
     oriented, _ = igl.bfs_orient(np.ascontiguousarray(faces, dtype=np.int64))
     oriented = np.asarray(oriented, dtype=np.int64)
     directed = np.concatenate([oriented[:, [0, 1]], oriented[:, [1, 2]], oriented[:, [2, 0]]])
-    if len(np.unique(directed, axis=0)) != len(directed):
+    if len(unique_pairs(directed)[0]) != len(directed):
         raise GvbError("the surface is not orientable (like a Moebius strip); it cannot be cut into a disk", path)
     manifold_vertex = np.asarray(igl.is_vertex_manifold(oriented), dtype=bool).ravel()
     used = np.unique(oriented)

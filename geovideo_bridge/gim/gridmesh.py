@@ -54,7 +54,9 @@ def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     tri_px, welded = tri_px[ok], welded[ok]
     # where a cut ends at a corner of the square, welding folds the corner quad into two
     # coincident triangles of opposite orientation: drop both, the seam closes without them
-    _, inverse, counts = np.unique(np.sort(welded, axis=1), axis=0, return_inverse=True, return_counts=True)
+    sorted_px = np.sort(welded, axis=1).astype(np.int64)
+    key = (sorted_px[:, 0] * (size * size) + sorted_px[:, 1]) * (size * size) + sorted_px[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     single = counts[inverse.ravel()] == 1
     tri_px, welded = tri_px[single], welded[single]
     used, faces = np.unique(welded, return_inverse=True)
