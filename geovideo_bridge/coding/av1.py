@@ -58,7 +58,8 @@ def _options(options: dict | None, path) -> dict:
 def _codec_args(opts: dict) -> list[str]:
     args = ["-c:v", "libaom-av1", "-threads", str(THREADS), "-cpu-used", str(opts["cpu-used"]), "-b:v", "0"]
     if opts["lossless"]:
-        args += ["-crf", "0", "-aom-params", "lossless=1"]
+        # all-intra needs no look-ahead; libaom's default lag buffer ran out of memory on long 257 inputs
+        args += ["-crf", "0", "-aom-params", "lossless=1", "-lag-in-frames", "0"]
     else:
         args += ["-crf", str(opts["crf"])]
     if opts["keyint"] is not None:
