@@ -240,8 +240,9 @@ class Decoded:
     images: np.ndarray | None = None
 
 
-def decode_codes(path, sideband: dict) -> Iterator[tuple[int, np.ndarray]]:
-    """(display index, reconstructed codes (N, N, 3) float64) for every frame, in display order."""
+def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) for every frame (but B-frames with
+    skip_b), in display order."""
     size = sideband["image"]["size"]
     codec = get_codec(sideband["codec"]["name"])
     coding = sideband.get("coding") or {"order": list(range(sideband["frames"])), "residual_offset": 0}
@@ -251,16 +252,17 @@ def decode_codes(path, sideband: dict) -> Iterator[tuple[int, np.ndarray]]:
 
         offset = RESIDUAL_OFFSET if codec.CODEC.get("input") == "uint16" else 0
         scale = codec.CODEC.get("scale", 1.0)
-        stored = (codec.decode_frame(block, size, path).astype(np.float64) / scale - (0 if types[f] == "I" else offset)
+        stored = ((lambda b=block, f=f: codec.decode_frame(b, size, path).astype(np.float64) / scale
+                   - (0 if types[f] == "I" else offset))
                   for f, (_, block) in zip(coding["order"], read_blocks(path)))
     else:
         offset = coding.get("residual_offset", 0)
-        stored = (frame.astype(np.float64) - (0 if types[f] == "I" else offset)
+        stored = ((lambda x=frame, f=f: x.astype(np.float64) - (0 if types[f] == "I" else offset))
                   for f, frame in zip(coding["order"], codec.decode(path, size)))
     if "coding" not in sideband:  # all-intra files of the first layout
         sideband = {**sideband, "coding": {**coding, "references": [[]] * sideband["frames"],
                                            "transforms": [[]] * sideband["frames"], "affine_bits": 11}}
-    yield from decode_sequence(stored, sideband, path)
+    yield from decode_sequence(stored, sideband, path, skip_b)
 
 
 def decode_images(path, sideband: dict, progress: Progress | None = None) -> Iterator[np.ndarray]:

@@ -70,7 +70,7 @@ def test_closed_loop_lossless_stream_round_trip(tmp_path):
     types, coding = coding_sideband(coded, len(frames), plan, residual_stream=True)
     assert types[0] == "I" and "P" in types and "B" in types
     sideband = {"frames": len(frames), "frame_types": types, "coding": coding}
-    stored = (f.astype(np.float64) - (0 if types[i] == "I" else coding["residual_offset"])
+    stored = ((lambda f=f, i=i: f.astype(np.float64) - (0 if types[i] == "I" else coding["residual_offset"]))
               for i, f in zip(coding["order"], codec.decode(tmp_path / "t.mkv", 33)))
     out = list(decode_sequence(stored, sideband, "t.mkv"))
     assert [t for t, _ in out] == list(range(len(frames)))

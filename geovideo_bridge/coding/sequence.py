@@ -101,11 +101,14 @@ def _frame_coder(codec: ModuleType, options: dict, size: int):
 
 def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
                     codec: ModuleType, plan: Plan, track_path: Path | None = None,
-                    progress: Callable[[int, int], None] | None = None) -> Coded:
+                    progress: Callable[[int, int], None] | None = None,
+                    recon_out: dict[int, np.ndarray] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Returns the coding order (a P/B frame whose
     16-bit residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
+    recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
+    must reproduce bit for bit).
     """
     specs = structure(n_frames, codec, plan)
     last_use = last_uses([(s.index, s.refs) for s in specs])
@@ -134,6 +137,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
             rec = decoded if pred is None else pred + decoded
             keep_references(recon, spec.index, rec, last_use, k)
+            if recon_out is not None:
+                recon_out[spec.index] = rec
             if progress:
                 progress(k + 1, n_frames)
 
@@ -164,11 +169,13 @@ def coding_sideband(coded: Coded, n_frames: int, plan: Plan, residual_stream: bo
     }
 
 
-def decode_sequence(payloads: Iterator[np.ndarray], sideband: dict, path) -> Iterator[tuple[int, np.ndarray]]:
+def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict, path,
+                    skip_b: bool = False) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.
 
-    payloads: the decoded data of every stored frame in coding order (float64; residual frames
-    with any stored offset already removed by the caller).
+    payloads: for every stored frame in coding order, a function that decodes it (float64;
+    residual frames with any stored offset already removed). skip_b: B-frames are neither
+    decoded nor returned (nothing refers to them, so the other frames come out the same).
     """
     coding = sideband["coding"]
     types = sideband["frame_types"]
@@ -178,18 +185,22 @@ def decode_sequence(payloads: Iterator[np.ndarray], sideband: dict, path) -> Ite
     ready: dict[int, np.ndarray] = {}
     next_out = 0
     count = 0
-    for index, payload in zip(coding["order"], payloads):
-        if types[index] == "I":
-            rec = payload
-        else:
-            spec = FrameSpec(index, types[index], tuple(coding["references"][index]))
-            maps = [coding["transforms"][index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
-            rec = np.rint(predict(spec, recon, maps, coding["affine_bits"])) + payload
-        keep_references(recon, index, rec, last_use, count)
+    for index, load in zip(coding["order"], payloads):
         count += 1
-        ready[index] = rec
+        if skip_b and types[index] == "B":
+            ready[index] = None
+        else:
+            rec = load()
+            if types[index] != "I":
+                spec = FrameSpec(index, types[index], tuple(coding["references"][index]))
+                maps = [coding["transforms"][index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
+                rec = np.rint(predict(spec, recon, maps, coding["affine_bits"])) + rec
+            keep_references(recon, index, rec, last_use, count - 1)
+            ready[index] = rec
         while next_out in ready:
-            yield next_out, ready.pop(next_out)
+            frame = ready.pop(next_out)
+            if frame is not None:
+                yield next_out, frame
             next_out += 1
     if count != n:
         raise GvbError(f"the track has {count} frames, the sideband says {n} (truncated or damaged file)", path)
