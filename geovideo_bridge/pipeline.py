@@ -40,7 +40,9 @@ def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_
         "format": "geovideo-bridge",
         "version": sideband_schema.FORMAT_VERSION,
         "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta.get("pix_fmt") or codec_meta["codec_id"],
-                  "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"]},
+                  "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"],
+                  # samples are 16-bit codes; a 12-bit codec (x265, AV1) rounds them to its depth
+                  "depth": int(codec_meta.get("bits") or 16)},
         "image": {"size": size, "padding": 0},
         "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
         "fps": float(anim.fps),
