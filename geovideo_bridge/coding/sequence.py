@@ -12,6 +12,8 @@ Lossy stream codecs use their own inter prediction instead. All images are in co
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import ModuleType
@@ -105,20 +107,23 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     recon_out: dict[int, np.ndarray] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
-    Stream codecs write their track to track_path. Returns the coding order (a P/B frame whose
-    16-bit residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
+    Stream codecs write their track to track_path. Frame codecs code closed GOPs on two threads
+    (each GOP depends on nothing before it). Returns the coding order (a P/B frame whose 16-bit
+    residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
-    must reproduce bit for bit).
+    must reproduce bit for bit). codes_of must be safe to call from two threads.
     """
     specs = structure(n_frames, codec, plan)
-    last_use = last_uses([(s.index, s.refs) for s in specs])
     coded = Coded(specs=[], maps={})
-    recon: dict[int, np.ndarray] = {}
     frame_coder = _frame_coder(codec, plan.options, size) if is_frame_codec(codec) else None
-    blocks: list[bytes] = []
+    done = [0]
+    lock = threading.Lock()
 
-    def payloads() -> Iterator[np.ndarray]:
-        for k, spec in enumerate(specs):
+    def code_frames(run: list[FrameSpec], out: list) -> Iterator[np.ndarray]:
+        """Code one run of frames that refers only to itself; out collects (spec, maps, block)."""
+        last_use = last_uses([(s.index, s.refs) for s in run])
+        recon: dict[int, np.ndarray] = {}
+        for k, spec in enumerate(run):
             current = codes_of(spec.index)
             pred, maps = None, []
             if spec.kind != "I":
@@ -127,28 +132,39 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             payload = current if pred is None else current - pred
             if frame_coder is None and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
-            coded.specs.append(spec)
-            coded.maps[spec.index] = [q for m in maps for q in m]
+            block = None
             if frame_coder is not None:
-                data, decoded = frame_coder(payload, pred is not None)
-                blocks.append(data)
+                block, decoded = frame_coder(payload, pred is not None)
             else:
                 decoded = payload  # lossless stream: the decoder gets exactly this back
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
+            out.append((spec, [q for m in maps for q in m], block))
             rec = decoded if pred is None else pred + decoded
             keep_references(recon, spec.index, rec, last_use, k)
             if recon_out is not None:
                 recon_out[spec.index] = rec
             if progress:
-                progress(k + 1, n_frames)
+                with lock:
+                    done[0] += 1
+                    progress(done[0], n_frames)
 
+    results: list = []
     if frame_coder is not None:
-        for _ in payloads():
-            pass
-        coded.blocks = blocks
+        gops = [[]]
+        for spec in specs:
+            if spec.kind == "I" and gops[-1]:
+                gops.append([])
+            gops[-1].append(spec)
+        outs = [[] for _ in gops]
+        with ThreadPoolExecutor(2) as pool:  # numpy and the entropy coder release the GIL often enough
+            list(pool.map(lambda g: list(code_frames(*g)), zip(gops, outs)))
+        results = [r for out in outs for r in out]
+        coded.blocks = [block for _, _, block in results]
     else:
-        codec.encode(payloads(), size, fps, track_path, plan.options)
+        codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
         coded.track = track_path
+    coded.specs = [spec for spec, _, _ in results]
+    coded.maps = {spec.index: maps for spec, maps, _ in results}
     return coded
 
 
