@@ -64,6 +64,9 @@ def frames_stretch(chart: Chart, anim: Animation) -> dict:
 
 @dataclass
 class PackResult:
+    """What pack made. seconds: chart, setup (sampling, seams), rate_search (the extra passes of
+    --bpv), encode (the final coding pass with the container)."""
+
     path: Path
     bytes: int
     bpv: float
@@ -148,17 +151,20 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
                 write_mkv(track, sideband, atomic.tmp)
             return os.path.getsize(atomic.tmp), sideband, coded
 
+        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
         if overrides.get("bpv") is not None:
             target = overrides["bpv"] * anim.n_vertices * anim.n_frames / 8
             plan = search_rate(write, plan, quality_knob(settings["codec"]), target, settings, say)
+        t2 = time.perf_counter()
         nbytes, sideband, coded = write(plan, progress)
-        t_encode = time.perf_counter() - t1
+        t_encode = time.perf_counter() - t2
         if settings.get("lossless"):
             verify_lossless(atomic.tmp, sideband, codes_of, out_path)
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
-                      seconds={"chart": t_chart, "encode": t_encode})
+                      seconds={"chart": t_chart, "setup": t_setup, "rate_search": t2 - t1 - t_setup,
+                               "encode": t_encode})
 
 
 def search_rate(write, plan: Plan, knob: dict, target_bytes: float, settings: dict, say) -> Plan:
