@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geovideo_bridge.chart.chart import build_chart
+from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.metrics import surface_distance
 from geovideo_bridge.pipeline import pack, unpack
@@ -31,12 +31,11 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 def run_one(anim, size: int, eval_frames: int, workdir: Path) -> dict:
     t0 = time.perf_counter()
-    chart = build_chart(anim, size)
+    chart = build_chart(anim, chart_grid(size), ChartOptions(), max_grid=size - 1)
     t_chart = time.perf_counter() - t0
     out = workdir / f"bench-{size}.mkv"
-    t0 = time.perf_counter()
     result = pack(anim, out, size=size, chart=chart)
-    t_pack = time.perf_counter() - t0
+    t_pack = result.seconds["setup"] + result.seconds["encode"]
     t0 = time.perf_counter()
     decoded = unpack(out)
     t_unpack = time.perf_counter() - t0
