@@ -26,7 +26,7 @@ import numpy as np
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.metrics import surface_distance
-from geovideo_bridge.pipeline import decode_images, pack, read_header, unpack
+from geovideo_bridge.pipeline import pack, unpack
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 LOSSY = {  # name: (preset, overrides)

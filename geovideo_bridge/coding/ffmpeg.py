@@ -113,3 +113,19 @@ def read_ffmpeg(args: Sequence[str], chunk_size: int, path: object | None = None
             proc.stdout.close()
         if rc != 0:
             raise GvbError(f"ffmpeg failed: {_first_error(err)}", path)
+
+
+def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=None) -> Iterator[bytes]:
+    """Planar little-endian bytes, (3, size, size) order, of each uint16 (size, size, 3) frame, for
+    ffmpeg's yuv444p* rawvideo input (plane k = channel k: no colour conversion). convert maps a
+    frame to the codec's samples first (e.g. to 12 bits); count[0] counts the frames."""
+    import numpy as np
+
+    for i, frame in enumerate(frames):
+        frame = np.asarray(frame)
+        if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
+            raise GvbError(f"frame {i} is {frame.dtype} {frame.shape}, expected uint16 ({size}, {size}, 3)",
+                           out_path)
+        count[0] += 1
+        samples = frame if convert is None else convert(frame)
+        yield np.ascontiguousarray(samples.transpose(2, 0, 1), dtype="<u2").tobytes()

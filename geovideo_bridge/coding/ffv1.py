@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import GvbError
 from ..atomic import AtomicOutput
-from .ffmpeg import read_ffmpeg, run_ffmpeg
+from .ffmpeg import planar_bytes, read_ffmpeg, run_ffmpeg
 
 CODEC = {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
 
@@ -33,17 +33,6 @@ def _options(options: dict | None, out_path) -> dict:
     return opts
 
 
-def _frame_bytes(frames: Iterable[np.ndarray], size: int, out_path, count: list) -> Iterator[bytes]:
-    """Planar little-endian bytes of each (size, size, 3) uint16 frame: (3, size, size) order."""
-    for i, frame in enumerate(frames):
-        frame = np.asarray(frame)
-        if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
-            raise GvbError(f"frame {i} is {frame.dtype} {frame.shape}, expected uint16 ({size}, {size}, 3)",
-                           out_path)
-        count[0] += 1
-        yield np.ascontiguousarray(frame.transpose(2, 0, 1), dtype="<u2").tobytes()
-
-
 def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None = None) -> None:
     """Encode ``frames`` (iterable of uint16 (size, size, 3) arrays, streamed one at a time) into a
     video-only Matroska file at ``out_path``, all-intra FFV1, byte-identical for identical input.
@@ -60,7 +49,7 @@ def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, option
                     "-map", "0:v:0", "-c:v", "ffv1", "-level", str(opts["level"]),
                     "-slices", str(opts["slices"]), "-context", str(opts["context"]), "-g", "1",
                     "-pix_fmt", CODEC["pix_fmt"], *BITEXACT, "-f", "matroska", tmp],
-                   _frame_bytes(frames, size, out_path, count), path=out_path)
+                   planar_bytes(frames, size, out_path, count), path=out_path)
         if count[0] == 0:
             raise GvbError("no frames to encode", out_path)
 

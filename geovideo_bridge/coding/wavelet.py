@@ -664,7 +664,7 @@ def _traverse(plan: _Plan, visit, dense, classes=None) -> None:
     returns their "all descendants zero" flags (None at level 0), in that order;
     dense[k] must then hold the level's magnitudes (zero where not coded); classes[k], if
     given, their context classes (else computed from dense[k])."""
-    parents = None
+    parents = parent_cls_all = None  # set at the end of each level for the next, finer one
     for k in range(plan.levels - 1, -1, -1):
         if k == plan.levels - 1:
             positions = np.arange(plan.nsyms[k])

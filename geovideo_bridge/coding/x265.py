@@ -37,7 +37,7 @@ import numpy as np
 
 from ..atomic import AtomicOutput
 from ..errors import GvbError
-from .ffmpeg import read_ffmpeg, run_ffmpeg
+from .ffmpeg import planar_bytes, read_ffmpeg, run_ffmpeg
 
 PIX_FMT = "yuv444p12le"
 BITS = 12
@@ -195,17 +195,6 @@ def _x265_params(opts: dict, size: int) -> str:
 
 # --- shared 12-bit stream machinery --------------------------------------------------------------
 
-def _frame_bytes(frames: Iterable[np.ndarray], size: int, out_path, count: list) -> Iterator[bytes]:
-    """Planar little-endian 12-bit samples of each (size, size, 3) uint16 frame, (3, size, size)."""
-    for i, frame in enumerate(frames):
-        frame = np.asarray(frame)
-        if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
-            raise GvbError(f"frame {i} is {frame.dtype} {frame.shape}, expected uint16 ({size}, {size}, 3)",
-                           out_path)
-        count[0] += 1
-        yield np.ascontiguousarray(to_12bit(frame).transpose(2, 0, 1), dtype="<u2").tobytes()
-
-
 def probe(path) -> dict:
     """video_stream_info(path) plus ``"codec_id"`` (the canonical codec name, e.g. "av1" whichever
     decoder PyAV picked, or None) and ``"profile"`` (the codec profile name, or None)."""
@@ -237,7 +226,7 @@ def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size:
         run_ffmpeg(["-f", "rawvideo", "-pix_fmt", PIX_FMT, "-s", f"{size}x{size}",
                     "-framerate", repr(float(fps)), "-i", "pipe:0", "-map", "0:v:0",
                     *codec_args, "-pix_fmt", PIX_FMT, *BITEXACT, "-f", "matroska", tmp],
-                   _frame_bytes(frames, size, out_path, count), path=out_path)
+                   planar_bytes(frames, size, out_path, count, convert=to_12bit), path=out_path)
         if count[0] == 0:
             raise GvbError("no frames to encode", out_path)
         info = probe(tmp)
