@@ -32,7 +32,6 @@ larger than what the file holds; checksums are verified for every element that i
 from __future__ import annotations
 
 import bisect
-import json
 import math
 import os
 import struct
@@ -42,7 +41,7 @@ from typing import Iterable, Iterator
 
 from ..atomic import AtomicOutput
 from ..errors import GvbError
-from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, sideband_bytes
+from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, parse_sideband, sideband_bytes
 
 # --- element IDs (Matroska / EBML, RFC 8794 and RFC 9559) -------------------------------------
 EBML = 0x1A45DFA3
@@ -879,15 +878,4 @@ def read_block_sideband(path) -> dict:
             data = next((d for n, m, d in files if m == SIDEBAND_MIME), None)
         if data is None:
             raise _Bad(f"no {SIDEBAND_NAME} attachment: not a geovideo-bridge file")
-    try:
-        side = json.loads(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise GvbError("sideband attachment is not UTF-8 text", path) from None
-    except json.JSONDecodeError as err:
-        raise GvbError(f"sideband attachment is not valid JSON ({err.msg} at line {err.lineno} "
-                       f"column {err.colno})", path) from None
-    except RecursionError:
-        raise GvbError("sideband attachment is nested too deeply", path) from None
-    if not isinstance(side, dict):
-        raise GvbError("sideband attachment is not a JSON object", path)
-    return side
+    return parse_sideband(data, path)

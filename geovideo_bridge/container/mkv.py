@@ -67,6 +67,11 @@ def read_sideband(path) -> dict:
         if att is None:
             raise GvbError(f"no {SIDEBAND_NAME} attachment: not a geovideo-bridge file", path)
         data = bytes(att.data)
+    return parse_sideband(data, path)
+
+
+def parse_sideband(data: bytes, path) -> dict:
+    """The JSON object in sideband bytes; one-line GvbError for text that is not one."""
     try:
         side = json.loads(data.decode("utf-8"))
     except UnicodeDecodeError:
