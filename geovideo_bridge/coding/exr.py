@@ -25,16 +25,14 @@ float64.
 from __future__ import annotations
 
 import io
-import struct
-import zlib
 
 import numpy as np
 
 from ..errors import GvbError
+from .framing import frame_block, unframe_block
 from .x265 import merge_options
 
 MAGIC = b"GEXR"
-HEADER = struct.Struct("<4sI")
 
 # "scale": the pipeline stores code units (0..65535) times 2^-16, in [0, 1): exact in float32 and
 # within half's range (65504 is its largest finite value), with half's 11-bit relative precision.
@@ -101,7 +99,7 @@ def encode_frame(image: np.ndarray, options: dict | None = None, path=None) -> b
     except Exception as err:  # the binding raises assorted types
         raise GvbError(f"OpenEXR encoding failed: {err}", path) from None
     data = out.getvalue()
-    return HEADER.pack(MAGIC, zlib.crc32(data)) + data
+    return frame_block(MAGIC, data)
 
 
 def _check_header(header: dict, size: int, path) -> None:
@@ -129,17 +127,7 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
     """The float64 (size, size, 3) image of one block. Any malformed block raises GvbError."""
     import OpenEXR
 
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise GvbError(f"EXR block is {type(data).__name__}, not bytes", path)
-    data = bytes(data)
-    if len(data) < HEADER.size:
-        raise GvbError(f"EXR block too short ({len(data)} bytes)", path)
-    magic, crc = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise GvbError("not an EXR block (bad magic)", path)
-    payload = data[HEADER.size:]
-    if zlib.crc32(payload) != crc:
-        raise GvbError("EXR block is damaged (CRC mismatch)", path)
+    payload = unframe_block(data, MAGIC, "EXR", path)
     try:
         head = OpenEXR.File(io.BytesIO(payload), header_only=True)
         if len(head.parts) != 1:

@@ -23,16 +23,15 @@ lets OpenJPEG allocate anything; any malformed block raises GvbError.
 from __future__ import annotations
 
 import struct
-import zlib
 from contextlib import contextmanager
 
 import numpy as np
 
 from ..errors import GvbError
+from .framing import frame_block, unframe_block
 from .x265 import check_rounded, merge_options
 
 MAGIC = b"GJ2K"
-HEADER = struct.Struct("<4sI")
 
 CODEC = {"name": "j2k", "kind": "frame", "codec_id": "V_GVB/J2K", "bits": 16, "lossless": True,
          "input": "uint16"}
@@ -109,7 +108,7 @@ def encode_frame(image: np.ndarray, options: dict | None = None, path=None) -> b
     if not ok:
         raise GvbError("JPEG 2000 encoding failed", path)
     stream = _codestream(buf.tobytes(), path)
-    return HEADER.pack(MAGIC, zlib.crc32(stream)) + stream
+    return frame_block(MAGIC, stream)
 
 
 def _check_siz(stream: bytes, size: int, path) -> None:
@@ -135,17 +134,7 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
     """The uint16 (size, size, 3) image of one block. Any malformed block raises GvbError."""
     import cv2
 
-    if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise GvbError(f"JPEG 2000 block is {type(data).__name__}, not bytes", path)
-    data = bytes(data)
-    if len(data) < HEADER.size:
-        raise GvbError(f"JPEG 2000 block too short ({len(data)} bytes)", path)
-    magic, crc = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise GvbError("not a JPEG 2000 block (bad magic)", path)
-    stream = data[HEADER.size:]
-    if zlib.crc32(stream) != crc:
-        raise GvbError("JPEG 2000 block is damaged (CRC mismatch)", path)
+    stream = unframe_block(data, MAGIC, "JPEG 2000", path)
     _check_siz(stream, size, path)
     try:
         with _quiet_opencv():
