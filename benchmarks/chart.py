@@ -26,14 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, stretch_summary
-from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim.gridmesh import grid_mesh
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import seam_groups
-from geovideo_bridge.metrics import surface_distance
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+from common import SHARED, animations, eval_frames, frame_errors
+
 CONFIGS = {
     "minimal+floater": ChartOptions(cut="minimal", param="floater"),
     "frame0+floater": ChartOptions(cut="frame", cut_frame=0, param="floater"),
@@ -48,20 +47,15 @@ def remeshing_error(anim, chart, size: int, frames: np.ndarray) -> tuple[np.ndar
     s = sampling_matrix(chart, anim.n_vertices, size)
     grid = grid_mesh(size, seam_groups(chart, size))
     lo, hi = sequence_bbox(anim.positions)
-    rms, psnr = [], []
-    for t in frames:
-        image = dequantize(quantize(s @ anim.positions[t], lo, hi), lo, hi)
-        e = surface_distance(anim.positions[t], anim.faces, image[grid.vertex_pixels], grid.faces, samples=100_000)
-        rms.append(100 * e["rms_rel"])
-        psnr.append(e["psnr"])
-    return np.array(rms), np.array(psnr)
+    meshes = {t: dequantize(quantize(s @ anim.positions[t], lo, hi), lo, hi)[grid.vertex_pixels] for t in frames}
+    return frame_errors(anim, meshes, grid.faces, frames)
 
 
-def run(anim, name: str, size: int, label: str, options: ChartOptions, eval_frames: int) -> dict:
+def run(anim, name: str, size: int, label: str, options: ChartOptions, n_eval: int) -> dict:
     t0 = time.perf_counter()
     chart = build_chart(anim, chart_grid(size), options, max_grid=size - 1)
     total = time.perf_counter() - t0
-    pick = np.unique(np.linspace(0, anim.n_frames - 1, min(anim.n_frames, eval_frames)).round().astype(int))
+    pick = eval_frames(anim.n_frames, n_eval)
     stretch = stretch_summary(chart, anim.positions[pick])
     rms, psnr = remeshing_error(anim, chart, size, pick)
     return {"sequence": name, "size": size, "config": label, "cut_s": chart.seconds["cut"],
@@ -86,12 +80,7 @@ def main() -> int:
     rows = []
     print(f"{'sequence':<12}{'size':>5} {'config':<18}{'cut s':>7}{'steps':>6}{'param s':>8}{'mean L2':>8}"
           f"{'worst L2':>9}{'RMS% mean':>10}{'RMS% max':>9}{'PSNR mean':>10}{'PSNR min':>9}")
-    for inp in args.inputs:
-        if not Path(inp).exists():
-            print(f"skip {inp}: not found", file=sys.stderr)
-            continue
-        anim = load_animation(inp)
-        name = Path(inp).stem
+    for name, anim in animations(args.inputs):
         configs = {k: CONFIGS[k] for k in args.configs}
         for frac in args.single_frames:
             k = int(round(frac * (anim.n_frames - 1)))

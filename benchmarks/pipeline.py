@@ -19,17 +19,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
-from geovideo_bridge.formats import load_animation
-from geovideo_bridge.metrics import surface_distance
 from geovideo_bridge.pipeline import pack, unpack
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+from common import SHARED, animations, eval_frames, frame_errors
 
 
-def run_one(anim, size: int, eval_frames: int, workdir: Path) -> dict:
+def run_one(anim, size: int, n_eval: int, workdir: Path) -> dict:
     t0 = time.perf_counter()
     chart = build_chart(anim, chart_grid(size), ChartOptions(), max_grid=size - 1)
     t_chart = time.perf_counter() - t0
@@ -40,11 +37,8 @@ def run_one(anim, size: int, eval_frames: int, workdir: Path) -> dict:
     decoded = unpack(out)
     t_unpack = time.perf_counter() - t0
     T = anim.n_frames
-    pick = range(T) if eval_frames <= 0 else np.unique(np.linspace(0, T - 1, min(T, eval_frames)).astype(int))
-    errs = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], decoded.grid.faces,
-                             samples=100_000) for t in pick]
-    rms = np.array([e["rms_rel"] for e in errs]) * 100
-    psnr = np.array([e["psnr"] for e in errs])
+    pick = eval_frames(T, n_eval)
+    rms, psnr = frame_errors(anim, decoded.positions, decoded.grid.faces, pick)
     return {
         "size": size, "frames": T, "vertices": anim.n_vertices,
         "cut_s": chart.seconds["cut"], "param_s": chart.seconds["param"], "chart_s": t_chart,
@@ -52,7 +46,7 @@ def run_one(anim, size: int, eval_frames: int, workdir: Path) -> dict:
         "pack_fps": T / t_pack, "unpack_fps": T / t_unpack,
         "bytes": result.bytes, "bpv": result.bpv,
         "rms_mean_pct": float(rms.mean()), "rms_max_pct": float(rms.max()),
-        "psnr_mean_db": float(psnr.mean()), "psnr_min_db": float(psnr.min()), "eval_frames": len(errs),
+        "psnr_mean_db": float(psnr.mean()), "psnr_min_db": float(psnr.min()), "eval_frames": len(pick),
     }
 
 
@@ -69,12 +63,7 @@ def main() -> int:
     print(f"# {platform.processor() or platform.machine()}, Python {platform.python_version()}")
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
-        for inp in args.inputs:
-            if not Path(inp).exists():
-                print(f"skip {inp}: not found", file=sys.stderr)
-                continue
-            anim = load_animation(inp)
-            name = Path(inp).stem
+        for name, anim in animations(args.inputs):
             for size in args.sizes:
                 r = run_one(anim, size, args.eval_frames, Path(tmp))
                 r["sequence"] = name

@@ -21,14 +21,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
-from geovideo_bridge.formats import load_animation
-from geovideo_bridge.metrics import surface_distance
 from geovideo_bridge.pipeline import pack, unpack
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+from common import SHARED, animations, eval_frames, frame_errors
 LOSSY = {  # name: (preset, overrides)
     "wavelet-i": ("wavelet", {"gop": 1}),
     "wavelet-p": ("wavelet", {"gop": 16, "bframes": 0}),
@@ -40,13 +37,11 @@ LOSSY = {  # name: (preset, overrides)
 LOSSLESS = ["ffv1-lossless", "ffv1-affine", "x265-lossless", "av1-lossless", "j2k-lossless", "exr-half", "exr-float"]
 
 
-def measure(anim, path: Path, eval_frames: int) -> dict:
+def measure(anim, path: Path, n_eval: int) -> dict:
     t0 = time.perf_counter()
     dec = unpack(path)
     t_dec = time.perf_counter() - t0
-    pick = np.unique(np.linspace(0, anim.n_frames - 1, min(anim.n_frames, eval_frames)).round().astype(int))
-    psnr = np.array([surface_distance(anim.positions[t], anim.faces, dec.positions[t], dec.grid.faces,
-                                      samples=100_000)["psnr"] for t in pick])
+    _, psnr = frame_errors(anim, dec.positions, dec.grid.faces, eval_frames(anim.n_frames, n_eval))
     return {"psnr_mean": float(psnr.mean()), "psnr_min": float(psnr.min()), "decode_fps": anim.n_frames / t_dec}
 
 
@@ -65,14 +60,9 @@ def main() -> int:
     print(f"{'sequence':<13}{'config':<15}{'target':>7}{'bpv':>8}{'bytes':>10}{'PSNR mean':>10}{'PSNR min':>9}"
           f"{'enc f/s':>9}{'dec f/s':>9}")
     with tempfile.TemporaryDirectory() as tmp:
-        for inp in args.inputs:
-            if not Path(inp).exists():
-                print(f"skip {inp}: not found", file=sys.stderr)
-                continue
-            anim = load_animation(inp)
+        for name, anim in animations(args.inputs):
             if args.frames:
                 anim = replace(anim, positions=anim.positions[:args.frames])
-            name = Path(inp).stem
             chart = build_chart(anim, chart_grid(args.size), ChartOptions(), max_grid=args.size - 1)
             out = Path(tmp) / "x.mkv"
             jobs = [(p, p, {}, None) for p in args.lossless] + [
