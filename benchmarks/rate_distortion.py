@@ -7,8 +7,8 @@ For each sequence the chart is computed once (global cut, stretch-minimized). Ea
 configuration is packed at every target rate with --bpv (the pipeline searches the codec's
 quality knob), unpacked and measured: file bytes and bpv (all bytes), mean and worst-frame PSNR
 of the symmetric RMS surface distance to the original mesh (pymeshlab both ways, % of the
-bounding-box diagonal), encode and decode frames/s of the final pass (the rate search's extra
-passes are not counted). Every lossless preset is packed once (pack verifies it by decoding).
+bounding-box diagonal), encode frames/s of the final coding pass (container included; the
+per-file setup and the rate search's extra passes are not counted) and unpack frames/s. Every lossless preset is packed once (pack verifies it by decoding).
 """
 
 from __future__ import annotations
@@ -73,29 +73,16 @@ def main() -> int:
                 r = pack(anim, out, preset=preset, size=args.size, chart=chart, overrides=ov)
                 m = measure(anim, out, args.eval_frames)
                 row = {"sequence": name, "config": label, "preset": preset, "target_bpv": target, "bpv": r.bpv,
-                       "bytes": r.bytes, "encode_fps": anim.n_frames / r.seconds["encode"] if not target else None,
-                       "pack_seconds": time.perf_counter() - t0, **m,
+                       "bytes": r.bytes, "encode_fps": anim.n_frames / r.seconds["encode"],  # the final pass
+                       "pack_seconds": time.perf_counter() - t0, "seconds": r.seconds, **m,
                        "frame_types": "".join(r.sideband["frame_types"][:32]),
                        "options": r.sideband["codec"].get("options", {})}
-                if target:  # time one more pass with the found quality, without the search
-                    knob = {k: v for k, v in row["options"].items()}
-                    t1 = time.perf_counter()
-                    pack(anim, Path(tmp) / "y.mkv", preset=preset, size=args.size, chart=chart,
-                         overrides=dict(overrides, quality=knob.get(quality_option(preset))))
-                    row["encode_fps"] = anim.n_frames / (time.perf_counter() - t1)
                 rows.append(row)
                 print(f"{name:<13}{label:<15}{target or 0:>7g}{r.bpv:>8.3f}{r.bytes:>10}{m['psnr_mean']:>10.2f}"
                       f"{m['psnr_min']:>9.2f}{row['encode_fps']:>9.1f}{m['decode_fps']:>9.1f}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
-
-
-def quality_option(preset: str) -> str:
-    from geovideo_bridge.pipeline import quality_knob
-    from geovideo_bridge.presets import load_preset
-
-    return quality_knob(load_preset(preset)["codec"])["option"]
 
 
 if __name__ == "__main__":
