@@ -253,7 +253,7 @@ def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[i
     skip_b), in display order."""
     size = sideband["image"]["size"]
     codec = get_codec(sideband["codec"]["name"])
-    coding = sideband.get("coding") or {"order": list(range(sideband["frames"])), "residual_offset": 0}
+    coding = sideband["coding"]
     types = sideband["frame_types"]
     if is_frame_codec(codec):
         from .container.blocktrack import read_blocks
@@ -264,12 +264,9 @@ def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[i
                    - (0 if types[f] == "I" else offset))
                   for f, (_, block) in zip(coding["order"], read_blocks(path)))
     else:
-        offset = coding.get("residual_offset", 0)
+        offset = coding["residual_offset"]
         stored = ((lambda x=frame, f=f: x.astype(np.float64) - (0 if types[f] == "I" else offset))
                   for f, frame in zip(coding["order"], codec.decode(path, size)))
-    if "coding" not in sideband:  # all-intra files of the first layout
-        sideband = {**sideband, "coding": {**coding, "references": [[]] * sideband["frames"],
-                                           "transforms": [[]] * sideband["frames"], "affine_bits": 11}}
     yield from decode_sequence(stored, sideband, path, skip_b)
 
 

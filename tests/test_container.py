@@ -24,6 +24,8 @@ def good_sideband():
             "mesh": {"vertices": 100, "faces": 196},
             "seams": {"groups": [[0, 5, 9], [SIZE * SIZE - 1, 1]]},
             "cut_nodes": [{"vertex": 17, "pixels": [3, 4]}],
+            "coding": {"order": [0, 1, 2], "references": [[], [], []], "transforms": [[], [], []],
+                       "affine_bits": 11, "affine_bound": 2.0, "residual_offset": 0},
             "chart": {"method": "test"}}
 
 

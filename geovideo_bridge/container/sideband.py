@@ -133,8 +133,7 @@ def _check(s: dict) -> None:
 
     if "chart" in s and not isinstance(s["chart"], dict):
         raise _Bad("chart must be an object")
-    if "coding" in s:
-        _check_coding(_obj(s, "coding"), types)
+    _check_coding(_obj(s, "coding"), types)
 
 
 def _check_coding(c: dict, types: list) -> None:
