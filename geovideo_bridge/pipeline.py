@@ -22,7 +22,7 @@ from .errors import GvbError
 from .gim.gridmesh import GridMesh, grid_mesh
 from .gim.quantize import dequantize, quantize, sequence_bbox
 from .gim.sampling import sampling_matrix
-from .gim.seams import close_seams, cut_nodes, seam_groups
+from .gim.seams import cut_nodes, seam_closer, seam_groups
 from .presets import load_preset
 
 Progress = Callable[[int, int], None]
@@ -273,10 +273,10 @@ def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[i
 def decode_images(path, sideband: dict, progress: Progress | None = None) -> Iterator[np.ndarray]:
     """Dequantized, seam-closed geometry images (N, N, 3) float64, one per frame, in display order."""
     q = sideband["quantization"]
-    groups = sideband["seams"]["groups"]
+    close = seam_closer(sideband["seams"]["groups"])
     top = (1 << q["bits"]) - 1
     for t, codes in decode_codes(path, sideband):
-        yield close_seams(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]), groups)
+        yield close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
         if progress:
             progress(t + 1, sideband["frames"])
 

@@ -45,13 +45,19 @@ def cut_nodes(chart: Chart, size: int) -> list[dict]:
     return [{"vertex": v, "pixels": sorted(p)} for v, p in sorted(nodes.items())]
 
 
-def close_seams(image: np.ndarray, groups: list[list[int]]) -> np.ndarray:
-    """Set every seam group of a decoded image (N, N, 3) to the group's mean; returns a new float64 array."""
-    flat = image.reshape(-1, image.shape[-1]).astype(np.float64, copy=True)
-    if groups:
-        members = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
-        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
-        count = np.bincount(label, minlength=len(groups))[:, None]
+def seam_closer(groups: list[list[int]]):
+    """A function setting every seam group of an image (N, N, 3) to the group's mean (a new float64
+    array). The group index is built once, here, not for every frame."""
+    if not groups:
+        return lambda image: image.astype(np.float64, copy=True)
+    members = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
+    label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    count = np.bincount(label, minlength=len(groups))[:, None]
+
+    def close(image: np.ndarray) -> np.ndarray:
+        flat = image.reshape(-1, image.shape[-1]).astype(np.float64, copy=True)
         mean = np.stack([np.bincount(label, flat[members, c], len(groups)) for c in range(flat.shape[1])], 1)
         flat[members] = (mean / count)[label]
-    return flat.reshape(image.shape)
+        return flat.reshape(image.shape)
+
+    return close
