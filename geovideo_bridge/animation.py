@@ -15,6 +15,14 @@ class Animation:
     positions: (T, V, 3) float64, model units.
     fps:       frames per second of the timeline.
     source:    the path the animation was read from (used in error messages).
+    frame_names: one label per frame (file names when read from files), or empty.
+
+    Optional attributes that do not change over time (None when the input has none):
+    uv:        (U, 2) float64 texture coordinates, OBJ convention (u right, v up, origin at the
+               image's bottom-left corner).
+    faces_uv:  (F, 3) int64 indices into uv, corner by corner like faces.
+    texture:   (H, W, 3 or 4) uint8 image, row 0 at the top (as image files store it).
+    colors:    (V, 3 or 4) float64 per-vertex colours in [0, 1].
     """
 
     faces: np.ndarray
@@ -22,6 +30,10 @@ class Animation:
     fps: float = 30.0
     source: str = "<memory>"
     frame_names: tuple[str, ...] = field(default=())
+    uv: np.ndarray | None = None
+    faces_uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    colors: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
