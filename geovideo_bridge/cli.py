@@ -77,7 +77,8 @@ def cmd_pack(args) -> int:
                      "bpv": args.bpv, "quality": args.quality}
         result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
-                      overrides={k: v for k, v in overrides.items() if v is not None}, say=say, progress=bar)
+                      overrides={k: v for k, v in overrides.items() if v is not None},
+                      keep_connectivity=args.keep_connectivity, say=say, progress=bar)
     say(_describe_chart(result.sideband["chart"], None if chart else result.seconds["chart"]))
     n = result.sideband["image"]["size"]
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
@@ -108,13 +109,13 @@ def cmd_unpack(args) -> int:
     from .pipeline import unpack
 
     with progress_bar("decoding", args.quiet) as bar:
-        decoded = unpack(args.input, progress=bar)
-    g = decoded.grid
+        d = unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
+                   original_connectivity=args.original_connectivity, progress=bar)
     with progress_bar("writing", args.quiet) as bar:
-        written = write_animation(args.output, g.faces, decoded.positions, g.uv, g.faces_uv, args.format,
-                                  decoded.fps, progress=bar)
-    print(f"{args.output}: {len(written)} file(s), {decoded.positions.shape[0]} frames of "
-          f"{decoded.positions.shape[1]} vertices and {len(g.faces)} triangles")
+        written = write_animation(args.output, d.faces, d.positions, d.uv, d.faces_uv, args.format, d.fps,
+                                  progress=bar)
+    print(f"{args.output}: {len(written)} file(s), {d.positions.shape[0]} frames of "
+          f"{d.positions.shape[1]} vertices and {len(d.faces)} triangles at {d.fps:g} fps")
     return 0
 
 
@@ -154,6 +155,15 @@ def cmd_info(args) -> int:
         lines.append(f"stretch:     mean L2 {c.get('mean_l2_stretch', float('nan')):.3f} on the reference frame, "
                      f"{every.get('mean', float('nan')):.3f} over all frames (worst frame {every.get('worst_frame')}: "
                      f"{every.get('worst', float('nan')):.3f}); worst face L2 {c.get('max_l2_stretch', float('nan')):.3g}")
+    for k, c in enumerate(info["levels"]):  # the level-of-service table: what each --level costs
+        lines.append(f"{'levels:' if k == 0 else '':<13}--level {c['level']}: {c['size']}x{c['size']}, "
+                     f"{c['vertices']} vertices, {c['triangles']} triangles, "
+                     f"{c['mesh_bytes'] / 2**20:.2f} MiB per frame (+{c['image_bytes'] / 2**20:.2f} MiB "
+                     "image while decoding)")
+    lines.append("frame rates: " + "; ".join(f"{r['name']}: {r['frames']} frames at {r['fps']:g} fps"
+                                             for r in info["rates"]))
+    if info["attachments"]:
+        lines.append(f"attachments: {', '.join(info['attachments'])}")
     print("\n".join(lines))
     return 0
 
@@ -225,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     pk.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
     pk.add_argument("--chart", help="reuse a chart saved by gvb chart")
     pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
+    pk.add_argument("--keep-connectivity", action="store_true",
+                    help="store the input's faces and vertex places (for unpack --original-connectivity)")
     pk.set_defaults(run=cmd_pack)
 
     ch = sub.add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
@@ -236,6 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("input")
     up.add_argument("-o", "--output", required=True, help="output folder (obj, ply) or .npz file")
     up.add_argument("--format", choices=["obj", "ply", "npz"], default="obj")
+    up.add_argument("--level", type=int, default=0,
+                    help="level of detail L: the image decimated by 2^L (257 -> 129 -> 65; gvb info lists them)")
+    up.add_argument("--frames", help="A:B[:STEP] (B exclusive): decode only these frames, from the nearest I-frame")
+    up.add_argument("--skip-b", action="store_true", help="decode only I and P frames (a lower frame rate)")
+    up.add_argument("--original-connectivity", action="store_true",
+                    help="the input's own vertices and faces (a file packed with --keep-connectivity)")
     up.add_argument("-q", "--quiet", action="store_true")
     up.set_defaults(run=cmd_unpack)
 

@@ -14,12 +14,13 @@ from .animation import Animation
 from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
 from .coding import get_codec
 from .coding.sequence import (RESIDUAL_OFFSET, Coded, Plan, coding_sideband, decode_sequence, encode_sequence,
-                              is_frame_codec)
+                              frames_needed, is_frame_codec, stored_span)
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
 from .container.mkv import read_sideband, sideband_bytes, write_mkv
 from .errors import GvbError
 from .gim.gridmesh import GridMesh, grid_mesh
+from .gim.levels import decimate, level_cost, level_size, max_level
 from .gim.quantize import dequantize, quantize, sequence_bbox
 from .gim.sampling import sampling_matrix
 from .gim.seams import cut_nodes, seam_closer, seam_groups
@@ -97,15 +98,17 @@ def quality_knob(codec_name: str) -> dict:
 
 def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 257, chart: Chart | None = None,
          chart_options: ChartOptions = ChartOptions(), levels: int | None = None, sidecar: bool = False,
-         overrides: dict | None = None, say: Callable[[str], None] | None = None,
+         overrides: dict | None = None, keep_connectivity: bool = False, say: Callable[[str], None] | None = None,
          progress: Progress | None = None) -> PackResult:
     """Pack anim into out_path (.mkv): chart, sample, quantize, code (with prediction), attach the sideband.
 
     chart: a chart computed before (build_chart / load_chart); else one is built with
     chart_options on a boundary grid that leaves `levels` levels of detail (default: 65 coarsest).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
-    the knob is searched for). Lossless presets are verified by decoding. Nothing is written at
-    out_path unless every step succeeds.
+    the knob is searched for). keep_connectivity stores the input's faces and each vertex's place
+    in the image (for unpack's original connectivity). A texture (anim.uv, faces_uv, texture) and
+    vertex colours go in once, resampled into the chart's parametrization. Lossless presets are
+    verified by decoding. Nothing is written at out_path unless every step succeeds.
     """
     say = say or (lambda msg: None)
     overrides = overrides or {}
@@ -127,6 +130,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
     base = make_sideband(anim, chart, size, settings, codec.CODEC, lo, hi, bits)
+    attachments, listed = static_attachments(anim, chart, sampling, size, keep_connectivity)
+    if listed:
+        base["attachments"] = listed
 
     def codes_of(t: int) -> np.ndarray:
         return quantize((sampling @ anim.positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
@@ -146,9 +152,10 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
                 from .container.blocktrack import write_block_mkv
 
                 write_block_mkv(atomic.tmp, coded.blocks, codec.CODEC["codec_id"], size, anim.fps, sideband,
-                                keyframes=[t == "I" for t in (types[s.index] for s in coded.specs)])
+                                keyframes=[t == "I" for t in (types[s.index] for s in coded.specs)],
+                                attachments=attachments)
             else:
-                write_mkv(track, sideband, atomic.tmp)
+                write_mkv(track, sideband, atomic.tmp, attachments)
             return os.path.getsize(atomic.tmp), sideband, coded
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
@@ -165,6 +172,34 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"chart": t_chart, "setup": t_setup, "rate_search": t2 - t1 - t_setup,
                                "encode": t_encode})
+
+
+def texture_resolution(texture: np.ndarray, size: int) -> int:
+    """Side of the resampled texture: the input's larger side, at least N - 1, at most 2048."""
+    return int(min(2048, max(size - 1, *texture.shape[:2])))
+
+
+def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
+                       keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict]:
+    """(attachments [(name, MIME, bytes)], the sideband's "attachments" object) for what does not
+    change over time: texture, vertex colours, the original connectivity."""
+    from .gim import original, texture
+
+    files, listed = [], {}
+    if anim.texture is not None and anim.uv is not None and anim.faces_uv is not None:
+        r = texture_resolution(anim.texture, size)
+        image = texture.resample_texture(chart, anim.faces, anim.uv, anim.faces_uv, anim.texture, r)
+        files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, texture.png_bytes(image)))
+        listed["texture"] = {"name": texture.TEXTURE_ATTACHMENT, "size": r}
+    if anim.colors is not None:
+        image = texture.colors_image(sampling, anim.colors, size)
+        files.append((texture.COLORS_ATTACHMENT, texture.MIME, texture.png_bytes(image)))
+        listed["colors"] = {"name": texture.COLORS_ATTACHMENT, "size": size, "channels": int(image.shape[2])}
+    if keep_connectivity:
+        places = original.vertex_places(chart, anim.n_vertices, size)
+        files.append((original.ATTACHMENT, original.MIME, original.encode(anim.faces, places, size)))
+        listed["connectivity"] = {"name": original.ATTACHMENT, "vertices": anim.n_vertices, "faces": anim.n_faces}
+    return files, listed
 
 
 def search_rate(write, plan: Plan, knob: dict, target_bytes: float, settings: dict, say) -> Plan:
@@ -235,26 +270,69 @@ def read_header(path) -> dict:
 
 @dataclass
 class Decoded:
-    """A decoded geometry video as a mesh sequence.
+    """A decoded geometry video as a mesh sequence (what `unpack` returns).
 
-    positions: (T, M, 3) float64, faces (F, 3) over the M welded grid vertices, grid: the
-    connectivity with UVs; images: (T, N, N, 3) float64 seam-closed geometry images if kept.
+    positions: (T', M, 3) float64 for the decoded frames (display indices in `frames`);
+    faces (F, 3) over the M vertices: the welded grid mesh at the decoded level, or the input's
+    own faces with original connectivity; uv (U, 2) in [0, 1] with faces_uv (F, 3), or None;
+    fps: the decoded frames' rate (the file's, divided by a frame step); texture (H, W, C) uint8
+    and colors (M, C) float64 in [0, 1] when the file has them; grid: the grid mesh (None with
+    original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept.
     """
 
     positions: np.ndarray
-    grid: GridMesh
+    faces: np.ndarray
+    uv: np.ndarray | None
+    faces_uv: np.ndarray | None
     fps: float
+    frames: list[int]
     sideband: dict
+    grid: GridMesh | None = None
+    texture: np.ndarray | None = None
+    colors: np.ndarray | None = None
     images: np.ndarray | None = None
 
 
-def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[int, np.ndarray]]:
-    """(display index, reconstructed codes (N, N, 3) float64) for every frame (but B-frames with
-    skip_b), in display order."""
+def parse_frames(spec, n_frames: int, path=None) -> list[int]:
+    """Display indices from "A:B[:STEP]" (Python slice rules, B exclusive, parts optional), a single
+    "K", a slice, an iterable of ints, or None (all frames). GvbError for what selects nothing."""
+    if spec is None:
+        return list(range(n_frames))
+    if isinstance(spec, str):
+        try:
+            parts = [int(x) if x.strip() else None for x in spec.split(":")]
+        except ValueError:
+            raise GvbError(f"--frames {spec!r}: expected A:B[:STEP] with whole numbers", path) from None
+        if len(parts) == 1:
+            parts = [parts[0], None if parts[0] is None or parts[0] == -1 else parts[0] + 1]
+        if len(parts) > 3 or (len(parts) == 3 and parts[2] is not None and parts[2] <= 0):
+            raise GvbError(f"--frames {spec!r}: expected A:B[:STEP] with STEP > 0", path)
+        spec = slice(*parts)
+    frames = list(range(n_frames)[spec]) if isinstance(spec, slice) else [int(t) for t in spec]
+    if not frames:
+        raise GvbError(f"the frame selection is empty (the file has frames 0..{n_frames - 1})", path)
+    bad = [t for t in frames if not 0 <= t < n_frames]
+    if bad:
+        raise GvbError(f"frame {bad[0]} is out of range (the file has frames 0..{n_frames - 1})", path)
+    return frames
+
+
+def non_b_frames(sideband: dict) -> list[int]:
+    """The I and P frames: decoding only them gives a lower frame rate (half with one B between anchors)."""
+    return [t for t, kind in enumerate(sideband["frame_types"]) if kind != "B"]
+
+
+def decode_codes(path, sideband: dict, wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
+    all), in display order. Reads and decodes only the stored frames those need: from the
+    I-frame that starts their GOP, through the Cues (frame codecs) or a seek (stream codecs)."""
     size = sideband["image"]["size"]
     codec = get_codec(sideband["codec"]["name"])
     coding = sideband["coding"]
     types = sideband["frame_types"]
+    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband["frames"]) if wanted is None
+                                                      else wanted))
+    order = coding["order"][first:stop]
     if is_frame_codec(codec):
         from .container.blocktrack import read_blocks
 
@@ -262,36 +340,145 @@ def decode_codes(path, sideband: dict, skip_b: bool = False) -> Iterator[tuple[i
         scale = codec.CODEC.get("scale", 1.0)
         stored = ((lambda b=block, f=f: codec.decode_frame(b, size, path).astype(np.float64) / scale
                    - (0 if types[f] == "I" else offset))
-                  for f, (_, block) in zip(coding["order"], read_blocks(path)))
+                  for f, (_, block) in zip(order, read_blocks(path, first, stop)))
     else:
         offset = coding["residual_offset"]
+        if first == 0 and stop == len(coding["order"]):
+            frames = codec.decode(path, size)
+        else:
+            from .coding.avstream import decode_range
+
+            to_codes = getattr(codec, "from_12bit", None) if codec.CODEC.get("bits", 16) == 12 else None
+            frames = (x if to_codes is None else to_codes(x)
+                      for _, x in decode_range(path, size, sideband["fps"], first, stop))
         stored = ((lambda x=frame, f=f: x.astype(np.float64) - (0 if types[f] == "I" else offset))
-                  for f, frame in zip(coding["order"], codec.decode(path, size)))
-    yield from decode_sequence(stored, sideband, path, skip_b)
+                  for f, frame in zip(order, frames))
+    yield from decode_sequence(stored, sideband, path, wanted)
 
 
-def decode_images(path, sideband: dict, progress: Progress | None = None) -> Iterator[np.ndarray]:
-    """Dequantized, seam-closed geometry images (N, N, 3) float64, one per frame, in display order."""
+def decode_images(path, sideband: dict, wanted: list[int] | None = None,
+                  progress: Progress | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, dequantized seam-closed geometry image (N, N, 3) float64) for the wanted
+    frames (default all), in display order."""
     q = sideband["quantization"]
     close = seam_closer(sideband["seams"]["groups"])
     top = (1 << q["bits"]) - 1
-    for t, codes in decode_codes(path, sideband):
-        yield close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
+    total = sideband["frames"] if wanted is None else len(wanted)
+    for done, (t, codes) in enumerate(decode_codes(path, sideband, wanted), start=1):
+        yield t, close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
         if progress:
-            progress(t + 1, sideband["frames"])
+            progress(done, total)
 
 
-def unpack(path, keep_images: bool = False, progress: Progress | None = None) -> Decoded:
-    """Decode a packed file into a welded grid-mesh sequence."""
-    sideband = read_header(path)
+@dataclass(frozen=True)
+class Reader:
+    """How decoded images become meshes: vertices (M, 3) of an image, the faces, UVs, colours."""
+
+    vertices: Callable[[np.ndarray], np.ndarray]
+    faces: np.ndarray
+    uv: np.ndarray | None
+    faces_uv: np.ndarray | None
+    grid: GridMesh | None
+    texture: np.ndarray | None
+    colors: np.ndarray | None
+
+
+def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: bool = False) -> Reader:
+    """The Reader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
+    from .container.mkv import read_attachment
+    from .gim import original, texture
+
     size = sideband["image"]["size"]
-    grid = grid_mesh(size, sideband["seams"]["groups"])
+    top = max_level(sideband)
+    if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
+        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
+                       f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
+    attached = sideband.get("attachments", {})
+    tex = colors_img = None
+    if "texture" in attached:
+        tex = texture.png_image(_attachment(read_attachment, path, attached["texture"]), path)
+    if "colors" in attached:
+        colors_img = texture.png_image(_attachment(read_attachment, path, attached["colors"]), path)
+        colors_img = colors_img.astype(np.float64) / 255
+    if original_connectivity:
+        if "connectivity" not in attached:
+            raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
+        faces, places = original.decode(_attachment(read_attachment, path, attached["connectivity"]), size, path)
+        places = places / (1 << level)
+        return Reader(vertices=lambda image: original.sample(decimate(image, level), places), faces=faces,
+                      uv=None, faces_uv=None, grid=None, texture=None,
+                      colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
+    grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    return Reader(vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels], faces=grid.faces, uv=grid.uv,
+                  faces_uv=grid.faces_uv, grid=grid, texture=tex,
+                  colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
+
+
+def _attachment(read_attachment, path, entry) -> bytes:
+    name = entry.get("name") if isinstance(entry, dict) else None
+    data = read_attachment(path, name) if isinstance(name, str) else None
+    if data is None:
+        raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", path)
+    return data
+
+
+def select_frames(sideband: dict, frames=None, skip_b: bool = False, path=None) -> tuple[list[int], float]:
+    """(display indices to decode, their frame rate) for a frame selection and/or --skip-b."""
+    wanted = parse_frames(frames, sideband["frames"], path)
+    fps = sideband["fps"]
+    if isinstance(frames, str) and frames.count(":") == 2 and frames.split(":")[2].strip():
+        fps /= int(frames.split(":")[2])
+    elif isinstance(frames, slice) and frames.step:
+        fps /= frames.step
+    if skip_b:
+        keep = set(non_b_frames(sideband))
+        kept = [t for t in wanted if t in keep]
+        if not kept:
+            raise GvbError("the selected frames are all B-frames", path)
+        fps *= len(kept) / len(wanted)
+        wanted = kept
+    return wanted, fps
+
+
+@dataclass
+class FrameStream:
+    """A streaming unpack: frames come one at a time from `items`, (t, vertices (M, 3), image
+    (N, N, 3)), so memory stays bounded whatever the length."""
+
+    sideband: dict
+    reader: Reader
+    frames: list[int]
+    fps: float
+    items: Iterator[tuple[int, np.ndarray, np.ndarray]]
+
+
+def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
+                progress: Progress | None = None) -> FrameStream:
+    """unpack's options, frames decoded lazily (see FrameStream)."""
+    sideband = read_header(path)
+    reader = mesh_reader(path, sideband, level, original_connectivity)
+    wanted, fps = select_frames(sideband, frames, skip_b, path)
+    items = ((t, reader.vertices(image), image) for t, image in decode_images(path, sideband, wanted, progress))
+    return FrameStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
+
+
+def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
+           keep_images: bool = False, progress: Progress | None = None) -> Decoded:
+    """Decode a packed file into a mesh sequence.
+
+    level: level of detail L (the image decimated by 2^L: 257 -> 129 -> 65); frames: "A:B[:STEP]",
+    a slice or indices (only what they need is read and decoded); skip_b: only I and P frames;
+    original_connectivity: the input's own vertices and faces (if packed with keep_connectivity).
+    """
+    stream = iter_unpack(path, level, frames, skip_b, original_connectivity, progress)
     positions, images = [], []
-    for image in decode_images(path, sideband, progress):
-        positions.append(image.reshape(-1, 3)[grid.vertex_pixels])
+    for _, vertices, image in stream.items:
+        positions.append(vertices)
         if keep_images:
             images.append(image)
-    return Decoded(positions=np.stack(positions), grid=grid, fps=sideband["fps"], sideband=sideband,
+    r = stream.reader
+    return Decoded(positions=np.stack(positions), faces=r.faces, uv=r.uv, faces_uv=r.faces_uv, fps=stream.fps,
+                   frames=stream.frames, sideband=stream.sideband, grid=r.grid, texture=r.texture, colors=r.colors,
                    images=np.stack(images) if keep_images else None)
 
 
@@ -324,4 +511,20 @@ def file_info(path) -> dict:
         "cut_nodes": len(sideband["cut_nodes"]),
         "chart": sideband.get("chart", {}),
         "version": sideband["version"],
+        "attachments": sorted(sideband.get("attachments", {})),
+        "levels": [level_cost(sideband, k) for k in range(max_level(sideband) + 1)],
+        "rates": frame_rates(sideband),
     }
+
+
+def frame_rates(sideband: dict) -> list[dict]:
+    """The frame rates a decoder can choose: every frame, and (when there are B-frames) only I
+    and P frames, which nothing else needs to decode. {"name", "frames", "fps", "decoded"}:
+    decoded counts the frames that must be decoded for it."""
+    n, fps = sideband["frames"], sideband["fps"]
+    rates = [{"name": "all frames", "frames": n, "fps": fps, "decoded": n}]
+    anchors = non_b_frames(sideband)
+    if len(anchors) < n:
+        rates.append({"name": "--skip-b", "frames": len(anchors), "fps": fps * len(anchors) / n,
+                      "decoded": len(anchors)})
+    return rates

@@ -14,7 +14,7 @@ from geovideo_bridge.coding import get_codec
 from geovideo_bridge.coding.sequence import Plan, encode_sequence
 from geovideo_bridge.gim.quantize import quantize
 from geovideo_bridge.gim.sampling import sampling_matrix
-from geovideo_bridge.pipeline import decode_codes, pack, read_header, unpack
+from geovideo_bridge.pipeline import decode_codes, non_b_frames, pack, read_header, unpack
 from geovideo_bridge.presets import load_preset, preset_names
 from geovideo_bridge.samples import bending_torus, deforming_sphere
 
@@ -95,7 +95,7 @@ def test_dropping_b_frames_leaves_the_others_unchanged(tmp_path, sphere):
     r = pack(anim, tmp_path / "x.mkv", preset="wavelet-pb", size=SIZE, chart=chart)
     sb = read_header(r.path)
     full = dict(decode_codes(r.path, sb))
-    no_b = dict(decode_codes(r.path, sb, skip_b=True))
+    no_b = dict(decode_codes(r.path, sb, non_b_frames(sb)))
     b_frames = {t for t, k in enumerate(sb["frame_types"]) if k == "B"}
     assert b_frames and set(no_b) == set(full) - b_frames
     for t, codes in no_b.items():

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import ModuleType
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -185,38 +185,62 @@ def coding_sideband(coded: Coded, n_frames: int, plan: Plan, residual_stream: bo
     }
 
 
+def frames_needed(sideband: dict, wanted: Iterable[int]) -> set[int]:
+    """Display indices that must be decoded to reconstruct `wanted`: those frames and, transitively,
+    their references (a GOP's I-frame, the anchors of a B-frame)."""
+    refs = sideband["coding"]["references"]
+    needed: set[int] = set()
+    todo = list(wanted)
+    while todo:
+        f = todo.pop()
+        if f not in needed:
+            needed.add(f)
+            todo.extend(refs[f])
+    return needed
+
+
+def stored_span(sideband: dict, needed: set[int]) -> tuple[int, int]:
+    """(first, stop): the positions in coding order (= track order) that cover `needed`."""
+    at = [k for k, f in enumerate(sideband["coding"]["order"]) if f in needed]
+    return (at[0], at[-1] + 1) if at else (0, 0)
+
+
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict, path,
-                    skip_b: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+                    wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.
 
-    payloads: for every stored frame in coding order, a function that decodes it (float64;
-    residual frames with any stored offset already removed). skip_b: B-frames are neither
-    decoded nor returned (nothing refers to them, so the other frames come out the same).
+    payloads: for every stored frame of stored_span(sideband, frames_needed(sideband, wanted)), in
+    coding order, a function that decodes it (float64; residual frames with any stored offset
+    already removed). Frames in the span that no wanted frame needs are not decoded. wanted:
+    display indices to return (default all); e.g. every non-B frame for half the frame rate.
     """
     coding = sideband["coding"]
     types = sideband["frame_types"]
     n = sideband["frames"]
-    last_use = last_uses([(f, coding["references"][f]) for f in coding["order"]])
+    wanted = sorted(set(range(n) if wanted is None else wanted))
+    needed = frames_needed(sideband, wanted)
+    first, stop = stored_span(sideband, needed)
+    span = coding["order"][first:stop]
+    last_use = last_uses([(f, coding["references"][f] if f in needed else ()) for f in span])
     recon: dict[int, np.ndarray] = {}
     ready: dict[int, np.ndarray] = {}
+    want = set(wanted)
     next_out = 0
     count = 0
-    for index, load in zip(coding["order"], payloads):
+    for index, load in zip(span, payloads):
         count += 1
-        if skip_b and types[index] == "B":
-            ready[index] = None
-        else:
+        if index in needed:
             rec = load()
             if types[index] != "I":
                 spec = FrameSpec(index, types[index], tuple(coding["references"][index]))
                 maps = [coding["transforms"][index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
                 rec = np.rint(predict(spec, recon, maps, coding["affine_bits"])) + rec
             keep_references(recon, index, rec, last_use, count - 1)
-            ready[index] = rec
-        while next_out in ready:
-            frame = ready.pop(next_out)
-            if frame is not None:
-                yield next_out, frame
+            if index in want:
+                ready[index] = rec
+        while next_out < len(wanted) and wanted[next_out] in ready:
+            yield wanted[next_out], ready.pop(wanted[next_out])
             next_out += 1
-    if count != n:
-        raise GvbError(f"the track has {count} frames, the sideband says {n} (truncated or damaged file)", path)
+    if count != len(span):
+        raise GvbError(f"the track has {first + count} frames, the sideband says {n} (truncated or damaged file)",
+                       path)

@@ -1,0 +1,53 @@
+"""Levels of detail: every 2^L-th row and column of a geometry image (paper section 4.2).
+
+Cut-nodes sit on multiples of 2^L for every level the chart was made for, and seam mates
+keep their distance to the cut-nodes, so the decimated boundary still pairs up: seams stay
+closed at every level. Everything here works from the sideband alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gridmesh import grid_mesh
+
+
+def level_size(size: int, level: int) -> int:
+    """Image side at level L: (N - 1) / 2^L + 1 (257 -> 129 -> 65 ...)."""
+    return (size - 1) // (1 << level) + 1
+
+
+def max_level(sideband: dict) -> int:
+    """The coarsest level whose grid holds every cut-node of the file and is at least 5 pixels a
+    side (a 3 x 3 grid cannot close a cut surface)."""
+    size = sideband["image"]["size"]
+    pixels = [p for node in sideband["cut_nodes"] for p in node["pixels"]]
+    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
+    level = 0
+    while (size - 1) % (2 << level) == 0 and (size - 1) // (2 << level) >= 4:
+        step = 2 << level
+        if np.any(r % step) or np.any(c % step):
+            break
+        level += 1
+    return level
+
+
+def decimate(image: np.ndarray, level: int) -> np.ndarray:
+    """(N, N, C) -> (N', N', C): every 2^L-th row and column."""
+    step = 1 << level
+    return image[::step, ::step]
+
+
+def level_cost(sideband: dict, level: int) -> dict:
+    """What decoding one frame at `level` gives and costs, from the header alone.
+
+    {"level", "size", "vertices", "triangles", "mesh_bytes", "image_bytes"}: the welded output
+    mesh; the memory of one decoded frame's float64 positions (M, 3); and of the float64 geometry
+    image (N, N, 3) the decoder holds while reading it (always at full size: the codecs decode
+    every level).
+    """
+    size = sideband["image"]["size"]
+    mesh = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    n = level_size(size, level)
+    return {"level": level, "size": n, "vertices": int(len(mesh.vertex_pixels)), "triangles": int(len(mesh.faces)),
+            "mesh_bytes": int(len(mesh.vertex_pixels) * 3 * 8), "image_bytes": int(size * size * 3 * 8)}

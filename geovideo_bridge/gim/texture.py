@@ -1,0 +1,115 @@
+"""One texture for all frames: attributes that do not change over time, resampled once into the
+geometry image's parametrization (paper section 1: every frame shares one parametrization).
+
+- texture: an input image mapped by per-corner texture coordinates is resampled so that texel
+  (u, v) of the new image shows the surface point at chart coordinates (u, v); the unpacked
+  grid mesh's own UVs (column, row) / (N - 1) then address it in every frame.
+- colours: per-vertex colours are sampled on the image grid like positions are (S @ colours),
+  so pixel (i, j) of the colour image belongs to pixel (i, j) of every geometry image.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..chart.chart import Chart
+from .sampling import rasterize
+
+TEXTURE_ATTACHMENT = "gvb-texture.png"
+COLORS_ATTACHMENT = "gvb-colors.png"
+MIME = "image/png"
+
+
+def parent_faces(chart: Chart, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each chart triangle, the original face it lies in and its corners' weights there.
+
+    Corners of chart triangles are original vertices or points on original edges (corners of
+    the square, split chords); the union of their supports is the original face's vertices.
+    Returns (parent (Fc,) int64 into faces, weights (Fc, 3, 3): weights[f, i, j] is the weight of
+    faces[parent[f], j] in corner i of chart triangle f).
+    """
+    lift = chart.lift.tocsr()
+    n_c = len(chart.faces)
+    incidence = sp.csr_matrix((np.ones(3 * n_c), (np.repeat(np.arange(n_c), 3), chart.faces.ravel())),
+                              shape=(n_c, lift.shape[0]))
+    support = (incidence @ lift).tocsr()
+    support.eliminate_zeros()
+    counts = np.diff(support.indptr)
+    if (counts != 3).any():
+        raise ValueError(f"{int((counts != 3).sum())} chart triangles do not lie in one original face")
+    support.sort_indices()
+    keys = support.indices.reshape(n_c, 3).astype(np.int64)
+    sorted_faces = np.sort(faces, axis=1).astype(np.int64)
+    v = int(faces.max()) + 1
+    code = lambda t: (t[:, 0] * v + t[:, 1]) * v + t[:, 2]  # noqa: E731
+    face_codes = code(sorted_faces)
+    order = np.argsort(face_codes)
+    at = np.searchsorted(face_codes[order], code(keys))
+    at = np.minimum(at, len(order) - 1)
+    parent = order[at]
+    if (face_codes[parent] != code(keys)).any():
+        raise ValueError("a chart triangle's vertices are not one original face")
+    rows = chart.faces[:, :, None].repeat(3, axis=2)  # (Fc, 3 corners, 3 parent vertices)
+    cols = faces[parent][:, None, :].repeat(3, axis=1)
+    weights = np.asarray(lift[rows.ravel(), cols.ravel()]).reshape(n_c, 3, 3)
+    return parent, weights
+
+
+def texel_grid(chart: Chart, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chart triangle and barycentric weights of every texel centre of an R x R image, row 0 at
+    the top (v = 1): (tri (R, R), bary (R, R, 3))."""
+    uv = chart.uv / chart.grid * resolution - 0.5  # texel centres land on integer lattice points
+    tri, bary = rasterize(uv, chart.faces, resolution)
+    return tri.reshape(resolution, resolution)[::-1], bary.reshape(resolution, resolution, 3)[::-1]
+
+
+def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
+                     texture: np.ndarray, resolution: int) -> np.ndarray:
+    """The input texture (H, W, C) uint8, addressed by uv (U, 2) through faces_uv (F, 3), as an
+    (R, R, C) uint8 image over the chart's square (bilinear, repeating outside [0, 1])."""
+    import cv2
+
+    parent, weights = parent_faces(chart, faces)
+    tri, bary = texel_grid(chart, resolution)
+    w = np.einsum("rci,rcij->rcj", bary, weights[tri])  # (R, R, 3) over the parent's corners
+    corner_uv = uv[faces_uv[parent[tri]]]  # (R, R, 3, 2)
+    st = np.einsum("rcj,rcjk->rck", w, corner_uv)
+    h, wid = texture.shape[:2]
+    map_x = (st[..., 0] * wid - 0.5).astype(np.float32)
+    map_y = ((1 - st[..., 1]) * h - 0.5).astype(np.float32)
+    out = cv2.remap(np.ascontiguousarray(texture), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    return out.reshape(resolution, resolution, -1).squeeze(-1) if texture.ndim == 2 else out
+
+
+def colors_image(sampling: sp.csr_matrix, colors: np.ndarray, size: int) -> np.ndarray:
+    """Per-vertex colours (V, C) in [0, 1] on the image grid: (N, N, C) uint8."""
+    return np.rint(np.clip(sampling @ colors, 0, 1) * 255).astype(np.uint8).reshape(size, size, -1)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """An (H, W, C) uint8 image as PNG bytes (deterministic: no time or text chunks)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG", optimize=True)
+    return buf.getvalue()
+
+
+def png_image(data: bytes, path) -> np.ndarray:
+    """PNG bytes -> (H, W, C) uint8; GvbError if they are not a PNG image."""
+    from PIL import Image, UnidentifiedImageError
+
+    from ..errors import GvbError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.format != "PNG":
+                raise GvbError("attached texture is not a PNG image", path)
+            if im.width * im.height > 1 << 26:
+                raise GvbError(f"attached texture is {im.width}x{im.height}, too large", path)
+            return np.asarray(im.convert("RGBA" if "A" in im.getbands() else "RGB"))
+    except (UnidentifiedImageError, OSError, ValueError) as err:
+        raise GvbError(f"attached texture cannot be read ({err})", path) from None
