@@ -34,3 +34,19 @@ def surface_distance(orig_verts: np.ndarray, orig_faces: np.ndarray, rec_verts: 
     rms, hd = max(ab[0], ba[0]), max(ab[1], ba[1])
     return {"rms": rms, "hausdorff": hd, "rms_rel": rms / diag, "hausdorff_rel": hd / diag,
             "psnr": float(20 * np.log10(diag / rms)) if rms > 0 else float("inf"), "diagonal": diag}
+
+
+def kg_error(original: np.ndarray, decoded: np.ndarray) -> float:
+    """Karni & Gotsman's animation error in percent, on the original connectivity.
+
+    Inputs: (T, V, 3) original and decoded positions, vertex for vertex.
+    Returns 100 * ||A - A'||_F / ||A - E(A)||_F, where E(A) puts each frame's centroid at
+    every vertex of that frame.
+    """
+    a, b = np.asarray(original, np.float64), np.asarray(decoded, np.float64)
+    if a.shape != b.shape or a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"kg_error needs two (T, V, 3) arrays of one shape, not {a.shape} and {b.shape}")
+    spread = np.linalg.norm(a - a.mean(axis=1, keepdims=True))
+    if spread == 0:
+        raise ValueError("kg_error is undefined when every frame collapses to its centroid")
+    return float(100 * np.linalg.norm(a - b) / spread)

@@ -263,9 +263,15 @@ def bits_per_vertex(nbytes: int, sideband: dict) -> float:
     return nbytes * 8 / (sideband["mesh"]["vertices"] * sideband["frames"])
 
 
-def read_header(path) -> dict:
-    """The validated sideband of a packed file."""
-    return sideband_schema.validate(read_sideband(path), path)
+def read_header(path, limits: sideband_schema.Limits | None = None) -> dict:
+    """The validated sideband of a packed file whose video track agrees with it (codec, image
+    size, frame count). limits: what the file may ask for (None: those in effect, see
+    container/sideband.py)."""
+    from .container.mkv import check_track
+
+    sideband = sideband_schema.validate(read_sideband(path), path, limits)
+    check_track(sideband, path)
+    return sideband
 
 
 @dataclass
@@ -307,6 +313,9 @@ def parse_frames(spec, n_frames: int, path=None) -> list[int]:
             parts = [parts[0], None if parts[0] is None or parts[0] == -1 else parts[0] + 1]
         if len(parts) > 3 or (len(parts) == 3 and parts[2] is not None and parts[2] <= 0):
             raise GvbError(f"--frames {spec!r}: expected A:B[:STEP] with STEP > 0", path)
+        for k in parts[:2]:
+            if k is not None and not -n_frames <= k <= n_frames:
+                raise GvbError(f"frame {k} is out of range (the file has frames 0..{n_frames - 1})", path)
         spec = slice(*parts)
     frames = list(range(n_frames)[spec]) if isinstance(spec, slice) else [int(t) for t in spec]
     if not frames:

@@ -49,4 +49,19 @@ def waving_sheet(frames: int = 16, n: int = 24) -> Animation:
     return Animation(faces, np.stack(pos), 30.0, "sample:sheet")
 
 
+def textured_sheet(frames: int = 16, n: int = 24, texture_side: int = 128) -> Animation:
+    """The waving sheet with texture coordinates (u, v) = its rest-pose (x / 1.6, y), a texture
+    whose red and green are u and v with a blue checkerboard of 8 x 8 squares, and vertex
+    colours (u, v, 0.5)."""
+    anim = waving_sheet(frames, n)
+    uv = anim.positions[0][:, :2] / [1.6, 1.0]
+    y, x = np.mgrid[0:texture_side, 0:texture_side]
+    u, v = (x + 0.5) / texture_side, 1 - (y + 0.5) / texture_side  # row 0 is the top: v = 1
+    checker = ((np.floor(u * 8) + np.floor(v * 8)) % 2) * 255
+    texture = np.rint(np.stack([u * 255, v * 255, checker], axis=2)).astype(np.uint8)
+    colors = np.column_stack([uv, np.full(len(uv), 0.5)])
+    return Animation(anim.faces, anim.positions, anim.fps, "sample:textured-sheet", uv=uv, faces_uv=anim.faces,
+                     texture=texture, colors=colors)
+
+
 SAMPLES = {"sphere": deforming_sphere, "torus": bending_torus, "sheet": waving_sheet}

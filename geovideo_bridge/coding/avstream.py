@@ -40,7 +40,8 @@ def decode_range(path, size: int, fps: float, start: int, stop: int) -> Iterator
 
     with open_input(path) as f:
         try:
-            container = av.open(f, "r")
+            # no stream probing: it would read (and decode) the start of the track, up to megabytes
+            container = av.open(f, "r", options={"probesize": "4096", "analyzeduration": "0"})
         except (av.error.FFmpegError, OSError, ValueError) as err:
             raise GvbError(f"not a readable media file ({type(err).__name__})", path) from None
         with container:

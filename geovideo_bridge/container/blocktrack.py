@@ -186,11 +186,13 @@ def _tags(fps: float) -> bytes:
     return _master(TAGS, _el(TAG, targets + simple))
 
 
-def _attachments(data: bytes) -> bytes:
-    att = _el(ATTACHED_FILE, b"".join([
-        _str_el(FILE_NAME, SIDEBAND_NAME), _str_el(FILE_MIME_TYPE, SIDEBAND_MIME),
-        _el(FILE_DATA, data), _uint_el(FILE_UID, FILE_UID_VALUE)]))
-    return _master(ATTACHMENTS, att)
+def _attachments(data: bytes, extra: tuple = ()) -> bytes:
+    """The sideband, then each extra (name, mime, bytes) file, with distinct fixed UIDs."""
+    files = [(SIDEBAND_NAME, SIDEBAND_MIME, data), *extra]
+    return _master(ATTACHMENTS, *(_el(ATTACHED_FILE, b"".join([
+        _str_el(FILE_NAME, name), _str_el(FILE_MIME_TYPE, mime),
+        _el(FILE_DATA, payload), _uint_el(FILE_UID, FILE_UID_VALUE + k)]))
+        for k, (name, mime, payload) in enumerate(files)))
 
 
 class _ClusterWriter:
@@ -256,9 +258,11 @@ class _ClusterWriter:
 
 
 def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int, fps: float,
-                    sideband: dict, keyframes: Iterable[bool] | None = None) -> None:
+                    sideband: dict, keyframes: Iterable[bool] | None = None,
+                    attachments: tuple = ()) -> None:
     """Write ``blocks`` (one opaque block per frame, in order) as the one video track of a
-    Matroska file ``out_path``, with ``sideband`` attached as ``gvb-sideband.json``.
+    Matroska file ``out_path``, with ``sideband`` attached as ``gvb-sideband.json`` and each
+    ``attachments`` entry (file name, MIME type, bytes) after it.
 
     ``codec_id`` is the Matroska CodecID (e.g. ``"V_GVB/WAVELET"``), ``size`` the image side
     (PixelWidth = PixelHeight), ``fps`` the frame rate (0.001 to 1000). ``keyframes`` gives one
@@ -273,7 +277,7 @@ def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int,
     with out as tmp:
         try:
             with open(tmp, "wb") as f:
-                _write(f, blocks, keyframes, codec_id, size, fps, side, out_path)
+                _write(f, blocks, keyframes, codec_id, size, fps, side, out_path, attachments)
         except OSError as err:
             raise GvbError(f"cannot write: {err.strerror or err}", out_path) from None
 
@@ -281,7 +285,7 @@ def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int,
 _END = object()
 
 
-def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
+def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path, attachments=()) -> None:
     f.write(_el(EBML, b"".join([
         _uint_el(EBML_VERSION, 1), _uint_el(EBML_READ_VERSION, 1), _uint_el(EBML_MAX_ID_LENGTH, 4),
         _uint_el(EBML_MAX_SIZE_LENGTH, 8), _str_el(DOC_TYPE, "matroska"),
@@ -291,7 +295,7 @@ def _write(f, blocks, keyframes, codec_id, size, fps, side, out_path) -> None:
     seg_data = f.tell()
     head_pos = seg_data
     level1 = [(INFO, _info(0.0)), (TRACKS, _tracks(codec_id, size, fps)), (TAGS, _tags(fps)),
-              (ATTACHMENTS, _attachments(side))]
+              (ATTACHMENTS, _attachments(side, tuple(attachments)))]
     positions = {}
     pos = len(_seek_head({eid: 0 for eid, _ in level1} | {CUES: 0}))
     for eid, data in level1:

@@ -20,10 +20,11 @@ def sideband_bytes(sideband: dict) -> bytes:
         raise GvbError(f"sideband cannot be stored as JSON: {err}") from None
 
 
-def write_mkv(video_path, sideband: dict, out_path) -> None:
+def write_mkv(video_path, sideband: dict, out_path, attachments: tuple = ()) -> None:
     """Remux the video-only Matroska file ``video_path`` (stream copy) into ``out_path`` with
-    ``sideband`` attached as ``gvb-sideband.json``. Byte-identical for identical inputs; the
-    output appears atomically (temporary file in the same folder, then os.replace)."""
+    ``sideband`` attached as ``gvb-sideband.json``, then each ``attachments`` entry (file name,
+    MIME type, bytes). Byte-identical for identical inputs; the output appears atomically
+    (temporary file in the same folder, then os.replace)."""
     data = sideband_bytes(sideband)
     _open(video_path).close()  # a clear error for a missing or unreadable input
     out = AtomicOutput(out_path)
@@ -31,9 +32,15 @@ def write_mkv(video_path, sideband: dict, out_path) -> None:
         json_path = out.temp(".json")
         with open(json_path, "wb") as f:
             f.write(data)
-        run_ffmpeg(["-i", os.fspath(video_path), "-map", "0:v", "-c", "copy",
-                    "-attach", json_path, "-metadata:s:t:0", f"mimetype={SIDEBAND_MIME}",
-                    "-metadata:s:t:0", f"filename={SIDEBAND_NAME}",
+        attach = ["-attach", json_path, "-metadata:s:t:0", f"mimetype={SIDEBAND_MIME}",
+                  "-metadata:s:t:0", f"filename={SIDEBAND_NAME}"]
+        for k, (name, mime, payload) in enumerate(attachments, start=1):
+            extra = out.temp(f".att{k}")
+            with open(extra, "wb") as f:
+                f.write(payload)
+            attach += ["-attach", extra, f"-metadata:s:t:{k}", f"mimetype={mime}",
+                       f"-metadata:s:t:{k}", f"filename={name}"]
+        run_ffmpeg(["-i", os.fspath(video_path), "-map", "0:v", "-c", "copy", *attach,
                     "-fflags", "+bitexact", "-map_metadata", "-1", "-map_chapters", "-1",
                     "-f", "matroska", tmp], path=out_path)
 
@@ -47,7 +54,7 @@ def _open(path):
     if not os.path.isfile(path):
         raise GvbError("not a file", path)
     try:
-        container = av.open(os.fspath(path), "r")
+        container = av.open(os.path.abspath(path), "r")  # absolute: never read as "proto:..." by ffmpeg
     except (av.error.FFmpegError, OSError, ValueError) as err:
         reason = getattr(err, "strerror", None) or type(err).__name__
         raise GvbError(f"not a readable media file ({reason})", path) from None
@@ -70,6 +77,22 @@ def read_sideband(path) -> dict:
     return parse_sideband(data, path)
 
 
+def read_attachment(path, name: str) -> bytes | None:
+    """The bytes of the attachment called ``name`` in ``path``, or None when it has none.
+
+    ffmpeg presents an image attachment (image/png) as an "attached picture" video stream; its
+    one packet holds the file's bytes."""
+    with _open(path) as container:
+        att = next((a for a in container.streams.attachments if a.name == name), None)
+        if att is not None:
+            return bytes(att.data)
+        pic = next((s for s in container.streams.video if s.metadata.get("filename") == name), None)
+        if pic is None:
+            return None
+        packet = next(iter(container.demux(pic)), None)
+        return None if packet is None else bytes(packet)
+
+
 def parse_sideband(data: bytes, path) -> dict:
     """The JSON object in sideband bytes; one-line GvbError for text that is not one."""
     try:
@@ -81,6 +104,8 @@ def parse_sideband(data: bytes, path) -> dict:
                        f"column {err.colno})", path) from None
     except RecursionError:
         raise GvbError("sideband attachment is nested too deeply", path) from None
+    except ValueError as err:  # e.g. an integer of more digits than Python converts
+        raise GvbError(f"sideband attachment is not readable JSON ({str(err).split(':')[0]})", path) from None
     if not isinstance(side, dict):
         raise GvbError("sideband attachment is not a JSON object", path)
     return side
@@ -100,3 +125,27 @@ def video_stream_info(path) -> dict:
         return {"codec": cp.name, "width": cp.width, "height": cp.height,
                 "frames": st.frames or None, "pix_fmt": cp.format.name if cp.format else None,
                 "fps": float(rate) if rate else None}
+
+
+def check_track(sideband: dict, path) -> None:
+    """GvbError unless the video track is the one the (validated) sideband describes: for a frame
+    codec, a block track of its CodecID with one block per frame; size x size pixels always."""
+    from ..coding import get_codec
+
+    codec = get_codec(sideband["codec"]["name"]).CODEC
+    size, frames = sideband["image"]["size"], sideband["frames"]
+    if codec.get("kind") == "frame":
+        from .blocktrack import block_track_info
+
+        track = block_track_info(path)
+        got = (track["codec_id"], track["size"], track["n_blocks"])
+        want = (codec["codec_id"], size, frames)
+        if got != want:
+            raise GvbError(f"the track holds {got[2]} {got[0]} blocks of {got[1]}x{got[1]}, the sideband says "
+                           f"{want[2]} {want[0]} frames of {size}x{size} (damaged file)", path)
+        return
+    video = video_stream_info(path)
+    if (video["width"], video["height"]) != (size, size) or video["frames"] not in (None, frames):
+        count = "" if video["frames"] is None else f"{video['frames']} frames of "
+        raise GvbError(f"the video track is {count}{video['width']}x{video['height']}, the sideband says "
+                       f"{frames} frames of {size}x{size} (damaged file)", path)

@@ -69,7 +69,8 @@ def texel_grid(chart: Chart, resolution: int) -> tuple[np.ndarray, np.ndarray]:
 def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
                      texture: np.ndarray, resolution: int) -> np.ndarray:
     """The input texture (H, W, C) uint8, addressed by uv (U, 2) through faces_uv (F, 3), as an
-    (R, R, C) uint8 image over the chart's square (bilinear, repeating outside [0, 1])."""
+    (R, R, C) uint8 image over the chart's square (bilinear; clamped at the image's edges, and
+    repeating for coordinates outside [0, 1], as tiled textures expect)."""
     import cv2
 
     parent, weights = parent_faces(chart, faces)
@@ -77,10 +78,11 @@ def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: 
     w = np.einsum("rci,rcij->rcj", bary, weights[tri])  # (R, R, 3) over the parent's corners
     corner_uv = uv[faces_uv[parent[tri]]]  # (R, R, 3, 2)
     st = np.einsum("rcj,rcjk->rck", w, corner_uv)
+    st = np.where((st < 0) | (st > 1), np.mod(st, 1.0), st)
     h, wid = texture.shape[:2]
     map_x = (st[..., 0] * wid - 0.5).astype(np.float32)
     map_y = ((1 - st[..., 1]) * h - 0.5).astype(np.float32)
-    out = cv2.remap(np.ascontiguousarray(texture), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    out = cv2.remap(np.ascontiguousarray(texture), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(resolution, resolution, -1).squeeze(-1) if texture.ndim == 2 else out
 
 
