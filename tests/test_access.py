@@ -4,6 +4,7 @@ the one shared texture (issue 6, items 1-5)."""
 from __future__ import annotations
 
 import io
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
@@ -191,3 +192,15 @@ def test_info_lists_levels_and_rates(packed, capsys):
     assert cli.main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "--level 1: 33x33" in out and "--skip-b:" in out
+
+
+def test_the_python_api_round_trips(tmp_path):
+    import geovideo_bridge as gvb
+
+    anim = gvb.load_animation(Path(__file__).resolve().parents[1] / "samples" / "sphere.npz")
+    result = gvb.pack(anim, tmp_path / "api.mkv", preset="wavelet", size=SIZE, overrides={"quality": 40.0})
+    clip = gvb.unpack(result.path, level=1, frames="0:4:2")
+    assert clip.positions.shape[0] == 2 and clip.faces.shape[1] == 3 and clip.uv.shape[1] == 2
+    assert clip.fps == pytest.approx(anim.fps / 2)
+    with pytest.raises(AttributeError):
+        gvb.no_such_name  # noqa: B018
