@@ -1,10 +1,12 @@
-"""The `gvb` command line: pack, unpack, info, demo."""
+"""The `gvb` command line: pack, unpack, chart, info, presets, demo, compare."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,14 +15,14 @@ from .errors import GvbError
 
 
 @contextmanager
-def progress_bar(desc: str, quiet: bool):
+def progress_bar(desc: str, quiet: bool, unit: str = "frame"):
     """A tqdm bar on a terminal (silent when not a TTY or quiet); yields update(done, total)."""
     if quiet or not sys.stderr.isatty():
         yield lambda done, total: None
         return
     from tqdm import tqdm
 
-    bar = tqdm(desc=desc, unit="frame", leave=False, dynamic_ncols=True)
+    bar = tqdm(desc=desc, unit=unit, leave=False, dynamic_ncols=True)
 
     def update(done: int, total: int) -> None:
         bar.total = total
@@ -44,7 +46,7 @@ def _read_input(args, say):
     chart_grid(args.size, args.lod_levels)  # bad --size / --lod-levels fail before a long read
 
     with progress_bar("reading", args.quiet) as bar:
-        anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar)
+        anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar, animation=args.animation)
     say(f"read {anim.n_frames} frames of {anim.n_vertices} vertices, {anim.n_faces} faces")
     return anim
 
@@ -69,6 +71,12 @@ def cmd_pack(args) -> int:
     from .chart.io import load_chart
     from .pipeline import pack
 
+    from .atomic import refuse_overwrite
+    from .pipeline import sidecar_path
+
+    refuse_overwrite(args.output, args.force)
+    if args.sidecar:
+        refuse_overwrite(sidecar_path(Path(args.output)), args.force)
     say = _say(args.quiet)
     anim = _read_input(args, say)
     chart = load_chart(args.chart, anim) if args.chart else None
@@ -89,8 +97,10 @@ def cmd_pack(args) -> int:
 
 def cmd_chart(args) -> int:
     from .chart.chart import build_chart, chart_grid
+    from .atomic import refuse_overwrite
     from .chart.io import save_chart
 
+    refuse_overwrite(args.output, args.force)
     say = _say(args.quiet)
     anim = _read_input(args, say)
     out = Path(args.output)
@@ -105,17 +115,22 @@ def cmd_chart(args) -> int:
 
 
 def cmd_unpack(args) -> int:
-    from .formats import write_animation
-    from .pipeline import unpack
+    from .atomic import refuse_overwrite
+    from .formats import FrameStream, output_target, write_animation
+    from .pipeline import iter_unpack
 
-    with progress_bar("decoding", args.quiet) as bar:
-        d = unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
-                   original_connectivity=args.original_connectivity, progress=bar)
-    with progress_bar("writing", args.quiet) as bar:
-        written = write_animation(args.output, d.faces, d.positions, d.uv, d.faces_uv, args.format, d.fps,
-                                  progress=bar)
-    print(f"{args.output}: {len(written)} file(s), {d.positions.shape[0]} frames of "
-          f"{d.positions.shape[1]} vertices and {len(d.faces)} triangles at {d.fps:g} fps")
+    refuse_overwrite(output_target(args.output, args.format), args.force,
+                     f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
+    stream = iter_unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
+                         original_connectivity=args.original_connectivity)
+    r = stream.reader
+    # frames go from the decoder to the writer one at a time (obj, ply, pc2): bounded memory
+    frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
+    with progress_bar("decoding and writing", args.quiet) as bar:
+        written = write_animation(args.output, r.faces, frames, r.uv, r.faces_uv, args.format, stream.fps,
+                                  progress=bar, texture=r.texture, colors=r.colors)
+    print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
+          f"and {len(r.faces)} triangles at {stream.fps:g} fps")
     return 0
 
 
@@ -168,6 +183,46 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _numbers(text: str | None, kind, flag: str) -> tuple | None:
+    """'1,2,4' -> (1, 2, 4) of kind; None for None."""
+    if text is None:
+        return None
+    try:
+        return tuple(kind(x) for x in text.split(","))
+    except ValueError:
+        what = "whole numbers" if kind is int else "numbers"
+        raise GvbError(f"{flag} must be comma-separated {what}, not {text!r}") from None
+
+
+def cmd_compare(args) -> int:
+    import shlex
+
+    from .atomic import refuse_overwrite
+    from .compare import QUICK, CompareOptions, compare
+
+    for name in ("report.html", "results.json", "results.csv"):
+        refuse_overwrite(Path(args.output) / name, args.force)
+    given = {"presets": tuple(args.presets.split(",")) if args.presets else None, "size": args.size,
+             "bpvs": _numbers(args.bpv, float, "--bpv"), "draco_qbits": _numbers(args.draco_qbits, int, "--draco-qbits"),
+             "frames": args.frames, "eval_frames": args.eval_frames}
+    settings = {**(QUICK if args.quick else {}), **{k: v for k, v in given.items() if v is not None}}
+    args.size = settings.setdefault("size", CompareOptions().size)
+    say = _say(args.quiet)
+    anim = _read_input(args, say)
+    opts = CompareOptions(**settings, levels=args.lod_levels, chart=_chart_options(args), gop=args.gop,
+                          jobs=args.jobs, baselines=not args.no_baselines, keep_files=args.keep_files)
+    t0 = time.perf_counter()
+    with progress_bar("comparing", args.quiet, unit="run") as bar:
+        doc = compare(anim, args.output, opts, command=shlex.join(["gvb", *args.argv]), say=say, progress=bar)
+    failed = [r["name"] for r in doc["runs"] if r["status"] != "ok"]
+    for c in doc["claims"]:
+        print(f"{c['title']}: {c['text']}")
+    print(f"{Path(args.output) / 'report.html'}: {len(doc['runs'])} runs"
+          + (f", {len(failed)} failed ({', '.join(failed)})" if failed else "")
+          + f"; results.json and results.csv beside it ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
 def cmd_demo(args) -> int:
     import numpy as np
 
@@ -202,14 +257,29 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _whole(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from .formats import OUTPUT_FORMATS
+
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
 
     def input_args(sp_):
-        sp_.add_argument("input", help="folder or glob of OBJ/PLY frames, .npz, or .pc2 (with --base)")
+        sp_.add_argument("input", help="folder or glob of OBJ/PLY frames; .obj, .ply, .npz, .gltf, .glb, "
+                                        ".usd/.usda/.usdc/.usdz; or .pc2/.mdd with --base")
         sp_.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
-        sp_.add_argument("--base", help="mesh giving the faces of a .pc2 point cache")
+        sp_.add_argument("--base", help="mesh giving the faces of a .pc2 or .mdd point cache")
+        sp_.add_argument("--animation", metavar="NAME", help="the glTF animation to sample (default the first)")
         sp_.add_argument("--size", type=int, default=257, help="image side, 2^k + 1 (default 257)")
         sp_.add_argument("--lod-levels", type=int, default=None,
                          help="levels of detail L: cut-nodes on multiples of 2^L (default: 65 is the coarsest)")
@@ -222,6 +292,14 @@ def build_parser() -> argparse.ArgumentParser:
                          help="interior: stretch-minimizing (default) or Floater's mean-value map")
         sp_.add_argument("--param-frame", type=int, default=0, help="reference frame of the parametrization")
         sp_.add_argument("-q", "--quiet", action="store_true")
+
+    def limit_args(sp_):
+        from .container.sideband import Limits
+
+        sp_.add_argument("--max-image-size", type=_whole, default=Limits.max_image_size, metavar="N",
+                         help=f"refuse files of larger images (default {Limits.max_image_size})")
+        sp_.add_argument("--max-frames", type=_whole, default=Limits.max_frames, metavar="N",
+                         help=f"refuse files of more frames (default {Limits.max_frames})")
 
     pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
     input_args(pk)
@@ -237,24 +315,28 @@ def build_parser() -> argparse.ArgumentParser:
     pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
     pk.add_argument("--keep-connectivity", action="store_true",
                     help="store the input's faces and vertex places (for unpack --original-connectivity)")
+    pk.add_argument("--force", action="store_true", help="overwrite an existing output (and sidecar)")
     pk.set_defaults(run=cmd_pack)
 
     ch = sub.add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
     input_args(ch)
     ch.add_argument("-o", "--output", required=True, help="output chart .npz")
+    ch.add_argument("--force", action="store_true", help="overwrite an existing output")
     ch.set_defaults(run=cmd_chart)
 
     up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
     up.add_argument("input")
     up.add_argument("-o", "--output", required=True, help="output folder (obj, ply) or .npz file")
-    up.add_argument("--format", choices=["obj", "ply", "npz"], default="obj")
+    up.add_argument("--format", choices=OUTPUT_FORMATS, default="obj")
     up.add_argument("--level", type=int, default=0,
                     help="level of detail L: the image decimated by 2^L (257 -> 129 -> 65; gvb info lists them)")
     up.add_argument("--frames", help="A:B[:STEP] (B exclusive): decode only these frames, from the nearest I-frame")
     up.add_argument("--skip-b", action="store_true", help="decode only I and P frames (a lower frame rate)")
     up.add_argument("--original-connectivity", action="store_true",
                     help="the input's own vertices and faces (a file packed with --keep-connectivity)")
+    up.add_argument("--force", action="store_true", help="overwrite an existing output (its frame files)")
     up.add_argument("-q", "--quiet", action="store_true")
+    limit_args(up)
     up.set_defaults(run=cmd_unpack)
 
     pr = sub.add_parser("presets", help="list the codec presets")
@@ -263,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     inf = sub.add_parser("info", help="describe a .mkv geometry video")
     inf.add_argument("input")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
+    limit_args(inf)
     inf.set_defaults(run=cmd_info)
 
     de = sub.add_parser("demo", help="pack and unpack a procedural sample, print size and error")
@@ -270,19 +353,75 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--size", type=int, default=257)
     de.add_argument("-q", "--quiet", action="store_true")
     de.set_defaults(run=cmd_demo)
+
+    cp = sub.add_parser("compare", help="pack with many presets and rates on one chart, measure, report in HTML")
+    input_args(cp)
+    cp.set_defaults(size=None)  # 257, or 65 with --quick
+    cp.add_argument("-o", "--output", required=True, help="output folder: report.html, results.json, results.csv")
+    cp.add_argument("-p", "--presets", help="comma-separated preset names or .toml files; all = every preset "
+                                            "(default: every lossy preset and ffv1-lossless)")
+    cp.add_argument("--bpv", help="comma-separated target bits per vertex (default 1,2,4,8)")
+    cp.add_argument("--frames", help="only the input's frames A:B[:STEP] (Python slice rules)")
+    cp.add_argument("--gop", type=int, help="I-frame every N frames in every preset (default: each preset's own)")
+    cp.add_argument("--eval-frames", type=int, help="measure the error on N evenly spaced frames (default 8)")
+    cp.add_argument("--jobs", type=int, default=1, help="run N encodes side by side in processes (default 1)")
+    cp.add_argument("--draco-qbits", help="Draco position bits, comma-separated (default 6,8,10,12,14)")
+    cp.add_argument("--no-baselines", action="store_true", help="skip PCA, Draco, raw and uncoded baselines")
+    cp.add_argument("--keep-files", action="store_true", help="keep the packed .mkv files in OUTPUT/files")
+    cp.add_argument("--force", action="store_true", help="overwrite an earlier report in OUTPUT")
+    cp.add_argument("--quick", action="store_true",
+                    help="a small report: wavelet and x265-crf at 2 and 8 bpv, size 65, the first 16 frames, "
+                         "4 evaluated frames, Draco at 6, 8 and 10 bits (options given explicitly win)")
+    cp.set_defaults(run=cmd_compare)
     return p
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread like KeyboardInterrupt, so that atomic outputs clean up
+    and ffmpeg children are stopped before gvb exits."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextmanager
+def _sigterm_raises():
+    """Within the block (main thread only), SIGTERM raises Terminated."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
+
+
+def _limits(args):
+    """The sideband limits of --max-image-size / --max-frames in effect for the command."""
+    from .container.sideband import Limits, limits_in_effect
+
+    if not hasattr(args, "max_image_size"):
+        return limits_in_effect(None)
+    return limits_in_effect(Limits(max_image_size=args.max_image_size, max_frames=args.max_frames))
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = sys.argv[1:] if argv is None else list(argv)  # for reports that record their command line
     try:
-        return args.run(args)
+        with _sigterm_raises(), _limits(args):
+            return args.run(args)
     except GvbError as err:
         print(f"gvb: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("gvb: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("gvb: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except BrokenPipeError:  # output piped into head and the like
         sys.stderr.close()
         return 0

@@ -383,6 +383,7 @@ def decode_images(path, sideband: dict, wanted: list[int] | None = None,
 class Reader:
     """How decoded images become meshes: vertices (M, 3) of an image, the faces, UVs, colours."""
 
+    n_vertices: int
     vertices: Callable[[np.ndarray], np.ndarray]
     faces: np.ndarray
     uv: np.ndarray | None
@@ -414,11 +415,13 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
             raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
         faces, places = original.decode(_attachment(read_attachment, path, attached["connectivity"]), size, path)
         places = places / (1 << level)
-        return Reader(vertices=lambda image: original.sample(decimate(image, level), places), faces=faces,
+        return Reader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
+                      faces=faces,
                       uv=None, faces_uv=None, grid=None, texture=None,
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
     grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
-    return Reader(vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels], faces=grid.faces, uv=grid.uv,
+    return Reader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
+                  faces=grid.faces, uv=grid.uv,
                   faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
 

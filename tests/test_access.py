@@ -204,3 +204,32 @@ def test_the_python_api_round_trips(tmp_path):
     assert clip.fps == pytest.approx(anim.fps / 2)
     with pytest.raises(AttributeError):
         gvb.no_such_name  # noqa: B018
+
+
+@pytest.mark.parametrize("fmt", ["pc2", "obj", "glb"])
+def test_cli_unpack_streams_frames_into_the_writer(packed, tmp_path, fmt):
+    from geovideo_bridge.formats import load_animation
+
+    _, path = packed["wavelet-pb"]
+    full = unpack(path, frames="0:5")
+    out = tmp_path / "stream"
+    assert cli.main(["unpack", str(path), "-o", str(out), "--frames", "0:5", "--format", fmt, "-q"]) == 0
+    target = {"pc2": tmp_path / "stream.pc2", "obj": out, "glb": tmp_path / "stream.glb"}[fmt]
+    back = load_animation(target, base=tmp_path / "stream.obj" if fmt == "pc2" else None)
+    assert back.positions.shape[0] == full.positions.shape[0]
+    from scipy.spatial import cKDTree
+
+    for t in range(len(back.positions)):  # a GLB splits vertices at UV seams: compare as point sets
+        assert cKDTree(full.positions[t]).query(back.positions[t])[0].max() < 1e-5  # float32 in the file
+        assert cKDTree(back.positions[t]).query(full.positions[t])[0].max() < 1e-5
+
+
+def test_a_frame_stream_is_read_in_order():
+    from geovideo_bridge.formats import FrameStream
+
+    frames = FrameStream((np.full((2, 3), t, dtype=float) for t in range(3)), 3, 2)
+    assert frames.shape == (3, 2, 3) and frames[0][0, 0] == 0 and frames[1][0, 0] == 1
+    assert frames[0][0, 0] == 0 and frames[1][0, 0] == 1  # frame 0 and the latest may be read again
+    with pytest.raises(IndexError):
+        frames[0 + 3]
+    assert np.asarray(FrameStream(iter([np.zeros((2, 3))]), 1, 2)).shape == (1, 2, 3)

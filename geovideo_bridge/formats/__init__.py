@@ -1,11 +1,17 @@
-"""Mesh-sequence readers and writers: OBJ/PLY frame folders or globs, .npz and .pc2 files.
+"""Mesh-sequence readers and writers: OBJ/PLY frame folders or globs, .npz, .pc2 and .mdd point
+caches, glTF 2.0 / GLB (morph targets and skins) and USD (time-sampled points).
 
-load_animation(path, base=None, fps=None, progress=None) -> Animation
-write_animation(out, faces, positions, uv, faces_uv, fmt, fps, progress=None) -> list[Path]
+load_animation(path, base=None, fps=None, progress=None, animation=None) -> Animation
+write_animation(out, faces, positions, uv, faces_uv, fmt, fps, progress=None, texture=None,
+                colors=None) -> list[Path]
 """
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import math
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Callable
 
@@ -13,26 +19,46 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import GvbError
-from .npz import read_npz, write_npz
-from .objply import (MESH_SUFFIXES, find_frames, is_glob, natural_key, read_mesh, read_sequence,
-                     write_obj_sequence, write_ply_sequence)
-from .pc2 import read_pc2, read_pc2_positions, write_pc2
+from .frames import FrameStream
 
-OUTPUT_FORMATS = ("obj", "ply", "npz")
+OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2")
+GLTF_SUFFIXES = (".gltf", ".glb")
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+INPUT_FORMATS = ("a folder or glob of OBJ/PLY frames, or a .obj, .ply, .npz, .gltf, .glb, .usd, "
+                 ".usda, .usdc, .usdz, .pc2 or .mdd file (point caches with --base)")
 
 
 def load_animation(path: str | Path, base: str | Path | None = None, fps: float | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> Animation:
+                   progress: Callable[[int, int], None] | None = None,
+                   animation: str | None = None) -> Animation:
     """Read an animation, choosing the reader from the path.
 
     path: a folder of *.obj or *.ply frames; a glob pattern (with * ? or [); a .npz file;
-          a .pc2 file (then `base`, an OBJ/PLY mesh, gives the faces); or one .obj/.ply (1 frame).
-    fps:  frames per second; None means the .npz file's `fps` key if it has one, else 30.
-    progress(n_done, n_total) is called after each frame file read.
-    Returns an Animation with faces (F, 3) int64 and positions (T, V, 3) float64.
+          a .gltf/.glb file (morph targets and skins sampled at fps; `animation` names the
+          animation, default the first); a .usd/.usda/.usdc/.usdz stage (time-sampled points);
+          a .pc2 or .mdd point cache (then `base`, an OBJ/PLY mesh, gives the faces and any
+          uv/texture/colours); or one .obj/.ply (1 frame).
+    fps:  frames per second; None means the file's own rate where it has one (npz `fps` key,
+          glTF written by gvb, USD timeCodesPerSecond, MDD times), else 30.
+    progress(n_done, n_total) is called as frames (or meshes) are read.
+    Returns an Animation with faces (F, 3) int64, positions (T, V, 3) float64 and, where the
+    input has them, uv / faces_uv / texture / colors.
     Raises GvbError with a one-line message naming the offending file.
     """
+    from .gltf import read_gltf
+    from .mdd import read_mdd
+    from .npz import read_npz
+    from .objattr import mesh_attributes
+    from .objply import MESH_SUFFIXES, find_frames, is_glob, read_sequence
+    from .pc2 import read_pc2
+    from .usd import read_usd
+
     p = Path(path)
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise GvbError(f"fps must be a positive number, got {fps:g}", path)
+    suffix = "" if p.is_dir() else p.suffix.lower()
+    if animation is not None and suffix not in GLTF_SUFFIXES:
+        raise GvbError("--animation applies to glTF / GLB files only", path)
     rate = 30.0 if fps is None else float(fps)
     if not p.exists():
         if is_glob(path):
@@ -41,32 +67,87 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
         raise GvbError("does not exist", path)
     if p.is_dir():
         return read_sequence(find_frames(p), rate, source=p, progress=progress)
-    suffix = p.suffix.lower()
     if suffix == ".npz":
         return read_npz(p, fps)
-    if suffix == ".pc2":
-        return read_pc2(p, base, rate)
+    if suffix in GLTF_SUFFIXES:
+        return read_gltf(p, fps, animation, progress)
+    if suffix in USD_SUFFIXES:
+        return read_usd(p, fps, progress)
+    if suffix in (".pc2", ".mdd"):
+        anim = read_pc2(p, base, rate) if suffix == ".pc2" else read_mdd(p, base, fps)
+        return dataclasses.replace(anim, **mesh_attributes(Path(base), anim.faces))
     if suffix in MESH_SUFFIXES:
         return read_sequence([p], rate, source=p, progress=progress)
-    raise GvbError("unknown input format: expected a folder or glob of OBJ/PLY frames, "
-                   "or a .obj, .ply, .npz or .pc2 file", p)
+    raise GvbError(f"unknown input format: expected {INPUT_FORMATS}", p)
+
+
+def output_target(out: str | Path, fmt: str) -> Path:
+    """What write_animation(out, ..., fmt) writes: the folder for obj / ply; for the one-file
+    formats the file (out/animation.EXT for a folder `out`, EXT appended to a name without it;
+    for pc2 the .pc2 file, with its base mesh .obj beside it)."""
+    out = Path(out)
+    if fmt in ("obj", "ply"):
+        return out
+    ext = {"npz": ".npz", "glb": ".glb", "usd": ".usd", "pc2": ".pc2"}.get(fmt)
+    if ext is None:
+        raise GvbError(f"unknown output format {fmt!r} (expected one of: "
+                       f"{', '.join(OUTPUT_FORMATS)})", out)
+    target = out / f"animation{ext}" if out.is_dir() else out
+    keep = (".usd", ".usda", ".usdc") if fmt == "usd" else (ext,)
+    if fmt == "usd" and target.suffix.lower() == ".usdz":
+        raise GvbError("gvb writes .usd, .usda or .usdc, not .usdz", out)
+    return target if target.suffix.lower() in keep else target.with_name(target.name + ext)
+
+
+def write_pc2_with_base(target: Path, faces: np.ndarray, positions: np.ndarray,
+                        uv: np.ndarray | None, faces_uv: np.ndarray | None,
+                        texture: np.ndarray | None, colors: np.ndarray | None) -> list[Path]:
+    """TARGET.pc2 (all frames, sample rate 1 frame) and its base mesh STEM.obj (frame 0, with
+    uv; STEM.mtl and STEM.png with a texture). Returns the written paths, the .pc2 first."""
+    from ..atomic import AtomicOutput
+    from .objply import obj_mesh_files
+    from .pc2 import write_pc2
+
+    files = obj_mesh_files(target.stem, faces, positions[0], uv, faces_uv, texture, colors)
+    paths = [target.with_name(name) for name in files]
+    with ExitStack() as outputs:
+        for path, data in zip(paths, files.values()):
+            Path(outputs.enter_context(AtomicOutput(path, suffix=path.suffix))).write_bytes(data)
+        write_pc2(target, positions)
+    return [target] + paths
 
 
 def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                     uv: np.ndarray | None, faces_uv: np.ndarray | None, fmt: str, fps: float,
-                    progress: Callable[[int, int], None] | None = None) -> list[Path]:
+                    progress: Callable[[int, int], None] | None = None,
+                    texture: np.ndarray | None = None,
+                    colors: np.ndarray | None = None) -> list[Path]:
     """Write an animation; returns the written file paths.
 
-    faces (F, 3) int, positions (T, N, 3) float, uv (U, 2) float in [0, 1] or None,
-    faces_uv (F, 3) indices into uv or None.
-    fmt "obj": folder `out` of frame_0001.obj ... (v, vt, f v/vt); "ply": folder of binary
-    frame_0001.ply ...; "npz": one file `out` (out/animation.npz if out is a folder; ".npz" is
-    appended to a name without it).
-    Output is written under temporary names and renamed at the end.
+    faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply and pc2 then write
+    one frame at a time), uv (U, 2) float in [0, 1] (v up) or None,
+    faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top),
+    used with uv; colors (N, 3|4) float in [0, 1].
+    fmt "obj": folder `out` of frame_0001.obj ... (v, vt, f v/vt; material.mtl + texture.png);
+    "ply": folder of binary frame_0001.ply ...; "npz": one file (no texture or colours);
+    "glb": one animated GLB (morph target per frame, STEP weights at fps; PNG embedded);
+    "usd": one USD file (.usd, .usda or .usdc; points time-sampled at timeCodesPerSecond = fps;
+    OUT_STEM.png beside it); "pc2": OUT.pc2 with its base mesh OUT.obj.
+    The file names of the one-file formats follow output_target(out, fmt). Output is written
+    under temporary names and renamed at the end.
     """
+    from .glbwrite import write_glb
+    from .npz import write_npz
+    from .objply import write_obj_sequence, write_ply_sequence
+    from .texture import check_colors, check_texture
+    from .usd import write_usd
+
     out = Path(out)
     faces = np.asarray(faces, dtype=np.int64)
-    positions = np.asarray(positions)
+    if not isinstance(positions, FrameStream):
+        positions = np.asarray(positions)
+    elif fmt in ("npz", "glb", "usd"):  # these formats need every frame at once
+        positions = np.asarray(positions)
     if positions.ndim != 3 or positions.shape[2] != 3:
         raise ValueError(f"positions must be T x N x 3, got shape {positions.shape}")
     if faces.ndim != 2 or faces.shape[1] != 3:
@@ -77,25 +158,48 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
         if uv.ndim != 2 or uv.shape[1] != 2 or faces_uv.shape != faces.shape:
             raise ValueError(f"uv must be U x 2 and faces_uv F x 3, got {uv.shape}, "
                              f"{faces_uv.shape}")
+    if texture is not None and uv is None:
+        raise ValueError("a texture needs uv (and faces_uv) to map it")
+    texture = check_texture(texture) if texture is not None else None
+    colors = check_colors(colors, positions.shape[1]) if colors is not None else None
+    target = output_target(out, fmt)
     try:
         if fmt == "obj":
-            return write_obj_sequence(out, faces, positions, uv, faces_uv, fps, progress)
+            return write_obj_sequence(out, faces, positions, uv, faces_uv, fps, progress,
+                                      texture, colors)
         if fmt == "ply":
-            return write_ply_sequence(out, faces, positions, uv, faces_uv, progress)
+            return write_ply_sequence(out, faces, positions, uv, faces_uv, progress, texture,
+                                      colors)
         if fmt == "npz":
-            target = out / "animation.npz" if out.is_dir() else out
-            if target.suffix.lower() != ".npz":  # as numpy.savez does, so load_animation finds it
-                target = target.with_name(target.name + ".npz")
-            path = write_npz(target, faces, positions, uv, faces_uv, fps)
-            if progress is not None:
-                progress(positions.shape[0], positions.shape[0])
-            return [path]
+            written = [write_npz(target, faces, positions, uv, faces_uv, fps)]
+        elif fmt == "glb":
+            return [write_glb(target, faces, positions, uv, faces_uv, fps, texture, colors,
+                              progress)]
+        elif fmt == "usd":
+            return write_usd(target, faces, positions, uv, faces_uv, fps, texture, colors,
+                             progress)
+        else:
+            written = write_pc2_with_base(target, faces, positions, uv, faces_uv, texture, colors)
+        if progress is not None:
+            progress(positions.shape[0], positions.shape[0])
+        return written
     except OSError as e:
         raise GvbError(f"cannot write output ({e.strerror or e})", out) from None
-    raise GvbError(f"unknown output format {fmt!r} (expected one of: {', '.join(OUTPUT_FORMATS)})",
-                   out)
 
 
-__all__ = ["load_animation", "write_animation", "read_mesh", "read_sequence", "find_frames",
-           "natural_key", "read_npz", "write_npz", "read_pc2", "read_pc2_positions", "write_pc2",
-           "OUTPUT_FORMATS"]
+_EXPORTS = {"read_mesh": "objply", "read_sequence": "objply", "find_frames": "objply",
+            "natural_key": "objply", "read_npz": "npz", "write_npz": "npz", "read_pc2": "pc2",
+            "read_pc2_positions": "pc2", "write_pc2": "pc2", "read_mdd": "mdd", "write_mdd": "mdd",
+            "read_gltf": "gltf", "write_glb": "glbwrite", "read_usd": "usd", "write_usd": "usd"}
+
+
+def __getattr__(name: str):
+    """The readers and writers, imported on first use: the format names above need neither
+    trimesh nor pxr (the CLI builds its parser from them)."""
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["load_animation", "write_animation", "output_target", "FrameStream", "OUTPUT_FORMATS",
+           "INPUT_FORMATS", *_EXPORTS]

@@ -16,6 +16,8 @@ from trimesh.exchange.ply import load_ply
 from ..animation import Animation
 from ..errors import GvbError
 from ..atomic import atomic_dir
+from .objattr import VT_LINE, mesh_attributes, mtl_text
+from .texture import colors_u8, png_bytes
 from .validate import check_faces, check_finite, check_same_as_first
 
 Progress = Callable[[int, int], None]
@@ -118,7 +120,9 @@ def _read_obj(path: Path, use_trimesh: bool = True) -> tuple[np.ndarray, np.ndar
     Returns faces, vertices and whether trimesh's result was used.
     """
     data = path.read_bytes()
-    if use_trimesh and not _ZERO_INDEX.search(data):  # trimesh reads index 0 as -1 (last vertex)
+    # trimesh reads index 0 as -1 (last vertex), and may regroup faces by material: with texture
+    # coordinates the faces must stay in file order to match faces_uv (objattr.parse_obj_uv)
+    if use_trimesh and not _ZERO_INDEX.search(data) and not VT_LINE.search(data):
         n_v = len(_V_LINE.findall(data))
         try:
             with warnings.catch_warnings():
@@ -141,7 +145,7 @@ def _read_ply(path: Path, use_trimesh: bool = True) -> tuple[np.ndarray, np.ndar
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 m = trimesh.load(path, file_type="ply", process=False, maintain_order=True,
-                                 force="mesh")
+                                 force="mesh", skip_materials=True)  # objattr reads textures
             m = m if isinstance(m, trimesh.Trimesh) else None
         except Exception:  # e.g. a PLY with uv needs Pillow in trimesh.load
             pass
@@ -195,6 +199,7 @@ def read_sequence(paths: Sequence[Path], fps: float = 30.0, source: str | Path |
     """Read frame files (in the given order) into an Animation with positions (T, V, 3).
 
     Every frame must have the vertex count and faces of frame 0 and finite coordinates.
+    uv, faces_uv, texture and colors come from frame 0 (objattr.mesh_attributes).
     progress(n_done, n_total) is called after each frame.
     """
     paths = [Path(p) for p in paths]
@@ -212,7 +217,7 @@ def read_sequence(paths: Sequence[Path], fps: float = 30.0, source: str | Path |
             progress(t + 1, len(paths))
     return Animation(faces=faces0, positions=positions, fps=float(fps),
                      source=str(source if source is not None else paths[0]),
-                     frame_names=tuple(p.name for p in paths))
+                     frame_names=tuple(p.name for p in paths), **mesh_attributes(paths[0], faces0))
 
 
 def _frame_names(n_frames: int, ext: str) -> list[str]:
@@ -220,29 +225,69 @@ def _frame_names(n_frames: int, ext: str) -> list[str]:
     return [f"frame_{t + 1:0{width}d}.{ext}" for t in range(n_frames)]
 
 
-def write_obj_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
-                       uv: np.ndarray | None, faces_uv: np.ndarray | None, fps: float,
-                       progress: Progress | None = None) -> list[Path]:
-    """Write folder `out` with frame_0001.obj ...: `v`, `vt` and `f v/vt` lines (1-based).
+MATERIAL, MTL_NAME, TEXTURE_NAME = "material", "material.mtl", "texture.png"
 
-    faces (F, 3), positions (T, N, 3), uv (U, 2) or None, faces_uv (F, 3) into uv or None.
-    Coordinates use %.9g (round-trips float32). Returns the written paths.
-    """
-    n_frames, n_verts = positions.shape[:2]
+
+def obj_faces_text(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
+                   material: str | None = None) -> bytes:
+    """The `usemtl` (when material is given), `vt` and `f v/vt` (or `f v`) lines of an OBJ."""
+    head = f"usemtl {material}\n" if material else ""
     if uv is not None:
         tail = ("vt %.9g %.9g\n" * len(uv)) % tuple(np.asarray(uv, np.float64).ravel().tolist())
         corners = np.stack([faces + 1, faces_uv + 1], axis=-1)  # (F, 3, 2): v/vt per corner
         tail += ("f %d/%d %d/%d %d/%d\n" * len(faces)) % tuple(corners.ravel().tolist())
     else:
         tail = ("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist())
-    tail_bytes = tail.encode()
-    v_fmt = "v %.9g %.9g %.9g\n" * n_verts
+    return (head + tail).encode()
+
+
+def obj_vertices_text(vertices: np.ndarray, colors: np.ndarray | None = None) -> bytes:
+    """`v x y z` lines (%.9g, round-trips float32), `v x y z r g b` with colors (N, 3|4)."""
+    if colors is None:
+        return (("v %.9g %.9g %.9g\n" * len(vertices))
+                % tuple(np.asarray(vertices, np.float64).ravel().tolist())).encode()
+    rows = np.hstack([np.asarray(vertices, np.float64), np.asarray(colors, np.float64)[:, :3]])
+    return (("v %.9g %.9g %.9g %.6g %.6g %.6g\n" * len(rows)) % tuple(rows.ravel().tolist())).encode()
+
+
+def obj_mesh_files(stem: str, faces: np.ndarray, vertices: np.ndarray, uv: np.ndarray | None,
+                   faces_uv: np.ndarray | None, texture: np.ndarray | None = None,
+                   colors: np.ndarray | None = None) -> dict[str, bytes]:
+    """The files of one OBJ mesh, name -> bytes: STEM.obj and, with a texture and uv, STEM.mtl
+    and STEM.png (named by its `mtllib` / `usemtl` / `map_Kd`)."""
+    material = stem if texture is not None and uv is not None else None
+    head = f"mtllib {stem}.mtl\n".encode() if material else b""
+    files = {f"{stem}.obj": head + obj_vertices_text(vertices, colors)
+             + obj_faces_text(faces, uv, faces_uv, material)}
+    if material:
+        files[f"{stem}.mtl"] = mtl_text(material, f"{stem}.png")
+        files[f"{stem}.png"] = png_bytes(texture)
+    return files
+
+
+def write_obj_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
+                       uv: np.ndarray | None, faces_uv: np.ndarray | None, fps: float,
+                       progress: Progress | None = None, texture: np.ndarray | None = None,
+                       colors: np.ndarray | None = None) -> list[Path]:
+    """Write folder `out` with frame_0001.obj ...: `v`, `vt` and `f v/vt` lines (1-based).
+
+    faces (F, 3), positions (T, N, 3), uv (U, 2) or None, faces_uv (F, 3) into uv or None.
+    texture (H, W, 3|4) uint8 (with uv): material.mtl and texture.png once in the folder, and
+    `mtllib`/`usemtl` in every frame; colors (N, 3|4) in [0, 1]: `v x y z r g b` lines.
+    Coordinates use %.9g (round-trips float32). Returns the written frame paths.
+    """
+    n_frames = positions.shape[0]
+    textured = texture is not None and uv is not None
+    tail = obj_faces_text(faces, uv, faces_uv, MATERIAL if textured else None)
     names = _frame_names(n_frames, "obj")
     with atomic_dir(out, "frame_*.obj") as tmp:
+        if textured:
+            (tmp / MTL_NAME).write_bytes(mtl_text(MATERIAL, TEXTURE_NAME))
+            (tmp / TEXTURE_NAME).write_bytes(png_bytes(texture))
         for t, name in enumerate(names):
             head = f"# geovideo_bridge frame {t + 1} of {n_frames}, {fps:g} fps\n"
-            body = v_fmt % tuple(np.asarray(positions[t], np.float64).ravel().tolist())
-            (tmp / name).write_bytes(head.encode() + body.encode() + tail_bytes)
+            head += f"mtllib {MTL_NAME}\n" if textured else ""
+            (tmp / name).write_bytes(head.encode() + obj_vertices_text(positions[t], colors) + tail)
             if progress is not None:
                 progress(t + 1, n_frames)
     return [out / n for n in names]
@@ -258,20 +303,33 @@ def vertex_uv(faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
 
 def write_ply_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
                        uv: np.ndarray | None, faces_uv: np.ndarray | None,
-                       progress: Progress | None = None) -> list[Path]:
+                       progress: Progress | None = None, texture: np.ndarray | None = None,
+                       colors: np.ndarray | None = None) -> list[Path]:
     """Write folder `out` with binary little-endian frame_0001.ply ... (trimesh export, order kept).
 
     faces (F, 3), positions (T, N, 3); per-vertex uv (`s`, `t`) is written when uv (U, 2) and
-    faces_uv (F, 3) give each vertex a single uv. Returns the written paths.
+    faces_uv (F, 3) give each vertex a single uv, and then a texture as texture.png named by
+    `comment TextureFile`; colors (N, 3|4) as uchar red green blue [alpha].
+    Returns the written frame paths.
     """
     n_frames, n_verts = positions.shape[:2]
     vuv = vertex_uv(faces, uv, faces_uv, n_verts) if uv is not None else None
+    textured = texture is not None and vuv is not None
     names = _frame_names(n_frames, "ply")
     with atomic_dir(out, "frame_*.ply") as tmp:
+        if textured:
+            (tmp / TEXTURE_NAME).write_bytes(png_bytes(texture))
         for t, name in enumerate(names):
             visual = trimesh.visual.TextureVisuals(uv=vuv) if vuv is not None else None
             mesh = trimesh.Trimesh(positions[t], faces, visual=visual, process=False)
-            (tmp / name).write_bytes(mesh.export(file_type="ply", encoding="binary"))
+            if colors is not None:
+                for key, column in zip(("red", "green", "blue", "alpha"), colors_u8(colors).T):
+                    mesh.vertex_attributes[key] = column
+            data = mesh.export(file_type="ply", encoding="binary")
+            if textured:
+                comment = f"\ncomment TextureFile {TEXTURE_NAME}\nelement".encode()
+                data = data.replace(b"\nelement", comment, 1)
+            (tmp / name).write_bytes(data)
             if progress is not None:
                 progress(t + 1, n_frames)
     return [out / n for n in names]
@@ -283,4 +341,4 @@ def is_glob(path: str | Path) -> bool:
 
 
 __all__ = ["find_frames", "natural_key", "parse_obj", "read_mesh", "read_sequence",
-           "write_obj_sequence", "write_ply_sequence", "vertex_uv", "is_glob"]
+           "obj_mesh_files", "write_obj_sequence", "write_ply_sequence", "vertex_uv", "is_glob"]

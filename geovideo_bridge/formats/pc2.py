@@ -50,7 +50,8 @@ def read_pc2_positions(path: str | Path) -> tuple[np.ndarray, float, float]:
         raise GvbError(f"{what}: header says {n_samples} samples x {n_points} points "
                        f"({expected} bytes), file has {len(data)} bytes", path)
     pos = np.frombuffer(data, dtype="<f4", offset=HEADER.size).reshape(n_samples, n_points, 3)
-    return pos.astype(np.float64), float(start), float(rate)
+    with np.errstate(invalid="ignore"):  # NaN payloads: check_positions names them, no warning
+        return pos.astype(np.float64), float(start), float(rate)
 
 
 def read_pc2(path: str | Path, base: str | Path | None, fps: float = 30.0) -> Animation:
@@ -69,12 +70,14 @@ def read_pc2(path: str | Path, base: str | Path | None, fps: float = 30.0) -> An
 
 def write_pc2(path: str | Path, positions: np.ndarray, start_frame: float = 0.0,
               sample_rate: float = 1.0) -> Path:
-    """Write positions (T, P, 3) as a PC2 file (float32 little-endian). Returns the path."""
-    pos = np.ascontiguousarray(positions, dtype="<f4")
-    if pos.ndim != 3 or pos.shape[2] != 3:
-        raise ValueError(f"positions must be T x P x 3, got shape {pos.shape}")
+    """Write positions (T, P, 3) as a PC2 file (float32 little-endian), one frame at a time (a
+    FrameStream stays streamed). Returns the path."""
+    if positions.ndim != 3 or positions.shape[2] != 3:
+        raise ValueError(f"positions must be T x P x 3, got shape {positions.shape}")
+    n_frames, n_points = positions.shape[:2]
     path = Path(path)
     with AtomicOutput(path, suffix=".pc2") as tmp, open(tmp, "wb") as f:
-        f.write(HEADER.pack(SIGNATURE, 1, pos.shape[1], start_frame, sample_rate, pos.shape[0]))
-        f.write(pos.tobytes())
+        f.write(HEADER.pack(SIGNATURE, 1, n_points, start_frame, sample_rate, n_frames))
+        for t in range(n_frames):
+            f.write(np.ascontiguousarray(positions[t], dtype="<f4").tobytes())
     return path

@@ -1,0 +1,124 @@
+"""Animated GLB output: frame 0 is the mesh, every later frame a morph target (its offsets from
+frame 0), played by a weights animation with one STEP key per frame at the source fps.
+
+Vertices are split where a vertex has several uvs (glTF attributes are per vertex), so the GLB
+may have more vertices than the input mesh.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..atomic import AtomicOutput
+from .gltfdoc import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, BufferBuilder, glb_bytes
+from .objply import vertex_uv
+from .texture import png_bytes
+
+DENSE_WEIGHTS_MAX_FRAMES = 1024  # above this the T x (T-1) weight table is stored sparse
+LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
+
+
+def split_corners(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
+                  n_vertices: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Per-vertex layout for glTF: (vertex (M,) original index of each new vertex, uv (M, 2) or
+    None, faces (F, 3) into the new vertices). No split when every vertex has one uv."""
+    if uv is None:
+        return np.arange(n_vertices), None, faces
+    per_vertex = vertex_uv(faces, uv, faces_uv, n_vertices)
+    if per_vertex is not None:
+        return np.arange(n_vertices), per_vertex, faces
+    pairs = np.stack([faces.ravel(), faces_uv.ravel()], axis=1)
+    unique, first, inverse = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # new vertices in order of first use
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    new = unique[order]
+    return new[:, 0], uv[new[:, 1]], rank[inverse.ravel()].reshape(faces.shape)
+
+
+def key_times(n_frames: int, fps: float) -> np.ndarray:
+    """(T,) float32 times t / fps, each rounded down, so that a player sampling exactly at
+    t / fps is at or past key t (STEP keys hold from their time on)."""
+    exact = np.arange(n_frames) / fps
+    times = exact.astype(np.float32)
+    return np.where(times > exact, np.nextafter(times, np.float32(-1)), times)
+
+
+def weights_accessor(b: BufferBuilder, n_frames: int) -> int:
+    """STEP weights (T x (T-1), row-major): frame 0 all zero, frame t has target t-1 at 1."""
+    k = n_frames - 1
+    if n_frames <= DENSE_WEIGHTS_MAX_FRAMES:
+        table = np.vstack([np.zeros((1, k)), np.eye(k)]).astype(np.float32)
+        return b.accessor(table.ravel(), "SCALAR")
+    t = np.arange(1, n_frames)
+    return b.sparse_scalars(n_frames * k, t * k + t - 1, np.ones(k))
+
+
+def material(doc: dict, b: BufferBuilder, texture: np.ndarray | None) -> None:
+    """Add one matte material (baseColorTexture from the PNG-encoded texture, if given)."""
+    pbr: dict = {"metallicFactor": 0.0, "roughnessFactor": 1.0}
+    if texture is not None:
+        doc["images"] = [{"bufferView": b.view(png_bytes(texture)), "mimeType": "image/png"}]
+        doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR,
+                            "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]
+        doc["textures"] = [{"sampler": 0, "source": 0}]
+        pbr["baseColorTexture"] = {"index": 0, "texCoord": 0}
+    doc["materials"] = [{"name": "surface", "pbrMetallicRoughness": pbr, "doubleSided": True}]
+
+
+def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
+              faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | None = None,
+              colors: np.ndarray | None = None,
+              progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write one .glb file `out`; returns it.
+
+    faces (F, 3), positions (T, N, 3), uv (U, 2) in OBJ convention (written with v flipped) and
+    faces_uv (F, 3), or None; texture (H, W, 3|4) uint8 embedded as PNG baseColorTexture;
+    colors (N, 3|4) in [0, 1] as COLOR_0. Positions and offsets are float32; every POSITION
+    accessor has min/max; the animation's extras.fps records fps for gvb's reader.
+    """
+    n_frames = positions.shape[0]
+    vertex, vuv, tri = split_corners(faces, uv, faces_uv, positions.shape[1])
+    pos = np.asarray(positions[:, vertex], np.float32)
+    b = BufferBuilder()
+    index_type = np.uint16 if len(vertex) <= 65535 else np.uint32
+    attributes = {"POSITION": b.accessor(pos[0], "VEC3", ARRAY_BUFFER, bounds=True)}
+    if vuv is not None:
+        flipped = (vuv * [1.0, -1.0] + [0.0, 1.0]).astype(np.float32)
+        attributes["TEXCOORD_0"] = b.accessor(flipped, "VEC2", ARRAY_BUFFER)
+    if colors is not None:
+        rgba = np.asarray(colors[vertex], np.float32)
+        attributes["COLOR_0"] = b.accessor(rgba, f"VEC{rgba.shape[1]}", ARRAY_BUFFER)
+    prim = {"attributes": attributes, "mode": 4, "material": 0,
+            "indices": b.accessor(tri.ravel().astype(index_type), "SCALAR", ELEMENT_ARRAY_BUFFER)}
+    targets = []
+    for t in range(1, n_frames):
+        delta = (pos[t].astype(np.float64) - pos[0]).astype(np.float32)
+        targets.append({"POSITION": b.accessor(delta, "VEC3", ARRAY_BUFFER, bounds=True)})
+        if progress is not None:
+            progress(t, n_frames)
+    mesh: dict = {"name": "animation", "primitives": [prim]}
+    doc: dict = {"asset": {"version": "2.0", "generator": "geovideo_bridge"}, "scene": 0,
+                 "scenes": [{"nodes": [0]}], "nodes": [{"name": "animation", "mesh": 0}],
+                 "meshes": [mesh]}
+    if targets:
+        prim["targets"] = targets
+        mesh["weights"] = [0.0] * len(targets)
+        mesh["extras"] = {"targetNames": [f"frame_{t + 1}" for t in range(1, n_frames)]}
+        times = b.accessor(key_times(n_frames, fps), "SCALAR", bounds=True)
+        doc["animations"] = [{
+            "name": "frames", "extras": {"fps": float(fps)},
+            "samplers": [{"input": times, "output": weights_accessor(b, n_frames),
+                          "interpolation": "STEP"}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}]
+    material(doc, b, texture)
+    doc.update(accessors=b.accessors, bufferViews=b.views, buffers=[{"byteLength": b.size}])
+    data = glb_bytes(doc, b.blob())
+    with AtomicOutput(out, suffix=".glb") as tmp, open(tmp, "wb") as f:
+        f.write(data)
+    if progress is not None:
+        progress(n_frames, n_frames)
+    return out

@@ -1,0 +1,53 @@
+"""Several meshes of one file (glTF primitives and nodes, USD prims) merged into one mesh."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Part:
+    """One mesh before merging.
+
+    faces (F, 3) int64 into its own vertices; positions (T, V, 3) float64;
+    uv (U, 2) float64 (OBJ convention, v up) with faces_uv (F, 3) int64, or None;
+    colors (V, 3 or 4) float64 in [0, 1], or None;
+    texture: a hashable key naming the part's texture image (None when untextured).
+    """
+
+    faces: np.ndarray
+    positions: np.ndarray
+    uv: np.ndarray | None = None
+    faces_uv: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    texture: object = None
+
+
+def merge_parts(parts: list[Part]) -> Part:
+    """One Part from several: vertices concatenated in order, face indices offset.
+
+    uv is kept when every part has it and all parts use one texture (or none); the merged
+    texture key is that texture's. colors are kept when every part has them (RGB parts get
+    alpha 1 when others are RGBA).
+    """
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.cumsum([0] + [p.positions.shape[1] for p in parts])
+    faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    positions = np.concatenate([p.positions for p in parts], axis=1)
+    keys = {p.texture for p in parts}
+    uv = faces_uv = None
+    texture = None
+    if all(p.uv is not None for p in parts) and len(keys) == 1:
+        uv_offsets = np.cumsum([0] + [len(p.uv) for p in parts])
+        uv = np.concatenate([p.uv for p in parts])
+        faces_uv = np.concatenate([p.faces_uv + o for p, o in zip(parts, uv_offsets)])
+        texture = keys.pop()
+    colors = None
+    if all(p.colors is not None for p in parts):
+        width = max(p.colors.shape[1] for p in parts)
+        colors = np.concatenate([np.pad(p.colors, ((0, 0), (0, width - p.colors.shape[1])),
+                                        constant_values=1.0) for p in parts])
+    return Part(faces, positions, uv, faces_uv, colors, texture)

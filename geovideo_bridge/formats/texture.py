@@ -1,0 +1,58 @@
+"""Texture images and per-vertex colours: decoding, PNG encoding and the checks the writers share."""
+
+from __future__ import annotations
+
+import io
+import warnings
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from ..errors import GvbError
+
+
+def read_image(source: bytes | Path, path: object) -> np.ndarray:
+    """Decode an image file or its bytes with Pillow into (H, W, 3 or 4) uint8, row 0 at the top.
+
+    Grey and palette images become RGB (RGBA when they carry transparency).
+    path names the file in the GvbError raised for an unreadable image.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(source) if isinstance(source, bytes) else source) as im:
+                alpha = im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in im.info
+                return np.asarray(im.convert("RGBA" if alpha else "RGB"), dtype=np.uint8).copy()
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError,
+            Image.DecompressionBombWarning) as e:
+        text = (str(e).strip().splitlines() or [""])[0][:120]
+        raise GvbError(f"cannot read texture image ({type(e).__name__}: {text})", path) from None
+
+
+def check_texture(texture: np.ndarray) -> np.ndarray:
+    """Return texture as a contiguous (H, W, 3 or 4) uint8 array; ValueError otherwise."""
+    tex = np.asarray(texture)
+    if tex.dtype != np.uint8 or tex.ndim != 3 or tex.shape[2] not in (3, 4) or 0 in tex.shape:
+        raise ValueError(f"texture must be H x W x 3 or 4 uint8, got {tex.dtype} {tex.shape}")
+    return np.ascontiguousarray(tex)
+
+
+def check_colors(colors: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Return colors as (N, 3 or 4) float64 clipped to [0, 1]; ValueError for another shape."""
+    col = np.asarray(colors, dtype=np.float64)
+    if col.ndim != 2 or col.shape[0] != n_vertices or col.shape[1] not in (3, 4):
+        raise ValueError(f"colors must be {n_vertices} x 3 or 4, got shape {col.shape}")
+    return np.clip(col, 0.0, 1.0)
+
+
+def png_bytes(texture: np.ndarray) -> bytes:
+    """PNG file bytes of a (H, W, 3 or 4) uint8 image."""
+    buf = io.BytesIO()
+    Image.fromarray(check_texture(texture)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def colors_u8(colors: np.ndarray) -> np.ndarray:
+    """(N, C) colours in [0, 1] -> (N, C) uint8, rounded."""
+    return np.round(np.clip(colors, 0.0, 1.0) * 255.0).astype(np.uint8)
