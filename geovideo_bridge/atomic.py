@@ -1,18 +1,59 @@
 """Atomic outputs: write under a temporary name in the target folder, rename at the end.
 
-An error (or Ctrl-C) leaves neither a half-written output nor stray temporary files.
+An error, Ctrl-C or SIGTERM leaves neither a half-written output nor stray temporary files: the
+renames that commit an output, and the clean-up after a failure, run with SIGINT and SIGTERM
+deferred to their end. ``refuse_overwrite`` is the one check that an existing output is only
+replaced with --force.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 from .errors import GvbError
+
+DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM arriving inside the block take effect (their handlers run) when it ends.
+
+    Only the main thread can change handlers; elsewhere the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in DEFERRED_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+def refuse_overwrite(target, force: bool, pattern: str | None = None) -> None:
+    """GvbError "<target>: already exists (use --force to overwrite)" unless ``force``, when writing
+    ``target`` would replace what is there: anything at ``target``, or for a folder output
+    (``pattern`` given, e.g. "frame_*.obj") files in the folder that match it."""
+    if force:
+        return
+    t = Path(target)
+    if pattern is not None and t.is_dir():
+        taken = next(t.glob(pattern), None) is not None
+    else:
+        taken = t.exists() or t.is_symlink()
+    if taken:
+        raise GvbError("already exists (use --force to overwrite)", t)
 
 
 @contextmanager
@@ -28,18 +69,20 @@ def atomic_dir(target: Path, pattern: str) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
     try:
         yield tmp
-        if not target.exists():
-            os.replace(tmp, target)
-            return
-        new = {p.name for p in tmp.iterdir()}
-        for old in target.glob(pattern):
-            if old.name not in new:
-                old.unlink()
-        for p in tmp.iterdir():
-            os.replace(p, target / p.name)
-        tmp.rmdir()
+        with signals_deferred():
+            if not target.exists():
+                os.replace(tmp, target)
+                return
+            new = {p.name for p in tmp.iterdir()}
+            for p in tmp.iterdir():
+                os.replace(p, target / p.name)
+            for old in target.glob(pattern):
+                if old.name not in new:
+                    old.unlink()
+            tmp.rmdir()
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with signals_deferred():
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
@@ -76,16 +119,17 @@ class AtomicOutput:
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        try:
-            if exc_type is None:
-                try:
-                    os.replace(self.tmp, self.out_path)
-                except OSError as err:
-                    raise GvbError(f"cannot write: {err.strerror or err}", self.out_path) from None
-        finally:
-            for p in [self.tmp, *self.extra]:
-                try:
-                    os.remove(p)
-                except FileNotFoundError:
-                    pass
+        with signals_deferred():
+            try:
+                if exc_type is None:
+                    try:
+                        os.replace(self.tmp, self.out_path)
+                    except OSError as err:
+                        raise GvbError(f"cannot write: {err.strerror or err}", self.out_path) from None
+            finally:
+                for p in [self.tmp, *self.extra]:
+                    try:
+                        os.remove(p)
+                    except FileNotFoundError:
+                        pass
         return False
