@@ -20,6 +20,9 @@ from typing import Iterator
 from .errors import GvbError
 
 DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# tempfile makes its files 0600 and folders 0700; an output gets the permissions open() would give
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
 
 
 @contextmanager
@@ -67,6 +70,7 @@ def atomic_dir(target: Path, pattern: str) -> Iterator[Path]:
         raise GvbError("exists and is not a folder", target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    os.chmod(tmp, 0o777 & ~_UMASK)
     try:
         yield tmp
         with signals_deferred():
@@ -112,6 +116,7 @@ class AtomicOutput:
         except OSError as err:
             raise GvbError(f"cannot write here: {err.strerror or err}", self.out_path) from None
         os.close(fd)
+        os.chmod(p, 0o666 & ~_UMASK)
         return p
 
     def __enter__(self) -> str:

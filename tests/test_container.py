@@ -9,7 +9,7 @@ import pytest
 from geovideo_bridge.coding import ffv1
 from geovideo_bridge.coding.ffmpeg import run_ffmpeg
 from geovideo_bridge.container.mkv import read_sideband, video_stream_info, write_mkv
-from geovideo_bridge.container.sideband import FORMAT_VERSION, validate
+from geovideo_bridge.container.sideband import FORMAT_VERSION, Limits, validate
 from geovideo_bridge.errors import GvbError
 
 SIZE = 33
@@ -116,8 +116,8 @@ def _set(d, dotted, value):
     ("version", 0, "version = 0 must be >= 1"),
     ("format", "other", "format = 'other', expected 'geovideo-bridge'"),
     ("image.size", 32, "image.size = 32 must be 2^k+1"),
-    ("image.size", 16385, "image.size = 16385 must be in [3, 8193]"),
-    ("image.size", 1, "image.size = 1 must be in [3, 8193]"),
+    ("image.size", 16385, "image.size = 16385 must be in [3, 4097]"),
+    ("image.size", 1, "image.size = 1 must be in [3, 4097]"),
     ("seams.groups", [[0, 1], [2, 3], [4, 5], [6, 70000]], "seams.groups[3][1] = 70000 is outside the 33x33 image"),
     ("seams.groups", [[5]], "seams.groups[0] has 1 entries, needs at least 2"),
     ("seams.groups", [[5, 5]], "seams.groups[0] repeats a pixel"),
@@ -159,4 +159,6 @@ def test_validate_accepts_good_with_unknown_keys():
     assert FORMAT_VERSION == 1
     big = good_sideband() | {"image": {"size": 8193, "padding": 0}}
     big["seams"]["groups"] = [[0, 8193 * 8193 - 1]]
-    assert validate(big, "f.mkv") is big
+    with pytest.raises(GvbError, match="--max-image-size"):
+        validate(big, "f.mkv")  # past the default limit ...
+    assert validate(big, "f.mkv", Limits(max_image_size=8193)) is big  # ... which a user can raise

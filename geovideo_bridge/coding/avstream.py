@@ -49,12 +49,16 @@ def decode_range(path, size: int, fps: float, start: int, stop: int) -> Iterator
                 raise GvbError("no video track", path)
             stream = container.streams.video[0]
             stream.thread_type = "AUTO"
-            tb = float(stream.time_base)
-            if start > 0:
-                container.seek(int(start / fps / tb), stream=stream, backward=True, any_frame=False)
+            tb = float(stream.time_base or 0)
+            if tb <= 0:
+                raise GvbError("the video track has no time base", path)
             expected = None
             try:
+                if start > 0:
+                    container.seek(int(start / fps / tb), stream=stream, backward=True, any_frame=False)
                 for frame in container.decode(stream):
+                    if frame.pts is None:
+                        raise GvbError("a video frame has no timestamp (damaged file)", path)
                     k = int(round(frame.pts * tb * fps))
                     if expected is None and k > start:
                         raise GvbError(f"cannot seek to stored frame {start} (damaged index?)", path)

@@ -25,6 +25,10 @@ float64.
 from __future__ import annotations
 
 import io
+import os
+import sys
+import threading
+from contextlib import contextmanager, redirect_stdout
 
 import numpy as np
 
@@ -102,6 +106,32 @@ def encode_frame(image: np.ndarray, options: dict | None = None, path=None) -> b
     return frame_block(MAGIC, data)
 
 
+_SILENCE = threading.Lock()
+
+
+@contextmanager
+def _library_silenced():
+    """OpenEXR reports damaged data itself before it raises: its C core on file descriptor 2, the
+    binding on sys.stdout. We report problems as one GvbError line, so both go to the null device
+    while one decode runs (serialized: the descriptors belong to the whole process)."""
+    with _SILENCE:
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:
+                stream.flush()
+        saved = os.dup(1), os.dup(2)
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+            with redirect_stdout(io.StringIO()):
+                yield
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in (*saved, null):
+                os.close(fd)
+
+
 def _check_header(header: dict, size: int, path) -> None:
     import OpenEXR
 
@@ -129,7 +159,8 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
 
     payload = unframe_block(data, MAGIC, "EXR", path)
     try:
-        head = OpenEXR.File(io.BytesIO(payload), header_only=True)
+        with _library_silenced():
+            head = OpenEXR.File(io.BytesIO(payload), header_only=True)
         if len(head.parts) != 1:
             raise GvbError(f"EXR block has {len(head.parts)} parts, expected 1", path)
         header = head.header()
@@ -139,9 +170,10 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
         raise GvbError(f"not a readable EXR block ({_reason(err)})", path) from None
     _check_header(header, size, path)
     try:
-        channels = OpenEXR.File(io.BytesIO(payload), separate_channels=True).channels()
+        with _library_silenced():
+            channels = OpenEXR.File(io.BytesIO(payload), separate_channels=True).channels()
         planes = [np.asarray(channels[name].pixels) for name in CHANNELS]
-    except Exception:  # the binding reports the cause itself and raises a vague error after it
+    except Exception:  # the binding raises a vague error after its (silenced) report of the cause
         raise GvbError("EXR pixel data is damaged", path) from None
     kinds = {p.dtype for p in planes}
     if len(kinds) != 1 or kinds.pop() not in (np.dtype(np.float16), np.dtype(np.float32)):

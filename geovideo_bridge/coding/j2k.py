@@ -23,6 +23,7 @@ lets OpenJPEG allocate anything; any malformed block raises GvbError.
 from __future__ import annotations
 
 import struct
+import threading
 from contextlib import contextmanager
 
 import numpy as np
@@ -46,22 +47,34 @@ DEFAULT_OPTIONS = {"compression_x1000": 1000}
 _SIZ = struct.Struct(">HHHHIIIIIIIIH")  # SOC, SIZ, Lsiz, Rsiz, X/Ysiz, X/YOsiz, X/YTsiz, X/YTOsiz, Csiz
 
 
+_QUIET = threading.Lock()
+_quiet_state = {"users": 0, "level": None}  # calls inside _quiet_opencv, the log level to restore
+
+
 @contextmanager
 def _quiet_opencv():
     """OpenCV logs OpenJPEG's complaints (and "unknown colour space" for a bare code stream) to
-    stderr; we report problems ourselves, so silence it for the duration of one call."""
+    stderr; we report problems ourselves, so silence it while any call runs. OpenCV's log level
+    is global and the sequence coder codes on two threads: the first call in saves the level,
+    the last one out restores it."""
     import cv2
 
     logging = getattr(getattr(cv2, "utils", None), "logging", None)
     if logging is None:
         yield
         return
-    old = logging.getLogLevel()
-    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    with _QUIET:
+        if _quiet_state["users"] == 0:
+            _quiet_state["level"] = logging.getLogLevel()
+            logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+        _quiet_state["users"] += 1
     try:
         yield
     finally:
-        logging.setLogLevel(old)
+        with _QUIET:
+            _quiet_state["users"] -= 1
+            if _quiet_state["users"] == 0:
+                logging.setLogLevel(_quiet_state["level"])
 
 
 def _check_image(image, path) -> np.ndarray:

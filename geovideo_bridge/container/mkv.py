@@ -120,7 +120,7 @@ def video_stream_info(path) -> dict:
         st = container.streams.video[0]
         cp = st.codec_context
         if cp is None:  # a codec ffmpeg does not know (our block tracks): see container/blocktrack.py
-            raise GvbError(f"video track codec {st.codec_tag or 'unknown'} is not one ffmpeg decodes", path)
+            raise GvbError("the video track's codec is not one ffmpeg decodes", path)
         rate = st.average_rate or st.guessed_rate
         return {"codec": cp.name, "width": cp.width, "height": cp.height,
                 "frames": st.frames or None, "pix_fmt": cp.format.name if cp.format else None,

@@ -25,7 +25,7 @@ def read_npz(path: str | Path, fps: float | None = None) -> Animation:
             missing = [k for k in ("positions", "faces") if k not in z.files]
             if missing:
                 raise GvbError(f"missing key {' and '.join(map(repr, missing))} "
-                               f"(has: {', '.join(sorted(z.files)) or 'nothing'})", path)
+                               f"(has: {', '.join(map(_shown, sorted(z.files)[:8])) or 'nothing'})", path)
             positions, faces = z["positions"], z["faces"]
             file_fps = z["fps"] if "fps" in z.files else None
     except GvbError:
@@ -41,13 +41,22 @@ def read_npz(path: str | Path, fps: float | None = None) -> Animation:
     faces = check_faces(faces, positions.shape[1], path)
     check_positions(positions, path)
     if fps is None:
-        fps = 30.0
-        if file_fps is not None:
-            if file_fps.size != 1 or not np.isfinite(file_fps).all() or float(file_fps) <= 0:
-                raise GvbError(f"fps must be one positive number, got {file_fps!r}", path)
-            fps = float(file_fps)
+        fps = 30.0 if file_fps is None else _fps(file_fps, path)
     return Animation(faces=faces, positions=positions.astype(np.float64), fps=float(fps),
                      source=str(path))
+
+
+def _shown(name: str) -> str:
+    """A member name for a one-line message: as it is when printable, else quoted with escapes."""
+    return name if name.isprintable() else repr(name)
+
+
+def _fps(value: np.ndarray, path) -> float:
+    """The frame rate in an npz's `fps` array: one finite positive real number."""
+    if value.size != 1 or value.dtype.kind not in "fiu" or not np.isfinite(value).all() or value.item() <= 0:
+        shown = repr(value.item()) if value.size == 1 else f"{value.dtype} array of shape {value.shape}"
+        raise GvbError(f"fps must be one positive number, got {shown[:60]}", path)
+    return float(value.item())
 
 
 def write_npz(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,

@@ -69,7 +69,7 @@ def _parse_obj_fast(lines: list[bytes]) -> tuple[np.ndarray, np.ndarray] | None:
     try:
         verts = np.array(list(map(float, v_tok)), dtype=np.float64).reshape(-1, 3)
         faces = np.array([int(t.split(b"/", 1)[0]) for t in f_tok], dtype=np.int64).reshape(-1, 3)
-    except ValueError:
+    except (ValueError, OverflowError):  # an index past int64 too: the line-by-line pass names it
         return None
     if faces.size and faces.min() <= 0:  # relative or invalid indices: need the line-by-line pass
         return None
@@ -101,7 +101,7 @@ def parse_obj(data: bytes, path: object) -> tuple[np.ndarray, np.ndarray]:
             idx = []
             for tok in parts[1:]:
                 i = int(tok.split(b"/", 1)[0])
-                if i == 0:
+                if i == 0 or abs(i) > 1 << 62:  # 0 is no OBJ index; past int64 is no index at all
                     raise ValueError
                 idx.append(i - 1 if i > 0 else n + i)
             if len(idx) < 3:
