@@ -259,7 +259,7 @@ def test_limits_bound_image_size_and_frames(tmp_path, tiny, capsys):
         f"{p}: sideband: image.size = 33 must be in [3, 17] (raise the limit with --max-image-size)"
     assert main(["info", str(p), "--max-frames", "4", "--max-image-size", "33"]) == 0
     assert error_of(Limits, max_frames=0) == "limit max_frames = 0 must be a whole number >= 1"
-    assert Limits().max_image_size == 4097 and Limits().max_frames == 1_000_000
+    assert Limits().max_image_size == 2049 and Limits().max_frames == 1_000_000
 
 
 # ---------------------------------------------------------------- frame blocks

@@ -29,7 +29,7 @@ class Limits:
     """The most a file may ask the decoder to allocate: image side N (N x N x 3 samples a frame)
     and frame count."""
 
-    max_image_size: int = 4097
+    max_image_size: int = 2049
     max_frames: int = 1_000_000
 
     def __post_init__(self):
