@@ -17,6 +17,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from ..errors import GvbError
+from .validate import read_file_bytes
 
 GLB_MAGIC = b"glTF"
 JSON_CHUNK, BIN_CHUNK = 0x4E4F534A, 0x004E4942
@@ -127,12 +128,7 @@ def parse_json(text: bytes, path: Path) -> dict:
 def load_gltf(path: str | Path) -> Gltf:
     """Read a .gltf (JSON, buffers in data: URIs or files beside it) or .glb file."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise GvbError("does not exist", path) from None
-    except OSError as e:
-        raise GvbError(f"cannot read file ({e.strerror})", path) from None
+    data = read_file_bytes(path)
     binary = None
     if data[:4] == GLB_MAGIC or path.suffix.lower() == ".glb":
         data, binary = parse_glb(data, path)

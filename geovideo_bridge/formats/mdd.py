@@ -16,7 +16,7 @@ from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..errors import GvbError
 from .objply import read_mesh
-from .validate import check_positions
+from .validate import check_positions, read_file_bytes
 
 HEADER = struct.Struct(">ii")
 
@@ -28,12 +28,7 @@ def read_mdd_positions(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     frames.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise GvbError("does not exist", path) from None
-    except OSError as e:
-        raise GvbError(f"cannot read file ({e.strerror})", path) from None
+    data = read_file_bytes(path)
     if len(data) < HEADER.size:
         raise GvbError(f"truncated MDD header: {len(data)} bytes, need {HEADER.size}", path)
     n_frames, n_points = HEADER.unpack_from(data)

@@ -15,7 +15,7 @@ from ..animation import Animation
 from ..errors import GvbError
 from ..atomic import AtomicOutput
 from .objply import read_mesh
-from .validate import check_positions
+from .validate import check_positions, read_file_bytes
 
 SIGNATURE = b"POINTCACHE2\0"
 HEADER = struct.Struct("<12siiffi")  # 32 bytes
@@ -27,12 +27,7 @@ def read_pc2_positions(path: str | Path) -> tuple[np.ndarray, float, float]:
     Raises GvbError for a bad header, a truncated (or over-long) file or zero samples.
     """
     path = Path(path)
-    if not path.exists():
-        raise GvbError("does not exist", path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise GvbError(f"cannot read file ({e.strerror})", path) from None
+    data = read_file_bytes(path)
     if len(data) < HEADER.size:
         raise GvbError(f"truncated PC2 header: {len(data)} bytes, need {HEADER.size}", path)
     sig, version, n_points, start, rate, n_samples = HEADER.unpack_from(data)

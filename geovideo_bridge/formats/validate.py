@@ -9,6 +9,16 @@ import numpy as np
 from ..errors import GvbError
 
 
+def read_file_bytes(path: Path) -> bytes:
+    """The whole file; GvbError "does not exist" / "cannot read file (...)" naming it."""
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise GvbError("does not exist", path) from None
+    except OSError as e:
+        raise GvbError(f"cannot read file ({e.strerror})", path) from None
+
+
 def check_faces(faces: np.ndarray, n_vertices: int, path: object) -> np.ndarray:
     """Check a triangle list against a vertex count; return it as (F, 3) int64.
 
