@@ -164,7 +164,8 @@ def clusters(path):
 
 
 @pytest.mark.parametrize("fps,every,starts", [
-    (30.0, 10, list(range(0, 300, 30))),    # keyframes every 1/3 s: a Cluster per second
+    (30.0, 10, list(range(0, 300, 10))),    # keyframes every 1/3 s: a Cluster at each keyframe
+    (30.0, 4, list(range(0, 300, 8))),      # every 4/30 s: a Cluster at each keyframe after >= 1/4 s
     (30.0, 45, list(range(0, 300, 45))),    # every 1.5 s: a Cluster at each keyframe
     (30.0, 1000, list(range(0, 300, 150))),  # only frame 0: a Cluster every 5 s
     (0.1, 1, list(range(300))),             # 10 s per frame: one block per Cluster

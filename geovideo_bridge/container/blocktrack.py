@@ -78,7 +78,8 @@ FPS_TAG = "GVB_FPS"
 TIMESTAMP_SCALE_NS = 1_000_000     # 1 ms
 MIN_FPS, MAX_FPS = 1e-3, 1000.0
 MAX_SIZE = 1 << 20                 # image side; far above anything sane, far below uint overflow
-KEYFRAME_CLUSTER_MS = 1000         # a keyframe starts a new Cluster after >= 1 s of blocks
+KEYFRAME_CLUSTER_MS = 250          # a keyframe starts a new Cluster after >= 0.25 s of blocks: a GOP
+                                   # of 16 at 30 fps reads alone, all-intra tracks pay ~0.1 % in headers
 MAX_CLUSTER_MS = 5000              # and every Cluster is shorter than 5 s (int16 relative times)
 MAX_CLUSTER_BYTES = 16 << 20       # bounds the memory a reader needs per Cluster (one block may exceed it)
 MAX_TEXT = 4096                    # longest string element read (DocType, CodecID, names...)
