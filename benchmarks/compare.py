@@ -1,0 +1,46 @@
+"""`gvb compare` on the research sequences: every preset at 1, 2, 4 and 8 bpv, with the baselines.
+
+    python benchmarks/compare.py                              # pcow and horse-gallop at 257, 8 eval frames
+    python benchmarks/compare.py --inputs ../shared/data/pcow.npz --out compare-results -- --jobs 2
+
+For each input that exists, runs
+
+    gvb compare INPUT -p all --bpv 1,2,4,8 -o OUT/<name> --force [extra options after --]
+
+and prints the claims of each report. The reports (report.html, results.json, results.csv) stay in
+OUT/<name>. It is long: pcow took 71 minutes at 257 on a shared 2-core machine (AV1's rate search
+is most of it); results in benchmarks/results-compare.txt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from geovideo_bridge.cli import main as gvb
+
+from common import SHARED
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--inputs", nargs="*", default=[str(SHARED / "pcow.npz"), str(SHARED / "horse-gallop")])
+    ap.add_argument("--out", type=Path, default=Path("compare-results"), help="folder for the reports")
+    ap.add_argument("extra", nargs="*", help="more gvb compare options, after --")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    status = 0
+    for path in args.inputs:
+        if not Path(path).exists():
+            print(f"skip {path}: not found", file=sys.stderr)
+            continue
+        command = ["compare", path, "-p", "all", "--bpv", "1,2,4,8", "-o", str(args.out / Path(path).stem),
+                   "--force", *args.extra]
+        print("gvb " + " ".join(command), flush=True)
+        status = max(status, gvb(command))
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""The runs of a comparison: pack + unpack + measure one preset at one rate, or one baseline; side by side.
+
+Every job catches its own failure: a codec that errors becomes a Run with status "failed" and
+its message, and the other jobs go on.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable
+
+from ..animation import Animation
+from ..chart.chart import Chart
+from ..container.mkv import sideband_bytes
+from ..presets import load_preset
+from .measure import frame_errors, summarize
+
+Progress = Callable[[int, int], None]
+UNCODED = "uncoded 16-bit geometry video"
+
+
+@dataclass
+class Run:
+    """One point of the comparison: a geometry video (kind "video") or a baseline (kind "baseline").
+
+    family: the curve it belongs to (preset name or baseline name); bpv = bytes x 8 / (V x T);
+    encode_s: wall seconds of the final coding pass (video: container included, rate search not)
+    or of all frames (baselines); search_s: the rate search's extra passes; decode_s: unpack of all
+    frames (the better of two); errors: lists psnr (dB), rms_pct, hausdorff_pct (% of the diagonal),
+    one per frames entry.
+    """
+
+    name: str
+    family: str
+    kind: str
+    codec: str = ""
+    lossless: bool = False
+    target_bpv: float | None = None
+    params: dict = field(default_factory=dict)
+    status: str = "ok"
+    error: str | None = None
+    bytes: int | None = None
+    bpv: float | None = None
+    sideband_bytes: int | None = None
+    frame_types: str = ""
+    encode_s: float | None = None
+    search_s: float | None = None
+    decode_s: float | None = None
+    n_frames: int = 0
+    frames: list[int] = field(default_factory=list)
+    errors: dict = field(default_factory=dict)
+    file: str | None = None
+    hidden: bool = False  # packed only to derive a baseline from, not listed
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def summary(self) -> dict:
+        """psnr_mean, psnr_worst, worst_frame, rms/hausdorff mean and worst, encode/decode frames/s."""
+        if not self.ok:
+            return {}
+
+        def per_second(seconds: float | None) -> float | None:
+            return self.n_frames / seconds if seconds else None
+
+        return {**summarize(self.frames, self.errors), "encode_fps": per_second(self.encode_s),
+                "decode_fps": per_second(self.decode_s)}
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        del out["hidden"]
+        return {**out, **self.summary()}
+
+
+@dataclass(frozen=True)
+class Job:
+    """kind "video" (preset at target_bpv, None = once at the preset's own setting), "pca", "draco" or "raw"."""
+
+    kind: str
+    preset: str = ""
+    target_bpv: float | None = None
+    hidden: bool = False
+
+
+@dataclass
+class Context:
+    """What every job needs; sent once to each worker process."""
+
+    anim: Animation
+    chart: Chart
+    size: int
+    frames: list[int]
+    workdir: Path
+    gop: int | None = None
+    bpvs: tuple[float, ...] = ()
+    draco_qbits: tuple[int, ...] = ()
+
+
+def job_name(job: Job) -> str:
+    if job.kind != "video":
+        return job.kind
+    name = load_preset(job.preset)["name"]
+    return name if job.target_bpv is None else f"{name} @ {job.target_bpv:g} bpv"
+
+
+def video_run(ctx: Context, job: Job) -> Run:
+    """Pack anim with job.preset on the shared chart (at job.target_bpv), unpack it and measure."""
+    from ..pipeline import pack, unpack
+
+    settings = load_preset(job.preset)
+    path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
+    overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
+    result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides)
+    decode_s = float("inf")
+    for _ in range(2):  # the better of two: the first may pay for imports and cold caches
+        decoded = None  # one decoded sequence in memory at a time
+        t0 = time.perf_counter()
+        decoded = unpack(path)
+        decode_s = min(decode_s, time.perf_counter() - t0)
+    errors = frame_errors(ctx.anim, ctx.frames, ((decoded.positions[t], decoded.faces) for t in ctx.frames))
+    return Run(name=job_name(job), family=settings["name"], kind="video", codec=settings["codec"],
+               lossless=bool(settings.get("lossless")), target_bpv=job.target_bpv,
+               params=result.sideband["codec"].get("options", {}), bytes=result.bytes, bpv=result.bpv,
+               sideband_bytes=len(sideband_bytes(result.sideband)), frame_types="".join(result.sideband["frame_types"]),
+               encode_s=result.seconds["encode"], search_s=result.seconds["rate_search"], decode_s=decode_s,
+               n_frames=ctx.anim.n_frames, frames=ctx.frames, errors=errors, file=str(path), hidden=job.hidden)
+
+
+def baseline_runs(ctx: Context, job: Job) -> list[Run]:
+    """The runs of one baseline (compare/baselines.py), measured on the same frames as the videos."""
+    from . import baselines
+
+    if job.kind == "pca":
+        found = baselines.pca_runs(ctx.anim, list(ctx.bpvs), ctx.frames)
+    elif job.kind == "draco":
+        found = baselines.draco_runs(ctx.anim, list(ctx.draco_qbits), ctx.frames)
+    else:
+        found = [baselines.raw_run(ctx.anim, ctx.frames)]
+    return [Run(name=baseline_name(b.name, b.params), family=b.name,
+                kind="baseline", codec=b.name, lossless=b.name == "raw float32", target_bpv=b.params.get("target_bpv"),
+                params={k: v for k, v in b.params.items() if k != "target_bpv"}, bytes=int(b.bytes),
+                bpv=float(b.bpv), encode_s=b.encode_s, decode_s=b.decode_s, n_frames=ctx.anim.n_frames,
+                frames=ctx.frames, errors=frame_errors(ctx.anim, ctx.frames, b.meshes)) for b in found]
+
+
+def baseline_name(name: str, params: dict) -> str:
+    """"pca @ 2 bpv (k=1)", "draco qbits=10": the target rate if any, and the first setting."""
+    first = ", ".join(f"{k}={v}" for k, v in list(params.items())[:1] if k != "target_bpv")
+    if params.get("target_bpv") is not None:
+        return f"{name} @ {params['target_bpv']:g} bpv" + (f" ({first})" if first else "")
+    return f"{name} {first}".strip()
+
+
+def uncoded_run(ffv1: Run, size: int, n_vertices: int) -> Run:
+    """The upper reference: 16-bit samples stored as they are (T N^2 3 x 2 bytes + the sideband).
+
+    Its error is the lossless FFV1 decode's (bit-exact); it has no coding speed.
+    """
+    out = replace(ffv1, name=UNCODED, family=UNCODED, kind="baseline", codec="none", target_bpv=None,
+                  params={"bits": 16, "size": size}, frame_types="", encode_s=None, search_s=None, decode_s=None,
+                  file=None, hidden=False)
+    if ffv1.ok:
+        out.bytes = ffv1.n_frames * size * size * 3 * 2 + ffv1.sideband_bytes
+        out.bpv = out.bytes * 8 / (n_vertices * ffv1.n_frames)
+    return out
+
+
+def run_job(ctx: Context, job: Job) -> list[Run]:
+    """The job's runs; a failure of any kind becomes one failed Run with the error message."""
+    try:
+        return [video_run(ctx, job)] if job.kind == "video" else baseline_runs(ctx, job)
+    except Exception as err:  # noqa: BLE001 - a failing codec is a result to report, not a crash
+        message = str(err) or type(err).__name__
+        where = getattr(err, "path", None)
+        if where and where.startswith(str(ctx.workdir)) and message.startswith(f"{where}: "):
+            message = message[len(where) + 2:]  # a temporary file means nothing to the reader
+        return [failed_run(ctx, job, message)]
+
+
+def failed_run(ctx: Context, job: Job, message: str) -> Run:
+    video = job.kind == "video"
+    return Run(name=job_name(job), family=load_preset(job.preset)["name"] if video else job.kind,
+               kind="video" if video else "baseline", target_bpv=job.target_bpv, status="failed", error=message,
+               n_frames=ctx.anim.n_frames, hidden=job.hidden)
+
+
+_WORKER_CONTEXT: Context | None = None
+
+
+def _set_worker_context(ctx: Context) -> None:
+    global _WORKER_CONTEXT
+    _WORKER_CONTEXT = ctx
+
+
+def _run_in_worker(job: Job) -> list[Run]:
+    return run_job(_WORKER_CONTEXT, job)
+
+
+def outcome(run: Run) -> str:
+    """One line on a finished run: its rate and mean PSNR, or why it failed."""
+    name = f"{run.name} (for the uncoded baseline)" if run.hidden else run.name
+    if not run.ok:
+        return f"{name}: failed: {run.error}"
+    return f"{name}: {run.bpv:.3f} bpv, mean PSNR {run.summary()['psnr_mean']:.2f} dB"
+
+
+def execute(ctx: Context, jobs: list[Job], workers: int = 1, progress: Progress | None = None,
+            say: Callable[[str], None] | None = None) -> list[Run]:
+    """Every job's runs, in job order; workers > 1 runs them in that many processes side by side.
+    progress(done, total) after each job; say(line) for each finished run."""
+    tick = progress or (lambda done, total: None)
+    say = say or (lambda msg: None)
+    results: list[list[Run]] = [[] for _ in jobs]
+
+    def finished(k: int, done: int) -> None:
+        tick(done, len(jobs))
+        for run in results[k]:
+            say(f"[{done}/{len(jobs)}] {outcome(run)}")
+
+    if workers <= 1:
+        for k, job in enumerate(jobs):
+            results[k] = run_job(ctx, job)
+            finished(k, k + 1)
+    else:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_set_worker_context,
+                                 initargs=(ctx,)) as pool:
+            futures = {pool.submit(_run_in_worker, job): k for k, job in enumerate(jobs)}
+            for done, future in enumerate(as_completed(futures), 1):
+                k = futures[future]
+                try:
+                    results[k] = future.result()
+                except Exception as err:  # noqa: BLE001 - e.g. a worker killed by a crashing codec
+                    results[k] = [failed_run(ctx, jobs[k], f"the worker process failed: {err}")]
+                finished(k, done)
+    return [run for runs in results for run in runs]
