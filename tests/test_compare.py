@@ -167,6 +167,16 @@ def test_every_run_is_measured_on_the_same_frames(report):
     assert wavelet[1]["psnr_mean"] > wavelet[0]["psnr_mean"]  # more bits, less error
 
 
+def test_the_kg_error_is_reported_where_the_connectivity_is_kept(report):
+    out, _ = report
+    doc = json.loads((out / "results.json").read_text())
+    ok = {r["name"]: r for r in doc["runs"] if r["status"] == "ok"}
+    assert all(r["kg"] is None for r in ok.values() if r["family"].startswith("draco"))  # it reorders
+    assert next(r for r in ok.values() if r["family"] == "raw float32")["kg"] < 1e-4  # float32 rounding
+    wavelet = sorted((r for r in ok.values() if r["family"] == "wavelet"), key=lambda r: r["bpv"])
+    assert wavelet[0]["kg"] > wavelet[1]["kg"] > 0  # more bits, less error
+
+
 def test_json_and_csv_agree(report):
     out, _ = report
     doc = json.loads((out / "results.json").read_text())

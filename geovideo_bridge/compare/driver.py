@@ -167,7 +167,11 @@ def document(anim: Animation, opts: CompareOptions, presets: list[str], frames: 
                   "encode_fps": "frames / seconds of the final coding pass (video) or of all frames (baselines)",
                   "decode_fps": "frames / seconds to unpack (or decode) all frames (the better of two)",
                   "errors": "symmetric surface distance to the original frame (pymeshlab both ways), in % of "
-                            "the frame's bounding-box diagonal; PSNR = 20 log10(diagonal / RMS)"},
+                            "the frame's bounding-box diagonal; PSNR = 20 log10(diagonal / RMS)",
+                  "kg": "Karni & Gotsman: 100 ||A - A'|| / ||A - E(A)|| (Frobenius, E(A): each frame's centroid) "
+                        "over the evaluated frames, on the input's own vertices: geometry videos read back at "
+                        "each vertex's place in the image (as unpack --original-connectivity), PCA and raw "
+                        "as decoded; none for Draco, which reorders vertices"},
     }
 
 

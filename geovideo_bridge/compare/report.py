@@ -23,6 +23,7 @@ COLUMNS = (
     ("rms_pct_worst", "RMS worst %", "{:.4f}", "min"),
     ("hausdorff_pct_mean", "Hausdorff mean %", "{:.4f}", "min"),
     ("hausdorff_pct_worst", "Hausdorff worst %", "{:.4f}", "min"),
+    ("kg", "KG error %", "{:.4f}", "min"),
     ("encode_fps", "encode frames/s", "{:,.1f}", "max"),
     ("decode_fps", "decode frames/s", "{:,.1f}", "max"),
     ("frame_types", "frame types", "text", None),

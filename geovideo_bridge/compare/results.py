@@ -17,7 +17,7 @@ PACKAGES = ("geovideo-bridge", "numpy", "scipy", "trimesh", "pymeshlab", "libigl
             "DracoPy", "av", "imageio-ffmpeg", "constriction", "PyWavelets", "opencv-python-headless", "OpenEXR")
 CSV_COLUMNS = ("name", "kind", "family", "codec", "status", "error", "lossless", "target_bpv", "bpv", "bytes",
                "sideband_bytes", "psnr_mean", "psnr_worst", "worst_frame", "rms_pct_mean", "rms_pct_worst",
-               "hausdorff_pct_mean", "hausdorff_pct_worst", "encode_fps", "decode_fps", "encode_s", "search_s",
+               "hausdorff_pct_mean", "hausdorff_pct_worst", "kg", "encode_fps", "decode_fps", "encode_s", "search_s",
                "decode_s", "frame_types", "params")
 NULL_MEANS = "a PSNR of an exact reconstruction (infinite), or a figure that does not apply"
 

@@ -14,9 +14,12 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from ..animation import Animation
 from ..chart.chart import Chart
 from ..container.mkv import sideband_bytes
+from ..metrics import kg_error
 from ..presets import load_preset
 from .measure import frame_errors, summarize
 
@@ -32,7 +35,8 @@ class Run:
     encode_s: wall seconds of the final coding pass (video: container included, rate search not)
     or of all frames (baselines); search_s: the rate search's extra passes; decode_s: unpack of all
     frames (the better of two); errors: lists psnr (dB), rms_pct, hausdorff_pct (% of the diagonal),
-    one per frames entry.
+    one per frames entry; kg: Karni & Gotsman's error on the input's own vertices (baselines that
+    keep them, and geometry videos read back at each vertex's place).
     """
 
     name: str
@@ -54,6 +58,7 @@ class Run:
     n_frames: int = 0
     frames: list[int] = field(default_factory=list)
     errors: dict = field(default_factory=dict)
+    kg: float | None = None  # KG error (%) on the input's connectivity, evaluated frames; None: not available
     file: str | None = None
     hidden: bool = False  # packed only to derive a baseline from, not listed
 
@@ -117,19 +122,35 @@ def video_run(ctx: Context, job: Job) -> Run:
     path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
     overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
     result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides)
-    decode_s = float("inf")
-    for _ in range(2):  # the better of two: the first may pay for imports and cold caches
-        decoded = None  # one decoded sequence in memory at a time
-        t0 = time.perf_counter()
-        decoded = unpack(path)
-        decode_s = min(decode_s, time.perf_counter() - t0)
+    t0 = time.perf_counter()  # the first may pay for imports and cold caches: the better of two passes
+    decoded = unpack(path)
+    decode_s = time.perf_counter() - t0
     errors = frame_errors(ctx.anim, ctx.frames, ((decoded.positions[t], decoded.faces) for t in ctx.frames))
+    del decoded  # one decoded sequence in memory at a time
+    kg, seconds = original_connectivity_kg(ctx, path)
+    decode_s = min(decode_s, seconds)
     return Run(name=job_name(job), family=settings["name"], kind="video", codec=settings["codec"],
                lossless=bool(settings.get("lossless")), target_bpv=job.target_bpv,
                params=result.sideband["codec"].get("options", {}), bytes=result.bytes, bpv=result.bpv,
                sideband_bytes=len(sideband_bytes(result.sideband)), frame_types="".join(result.sideband["frame_types"]),
                encode_s=result.seconds["encode"], search_s=result.seconds["rate_search"], decode_s=decode_s,
-               n_frames=ctx.anim.n_frames, frames=ctx.frames, errors=errors, file=str(path), hidden=job.hidden)
+               n_frames=ctx.anim.n_frames, frames=ctx.frames, errors=errors, kg=kg, file=str(path), hidden=job.hidden)
+
+
+def original_connectivity_kg(ctx: Context, path: Path) -> tuple[float, float]:
+    """(KG error in % on the evaluated frames, seconds to decode every frame) of a packed file read
+    back on the input's own connectivity: each vertex sampled at its place in the decoded image,
+    as `gvb unpack --original-connectivity` does (the places come from the chart here, so the
+    file need not store them)."""
+    from ..gim.original import sample, vertex_places
+    from ..pipeline import iter_unpack
+
+    places = vertex_places(ctx.chart, ctx.anim.n_vertices, ctx.size)
+    want = set(ctx.frames)
+    t0 = time.perf_counter()
+    read = {t: sample(image, places) for t, _, image in iter_unpack(path).items if t in want}
+    seconds = time.perf_counter() - t0
+    return kg_error(ctx.anim.positions[ctx.frames], np.stack([read[t] for t in ctx.frames])), seconds
 
 
 def baseline_runs(ctx: Context, job: Job) -> list[Run]:
@@ -146,7 +167,16 @@ def baseline_runs(ctx: Context, job: Job) -> list[Run]:
                 kind="baseline", codec=b.name, lossless=b.name == "raw float32", target_bpv=b.params.get("target_bpv"),
                 params={k: v for k, v in b.params.items() if k != "target_bpv"}, bytes=int(b.bytes),
                 bpv=float(b.bpv), encode_s=b.encode_s, decode_s=b.decode_s, n_frames=ctx.anim.n_frames,
-                frames=ctx.frames, errors=frame_errors(ctx.anim, ctx.frames, b.meshes)) for b in found]
+                frames=ctx.frames, errors=frame_errors(ctx.anim, ctx.frames, b.meshes),
+                kg=baseline_kg(ctx, b.meshes)) for b in found]
+
+
+def baseline_kg(ctx: Context, meshes: list[tuple[np.ndarray, np.ndarray]]) -> float | None:
+    """KG error (%) of a baseline that keeps the input's vertices and faces (PCA, raw); None for one
+    that reorders them (Draco)."""
+    if any(len(v) != ctx.anim.n_vertices or not np.array_equal(f, ctx.anim.faces) for v, f in meshes):
+        return None
+    return kg_error(ctx.anim.positions[ctx.frames], np.stack([v for v, _ in meshes]))
 
 
 def baseline_name(name: str, params: dict) -> str:
