@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -35,9 +36,16 @@ def view_of(verts: np.ndarray) -> View:
                 distance=1.9 * float(np.linalg.norm(hi - lo)))
 
 
+def prefer_egl() -> None:
+    """With no X display, have VTK open an EGL window directly (it would try X first and warn)."""
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
 @functools.cache
 def opengl_works() -> bool:
     """Whether pyvista can render offscreen here (tried in a child process: a broken GL may crash)."""
+    prefer_egl()
     try:
         return subprocess.run([sys.executable, "-c", PROBE], capture_output=True, timeout=120).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
@@ -58,6 +66,7 @@ def render(verts: np.ndarray, faces: np.ndarray, view: View, scalars: np.ndarray
 
 
 def render_pyvista(verts, faces, view: View, scalars, cmap, clim, size) -> np.ndarray:
+    prefer_egl()
     import pyvista as pv
     import vtk
 
