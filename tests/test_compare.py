@@ -276,3 +276,19 @@ def test_renders_show_the_mesh_in_its_colours(backend):
     assert 0.05 < ink.mean() < 0.95  # the mesh is in the picture, not filling it
     yellow = (hot[..., 0] > 150) & (hot[..., 1] > 150) & (hot[..., 2] < 120)  # viridis' top is yellow
     assert yellow.sum() > 0.3 * ink.sum()
+
+
+def test_pictures_show_a_codec_at_a_low_and_a_high_rate():
+    from geovideo_bridge.compare.pictures import pictured_runs
+    from geovideo_bridge.compare.runs import Run
+
+    def run(family, bpv, psnr, target):
+        return Run(name=f"{family} {bpv}", family=family, kind="video", codec=family, target_bpv=target, bpv=bpv,
+                   bytes=1, n_frames=1, frames=[0], errors={"psnr": [psnr], "rms_pct": [0.1], "hausdorff_pct": [0.2]},
+                   file="x.mkv")
+
+    runs = [run("exr-half", 290.0, 74.0, None),  # one setting only, and the best PSNR of all
+            run("wavelet", 1.0, 49.0, 1.0), run("wavelet", 8.0, 66.0, 8.0),
+            run("x265-crf", 1.0, 46.0, 1.0), run("x265-crf", 8.0, 63.0, 8.0)]
+    shown = pictured_runs(runs, 8.0)
+    assert [r.name for r in shown] == ["wavelet 1.0", "wavelet 8.0"]

@@ -29,7 +29,9 @@ def pictured_runs(runs: list[Run], bpv: float) -> list[Run]:
     lossy = families(ok, "video") or families(ok, "video", "all")
     if not lossy:
         return []
-    best = max(lossy, key=lambda f: nearest(ok, f, bpv).summary()["psnr_mean"])
+    # a codec coded at several rates (not one at its only setting, like exr-half), to show a low and a high rate
+    rated = [f for f in lossy if sum(r.family == f for r in ok) >= 2] or lossy
+    best = max(rated, key=lambda f: nearest(ok, f, bpv).summary()["psnr_mean"])
     mine = sorted((r for r in ok if r.family == best), key=lambda r: r.bpv)
     return [mine[0]] if len(mine) == 1 else [mine[0], mine[-1]]
 
