@@ -15,6 +15,7 @@ is most of it); results in benchmarks/results-compare.txt.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -39,7 +40,28 @@ def main() -> int:
                    "--force", *args.extra]
         print("gvb " + " ".join(command), flush=True)
         status = max(status, gvb(command))
+        results = args.out / Path(path).stem / "results.json"
+        if results.exists():
+            print(table(json.loads(results.read_text())))
     return status
+
+
+def table(doc: dict) -> str:
+    """The headline table of a results.json: one line per run, then the claims."""
+    def num(x, fmt):
+        return f"{'-':>{int(fmt.split('.')[0])}}" if x is None else format(x, fmt)
+
+    lines = [f"{'run':<38} {'bpv':>8} {'PSNR mean':>9} {'worst':>7} {'RMS %':>8} {'Hausd. %':>8} {'KG %':>8} "
+             f"{'enc f/s':>8} {'dec f/s':>8}"]
+    for r in doc["runs"]:
+        if r["status"] != "ok":
+            lines.append(f"{r['name']:<38} failed: {r['error']}")
+            continue
+        lines.append(f"{r['name']:<38} {r['bpv']:>8.3f} {num(r['psnr_mean'], '9.2f')} {num(r['psnr_worst'], '7.2f')} "
+                     f"{num(r['rms_pct_mean'], '8.4f')} {num(r['hausdorff_pct_mean'], '8.4f')} "
+                     f"{num(r.get('kg'), '8.4f')} {num(r['encode_fps'], '8.1f')} {num(r['decode_fps'], '8.1f')}")
+    lines += [""] + [f"{c['title']}: {c['text']}" for c in doc.get("claims", [])]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
