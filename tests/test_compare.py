@@ -292,3 +292,19 @@ def test_pictures_show_a_codec_at_a_low_and_a_high_rate():
             run("x265-crf", 1.0, 46.0, 1.0), run("x265-crf", 8.0, 63.0, 8.0)]
     shown = pictured_runs(runs, 8.0)
     assert [r.name for r in shown] == ["wavelet 1.0", "wavelet 8.0"]
+
+
+def test_pca_within_its_8_bpv_budget_stands_for_pca_at_8_bpv():
+    from geovideo_bridge.compare.claims import video_vs_pca
+    from geovideo_bridge.compare.runs import Run
+
+    def run(family, kind, bpv, psnr):
+        return Run(name=f"{family} {bpv}", family=family, kind=kind, codec=family, bpv=bpv, bytes=1, n_frames=1,
+                   frames=[0], errors={"psnr": [psnr], "rms_pct": [0.1], "hausdorff_pct": [0.2]})
+
+    videos = [run("wavelet", "video", 1.0, 58.0), run("wavelet", "video", 3.0, 66.0)]
+    pca = [run("pca", "baseline", 2.9, 34.5), run("pca", "baseline", 7.45, 50.7)]  # k + 1 would pass 8 bpv
+    found = video_vs_pca(videos + pca)
+    assert found["holds"] is True and "within 8 bpv (7.45 bpv" in found["text"] and "50.7 dB" in found["text"]
+    worse = [run("wavelet", "video", 1.0, 40.0), run("wavelet", "video", 3.0, 45.0)]
+    assert video_vs_pca(worse + pca)["holds"] is False

@@ -97,19 +97,22 @@ def video_vs_pca(runs: list[Run]) -> dict:
     pca, where = psnr_at(c, 8), "at 8 bpv"
     if pca is None and len(c[0]) and c[0][0] > 8:
         pca, where = float(c[1][0]), f"with its smallest stream, {c[0][0]:.2f} bpv (it cannot reach 8)"
+    elif pca is None and len(c[0]) and c[0][-1] < 8:  # k components fit 8 bpv, k + 1 would not
+        pca, where = float(c[1][-1]), f"within 8 bpv ({c[0][-1]:.2f} bpv: one more component passes 8)"
     if best is None or pca is None:
         return claim(title, "not measured: needs a lossy geometry video at 2 bpv and PCA at 8 bpv "
                             f"(PCA {span(c)})", None)
     fam, a = best
+    at_8 = not where.startswith("with its smallest")  # PCA measured at (or within) 8 bpv
     if a >= pca:
-        share = "a quarter of the bits" if where == "at 8 bpv" else "less than a quarter of PCA's bits"
+        share = "a quarter of the bits" if at_8 else "less than a quarter of PCA's bits"
         verdict = f"the claim holds: the geometry video is {a - pca:.1f} dB better with {share}"
-    elif where == "at 8 bpv":
+    elif at_8:
         verdict = f"the claim does not hold here: PCA is {pca - a:.1f} dB better, with four times the bits"
     else:
         verdict = "this says nothing about PCA at 8 bpv"
     return claim(title, f"{fam} at 2 bpv: {a:.1f} dB; PCA {where}: {pca:.1f} dB; {verdict}.",
-                 True if a >= pca else (False if where == "at 8 bpv" else None))
+                 True if a >= pca else (False if at_8 else None))
 
 
 def video_vs_draco(runs: list[Run], draco: str) -> dict:
