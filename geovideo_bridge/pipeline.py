@@ -17,7 +17,7 @@ from .coding.sequence import (RESIDUAL_OFFSET, Coded, Plan, coding_sideband, dec
                               frames_needed, is_frame_codec, stored_span)
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
-from .container.mkv import read_sideband, sideband_bytes, write_mkv
+from .container.mkv import read_attachment, read_sideband, sideband_bytes, write_mkv
 from .errors import GvbError
 from .gim.gridmesh import GridMesh, grid_mesh
 from .gim.levels import decimate, level_cost, level_size, max_level
@@ -395,7 +395,6 @@ class Reader:
 
 def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: bool = False) -> Reader:
     """The Reader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
-    from .container.mkv import read_attachment
     from .gim import original, texture
 
     size = sideband["image"]["size"]
@@ -406,14 +405,14 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
     attached = sideband.get("attachments", {})
     tex = colors_img = None
     if "texture" in attached:
-        tex = texture.png_image(_attachment(read_attachment, path, attached["texture"]), path)
+        tex = texture.png_image(_attachment(path, attached["texture"]), path)
     if "colors" in attached:
-        colors_img = texture.png_image(_attachment(read_attachment, path, attached["colors"]), path)
+        colors_img = texture.png_image(_attachment(path, attached["colors"]), path)
         colors_img = colors_img.astype(np.float64) / 255
     if original_connectivity:
         if "connectivity" not in attached:
             raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
-        faces, places = original.decode(_attachment(read_attachment, path, attached["connectivity"]), size, path)
+        faces, places = original.decode(_attachment(path, attached["connectivity"]), size, path)
         places = places / (1 << level)
         return Reader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
                       faces=faces,
@@ -426,7 +425,7 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
 
 
-def _attachment(read_attachment, path, entry) -> bytes:
+def _attachment(path, entry) -> bytes:
     name = entry.get("name") if isinstance(entry, dict) else None
     data = read_attachment(path, name) if isinstance(name, str) else None
     if data is None:
