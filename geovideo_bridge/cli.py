@@ -166,7 +166,7 @@ def cmd_info(args) -> int:
     if c:
         every = c.get("stretch_all_frames", {})
         lines.append(f"chart:       cut {c.get('cut')} ({c.get('cut_steps')} growth steps, {c.get('cut_edges')} cut edges), "
-                     f"param {c.get('param')} on frame {c.get('param_frame', 0)}, LOD levels {c.get('lod_levels')}")
+                     f"param {c.get('param')} on frame {c.get('param_frame', 0)}")  # levels: see below
         lines.append(f"stretch:     mean L2 {c.get('mean_l2_stretch', float('nan')):.3f} on the reference frame, "
                      f"{every.get('mean', float('nan')):.3f} over all frames (worst frame {every.get('worst_frame')}: "
                      f"{every.get('worst', float('nan')):.3f}); worst face L2 {c.get('max_l2_stretch', float('nan')):.3g}")
