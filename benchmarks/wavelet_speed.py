@@ -27,15 +27,9 @@ import time
 import numpy as np
 
 from geovideo_bridge.coding import wavelet as W
+from geovideo_bridge.samples import torus_geometry_image
 
 
-def torus_codes(n: int, phase: float = 0.0) -> np.ndarray:
-    u = np.linspace(0.0, 2 * np.pi, n)
-    U, V = np.meshgrid(u, u, indexing="ij")
-    r = 0.4 + 0.05 * np.sin(2 * U + phase) + 0.02 * np.sin(11 * U + phase) * np.cos(7 * V)
-    xyz = np.stack([(1 + r * np.cos(V)) * np.cos(U), (1 + r * np.cos(V)) * np.sin(U),
-                    r * np.sin(V) + 0.1 * np.sin(3 * U + phase)], axis=-1)
-    return np.rint((xyz + 1.5) / 3.0 * 65535.0)
 
 
 def mesh_codes(path: str, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +94,7 @@ def main() -> None:
         f0, f1 = mesh_codes(args.mesh, n)
         source = f"{args.mesh} frames 0-1"
     else:
-        f0, f1 = torus_codes(n), torus_codes(n, 0.05)
+        f0, f1 = torus_geometry_image(n), torus_geometry_image(n, 0.05)
         source = "synthetic bumpy torus"
     print(f"wavelet codec, {n} x {n} x 3, {source}, wavelet {args.wavelet}, levels {W.default_levels(n)}")
     print(f"{'image':5} {'step':>7} {'bytes':>7} {'bpp':>7} {'PSNR dB':>8} {'enc f/s':>8} "

@@ -64,4 +64,15 @@ def textured_sheet(frames: int = 16, n: int = 24, texture_side: int = 128) -> An
                      texture=texture, colors=colors)
 
 
+def torus_geometry_image(n: int, phase: float = 0.0) -> np.ndarray:
+    """A smooth geometry image without a mesh behind it: a bumpy torus sampled on an n x n grid, as
+    16-bit codes (n, n, 3) float64 (for the image codecs' tests and benchmarks)."""
+    u = np.linspace(0.0, 2 * np.pi, n)
+    U, V = np.meshgrid(u, u, indexing="ij")
+    r = 0.4 + 0.05 * np.sin(2 * U + phase) + 0.02 * np.sin(11 * U + phase) * np.cos(7 * V)
+    xyz = np.stack([(1 + r * np.cos(V)) * np.cos(U), (1 + r * np.cos(V)) * np.sin(U),
+                    r * np.sin(V) + 0.1 * np.sin(3 * U + phase)], axis=-1)
+    return np.rint((xyz + 1.5) / 3.0 * 65535.0)
+
+
 SAMPLES = {"sphere": deforming_sphere, "torus": bending_torus, "sheet": waving_sheet}

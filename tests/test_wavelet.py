@@ -12,22 +12,15 @@ import pytest
 
 from geovideo_bridge.coding import wavelet as W
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.samples import torus_geometry_image
 
 
-def torus_codes(n: int, phase: float = 0.0) -> np.ndarray:
-    """A smooth geometry image: a bumpy torus sampled on an n x n grid, as 16-bit codes (float)."""
-    u = np.linspace(0.0, 2 * np.pi, n)
-    U, V = np.meshgrid(u, u, indexing="ij")
-    r = 0.4 + 0.05 * np.sin(2 * U + phase) + 0.02 * np.sin(11 * U + phase) * np.cos(7 * V)
-    xyz = np.stack([(1 + r * np.cos(V)) * np.cos(U), (1 + r * np.cos(V)) * np.sin(U),
-                    r * np.sin(V) + 0.1 * np.sin(3 * U + phase)], axis=-1)
-    return np.rint((xyz + 1.5) / 3.0 * 65535.0)
 
 
 def residual_like(n: int, seed: int = 0) -> np.ndarray:
     """What a P-frame codes: the small change between two frames plus coding noise."""
     noise = np.random.default_rng(seed).normal(0.0, 1.0, (n, n, 3))
-    return torus_codes(n, 0.05) - torus_codes(n, 0.0) + noise
+    return torus_geometry_image(n, 0.05) - torus_geometry_image(n, 0.0) + noise
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -36,7 +29,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def image() -> np.ndarray:
-    return torus_codes(129)
+    return torus_geometry_image(129)
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +85,7 @@ def test_a_perfect_prediction_costs_a_few_bytes():
 
 @pytest.mark.parametrize("size", [33, 65, 129, 40, 16, 3, 2])
 def test_sizes(size):
-    img = torus_codes(size)
+    img = torus_geometry_image(size)
     data, rec = W.encode_frame_with_reconstruction(img, 4.0)
     assert np.array_equal(W.decode_frame(data, size), rec)
     assert rec.shape == (size, size, 3)
@@ -116,7 +109,7 @@ def test_the_transform_is_non_expansive_and_symmetric():
 
 @pytest.mark.parametrize("wavelet", W.WAVELETS)
 def test_every_wavelet_round_trips(wavelet):
-    img = torus_codes(65)
+    img = torus_geometry_image(65)
     data, rec = W.encode_frame_with_reconstruction(img, 8.0, {"wavelet": wavelet})
     assert np.array_equal(W.decode_frame(data, 65), rec)
     assert np.abs(rec - img).max() <= 24.0
@@ -169,7 +162,7 @@ def test_adaptive_dead_zone_saves_bytes_on_residuals():
 
 
 def test_integer_images():
-    codes = torus_codes(65).astype(np.uint16)
+    codes = torus_geometry_image(65).astype(np.uint16)
     assert W.encode_frame(codes, 8.0) == W.encode_frame(codes.astype(np.float64), 8.0)
 
 
@@ -255,7 +248,7 @@ def test_truncated_block(block, keep):
 
 
 def test_every_truncation_fails_cleanly():
-    data = W.encode_frame(torus_codes(33), 16.0)
+    data = W.encode_frame(torus_geometry_image(33), 16.0)
     for keep in range(len(data)):
         with pytest.raises(GvbError, match="wavelet block"):
             W.decode_frame(data[:keep], 33)
@@ -324,7 +317,7 @@ def _decodes_or_gvberror(data: bytes, size: int) -> bool:
 def test_random_mutations_fail_cleanly():
     """Raw mutations: the checksum catches them; decode never raises anything but GvbError."""
     rng = np.random.default_rng(2024)
-    blocks = [W.encode_frame(torus_codes(65), s) for s in (2.0, 64.0)] + [W.encode_frame(residual_like(65), 4.0)]
+    blocks = [W.encode_frame(torus_geometry_image(65), s) for s in (2.0, 64.0)] + [W.encode_frame(residual_like(65), 4.0)]
     for i in range(300):
         _decodes_or_gvberror(_mutate(rng, blocks[i % 3]), 65)
 
@@ -333,7 +326,7 @@ def test_random_mutations_behind_a_valid_checksum_fail_cleanly():
     """Mutations with the checksum recomputed reach the parser and the entropy decoder: each
     decode either succeeds with the right shape or raises GvbError, quickly."""
     rng = np.random.default_rng(99)
-    blocks = [W.encode_frame(torus_codes(65), s) for s in (0.5, 8.0, 256.0)] + \
+    blocks = [W.encode_frame(torus_geometry_image(65), s) for s in (0.5, 8.0, 256.0)] + \
         [W.encode_frame(residual_like(65), 4.0), W.encode_frame(np.zeros((65, 65, 3)), 1.0)]
     ok = 0
     for i in range(400):
