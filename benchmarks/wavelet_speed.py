@@ -30,8 +30,6 @@ from geovideo_bridge.coding import wavelet as W
 from geovideo_bridge.samples import torus_geometry_image
 
 
-
-
 def mesh_codes(path: str, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Frames 0 and 1 of a real animation as geometry images (the pipeline's chart and sampling)."""
     from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid

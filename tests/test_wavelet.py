@@ -15,8 +15,6 @@ from geovideo_bridge.errors import GvbError
 from geovideo_bridge.samples import torus_geometry_image
 
 
-
-
 def residual_like(n: int, seed: int = 0) -> np.ndarray:
     """What a P-frame codes: the small change between two frames plus coding noise."""
     noise = np.random.default_rng(seed).normal(0.0, 1.0, (n, n, 3))
