@@ -317,7 +317,8 @@ def parse_frames(spec, n_frames: int, path=None) -> list[int]:
             if k is not None and not -n_frames <= k <= n_frames:
                 raise GvbError(f"frame {k} is out of range (the file has frames 0..{n_frames - 1})", path)
         spec = slice(*parts)
-    frames = list(range(n_frames)[spec]) if isinstance(spec, slice) else [int(t) for t in spec]
+    # decoded frames come out in display order, each once
+    frames = sorted(set(range(n_frames)[spec] if isinstance(spec, slice) else (int(t) for t in spec)))
     if not frames:
         raise GvbError(f"the frame selection is empty (the file has frames 0..{n_frames - 1})", path)
     bad = [t for t in frames if not 0 <= t < n_frames]
@@ -436,11 +437,8 @@ def _attachment(path, entry) -> bytes:
 def select_frames(sideband: dict, frames=None, skip_b: bool = False, path=None) -> tuple[list[int], float]:
     """(display indices to decode, their frame rate) for a frame selection and/or --skip-b."""
     wanted = parse_frames(frames, sideband["frames"], path)
-    fps = sideband["fps"]
-    if isinstance(frames, str) and frames.count(":") == 2 and frames.split(":")[2].strip():
-        fps /= int(frames.split(":")[2])
-    elif isinstance(frames, slice) and frames.step:
-        fps /= frames.step
+    steps = set(np.diff(wanted).tolist())
+    fps = sideband["fps"] / (steps.pop() if len(steps) == 1 else 1)  # every STEP-th frame: fps / STEP
     if skip_b:
         keep = set(non_b_frames(sideband))
         kept = [t for t in wanted if t in keep]

@@ -233,3 +233,11 @@ def test_a_frame_stream_is_read_in_order():
     with pytest.raises(IndexError):
         frames[0 + 3]
     assert np.asarray(FrameStream(iter([np.zeros((2, 3))]), 1, 2)).shape == (1, 2, 3)
+
+
+def test_frames_given_as_indices_come_out_in_display_order_once(packed):
+    _, path = packed["wavelet-pb"]
+    full = unpack(path)
+    some = unpack(path, frames=[7, 2, 7, 5])
+    assert some.frames == [2, 5, 7]
+    assert np.array_equal(some.positions, full.positions[[2, 5, 7]])
