@@ -404,9 +404,7 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
         raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
                        f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
     attached = sideband.get("attachments", {})
-    tex = colors_img = None
-    if "texture" in attached:
-        tex = texture.png_image(_attachment(path, attached["texture"]), path)
+    colors_img = None
     if "colors" in attached:
         colors_img = texture.png_image(_attachment(path, attached["colors"]), path)
         colors_img = colors_img.astype(np.float64) / 255
@@ -416,13 +414,12 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
         faces, places = original.decode(_attachment(path, attached["connectivity"]), size, path)
         places = places / (1 << level)
         return Reader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
-                      faces=faces,
-                      uv=None, faces_uv=None, grid=None, texture=None,
+                      faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
     grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    tex = texture.png_image(_attachment(path, attached["texture"]), path) if "texture" in attached else None
     return Reader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
-                  faces=grid.faces, uv=grid.uv,
-                  faces_uv=grid.faces_uv, grid=grid, texture=tex,
+                  faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
 
 
