@@ -183,17 +183,18 @@ def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
                        keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict]:
     """(attachments [(name, MIME, bytes)], the sideband's "attachments" object) for what does not
     change over time: texture, vertex colours, the original connectivity."""
+    from .formats.texture import png_bytes
     from .gim import original, texture
 
     files, listed = [], {}
     if anim.texture is not None and anim.uv is not None and anim.faces_uv is not None:
         r = texture_resolution(anim.texture, size)
         image = texture.resample_texture(chart, anim.faces, anim.uv, anim.faces_uv, anim.texture, r)
-        files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, texture.png_bytes(image)))
+        files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["texture"] = {"name": texture.TEXTURE_ATTACHMENT, "size": r}
     if anim.colors is not None:
         image = texture.colors_image(sampling, anim.colors, size)
-        files.append((texture.COLORS_ATTACHMENT, texture.MIME, texture.png_bytes(image)))
+        files.append((texture.COLORS_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["colors"] = {"name": texture.COLORS_ATTACHMENT, "size": size, "channels": int(image.shape[2])}
     if keep_connectivity:
         places = original.vertex_places(chart, anim.n_vertices, size)
@@ -396,7 +397,8 @@ class Reader:
 
 def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: bool = False) -> Reader:
     """The Reader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
-    from .gim import original, texture
+    from .formats.texture import read_image
+    from .gim import original
 
     size = sideband["image"]["size"]
     top = max_level(sideband)
@@ -406,7 +408,7 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
     attached = sideband.get("attachments", {})
     colors_img = None
     if "colors" in attached:
-        colors_img = texture.png_image(_attachment(path, attached["colors"]), path)
+        colors_img = read_image(_attachment(path, attached["colors"]), path)
         colors_img = colors_img.astype(np.float64) / 255
     if original_connectivity:
         if "connectivity" not in attached:
@@ -417,7 +419,7 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
                       faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
     grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
-    tex = texture.png_image(_attachment(path, attached["texture"]), path) if "texture" in attached else None
+    tex = read_image(_attachment(path, attached["texture"]), path) if "texture" in attached else None
     return Reader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])

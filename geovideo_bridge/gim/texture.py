@@ -10,8 +10,6 @@ geometry image's parametrization (paper section 1: every frame shares one parame
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 import scipy.sparse as sp
 
@@ -89,29 +87,3 @@ def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: 
 def colors_image(sampling: sp.csr_matrix, colors: np.ndarray, size: int) -> np.ndarray:
     """Per-vertex colours (V, C) in [0, 1] on the image grid: (N, N, C) uint8."""
     return np.rint(np.clip(sampling @ colors, 0, 1) * 255).astype(np.uint8).reshape(size, size, -1)
-
-
-def png_bytes(image: np.ndarray) -> bytes:
-    """An (H, W, C) uint8 image as PNG bytes (deterministic: no time or text chunks)."""
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="PNG", optimize=True)
-    return buf.getvalue()
-
-
-def png_image(data: bytes, path) -> np.ndarray:
-    """PNG bytes -> (H, W, C) uint8; GvbError if they are not a PNG image."""
-    from PIL import Image, UnidentifiedImageError
-
-    from ..errors import GvbError
-
-    try:
-        with Image.open(io.BytesIO(data)) as im:
-            if im.format != "PNG":
-                raise GvbError("attached texture is not a PNG image", path)
-            if im.width * im.height > 1 << 26:
-                raise GvbError(f"attached texture is {im.width}x{im.height}, too large", path)
-            return np.asarray(im.convert("RGBA" if "A" in im.getbands() else "RGB"))
-    except (UnidentifiedImageError, OSError, ValueError) as err:
-        raise GvbError(f"attached texture cannot be read ({err})", path) from None
