@@ -89,7 +89,7 @@ def test_get_codec():
 
 
 def test_gvb_ffmpeg_env(tmp_path, monkeypatch):
-    from geovideo_bridge.coding.ffmpeg import ffmpeg_exe
+    from geovideo_bridge.ffmpeg import ffmpeg_exe
     monkeypatch.setenv("GVB_FFMPEG", str(tmp_path / "no-ffmpeg"))
     assert ffmpeg_exe() == str(tmp_path / "no-ffmpeg")
     with pytest.raises(GvbError, match="cannot run ffmpeg"):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from geovideo_bridge.coding import ffv1
-from geovideo_bridge.coding.ffmpeg import run_ffmpeg
+from geovideo_bridge.ffmpeg import run_ffmpeg
 from geovideo_bridge.container.mkv import read_sideband, video_stream_info, write_mkv
 from geovideo_bridge.container.sideband import FORMAT_VERSION, Limits, validate
 from geovideo_bridge.errors import GvbError

@@ -59,13 +59,13 @@ def test_12bit_mapping_error_and_end_points():
     assert c12.min() == 0 and c12.max() == 4095 and np.all(np.diff(c12.astype(int)) >= 0)
     assert len(np.unique(c12)) == 4096  # every 12-bit code is used
     err = back.astype(int) - codes
-    assert np.abs(err).max() <= 8 == 1 << (x265.depth_shift() - 1)
+    assert np.abs(err).max() <= 8
     assert abs(err.mean()) < 0.01 and 4.5 < np.sqrt(np.mean(err ** 2.0)) < 4.8
     assert back[0] == 0 and back[-1] == 65535
     np.testing.assert_array_equal(x265.to_12bit(back), c12)  # 12-bit codes survive the trip
     all12 = np.arange(4096, dtype=np.uint16)  # so do codes quantized at 12 bits, passed up as 16
     np.testing.assert_array_equal(x265.to_12bit(x265.from_12bit(all12)), all12)
-    assert x265.depth_shift() == 4 == 16 - x265.CODEC["bits"] and av1.depth_shift() == 4
+    assert x265.CODEC["bits"] == av1.CODEC["bits"] == 12
 
 
 # --- x265 --------------------------------------------------------------------------------------------

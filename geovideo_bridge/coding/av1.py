@@ -20,8 +20,10 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from .x265 import (BITS, PIX_FMT, check_bool, check_int, check_rounded, decode_stream,  # noqa: F401
-                   depth_shift, encode_stream, from_12bit, merge_options, round_to_depth, to_12bit)
+from ..ffmpeg import encode_stream
+from .depth import BITS, from_12bit, round_to_depth, to_12bit  # noqa: F401
+from .options import check_bool, check_int, check_rounded, merge_options
+from .x265 import PIX_FMT, decode_12bit
 
 CODEC = {"name": "av1", "kind": "stream", "pix_fmt": PIX_FMT, "bits": BITS, "lossless": True}
 
@@ -79,11 +81,11 @@ def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, option
     ``keyint`` (libaom's default if left out).
     """
     opts = _options(options, out_path)
-    encode_stream(_codec_args(opts), frames, size, fps, out_path,
+    encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
                   {"codec": "av1", "profiles": ("Professional",)})
 
 
 def decode(path, size: int) -> Iterator[np.ndarray]:
     """Yield the frames of ``path`` one at a time as uint16 (size, size, 3) arrays in 16-bit code
     units. Raises GvbError if the track is not a size x size AV1 yuv444p12le track."""
-    return decode_stream(path, size, "av1")
+    return decode_12bit(path, size, "av1")

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import GvbError
 from .framing import frame_block, unframe_block
-from .x265 import merge_options
+from .options import merge_options
 
 MAGIC = b"GEXR"
 

@@ -6,21 +6,16 @@ ffmpeg does no colour conversion, and FFV1 stores them exactly.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 from ..errors import GvbError
-from ..atomic import AtomicOutput
-from .ffmpeg import planar_bytes, read_ffmpeg, run_ffmpeg
+from ..ffmpeg import decode_stream, encode_stream, probe
 
 CODEC = {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
 
 DEFAULT_OPTIONS = {"level": 3, "slices": 4, "context": 1}
-BITEXACT = ["-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1",
-            "-map_chapters", "-1"]
-
 
 def _options(options: dict | None, out_path) -> dict:
     opts = dict(DEFAULT_OPTIONS)
@@ -40,18 +35,9 @@ def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, option
     ``options``: ``level`` (default 3), ``slices`` (4), ``context`` (1).
     """
     opts = _options(options, out_path)
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise GvbError(f"fps = {fps!r} must be a finite number > 0", out_path)
-    count = [0]
-    with AtomicOutput(out_path) as tmp:
-        run_ffmpeg(["-f", "rawvideo", "-pix_fmt", CODEC["pix_fmt"], "-s", f"{size}x{size}",
-                    "-framerate", repr(float(fps)), "-i", "pipe:0",
-                    "-map", "0:v:0", "-c:v", "ffv1", "-level", str(opts["level"]),
-                    "-slices", str(opts["slices"]), "-context", str(opts["context"]), "-g", "1",
-                    "-pix_fmt", CODEC["pix_fmt"], *BITEXACT, "-f", "matroska", tmp],
-                   planar_bytes(frames, size, out_path, count), path=out_path)
-        if count[0] == 0:
-            raise GvbError("no frames to encode", out_path)
+    args = ["-c:v", "ffv1", "-level", str(opts["level"]), "-slices", str(opts["slices"]),
+            "-context", str(opts["context"]), "-g", "1"]
+    encode_stream(args, frames, size, fps, out_path, CODEC["pix_fmt"])
 
 
 def decode(path, size: int) -> Iterator[np.ndarray]:
@@ -59,13 +45,7 @@ def decode(path, size: int) -> Iterator[np.ndarray]:
 
     Raises GvbError if the video track is not size x size (checked before decoding starts).
     """
-    from ..container.mkv import video_stream_info
-
-    info = video_stream_info(path)
+    info = probe(path)
     if (info["width"], info["height"]) != (size, size):
         raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-    nbytes = 3 * size * size * 2
-    for buf in read_ffmpeg(["-i", str(path), "-map", "0:v:0", "-f", "rawvideo",
-                            "-pix_fmt", CODEC["pix_fmt"], "pipe:1"], nbytes, path=path):
-        planes = np.frombuffer(buf, dtype="<u2").reshape(3, size, size)
-        yield np.ascontiguousarray(planes.transpose(1, 2, 0), dtype=np.uint16)
+    return decode_stream(path, size, CODEC["pix_fmt"])

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import GvbError
 from .framing import frame_block, unframe_block
-from .x265 import check_rounded, merge_options
+from .options import check_rounded, merge_options
 
 MAGIC = b"GJ2K"
 

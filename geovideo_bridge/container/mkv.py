@@ -5,7 +5,7 @@ import json
 import os
 
 from ..atomic import AtomicOutput
-from ..coding.ffmpeg import run_ffmpeg
+from ..ffmpeg import run_ffmpeg
 from ..errors import GvbError
 
 SIDEBAND_NAME = "gvb-sideband.json"

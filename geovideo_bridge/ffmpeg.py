@@ -1,19 +1,28 @@
-"""Running the ffmpeg executable: argument lists only, never a shell string.
+"""Running ffmpeg: the executable (argument lists only, never a shell string) and PyAV's probe.
 
+Shared by the stream codecs (coding/) and the video track (container/): planar 16-bit frames
+in and out of ffmpeg's rawvideo pipe, the bit-exact flags, a probe of a file's video stream.
 stderr goes to an anonymous temporary file (no pipe to drain, so no deadlock while we stream
 stdin or stdout); on failure its first non-empty line (the cause) becomes the GvbError message.
 """
 from __future__ import annotations
 
+import math
+import numbers
 import os
 import re
 import subprocess
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 
-from ..errors import GvbError
+import numpy as np
+
+from .atomic import AtomicOutput
+from .errors import GvbError
 
 BASE_FLAGS = ["-hide_banner", "-loglevel", "error", "-nostdin", "-y"]
+# no timestamps, metadata or chapters that would change from run to run
+BITEXACT = ["-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1", "-map_chapters", "-1"]
 
 
 def ffmpeg_exe() -> str:
@@ -119,8 +128,6 @@ def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=Non
     """Planar little-endian bytes, (3, size, size) order, of each uint16 (size, size, 3) frame, for
     ffmpeg's yuv444p* rawvideo input (plane k = channel k: no colour conversion). convert maps a
     frame to the codec's samples first (e.g. to 12 bits); count[0] counts the frames."""
-    import numpy as np
-
     for i, frame in enumerate(frames):
         frame = np.asarray(frame)
         if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
@@ -129,3 +136,72 @@ def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=Non
         count[0] += 1
         samples = frame if convert is None else convert(frame)
         yield np.ascontiguousarray(samples.transpose(2, 0, 1), dtype="<u2").tobytes()
+
+
+def probe(path) -> dict:
+    """``{"codec", "width", "height", "frames", "pix_fmt", "fps", "codec_id", "profile"}`` of the
+    first video stream, as PyAV sees it: ``codec`` the decoder's name, ``codec_id`` the canonical
+    codec name (e.g. "av1" whichever decoder PyAV picked), ``profile`` its name; ``frames``,
+    ``fps``, ``codec_id`` and ``profile`` are None when unknown."""
+    import av
+
+    if not os.path.exists(path):
+        raise GvbError("no such file", path)
+    try:
+        container = av.open(os.path.abspath(path), "r")  # absolute: never read as "proto:..." by ffmpeg
+    except (av.error.FFmpegError, OSError, ValueError) as err:
+        reason = getattr(err, "strerror", None) or type(err).__name__
+        raise GvbError(f"not a readable media file ({reason})", path) from None
+    with container:
+        if not container.streams.video:
+            raise GvbError("no video track", path)
+        st = container.streams.video[0]
+        cc = st.codec_context
+        if cc is None:  # a codec ffmpeg does not know (our block tracks)
+            raise GvbError("the video track's codec is not one ffmpeg decodes", path)
+        rate = st.average_rate or st.guessed_rate
+        info = {"codec": cc.name, "width": cc.width, "height": cc.height, "frames": st.frames or None,
+                "pix_fmt": cc.format.name if cc.format else None, "fps": float(rate) if rate else None}
+        try:
+            info["codec_id"], info["profile"] = cc.codec.canonical_name, cc.profile
+        except (av.error.FFmpegError, ValueError, AttributeError):
+            info["codec_id"] = info["profile"] = None
+    return info
+
+
+def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+                  pix_fmt: str, convert=None, expect: dict | None = None) -> None:
+    """Run ffmpeg on the planar frames (uint16 (size, size, 3) each, streamed; ``convert`` maps
+    each to the codec's samples) with ``codec_args`` (``-c:v ...`` and its options) into a
+    video-only Matroska at ``out_path`` (atomically). ``expect``: ``{"codec": name, "profiles":
+    (allowed profile names)}`` to check with ``probe`` that the stream is that codec, ``pix_fmt``
+    and size x size."""
+    if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 2:
+        raise GvbError(f"size = {size!r} must be an integer >= 2", out_path)
+    if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise GvbError(f"fps = {fps!r} must be a finite number > 0", out_path)
+    count = [0]
+    with AtomicOutput(out_path) as tmp:
+        run_ffmpeg(["-f", "rawvideo", "-pix_fmt", pix_fmt, "-s", f"{size}x{size}",
+                    "-framerate", repr(float(fps)), "-i", "pipe:0", "-map", "0:v:0",
+                    *codec_args, "-pix_fmt", pix_fmt, *BITEXACT, "-f", "matroska", tmp],
+                   planar_bytes(frames, size, out_path, count, convert), path=out_path)
+        if count[0] == 0:
+            raise GvbError("no frames to encode", out_path)
+        if expect is not None:
+            info = probe(tmp)
+            got = (info["codec_id"], info["pix_fmt"], info["width"], info["height"])
+            if got != (expect["codec"], pix_fmt, size, size) or info["profile"] not in expect["profiles"]:
+                raise GvbError(f"encoder wrote {info['codec_id']} {info['pix_fmt']} "
+                               f"{info['width']}x{info['height']} profile {info['profile']}, "
+                               f"expected {expect['codec']} {pix_fmt} {size}x{size}", out_path)
+
+
+def decode_stream(path, size: int, pix_fmt: str) -> Iterator[np.ndarray]:
+    """The frames of the first video track of ``path``, decoded by ffmpeg to ``pix_fmt`` (planar
+    4:4:4, 2 bytes a sample), one at a time: uint16 (size, size, 3) views of the planes (plane k
+    = channel k), at the codec's depth."""
+    nbytes = 3 * size * size * 2
+    for buf in read_ffmpeg(["-i", os.fspath(path), "-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", pix_fmt,
+                            "pipe:1"], nbytes, path=path):
+        yield np.frombuffer(buf, dtype="<u2").reshape(3, size, size).transpose(1, 2, 0)
