@@ -13,8 +13,9 @@ import numpy as np
 from .animation import Animation
 from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
 from .coding import get_codec
-from .coding.sequence import (RESIDUAL_OFFSET, Coded, Plan, coding_sideband, decode_sequence, encode_sequence,
-                              frames_needed, is_frame_codec, stored_span)
+from .coding.codec import FrameCodec, Quality
+from .coding.sequence import (Coded, Plan, coding_sideband, decode_sequence, encode_sequence, frames_needed,
+                              stored_span)
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
 from .container.mkv import read_attachment, read_sideband, sideband_bytes, write_mkv
@@ -35,15 +36,15 @@ def geometry_images(anim: Animation, sampling, size: int) -> Iterator[np.ndarray
         yield (sampling @ anim.positions[t]).reshape(size, size, 3)
 
 
-def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec_meta: dict, lo, hi, bits: int) -> dict:
+def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec, lo, hi, bits: int) -> dict:
     """The JSON sideband (schema in container/sideband.py) for a packed animation, before coding."""
     return {
         "format": "geovideo-bridge",
         "version": sideband_schema.FORMAT_VERSION,
-        "codec": {"name": codec_meta["name"], "pix_fmt": codec_meta.get("pix_fmt") or codec_meta["codec_id"],
-                  "lossless": bool(preset.get("lossless", codec_meta["lossless"])), "preset": preset["name"],
+        "codec": {"name": codec.name, "pix_fmt": codec.pix_fmt or codec.codec_id,
+                  "lossless": bool(preset.get("lossless", codec.lossless)), "preset": preset["name"],
                   # samples are 16-bit codes; a 12-bit codec (x265, AV1) rounds them to its depth
-                  "depth": int(codec_meta.get("bits") or 16)},
+                  "depth": codec.depth},
         "image": {"size": size, "padding": 0},
         "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
         "fps": float(anim.fps),
@@ -80,7 +81,7 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
     coding = {**settings.get("coding", {}), **{k: v for k, v in overrides.items() if k in ("gop", "bframes")}}
     options = dict(settings.get(settings["codec"], {}))
     if overrides.get("quality") is not None:
-        options[quality_knob(settings["codec"])["option"]] = overrides["quality"]
+        options[quality_knob(settings["codec"]).option] = overrides["quality"]
     if overrides.get("iframes_only"):
         coding["gop"] = 1
     return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
@@ -88,9 +89,9 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
                 options=options)
 
 
-def quality_knob(codec_name: str) -> dict:
-    """The codec option that trades bytes for error: {option, low, high, better ("low"/"high"), log}."""
-    knob = getattr(get_codec(codec_name), "QUALITY", None)
+def quality_knob(codec_name: str) -> Quality:
+    """The codec option that trades bytes for error."""
+    knob = get_codec(codec_name).quality
     if knob is None:
         raise GvbError(f"codec {codec_name} has no quality setting to reach a target rate (it is lossless)")
     return knob
@@ -129,7 +130,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t1 = time.perf_counter()
     sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
-    base = make_sideband(anim, chart, size, settings, codec.CODEC, lo, hi, bits)
+    base = make_sideband(anim, chart, size, settings, codec, lo, hi, bits)
     attachments, listed = static_attachments(anim, chart, sampling, size, keep_connectivity)
     if listed:
         base["attachments"] = listed
@@ -143,17 +144,16 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
 
         def write(p: Plan, bar: Progress | None = None) -> tuple[int, dict, Coded]:
             coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
-            types, coding = coding_sideband(coded, anim.n_frames, p, residual_stream=not is_frame_codec(codec))
+            types, coding = coding_sideband(coded, anim.n_frames, p)
             sideband = {**base, "frame_types": types, "coding": coding}
             if p.options:
                 sideband["codec"] = {**sideband["codec"], "options": p.options}
             sideband_schema.validate(sideband, out_path)
-            if coded.blocks is not None:
+            if isinstance(coded.track, list):
                 from .container.blocktrack import write_block_mkv
 
-                write_block_mkv(atomic.tmp, coded.blocks, codec.CODEC["codec_id"], size, anim.fps, sideband,
-                                keyframes=[t == "I" for t in (types[s.index] for s in coded.specs)],
-                                attachments=attachments)
+                write_block_mkv(atomic.tmp, coded.track, codec.codec_id, size, anim.fps, sideband,
+                                keyframes=coded.keyframes, attachments=attachments)
             else:
                 write_mkv(track, sideband, atomic.tmp, attachments)
             return os.path.getsize(atomic.tmp), sideband, coded
@@ -203,24 +203,24 @@ def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
     return files, listed
 
 
-def search_rate(write, plan: Plan, knob: dict, target_bytes: float, settings: dict, say) -> Plan:
+def search_rate(write, plan: Plan, knob: Quality, target_bytes: float, settings: dict, say) -> Plan:
     """The plan whose quality knob makes the file closest to target_bytes (bisection, log scale if asked).
 
     Bytes fall monotonically as the knob moves away from its "better" end; stops within 2%.
     """
-    lo, hi = float(knob["low"]), float(knob["high"])
-    log = knob.get("log", False)
+    lo, hi = float(knob.low), float(knob.high)
+    log = knob.log
     f = (lambda x: np.log(x)) if log else (lambda x: x)
     g = (lambda y: float(np.exp(y))) if log else (lambda y: float(y))
     a, b = f(lo), f(hi)  # a gives more bytes when better == "low"
-    if knob["better"] == "high":
+    if knob.better == "high":
         a, b = b, a
     best = None
     for _ in range(16):
         q = g((a + b) / 2)
-        trial = replace(plan, options={**plan.options, knob["option"]: q})
+        trial = replace(plan, options={**plan.options, knob.option: q})
         nbytes, _, _ = write(trial)
-        say(f"rate search: {knob['option']} = {q:.4g} gives {nbytes} bytes (target {target_bytes:.0f})")
+        say(f"rate search: {knob.option} = {q:.4g} gives {nbytes} bytes (target {target_bytes:.0f})")
         if best is None or abs(nbytes - target_bytes) < abs(best[0] - target_bytes):
             best = (nbytes, trial)
         if abs(nbytes - target_bytes) <= 0.02 * target_bytes:
@@ -241,9 +241,8 @@ def verify_lossless(path, sideband: dict, codes_of, out_path) -> None:
     A codec with fewer bits than the samples (x265, AV1: 12) is lossless up to its own rounding.
     """
     codec = get_codec(sideband["codec"]["name"])
-    at_depth = getattr(codec, "round_to_depth", lambda codes: codes)
     for t, codes in decode_codes(path, sideband):
-        expected = at_depth(codes_of(t))
+        expected = codec.round_to_depth(codes_of(t))
         if not np.array_equal(codes, expected):
             raise GvbError(f"the {sideband['codec']['name']} encode is not lossless: frame {t} decodes with "
                            f"{int((codes != expected).sum())} differing samples; nothing was written", out_path)
@@ -344,13 +343,10 @@ def decode_codes(path, sideband: dict, wanted: list[int] | None = None) -> Itera
     first, stop = stored_span(sideband, frames_needed(sideband, range(sideband["frames"]) if wanted is None
                                                       else wanted))
     order = coding["order"][first:stop]
-    if is_frame_codec(codec):
+    if isinstance(codec, FrameCodec):
         from .container.blocktrack import read_blocks
 
-        offset = RESIDUAL_OFFSET if codec.CODEC.get("input") == "uint16" else 0
-        scale = codec.CODEC.get("scale", 1.0)
-        stored = ((lambda b=block, f=f: codec.decode_frame(b, size, path).astype(np.float64) / scale
-                   - (0 if types[f] == "I" else offset))
+        stored = ((lambda b=block, f=f: codec.decode(b, size, types[f] != "I", path))
                   for f, (_, block) in zip(order, read_blocks(path, first, stop)))
     else:
         offset = coding["residual_offset"]
@@ -359,9 +355,7 @@ def decode_codes(path, sideband: dict, wanted: list[int] | None = None) -> Itera
         else:
             from .coding.avstream import decode_range
 
-            to_codes = getattr(codec, "from_12bit", None) if codec.CODEC.get("bits", 16) == 12 else None
-            frames = (x if to_codes is None else to_codes(x)
-                      for _, x in decode_range(path, size, sideband["fps"], first, stop))
+            frames = (codec.from_samples(x) for _, x in decode_range(path, size, sideband["fps"], first, stop))
         stored = ((lambda x=frame, f=f: x.astype(np.float64) - (0 if types[f] == "I" else offset))
                   for f, frame in zip(order, frames))
     yield from decode_sequence(stored, sideband, path, wanted)
@@ -496,7 +490,7 @@ def file_info(path) -> dict:
     from .container.mkv import video_stream_info
 
     sideband = read_header(path)
-    if is_frame_codec(get_codec(sideband["codec"]["name"])):
+    if isinstance(get_codec(sideband["codec"]["name"]), FrameCodec):
         track = block_track_info(path)
         video = {"codec": track["codec_id"], "width": track["size"], "height": track["size"],
                  "frames": track["n_blocks"], "pix_fmt": None, "fps": track["fps"]}

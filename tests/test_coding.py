@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from geovideo_bridge.coding import get_codec
-from geovideo_bridge.coding import ffv1
+from geovideo_bridge.coding import CODECS, ffv1, get_codec
+from geovideo_bridge.coding.codec import FrameCodec, StreamCodec
 from geovideo_bridge.errors import GvbError
 
 
@@ -20,8 +20,8 @@ def _frames(size, n, seed=0):
 def test_ffv1_round_trip_is_bit_exact(tmp_path, size):
     frames = _frames(size, 5, seed=size)
     out = tmp_path / "v.mkv"
-    ffv1.encode(iter(frames), size, 30.0, out, {})  # a generator-like iterable: streamed
-    decoded = list(ffv1.decode(out, size))
+    ffv1.CODEC.encode(iter(frames), size, 30.0, out, {})  # a generator-like iterable: streamed
+    decoded = list(ffv1.CODEC.decode(out, size))
     assert len(decoded) == len(frames)
     for a, b in zip(frames, decoded):
         assert b.dtype == np.uint16 and b.shape == (size, size, 3)
@@ -34,8 +34,8 @@ def test_ffv1_is_planar_without_colour_conversion(tmp_path):
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = np.arange(size * size, dtype=np.uint16).reshape(size, size) * 60
     out = tmp_path / "p.mkv"
-    ffv1.encode([frame], size, 25, out, {"slices": 1})
-    (got,) = list(ffv1.decode(out, size))
+    ffv1.CODEC.encode([frame], size, 25, out, {"slices": 1})
+    (got,) = list(ffv1.CODEC.decode(out, size))
     assert not got[..., 0].any() and not got[..., 2].any()
     np.testing.assert_array_equal(got[..., 1], frame[..., 1])
 
@@ -43,49 +43,69 @@ def test_ffv1_is_planar_without_colour_conversion(tmp_path):
 def test_ffv1_options_and_determinism(tmp_path):
     frames = _frames(33, 3)
     a, b, c = tmp_path / "a.mkv", tmp_path / "b.mkv", tmp_path / "c.mkv"
-    ffv1.encode(frames, 33, 30, a, {"slices": 4, "context": 1, "level": 3})
-    ffv1.encode(frames, 33, 30, b, None)
-    ffv1.encode(frames, 33, 30, c, {"context": 0})
+    ffv1.CODEC.encode(frames, 33, 30, a, {"slices": 4, "context": 1, "level": 3})
+    ffv1.CODEC.encode(frames, 33, 30, b, None)
+    ffv1.CODEC.encode(frames, 33, 30, c, {"context": 0})
     assert a.read_bytes() == b.read_bytes()
     assert a.read_bytes() != c.read_bytes()  # the option reached the encoder
-    for got, want in zip(ffv1.decode(c, 33), frames):
+    for got, want in zip(ffv1.CODEC.decode(c, 33), frames):
         np.testing.assert_array_equal(got, want)
 
 
 def test_ffv1_errors(tmp_path):
     out = tmp_path / "x.mkv"
     with pytest.raises(GvbError, match="unknown ffv1 option 'bogus'"):
-        ffv1.encode(_frames(33, 1), 33, 30, out, {"bogus": 1})
+        ffv1.CODEC.encode(_frames(33, 1), 33, 30, out, {"bogus": 1})
     with pytest.raises(GvbError, match=r"frame 1 is .*expected uint16 \(33, 33, 3\)"):
-        ffv1.encode([np.zeros((33, 33, 3), np.uint16), np.zeros((33, 33, 3), np.float32)], 33, 30, out, {})
+        ffv1.CODEC.encode([np.zeros((33, 33, 3), np.uint16), np.zeros((33, 33, 3), np.float32)], 33, 30, out, {})
     with pytest.raises(GvbError, match=r"fps = -1 must be a finite number > 0"):
-        ffv1.encode(_frames(33, 1), 33, -1, out, {})
+        ffv1.CODEC.encode(_frames(33, 1), 33, -1, out, {})
     with pytest.raises(GvbError, match="no frames to encode"):
-        ffv1.encode([], 33, 30, out, {})
+        ffv1.CODEC.encode([], 33, 30, out, {})
     with pytest.raises(GvbError, match="ffmpeg failed: Unsupported number 7 of slices"):
-        ffv1.encode(_frames(33, 1), 33, 30, out, {"slices": 7})  # not a valid slice count
+        ffv1.CODEC.encode(_frames(33, 1), 33, 30, out, {"slices": 7})  # not a valid slice count
     assert list(tmp_path.iterdir()) == []  # no output, no temporaries left behind
-    ffv1.encode(_frames(33, 2), 33, 30, out, {})
+    ffv1.CODEC.encode(_frames(33, 2), 33, 30, out, {})
     with pytest.raises(GvbError, match=r"x\.mkv: video is 33x33, expected 65x65"):
-        next(ffv1.decode(out, 65))
+        next(ffv1.CODEC.decode(out, 65))
 
 
 def test_ffv1_decode_is_lazy_and_closable(tmp_path):
     out = tmp_path / "v.mkv"
     frames = _frames(33, 4)
-    ffv1.encode(frames, 33, 30, out, {})
-    gen = ffv1.decode(out, 33)
+    ffv1.CODEC.encode(frames, 33, 30, out, {})
+    gen = ffv1.CODEC.decode(out, 33)
     np.testing.assert_array_equal(next(gen), frames[0])
     gen.close()  # kills ffmpeg without error
 
 
 def test_get_codec():
-    assert get_codec("ffv1") is ffv1
-    assert ffv1.CODEC == {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
+    assert get_codec("ffv1") is ffv1.CODEC
+    c = ffv1.CODEC
+    assert (c.name, c.codec_id, c.pix_fmt, c.depth, c.lossless, c.quality) == \
+        ("ffv1", "V_FFV1", "yuv444p16le", 16, True, None)
     with pytest.raises(GvbError, match=r"unknown codec 'h264' \(known: av1, exr, ffv1, j2k, wavelet, x265\)"):
         get_codec("h264")
-    for name in ("av1", "exr", "ffv1", "j2k", "wavelet", "x265"):  # every registered codec is a module
-        assert get_codec(name).CODEC["name"] == name
+    for name in CODECS:  # every registered codec is one instance of one interface
+        codec = get_codec(name)
+        assert codec.name == name and isinstance(codec, (FrameCodec, StreamCodec))
+
+
+@pytest.mark.parametrize("name", ["wavelet", "j2k", "exr"])
+@pytest.mark.parametrize("is_residual", [False, True])
+def test_frame_codecs_reconstruct_what_they_decode(name, is_residual):
+    """encode gives the reconstruction decode gives back, for images and signed residuals (each
+    codec's own rules: J2K's residual offset, EXR's scale, the wavelet's own reconstruction)."""
+    codec = get_codec(name)
+    rng = np.random.default_rng(1)
+    payload = np.rint(rng.normal(0, 300, (33, 33, 3)) if is_residual else rng.uniform(0, 65535, (33, 33, 3)))
+    data, recon = codec.encode(payload, is_residual, {})
+    decoded = codec.decode(data, 33, is_residual)
+    assert decoded.dtype == np.float64 and np.array_equal(decoded, recon)
+    if codec.lossless:
+        np.testing.assert_array_equal(recon, payload)
+    else:
+        assert 0 < np.abs(recon - payload).max() < 300
 
 
 def test_gvb_ffmpeg_env(tmp_path, monkeypatch):
@@ -93,4 +113,4 @@ def test_gvb_ffmpeg_env(tmp_path, monkeypatch):
     monkeypatch.setenv("GVB_FFMPEG", str(tmp_path / "no-ffmpeg"))
     assert ffmpeg_exe() == str(tmp_path / "no-ffmpeg")
     with pytest.raises(GvbError, match="cannot run ffmpeg"):
-        ffv1.encode(_frames(33, 1), 33, 30, tmp_path / "x.mkv", {})
+        ffv1.CODEC.encode(_frames(33, 1), 33, 30, tmp_path / "x.mkv", {})

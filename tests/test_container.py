@@ -34,7 +34,7 @@ def video(tmp_path):
     rng = np.random.default_rng(1)
     frames = [rng.integers(0, 65536, (SIZE, SIZE, 3), dtype=np.uint16) for _ in range(3)]
     path = tmp_path / "video.mkv"
-    ffv1.encode(frames, SIZE, 30, path, {})
+    ffv1.CODEC.encode(frames, SIZE, 30, path, {})
     return path, frames
 
 
@@ -46,7 +46,7 @@ def test_write_read_round_trip(tmp_path, video):
     assert read_sideband(out) == side
     assert validate(read_sideband(out), out) == side
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mkv", "video.mkv"]  # no temporaries
-    for got, want in zip(ffv1.decode(out, SIZE), frames, strict=True):
+    for got, want in zip(ffv1.CODEC.decode(out, SIZE), frames, strict=True):
         np.testing.assert_array_equal(got, want)
 
 
@@ -68,7 +68,7 @@ def test_same_input_gives_identical_files(tmp_path, video):
     hashes = []
     for i in range(2):
         v, out = tmp_path / f"v{i}.mkv", tmp_path / f"o{i}.mkv"
-        ffv1.encode(video[1], SIZE, 30, v, {})
+        ffv1.CODEC.encode(video[1], SIZE, 30, v, {})
         write_mkv(v, good_sideband(), out)
         hashes.append(hashlib.sha256(out.read_bytes()).hexdigest())
     assert hashes[0] == hashes[1]

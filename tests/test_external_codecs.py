@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 
 from geovideo_bridge.coding import av1, exr, ffv1, j2k, x265
+from geovideo_bridge.coding.codec import FrameCodec, StreamCodec
+from geovideo_bridge.coding.depth import from_12bit, to_12bit
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.ffmpeg import probe
 
 
 def _smooth(size, n, seed=0):
@@ -46,15 +49,15 @@ def _rms(a, b):
 
 
 def _round12(frames):
-    return [x265.from_12bit(x265.to_12bit(f)) for f in frames]
+    return [from_12bit(to_12bit(f)) for f in frames]
 
 
 # --- 12-bit depth ----------------------------------------------------------------------------------
 
 def test_12bit_mapping_error_and_end_points():
     codes = np.arange(65536, dtype=np.uint16)
-    c12 = x265.to_12bit(codes)
-    back = x265.from_12bit(c12)
+    c12 = to_12bit(codes)
+    back = from_12bit(c12)
     assert c12.dtype == np.uint16 and back.dtype == np.uint16
     assert c12.min() == 0 and c12.max() == 4095 and np.all(np.diff(c12.astype(int)) >= 0)
     assert len(np.unique(c12)) == 4096  # every 12-bit code is used
@@ -62,10 +65,10 @@ def test_12bit_mapping_error_and_end_points():
     assert np.abs(err).max() <= 8
     assert abs(err.mean()) < 0.01 and 4.5 < np.sqrt(np.mean(err ** 2.0)) < 4.8
     assert back[0] == 0 and back[-1] == 65535
-    np.testing.assert_array_equal(x265.to_12bit(back), c12)  # 12-bit codes survive the trip
+    np.testing.assert_array_equal(to_12bit(back), c12)  # 12-bit codes survive the trip
     all12 = np.arange(4096, dtype=np.uint16)  # so do codes quantized at 12 bits, passed up as 16
-    np.testing.assert_array_equal(x265.to_12bit(x265.from_12bit(all12)), all12)
-    assert x265.CODEC["bits"] == av1.CODEC["bits"] == 12
+    np.testing.assert_array_equal(to_12bit(from_12bit(all12)), all12)
+    assert x265.CODEC.depth == av1.CODEC.depth == 12
 
 
 # --- x265 --------------------------------------------------------------------------------------------
@@ -74,8 +77,8 @@ def test_12bit_mapping_error_and_end_points():
 def test_x265_lossless_is_exact_after_12bit_rounding(tmp_path, size):
     frames = _hard(size, 4, seed=size)
     out = tmp_path / "l.mkv"
-    x265.encode(iter(frames), size, 30.0, out, {"lossless": True, "preset": "ultrafast"})
-    decoded = list(x265.decode(out, size))
+    x265.CODEC.encode(iter(frames), size, 30.0, out, {"lossless": True, "preset": "ultrafast"})
+    decoded = list(x265.CODEC.decode(out, size))
     assert len(decoded) == len(frames)
     for want, got, orig in zip(_round12(frames), decoded, frames):
         assert got.dtype == np.uint16 and got.shape == (size, size, 3) and got.flags.c_contiguous
@@ -89,8 +92,8 @@ def test_x265_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
     sizes, errors = [], []
     for crf in (40, 25, 10):
         out = tmp_path / f"c{crf}.mkv"
-        x265.encode(frames, 65, 30, out, {"crf": crf, "preset": "ultrafast"})
-        decoded = list(x265.decode(out, 65))
+        x265.CODEC.encode(frames, 65, 30, out, {"crf": crf, "preset": "ultrafast"})
+        decoded = list(x265.CODEC.decode(out, 65))
         assert len(decoded) == 4
         sizes.append(out.stat().st_size)
         errors.append(_rms(decoded, frames))
@@ -101,12 +104,12 @@ def test_x265_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
 def test_x265_qp_and_options_reach_the_encoder(tmp_path):
     frames = _smooth(33, 3)
     a, b, c = tmp_path / "a.mkv", tmp_path / "b.mkv", tmp_path / "c.mkv"
-    x265.encode(frames, 33, 30, a, {"qp": 4, "keyint": 1, "bframes": 0})
-    x265.encode(frames, 33, 30, b, {"qp": 4, "keyint": 1, "bframes": 0})
-    x265.encode(frames, 33, 30, c, {"qp": 30, "keyint": 1, "bframes": 0})
+    x265.CODEC.encode(frames, 33, 30, a, {"qp": 4, "keyint": 1, "bframes": 0})
+    x265.CODEC.encode(frames, 33, 30, b, {"qp": 4, "keyint": 1, "bframes": 0})
+    x265.CODEC.encode(frames, 33, 30, c, {"qp": 30, "keyint": 1, "bframes": 0})
     assert a.read_bytes() == b.read_bytes()  # deterministic
     assert a.stat().st_size > c.stat().st_size
-    assert _rms(list(x265.decode(a, 33)), frames) < _rms(list(x265.decode(c, 33)), frames)
+    assert _rms(list(x265.CODEC.decode(a, 33)), frames) < _rms(list(x265.CODEC.decode(c, 33)), frames)
 
 
 def test_x265_is_planar_and_treats_the_three_planes_alike(tmp_path):
@@ -114,12 +117,12 @@ def test_x265_is_planar_and_treats_the_three_planes_alike(tmp_path):
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = _smooth(size, 1)[0][..., 1]
     out = tmp_path / "p.mkv"
-    x265.encode([frame], size, 25, out, {"lossless": True})
-    (got,) = list(x265.decode(out, size))
+    x265.CODEC.encode([frame], size, 25, out, {"lossless": True})
+    (got,) = list(x265.CODEC.decode(out, size))
     assert not got[..., 0].any() and not got[..., 2].any()  # no colour conversion
-    np.testing.assert_array_equal(got[..., 1], x265.from_12bit(x265.to_12bit(frame[..., 1])))
-    x265.encode([frame], size, 25, out, {"crf": 20})
-    (got,) = list(x265.decode(out, size))
+    np.testing.assert_array_equal(got[..., 1], from_12bit(to_12bit(frame[..., 1])))
+    x265.CODEC.encode([frame], size, 25, out, {"crf": 20})
+    (got,) = list(x265.CODEC.decode(out, size))
     # lossy: a few 12-bit steps of error only (a colour matrix would mix in thousands)
     assert got[..., 0].max() <= 320 and got[..., 2].max() <= 320
     assert _rms(got[..., 0], 0) < 160 and _rms(got[..., 2], 0) < 160
@@ -127,8 +130,8 @@ def test_x265_is_planar_and_treats_the_three_planes_alike(tmp_path):
     # The same picture in every channel must come back about equally well in every channel
     # (x265's psy-rd would quantize planes 1 and 2 six QP steps coarser on 4:4:4 input).
     same = [np.repeat(f[..., 1:2], 3, axis=-1) for f in _smooth(65, 3)]
-    x265.encode(same, 65, 25, out, {"crf": 20})
-    got = np.array(list(x265.decode(out, 65)), float)
+    x265.CODEC.encode(same, 65, 25, out, {"crf": 20})
+    got = np.array(list(x265.CODEC.decode(out, 65)), float)
     per = [_rms(got[..., k], np.array(same)[..., k]) for k in range(3)]
     assert max(per) < 1.2 * min(per), per
 
@@ -148,33 +151,33 @@ def test_x265_options_and_errors(tmp_path):
              ({"bframes": 17}, "bframes = 17 is out of range")]
     for opts, message in cases:
         with pytest.raises(GvbError, match=message):
-            x265.encode(frames, 33, 30, out, opts)
+            x265.CODEC.encode(frames, 33, 30, out, opts)
     with pytest.raises(GvbError, match=r"frame 1 is float32 \(33, 33, 3\), expected uint16"):
-        x265.encode([frames[0], frames[0].astype(np.float32)], 33, 30, out, {})
+        x265.CODEC.encode([frames[0], frames[0].astype(np.float32)], 33, 30, out, {})
     with pytest.raises(GvbError, match="no frames to encode"):
-        x265.encode([], 33, 30, out, {})
+        x265.CODEC.encode([], 33, 30, out, {})
     with pytest.raises(GvbError, match="fps = 0 must be"):
-        x265.encode(frames, 33, 0, out, {})
+        x265.CODEC.encode(frames, 33, 0, out, {})
     assert list(tmp_path.iterdir()) == []  # no output, no temporaries
 
 
 def test_stream_decoders_reject_wrong_size_and_codec(tmp_path):
     frames = _smooth(33, 2)
     hevc, aom, lossless = tmp_path / "h.mkv", tmp_path / "a.mkv", tmp_path / "f.mkv"
-    x265.encode(frames, 33, 30, hevc, {"preset": "ultrafast"})  # inter frames at 33: see SMALL_CTU_BELOW
-    av1.encode(frames, 33, 30, aom, {"cpu-used": 8})
-    ffv1.encode(frames, 33, 30, lossless, {})
+    x265.CODEC.encode(frames, 33, 30, hevc, {"preset": "ultrafast"})  # inter frames at 33: see SMALL_CTU_BELOW
+    av1.CODEC.encode(frames, 33, 30, aom, {"cpu-used": 8})
+    ffv1.CODEC.encode(frames, 33, 30, lossless, {})
     with pytest.raises(GvbError, match=r"h\.mkv: video is 33x33, expected 65x65"):
-        next(x265.decode(hevc, 65))
+        next(x265.CODEC.decode(hevc, 65))
     with pytest.raises(GvbError, match=r"a\.mkv: video is 33x33, expected 65x65"):
-        next(av1.decode(aom, 65))
+        next(av1.CODEC.decode(aom, 65))
     with pytest.raises(GvbError, match="video is hevc yuv444p12le, expected av1"):
-        next(av1.decode(hevc, 33))
+        next(av1.CODEC.decode(hevc, 33))
     with pytest.raises(GvbError, match="video is ffv1 yuv444p16le, expected hevc yuv444p12le"):
-        next(x265.decode(lossless, 33))
+        next(x265.CODEC.decode(lossless, 33))
     with pytest.raises(GvbError, match="no such file"):
-        next(x265.decode(tmp_path / "missing.mkv", 33))
-    info = x265.probe(hevc)
+        next(x265.CODEC.decode(tmp_path / "missing.mkv", 33))
+    info = probe(hevc)
     assert (info["codec_id"], info["pix_fmt"], info["profile"]) == ("hevc", "yuv444p12le", "Rext")
 
 
@@ -184,10 +187,10 @@ def test_av1_lossless_is_exact_after_12bit_rounding(tmp_path):
     # 65 x 65 with several frames: libaom's inter-frame lossless was inexact here (last column).
     frames = _hard(65, 6, seed=3)
     out = tmp_path / "l.mkv"
-    av1.encode(frames, 65, 30, out, {"lossless": True, "cpu-used": 8})
-    info = x265.probe(out)
+    av1.CODEC.encode(frames, 65, 30, out, {"lossless": True, "cpu-used": 8})
+    info = probe(out)
     assert (info["codec_id"], info["pix_fmt"], info["profile"]) == ("av1", "yuv444p12le", "Professional")
-    decoded = list(av1.decode(out, 65))
+    decoded = list(av1.CODEC.decode(out, 65))
     assert len(decoded) == len(frames)
     for want, got in zip(_round12(frames), decoded):
         np.testing.assert_array_equal(got, want)
@@ -198,8 +201,8 @@ def test_av1_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
     sizes, errors = [], []
     for crf in (55, 35, 15):
         out = tmp_path / f"c{crf}.mkv"
-        av1.encode(frames, 65, 30, out, {"crf": crf, "cpu-used": 8, "keyint": 10})
-        decoded = list(av1.decode(out, 65))
+        av1.CODEC.encode(frames, 65, 30, out, {"crf": crf, "cpu-used": 8, "keyint": 10})
+        decoded = list(av1.CODEC.decode(out, 65))
         assert len(decoded) == 3
         sizes.append(out.stat().st_size)
         errors.append(_rms(decoded, frames))
@@ -212,8 +215,8 @@ def test_av1_is_planar(tmp_path):
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = _smooth(size, 1)[0][..., 1]
     out = tmp_path / "p.mkv"
-    av1.encode([frame, frame], size, 25, out, {"crf": 20, "cpu-used": 8})
-    for got in av1.decode(out, size):
+    av1.CODEC.encode([frame, frame], size, 25, out, {"crf": 20, "cpu-used": 8})
+    for got in av1.CODEC.decode(out, size):
         # small leaks only (a colour matrix would mix in thousands of code units)
         assert got[..., 0].max() <= 320 and got[..., 2].max() <= 320
         assert _rms(got[..., 0], 0) < 160 and _rms(got[..., 2], 0) < 160
@@ -223,8 +226,8 @@ def test_av1_is_planar(tmp_path):
 def test_av1_crf_may_be_real_and_is_rounded(tmp_path):
     frames = _smooth(33, 2)
     a, b = tmp_path / "a.mkv", tmp_path / "b.mkv"
-    av1.encode(frames, 33, 30, a, {"crf": 40, "cpu-used": 8})
-    av1.encode(frames, 33, 30, b, {"crf": 39.6, "cpu-used": 8})  # as a rate search would pass it
+    av1.CODEC.encode(frames, 33, 30, a, {"crf": 40, "cpu-used": 8})
+    av1.CODEC.encode(frames, 33, 30, b, {"crf": 39.6, "cpu-used": 8})  # as a rate search would pass it
     assert a.read_bytes() == b.read_bytes()
 
 
@@ -238,7 +241,7 @@ def test_av1_options_and_errors(tmp_path):
                           ({"lossless": True, "keyint": 5}, "keyint must be 1"),
                           ({"keyint": 0}, "keyint = 0 is out of range")]:
         with pytest.raises(GvbError, match=message):
-            av1.encode(frames, 33, 30, out, opts)
+            av1.CODEC.encode(frames, 33, 30, out, opts)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -309,7 +312,6 @@ def test_exr_float_is_exact(compression):
     got = exr.decode_frame(block, 33)
     assert got.dtype == np.float64 and got.shape == (33, 33, 3)
     np.testing.assert_array_equal(got, image.astype(np.float32))
-    assert exr.is_lossless({"compression": compression})
 
 
 def test_exr_code_units_and_defaults():
@@ -339,8 +341,6 @@ def test_exr_pxr24_float_is_lossy_but_close():
     assert not np.array_equal(got, stored)
     rel = np.abs(got - stored) / np.abs(stored).clip(1e-6)
     assert rel.max() < 2.0 ** -15
-    assert not exr.is_lossless({"compression": "pxr24"}) and exr.is_lossless({"pixel_type": "half",
-                                                                             "compression": "pxr24"})
 
 
 def test_exr_encode_errors():
@@ -411,13 +411,13 @@ def test_damaged_blocks_raise_gvberror(codec, block, capfd):
 
 def test_quality_knobs_describe_real_options():
     for mod in (x265, av1, j2k):
-        q = mod.QUALITY
-        assert q["option"] in mod.DEFAULT_OPTIONS and q["low"] < q["high"] and q["better"] in ("low", "high")
-    assert exr.QUALITY is None
-    assert (x265.QUALITY["high"], av1.QUALITY["high"], j2k.QUALITY["better"]) == (51, 63, "high")
+        q = mod.CODEC.quality
+        assert q.option in mod.DEFAULT_OPTIONS and q.low < q.high and q.better in ("low", "high")
+    assert exr.CODEC.quality is None
+    assert (x265.CODEC.quality.high, av1.CODEC.quality.high, j2k.CODEC.quality.better) == (51, 63, "high")
     for mod in (x265, av1):
-        assert mod.CODEC["kind"] == "stream" and mod.CODEC["bits"] == 12 and mod.CODEC["lossless"]
-    assert (j2k.CODEC["kind"], j2k.CODEC["codec_id"], j2k.CODEC["input"]) == ("frame", "V_GVB/J2K", "uint16")
-    assert (exr.CODEC["kind"], exr.CODEC["codec_id"], exr.CODEC["input"]) == ("frame", "V_GVB/EXR", "float")
-    assert j2k.QUALITY["log"] and j2k.QUALITY["integer"] and av1.QUALITY["integer"]
-    assert not x265.QUALITY.get("integer")  # x265's crf is a real number
+        assert isinstance(mod.CODEC, StreamCodec) and mod.CODEC.depth == 12 and mod.CODEC.lossless
+    assert isinstance(j2k.CODEC, FrameCodec) and j2k.CODEC.codec_id == "V_GVB/J2K"
+    assert isinstance(exr.CODEC, FrameCodec) and exr.CODEC.codec_id == "V_GVB/EXR"
+    assert j2k.CODEC.quality.log and j2k.CODEC.quality.integer and av1.CODEC.quality.integer
+    assert not x265.CODEC.quality.integer  # x265's crf is a real number

@@ -194,7 +194,7 @@ def test_frame_blocks_with_valid_checksums(tmp_path, mkv, preset, codec):
     path = tmp_path / "src.mkv"
     path.write_bytes(mkv[preset])
     blocks = [b for _, b in read_blocks(path)]
-    decode = get_codec(codec).decode_frame
+    decode = get_codec(codec).decode
     keep = 0 if codec == "wavelet" else HEADER.size  # the wavelet block's checksum is at its end
 
     @fuzz(300)
@@ -204,7 +204,7 @@ def test_frame_blocks_with_valid_checksums(tmp_path, mkv, preset, codec):
         damaged = block[:keep] + mutate(block[keep:], ops)
         if len(damaged) >= HEADER.size + 4:
             damaged = reframe(codec, damaged)
-        survives(decode, damaged, SIZE, "f.mkv")
+        survives(decode, damaged, SIZE, False, "f.mkv")
 
     case()
 

@@ -38,9 +38,8 @@ def test_every_lossless_preset_round_trips_exactly(tmp_path, sphere, preset):
     anim, chart = sphere
     r = pack(anim, tmp_path / "x.mkv", preset=preset, size=SIZE, chart=chart)
     codec = get_codec(r.sideband["codec"]["name"])
-    at_depth = getattr(codec, "round_to_depth", lambda c: c)
     for t, codes in decode_codes(r.path, read_header(r.path)):
-        assert np.array_equal(codes, at_depth(expected_codes(anim, chart, r.sideband, t))), f"{preset} frame {t}"
+        assert np.array_equal(codes, codec.round_to_depth(expected_codes(anim, chart, r.sideband, t))), f"{preset} frame {t}"
 
 
 @pytest.mark.parametrize("preset,target,tolerance", [("wavelet", 30.0, 0.05), ("wavelet-i", 60.0, 0.05),
@@ -78,9 +77,9 @@ def test_closed_loop_decoder_matches_encoder_reconstruction(sphere):
     coded = encode_sequence(lambda t: frames[t], anim.n_frames, SIZE, 30.0, codec, plan, recon_out=recon)
     from geovideo_bridge.coding.sequence import coding_sideband, decode_sequence
 
-    types, coding = coding_sideband(coded, anim.n_frames, plan, residual_stream=False)
+    types, coding = coding_sideband(coded, anim.n_frames, plan)
     sideband = {"frames": anim.n_frames, "frame_types": types, "coding": coding}
-    loads = ((lambda b=b: codec.decode_frame(b, SIZE)) for b in coded.blocks)
+    loads = ((lambda b=b, f=f: codec.decode(b, SIZE, types[f] != "I")) for f, b in zip(coding["order"], coded.track))
     decoded = dict(decode_sequence(loads, sideband, "memory"))
     assert set(decoded) == set(range(anim.n_frames))
     for t in range(anim.n_frames):

@@ -67,7 +67,7 @@ def test_closed_loop_lossless_stream_round_trip(tmp_path):
     codec = get_codec("ffv1")
     plan = Plan(gop=8, bframes=1, lossless=True)
     coded = encode_sequence(lambda t: frames[t], len(frames), 33, 30.0, codec, plan, tmp_path / "t.mkv")
-    types, coding = coding_sideband(coded, len(frames), plan, residual_stream=True)
+    types, coding = coding_sideband(coded, len(frames), plan)
     assert types[0] == "I" and "P" in types and "B" in types
     sideband = {"frames": len(frames), "frame_types": types, "coding": coding}
     stored = ((lambda f=f, i=i: f.astype(np.float64) - (0 if types[i] == "I" else coding["residual_offset"]))

@@ -52,7 +52,7 @@ def tiny(tmp_path_factory) -> dict[str, Path]:
 
 
 def codec_id(side: dict) -> str:
-    return get_codec(side["codec"]["name"]).CODEC["codec_id"]
+    return get_codec(side["codec"]["name"]).codec_id
 
 
 def with_sideband(src: Path, out: Path, change) -> Path:
@@ -116,7 +116,7 @@ def test_matroska_without_sideband(tmp_path):
     from geovideo_bridge.coding import ffv1
 
     p = tmp_path / "video.mkv"
-    ffv1.encode([np.zeros((SIZE, SIZE, 3), np.uint16)], SIZE, 30.0, p)
+    ffv1.CODEC.encode([np.zeros((SIZE, SIZE, 3), np.uint16)], SIZE, 30.0, p)
     assert error_of(read_header, p) == f"{p}: no gvb-sideband.json attachment: not a geovideo-bridge file"
 
 

@@ -169,7 +169,7 @@ def test_options_table_in_second_place(image):
     assert W.encode_frame(image, {"step": 32.0}) == W.encode_frame(image, 32.0)
     data, rec = W.encode_frame_with_reconstruction(image, {"step": 32.0})
     assert np.array_equal(W.decode_frame(data, 129), rec)
-    assert W.QUALITY["option"] in W.DEFAULT_OPTIONS
+    assert W.CODEC.quality.option in W.DEFAULT_OPTIONS
 
 
 def test_step_for_bits(image):

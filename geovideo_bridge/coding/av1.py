@@ -1,9 +1,9 @@
 """AV1 (libaom) geometry-video codec, 12 bits per sample 4:4:4, lossy or lossless.
 
-Same scheme as the HEVC codec (``x265.py``, whose helpers this module shares): each uint16
-(size, size, 3) frame in 16-bit code units is rescaled to 12 bits (``x265.to_12bit``) and its
+Same scheme as the HEVC codec (``x265.py``, whose 12-bit base class this one shares): each uint16
+(size, size, 3) frame in 16-bit code units is rescaled to 12 bits (``depth.to_12bit``) and its
 three channels are fed as the three planes of ``yuv444p12le`` (no colour conversion); decoding
-gives the 12-bit samples back in 16-bit code units (``x265.from_12bit``, round-trip error at most
+gives the 12-bit samples back in 16-bit code units (``depth.from_12bit``, round-trip error at most
 8 code units). The encoded stream is checked to really be AV1 Professional profile (the one that
 allows 12-bit 4:4:4), yuv444p12le, size x size.
 
@@ -15,21 +15,15 @@ so were all-intra and lag-in-frames 0, i.e. no alt-ref frames), so lossless is a
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 
 import numpy as np
 
 from ..errors import GvbError
 from ..ffmpeg import encode_stream
-from .depth import BITS, from_12bit, round_to_depth, to_12bit  # noqa: F401
+from .codec import Quality
+from .depth import PIX_FMT, TwelveBitCodec, to_12bit
 from .options import check_bool, check_int, check_rounded, merge_options
-from .x265 import PIX_FMT, decode_12bit
-
-CODEC = {"name": "av1", "kind": "stream", "pix_fmt": PIX_FMT, "bits": BITS, "lossless": True}
-
-# The rate knob a size search may bisect: libaom's crf, 0..63, lower = more bytes; an integer
-# (a real number is rounded to the nearest one).
-QUALITY = {"option": "crf", "low": 0, "high": 63, "better": "low", "integer": True}
 
 # libaom's output depends on its thread count (1 thread gave other bytes than 2, 4 or 8), which
 # ffmpeg would otherwise pick from the machine's core count: a fixed count keeps files identical.
@@ -71,21 +65,28 @@ def _codec_args(opts: dict) -> list[str]:
     return args
 
 
-def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None = None) -> None:
-    """Encode ``frames`` (iterable of uint16 (size, size, 3) arrays in 16-bit code units, streamed
-    one at a time) into a video-only Matroska file at ``out_path``: AV1 Professional 12-bit 4:4:4,
-    planes = channels, samples rounded to 12 bits.
+class Av1(TwelveBitCodec):
+    """AV1 Professional 12-bit 4:4:4 by libaom."""
 
-    ``options``: ``lossless`` (false; true = exact after the 12-bit rounding, all-intra),
-    ``crf`` (0..63, default 30; rounded to an integer), ``cpu-used`` (0..8, default 6; higher = faster),
-    ``keyint`` (libaom's default if left out).
-    """
-    opts = _options(options, out_path)
-    encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
-                  {"codec": "av1", "profiles": ("Professional",)})
+    name = "av1"
+    codec_id = "V_AV1"
+    decoder = "av1"
+    # libaom's crf, 0..63, lower = more bytes; an integer (a real number is rounded)
+    quality = Quality(option="crf", low=0, high=63, better="low", integer=True)
+
+    def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+               options: dict | None = None) -> None:
+        """Encode ``frames`` (uint16 (size, size, 3) code units, streamed one at a time) into a
+        video-only Matroska file at ``out_path``: AV1 Professional 12-bit 4:4:4, planes = channels,
+        samples rounded to 12 bits.
+
+        ``options``: ``lossless`` (false; true = exact after the 12-bit rounding, all-intra),
+        ``crf`` (0..63, default 30; rounded to an integer), ``cpu-used`` (0..8, default 6; higher =
+        faster), ``keyint`` (libaom's default if left out).
+        """
+        opts = _options(options, out_path)
+        encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
+                      {"codec": self.decoder, "profiles": ("Professional",)})
 
 
-def decode(path, size: int) -> Iterator[np.ndarray]:
-    """Yield the frames of ``path`` one at a time as uint16 (size, size, 3) arrays in 16-bit code
-    units. Raises GvbError if the track is not a size x size AV1 yuv444p12le track."""
-    return decode_12bit(path, size, "av1")
+CODEC = Av1()

@@ -14,9 +14,16 @@ at 12 bits survive exactly when passed up as ``from_12bit(codes12)``: ``to_12bit
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
+from ..errors import GvbError
+from ..ffmpeg import decode_stream, probe
+from .codec import StreamCodec
+
 BITS = 12
+PIX_FMT = "yuv444p12le"   # planar 4:4:4, 12 bits in 2 bytes a sample
 _MAX16 = 65535
 _MAX12 = (1 << BITS) - 1
 
@@ -37,3 +44,29 @@ def round_to_depth(codes16: np.ndarray) -> np.ndarray:
     """What a lossless 12-bit encode gives back for 16-bit codes: from_12bit(to_12bit(codes)),
     in the dtype of ``codes16``."""
     return from_12bit(to_12bit(codes16)).astype(codes16.dtype)
+
+
+class TwelveBitCodec(StreamCodec):
+    """A 12-bit 4:4:4 stream codec (x265, AV1): 16-bit codes are rescaled to 12 bits and back."""
+
+    pix_fmt = PIX_FMT
+    depth = BITS
+    lossless = True
+
+    def from_samples(self, samples: np.ndarray) -> np.ndarray:
+        return from_12bit(samples)
+
+    def round_to_depth(self, codes: np.ndarray) -> np.ndarray:
+        return round_to_depth(codes)
+
+    def decode(self, path, size: int) -> Iterator[np.ndarray]:
+        """The frames of ``path`` as uint16 (size, size, 3) code units. GvbError before decoding if
+        the track is another codec, pixel format or size (ffmpeg would otherwise convert silently)."""
+        info = probe(path)
+        if (info["width"], info["height"]) != (size, size):
+            raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
+        if info["codec_id"] != self.decoder or info["pix_fmt"] != PIX_FMT:
+            raise GvbError(f"video is {info['codec_id']} {info['pix_fmt']}, expected {self.decoder} {PIX_FMT}",
+                           path)
+        for samples in decode_stream(path, size, PIX_FMT):
+            yield self.from_samples(samples)

@@ -33,22 +33,19 @@ from contextlib import contextmanager, redirect_stdout
 import numpy as np
 
 from ..errors import GvbError
+from .codec import FrameCodec
 from .framing import frame_block, unframe_block
 from .options import merge_options
 
 MAGIC = b"GEXR"
 
-# "scale": the pipeline stores code units (0..65535) times 2^-16, in [0, 1): exact in float32 and
-# within half's range (65504 is its largest finite value), with half's 11-bit relative precision.
-CODEC = {"name": "exr", "kind": "frame", "codec_id": "V_GVB/EXR", "bits": None, "lossless": True,
-         "input": "float", "scale": 2.0 ** -16}
-
-QUALITY = None  # no rate knob: the size follows from pixel_type and compression
+# code units (0..65535) are stored times 2^-16, in [0, 1): exact in float32 and within half's
+# range (65504 is its largest finite value), with half's 11-bit relative precision
+SCALE = 2.0 ** -16
 
 DEFAULT_OPTIONS = {"pixel_type": "float", "compression": "zip"}
 PIXEL_TYPES = {"float": np.float32, "half": np.float16}
 COMPRESSIONS = ("zip", "zips", "piz", "pxr24", "rle", "none")
-LOSSY = {("float", "pxr24")}
 CHANNELS = ("X", "Y", "Z")
 
 
@@ -69,12 +66,6 @@ def _options(options: dict | None, path) -> dict:
         raise GvbError(f"option compression = {opts['compression']!r} is not one of "
                        f"{', '.join(COMPRESSIONS)}", path)
     return opts
-
-
-def is_lossless(options: dict | None = None) -> bool:
-    """Whether these options store float32/float16 values exactly (all but float + pxr24)."""
-    opts = _options(options, None)
-    return (opts["pixel_type"], opts["compression"]) not in LOSSY
 
 
 def encode_frame(image: np.ndarray, options: dict | None = None, path=None) -> bytes:
@@ -145,7 +136,10 @@ def _check_header(header: dict, size: int, path) -> None:
     if (x0, y0, x1 - x0 + 1, y1 - y0 + 1) != (0, 0, size, size):
         raise GvbError(f"EXR image is {x1 - x0 + 1}x{y1 - y0 + 1} at ({x0}, {y0}), "
                        f"expected {size}x{size} at (0, 0)", path)
-    names = sorted(getattr(c, "name", None) for c in header.get("channels", ()))
+    try:
+        names = sorted(getattr(c, "name", None) for c in header.get("channels", ()))
+    except (UnicodeDecodeError, TypeError):  # a damaged name, or one missing among others
+        raise GvbError("EXR block has damaged channel names", path) from None
     if names != list(CHANNELS):
         raise GvbError(f"EXR channels are {names}, expected {list(CHANNELS)}", path)
     for c in header["channels"]:
@@ -186,3 +180,23 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
 def _reason(err: Exception) -> str:
     text = " ".join(str(err).split()) or type(err).__name__
     return text if len(text) <= 120 else text[:117] + "..."
+
+
+class Exr(FrameCodec):
+    """OpenEXR blocks of code units times SCALE (a power of two: exact)."""
+
+    name = "exr"
+    codec_id = "V_GVB/EXR"
+    lossless = True
+    depth = 16
+    quality = None  # no rate knob: the size follows from pixel_type and compression
+
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+        data = encode_frame(payload * SCALE, options)
+        return data, self.decode(data, payload.shape[0], is_residual)
+
+    def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
+        return decode_frame(data, size, path) / SCALE
+
+
+CODEC = Exr()

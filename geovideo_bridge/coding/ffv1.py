@@ -12,10 +12,10 @@ import numpy as np
 
 from ..errors import GvbError
 from ..ffmpeg import decode_stream, encode_stream, probe
-
-CODEC = {"name": "ffv1", "pix_fmt": "yuv444p16le", "bits": 16, "lossless": True}
+from .codec import StreamCodec
 
 DEFAULT_OPTIONS = {"level": 3, "slices": 4, "context": 1}
+
 
 def _options(options: dict | None, out_path) -> dict:
     opts = dict(DEFAULT_OPTIONS)
@@ -28,24 +28,34 @@ def _options(options: dict | None, out_path) -> dict:
     return opts
 
 
-def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None = None) -> None:
-    """Encode ``frames`` (iterable of uint16 (size, size, 3) arrays, streamed one at a time) into a
-    video-only Matroska file at ``out_path``, all-intra FFV1, byte-identical for identical input.
+class Ffv1(StreamCodec):
+    """FFV1 all-intra, 16 bits, lossless."""
 
-    ``options``: ``level`` (default 3), ``slices`` (4), ``context`` (1).
-    """
-    opts = _options(options, out_path)
-    args = ["-c:v", "ffv1", "-level", str(opts["level"]), "-slices", str(opts["slices"]),
-            "-context", str(opts["context"]), "-g", "1"]
-    encode_stream(args, frames, size, fps, out_path, CODEC["pix_fmt"])
+    name = "ffv1"
+    codec_id = "V_FFV1"
+    pix_fmt = "yuv444p16le"
+    depth = 16
+    lossless = True
+
+    def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+               options: dict | None = None) -> None:
+        """Encode ``frames`` (uint16 (size, size, 3) arrays, streamed one at a time) into a
+        video-only Matroska file at ``out_path``, all-intra FFV1, byte-identical for identical input.
+
+        ``options``: ``level`` (default 3), ``slices`` (4), ``context`` (1).
+        """
+        opts = _options(options, out_path)
+        args = ["-c:v", "ffv1", "-level", str(opts["level"]), "-slices", str(opts["slices"]),
+                "-context", str(opts["context"]), "-g", "1"]
+        encode_stream(args, frames, size, fps, out_path, self.pix_fmt)
+
+    def decode(self, path, size: int) -> Iterator[np.ndarray]:
+        """The frames of ``path`` as uint16 (size, size, 3) arrays; GvbError if the video track is
+        not size x size (checked before decoding starts)."""
+        info = probe(path)
+        if (info["width"], info["height"]) != (size, size):
+            raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
+        return decode_stream(path, size, self.pix_fmt)
 
 
-def decode(path, size: int) -> Iterator[np.ndarray]:
-    """Yield the frames of ``path`` one at a time as uint16 arrays of shape (size, size, 3).
-
-    Raises GvbError if the video track is not size x size (checked before decoding starts).
-    """
-    info = probe(path)
-    if (info["width"], info["height"]) != (size, size):
-        raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-    return decode_stream(path, size, CODEC["pix_fmt"])
+CODEC = Ffv1()

@@ -29,18 +29,11 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..errors import GvbError
+from .codec import RESIDUAL_OFFSET, FrameCodec, Quality
 from .framing import frame_block, unframe_block
 from .options import check_rounded, merge_options
 
 MAGIC = b"GJ2K"
-
-CODEC = {"name": "j2k", "kind": "frame", "codec_id": "V_GVB/J2K", "bits": 16, "lossless": True,
-         "input": "uint16"}
-
-# The rate knob a size search may bisect: 1..1000, higher = more bytes, 1000 = lossless. It sets a
-# compression ratio (1000 / value), so bisect it on a log scale; an integer (a real is rounded).
-QUALITY = {"option": "compression_x1000", "low": 1, "high": 1000, "better": "high", "log": True,
-           "integer": True}
 
 DEFAULT_OPTIONS = {"compression_x1000": 1000}
 
@@ -160,3 +153,26 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
         raise GvbError(f"JPEG 2000 block decoded to {img.dtype} {img.shape}, expected uint16 "
                        f"({size}, {size}, 3)", path)
     return np.ascontiguousarray(img[..., ::-1])
+
+
+class J2k(FrameCodec):
+    """JPEG 2000 blocks of uint16 images: residuals are stored + RESIDUAL_OFFSET (clipped to 16 bits)."""
+
+    name = "j2k"
+    codec_id = "V_GVB/J2K"
+    lossless = True
+    depth = 16
+    # 1..1000, higher = more bytes, 1000 = lossless; a compression ratio (1000 / value), so bisected
+    # on a log scale; an integer (a real is rounded)
+    quality = Quality(option="compression_x1000", low=1, high=1000, better="high", log=True, integer=True)
+
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+        offset = RESIDUAL_OFFSET if is_residual else 0
+        data = encode_frame(np.clip(payload + offset, 0, 65535).astype(np.uint16), options)
+        return data, self.decode(data, payload.shape[0], is_residual)
+
+    def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
+        return decode_frame(data, size, path).astype(np.float64) - (RESIDUAL_OFFSET if is_residual else 0)
+
+
+CODEC = J2k()

@@ -1,8 +1,9 @@
 """Code a sequence of geometry images with any codec, with or without affine prediction.
 
-Two kinds of codec modules (see coding/__init__.py):
+Two kinds of codecs (coding/codec.py):
 - stream codecs (ffv1, x265, av1): ffmpeg codes the whole sequence into a video track;
 - frame codecs (wavelet, j2k, exr): one self-contained block per frame, in a block track.
+This module is the one place that tells them apart.
 
 Affine I/P/B prediction needs the decoder's reconstruction of every reference while encoding
 (closed loop): frame codecs give it frame by frame, a lossless stream codec gives it exactly.
@@ -16,15 +17,13 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import ModuleType
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
 from ..errors import GvbError
+from .codec import RESIDUAL_OFFSET, FrameCodec, StreamCodec
 from .predict import FrameSpec, choose_maps, gop_structure, predict
-
-RESIDUAL_OFFSET = 32768  # residuals of a 16-bit stream track are stored as residual + 32768
 
 
 @dataclass(frozen=True)
@@ -39,27 +38,33 @@ class Plan:
     options: dict = field(default_factory=dict)
 
 
+Codec = FrameCodec | StreamCodec
+
+
 @dataclass
 class Coded:
-    """The result of encode_sequence: frames in coding order and where their data went."""
+    """The result of encode_sequence: frames in coding order and the coded track: one block per
+    frame (a frame codec) or a video-only Matroska file (a stream codec), whose residual frames
+    carry ``residual_offset``."""
 
     specs: list[FrameSpec]
     maps: dict[int, list[int]]
-    blocks: list[bytes] | None = None  # frame codecs
-    track: Path | None = None  # stream codecs: a video-only Matroska file
+    track: list[bytes] | Path
+    residual_offset: int
+
+    @property
+    def keyframes(self) -> list[bool]:
+        """Per stored frame, in coding order: an I-frame (which the track indexes)."""
+        return [s.kind == "I" for s in self.specs]
 
 
-def is_frame_codec(codec: ModuleType) -> bool:
-    return codec.CODEC.get("kind", "stream") == "frame"
-
-
-def predicts(codec: ModuleType, plan: Plan) -> bool:
+def predicts(codec: Codec, plan: Plan) -> bool:
     """Affine prediction is possible with frame codecs and with lossless 16-bit stream codecs (whose
     decoder returns the residuals exactly)."""
-    return plan.gop > 1 and (is_frame_codec(codec) or (plan.lossless and codec.CODEC.get("bits", 16) >= 16))
+    return plan.gop > 1 and (isinstance(codec, FrameCodec) or (plan.lossless and codec.depth >= 16))
 
 
-def structure(n_frames: int, codec: ModuleType, plan: Plan) -> list[FrameSpec]:
+def structure(n_frames: int, codec: Codec, plan: Plan) -> list[FrameSpec]:
     if predicts(codec, plan):
         return gop_structure(n_frames, plan.gop, plan.bframes)
     return [FrameSpec(t, "I") for t in range(n_frames)]
@@ -82,27 +87,8 @@ def keep_references(recon: dict, index: int, rec: np.ndarray, last_use: dict[int
         del recon[old]
 
 
-def _frame_coder(codec: ModuleType, options: dict, size: int):
-    """(payload float (N, N, 3) -> (block bytes, decoded payload float)) for a frame codec."""
-    takes_uint16 = codec.CODEC.get("input", "float") == "uint16"
-    with_recon = getattr(codec, "encode_frame_with_reconstruction", None)
-    scale = codec.CODEC.get("scale", 1.0)  # a power of two: exact
-
-    def code(payload: np.ndarray, is_residual: bool) -> tuple[bytes, np.ndarray]:
-        if takes_uint16:
-            offset = RESIDUAL_OFFSET if is_residual else 0
-            data = codec.encode_frame(np.clip(payload + offset, 0, 65535).astype(np.uint16), options)
-            return data, codec.decode_frame(data, size).astype(np.float64) - offset
-        if with_recon is not None:
-            return with_recon(payload, options)
-        data = codec.encode_frame(payload * scale, options)
-        return data, codec.decode_frame(data, size).astype(np.float64) / scale
-
-    return code
-
-
 def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
-                    codec: ModuleType, plan: Plan, track_path: Path | None = None,
+                    codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
                     recon_out: dict[int, np.ndarray] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
@@ -114,8 +100,7 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     must reproduce bit for bit). codes_of must be safe to call from two threads.
     """
     specs = structure(n_frames, codec, plan)
-    coded = Coded(specs=[], maps={})
-    frame_coder = _frame_coder(codec, plan.options, size) if is_frame_codec(codec) else None
+    blocks = isinstance(codec, FrameCodec)
     done = [0]
     lock = threading.Lock()
 
@@ -130,11 +115,11 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                 maps = choose_maps(spec, recon, current, plan.affine_bits)
                 pred = np.rint(predict(spec, recon, maps, plan.affine_bits))
             payload = current if pred is None else current - pred
-            if frame_coder is None and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
+            if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
             block = None
-            if frame_coder is not None:
-                block, decoded = frame_coder(payload, pred is not None)
+            if blocks:
+                block, decoded = codec.encode(payload, pred is not None, plan.options)
             else:
                 decoded = payload  # lossless stream: the decoder gets exactly this back
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
@@ -149,7 +134,7 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     progress(done[0], n_frames)
 
     results: list = []
-    if frame_coder is not None:
+    if blocks:
         gops = [[]]
         for spec in specs:
             if spec.kind == "I" and gops[-1]:
@@ -159,16 +144,15 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         with ThreadPoolExecutor(2) as pool:  # numpy and the entropy coder release the GIL often enough
             list(pool.map(lambda g: list(code_frames(*g)), zip(gops, outs)))
         results = [r for out in outs for r in out]
-        coded.blocks = [block for _, _, block in results]
+        track = [block for _, _, block in results]
     else:
         codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
-        coded.track = track_path
-    coded.specs = [spec for spec, _, _ in results]
-    coded.maps = {spec.index: maps for spec, maps, _ in results}
-    return coded
+        track = track_path
+    return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
+                 track=track, residual_offset=0 if blocks else RESIDUAL_OFFSET)
 
 
-def coding_sideband(coded: Coded, n_frames: int, plan: Plan, residual_stream: bool) -> tuple[list[str], dict]:
+def coding_sideband(coded: Coded, n_frames: int, plan: Plan) -> tuple[list[str], dict]:
     """(frame_types in display order, the sideband's "coding" object)."""
     types = ["I"] * n_frames
     refs: list[list[int]] = [[] for _ in range(n_frames)]
@@ -181,7 +165,7 @@ def coding_sideband(coded: Coded, n_frames: int, plan: Plan, residual_stream: bo
         "transforms": [coded.maps.get(t, []) for t in range(n_frames)],
         "affine_bits": plan.affine_bits,
         "affine_bound": plan.affine_bound,
-        "residual_offset": RESIDUAL_OFFSET if residual_stream else 0,
+        "residual_offset": coded.residual_offset,
     }
 
 

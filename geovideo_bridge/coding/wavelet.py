@@ -1,6 +1,6 @@
 """The built-in wavelet image coder: one geometry-video frame in, one self-contained block out.
 
-A *frame codec* (``CODEC["kind"] == "frame"``): the pipeline calls it once per frame and does the
+A *frame codec* (``CODEC``, at the end, wraps it for the sequence coder): the pipeline calls it once per frame and does the
 prediction (I/P frames) and the rate control itself.
 
     encode_frame(image, step, options) -> bytes
@@ -11,8 +11,7 @@ prediction (I/P frames) and the rate control itself.
 ``image`` is float (N, N, 3) in code units (I-frame codes 0..65535, or residuals around 0);
 ``recon`` is float64 (N, N, 3); ``decode_frame(encode_frame(...))`` is bit for bit the encoder's
 own ``recon`` (same machine and numpy). ``step`` may also come as ``options["step"]``, and
-``encode_frame(image, options)`` works too (the sequence coder's calling convention); QUALITY
-names ``step`` as the rate knob.
+``encode_frame(image, options)`` works too; ``CODEC.quality`` names ``step`` as the rate knob.
 
 Method (the paper codes geometry images with long biorthogonal wavelets, section 4.4):
 
@@ -76,8 +75,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..errors import GvbError
-
-CODEC = {"name": "wavelet", "kind": "frame", "codec_id": "V_GVB/WAVELET", "lossless": False}
+from .codec import FrameCodec, Quality
 
 MAGIC = b"GVW1"
 VERSION = 1
@@ -87,8 +85,6 @@ WAVELETS = ("bior4.4", "bior2.2", "bior2.4", "bior2.6", "bior2.8", "bior6.8",
 DEFAULT_STEP = 16.0                   # about 84 dB PSNR on 16-bit I-frame codes
 DEFAULT_OPTIONS = {"step": DEFAULT_STEP, "wavelet": "bior4.4", "levels": None, "deadzone": 0.6,
                    "adaptive_deadzone": True}
-# The rate knob a size search may bisect (on a log scale): larger step = fewer bytes.
-QUALITY = {"option": "step", "low": 2.0 ** -4, "high": 2.0 ** 16, "better": "low", "log": True}
 
 MIN_SIZE, MAX_SIZE = 2, 4097          # image side; 4097 = 2^12 + 1
 MIN_STEP, MAX_STEP = 1e-6, 1e12
@@ -1082,3 +1078,23 @@ def step_for_bits(image: np.ndarray, target_bytes: float, options: dict | None =
         else:
             lo = mid
     return float(np.float32(math.exp(hi)))
+
+
+class Wavelet(FrameCodec):
+    """The built-in wavelet coder: it returns its own reconstruction (no second decode)."""
+
+    name = "wavelet"
+    codec_id = "V_GVB/WAVELET"
+    lossless = False
+    depth = 16
+    # the finest band's quantization step, larger = fewer bytes, bisected on a log scale
+    quality = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True)
+
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+        return encode_frame_with_reconstruction(payload, options=options)
+
+    def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
+        return decode_frame(data, size, path)
+
+
+CODEC = Wavelet()

@@ -18,21 +18,15 @@ a fixed number of frame threads (so the bytes do not depend on the machine), 16 
 from __future__ import annotations
 
 import numbers
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import decode_stream, encode_stream, probe
-from .depth import BITS, from_12bit, round_to_depth, to_12bit  # noqa: F401
+from ..ffmpeg import encode_stream
+from .codec import Quality
+from .depth import PIX_FMT, TwelveBitCodec, to_12bit
 from .options import check_bool, check_int, check_number, merge_options
-
-PIX_FMT = "yuv444p12le"
-
-CODEC = {"name": "x265", "kind": "stream", "pix_fmt": PIX_FMT, "bits": BITS, "lossless": True}
-
-# The rate knob a size search may bisect: x265's crf, 0..51, lower = more bytes.
-QUALITY = {"option": "crf", "low": 0, "high": 51, "better": "low"}
 
 PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower",
            "veryslow", "placebo")
@@ -103,43 +97,31 @@ def _x265_params(opts: dict, size: int) -> str:
     return ":".join(params)
 
 
-# --- the codec -----------------------------------------------------------------------------------
+class X265(TwelveBitCodec):
+    """HEVC Main 4:4:4 12 by libx265."""
 
-def encode(frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None = None) -> None:
-    """Encode ``frames`` (iterable of uint16 (size, size, 3) arrays in 16-bit code units, streamed
-    one at a time) into a video-only Matroska file at ``out_path``: HEVC Main 4:4:4 12, planes =
-    channels, samples rounded to 12 bits (to_12bit).
+    name = "x265"
+    codec_id = "V_MPEGH/ISO/HEVC"
+    decoder = "hevc"
+    # x265's crf, 0..51, lower = more bytes
+    quality = Quality(option="crf", low=0, high=51, better="low")
 
-    ``options``: ``lossless`` (false; true = exact after the 12-bit rounding, all-intra),
-    ``crf`` (0..51, default 20) or ``qp`` (0..51), ``preset`` ("medium"), ``keyint`` (x265: 250),
-    ``bframes`` (x265: 4).
-    """
-    opts = _options(options, out_path)
-    if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 16:
-        raise GvbError(f"size = {size!r} must be an integer >= 16 (x265's smallest picture)", out_path)
-    args = ["-c:v", "libx265", "-preset", opts["preset"], "-x265-params", _x265_params(opts, size)]
-    encode_stream(args, frames, size, fps, out_path, PIX_FMT, to_12bit,
-                  {"codec": "hevc", "profiles": ("Rext", "Main 4:4:4 12")})
+    def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+               options: dict | None = None) -> None:
+        """Encode ``frames`` (uint16 (size, size, 3) code units, streamed one at a time) into a
+        video-only Matroska file at ``out_path``: HEVC Main 4:4:4 12, planes = channels, samples
+        rounded to 12 bits (to_12bit).
 
-
-def decode(path, size: int) -> Iterator[np.ndarray]:
-    """Yield the frames of ``path`` one at a time as uint16 (size, size, 3) arrays in 16-bit code
-    units (each sample from_12bit of the decoded 12-bit sample).
-
-    Raises GvbError if the video track is not a size x size HEVC yuv444p12le track (checked before
-    decoding starts).
-    """
-    return decode_12bit(path, size, "hevc")
+        ``options``: ``lossless`` (false; true = exact after the 12-bit rounding, all-intra),
+        ``crf`` (0..51, default 20) or ``qp`` (0..51), ``preset`` ("medium"), ``keyint`` (x265:
+        250), ``bframes`` (x265: 4).
+        """
+        opts = _options(options, out_path)
+        if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 16:
+            raise GvbError(f"size = {size!r} must be an integer >= 16 (x265's smallest picture)", out_path)
+        args = ["-c:v", "libx265", "-preset", opts["preset"], "-x265-params", _x265_params(opts, size)]
+        encode_stream(args, frames, size, fps, out_path, PIX_FMT, to_12bit,
+                      {"codec": self.decoder, "profiles": ("Rext", "Main 4:4:4 12")})
 
 
-def decode_12bit(path, size: int, codec: str) -> Iterator[np.ndarray]:
-    """Yield the frames of ``path`` (a ``codec`` yuv444p12le track) as uint16 (size, size, 3) arrays
-    in 16-bit code units (from_12bit). GvbError before decoding if the track is another codec, pixel
-    format or size (ffmpeg would otherwise convert silently)."""
-    info = probe(path)
-    if (info["width"], info["height"]) != (size, size):
-        raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-    if info["codec_id"] != codec or info["pix_fmt"] != PIX_FMT:
-        raise GvbError(f"video is {info['codec_id']} {info['pix_fmt']}, expected {codec} {PIX_FMT}", path)
-    for samples in decode_stream(path, size, PIX_FMT):
-        yield from_12bit(samples)
+CODEC = X265()

@@ -70,7 +70,7 @@ def resolve_presets(names: tuple[str, ...]) -> list[str]:
 def rate_controlled(preset: str) -> bool:
     """Whether the preset is lossy with a quality knob that --bpv can search."""
     settings = load_preset(preset)
-    return not settings.get("lossless") and getattr(get_codec(settings["codec"]), "QUALITY", None) is not None
+    return not settings.get("lossless") and get_codec(settings["codec"]).quality is not None
 
 
 def plan_jobs(presets: list[str], opts: CompareOptions) -> list[Job]:

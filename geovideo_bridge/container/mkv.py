@@ -132,14 +132,16 @@ def check_track(sideband: dict, path) -> None:
     codec, a block track of its CodecID with one block per frame; size x size pixels always."""
     from ..coding import get_codec
 
-    codec = get_codec(sideband["codec"]["name"]).CODEC
+    from ..coding.codec import FrameCodec
+
+    codec = get_codec(sideband["codec"]["name"])
     size, frames = sideband["image"]["size"], sideband["frames"]
-    if codec.get("kind") == "frame":
+    if isinstance(codec, FrameCodec):
         from .blocktrack import block_track_info
 
         track = block_track_info(path)
         got = (track["codec_id"], track["size"], track["n_blocks"])
-        want = (codec["codec_id"], size, frames)
+        want = (codec.codec_id, size, frames)
         if got != want:
             raise GvbError(f"the track holds {got[2]} {got[0]} blocks of {got[1]}x{got[1]}, the sideband says "
                            f"{want[2]} {want[0]} frames of {size}x{size} (damaged file)", path)

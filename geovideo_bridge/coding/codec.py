@@ -1,0 +1,80 @@
+"""The two codec interfaces: a frame codec codes one image at a time into a block, a stream codec
+codes a whole sequence into a video track that ffmpeg decodes.
+
+Images are in 16-bit code units (quantized coordinates, 0..65535; residuals of predicted frames
+signed) as float64 (N, N, 3) on the frame codec side and uint16 (N, N, 3) on the stream codec side.
+Each codec owns its rules (an offset for unsigned residuals, its bit depth, a scale), so the
+sequence coder and the pipeline never ask which codec they hold.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+# residuals stored as unsigned 16-bit samples carry +32768 (a stream track, JPEG 2000 blocks)
+RESIDUAL_OFFSET = 32768
+
+
+@dataclass(frozen=True)
+class Quality:
+    """The option that trades bytes for error, for a rate search: ``option`` goes from ``low`` to
+    ``high``; ``better`` names the end that gives more bytes ("low" or "high"); ``log``: bisect
+    log(value); ``integer``: the codec rounds a real value to the nearest integer."""
+
+    option: str
+    low: float
+    high: float
+    better: str
+    log: bool = False
+    integer: bool = False
+
+
+class Codec(ABC):
+    """What both kinds share. ``codec_id``: the Matroska CodecID of its track; ``lossless``: it can
+    be exact (up to ``depth``); ``quality``: its rate knob (None: the size follows from its
+    options); ``depth``: bits per sample it keeps of the 16-bit code units; ``pix_fmt``: the
+    ffmpeg pixel format of a stream codec's samples (None for a frame codec)."""
+
+    name: str
+    codec_id: str
+    lossless: bool
+    quality: Quality | None = None
+    depth: int = 16
+    pix_fmt: str | None = None
+
+    def round_to_depth(self, codes: np.ndarray) -> np.ndarray:
+        """What a lossless encode gives back for 16-bit codes (the codes themselves at 16 bits)."""
+        return codes
+
+
+class FrameCodec(Codec):
+    """One self-contained block per image, in a block track."""
+
+    @abstractmethod
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+        """(block, reconstruction) for a float64 (N, N, 3) payload in code units (signed when
+        is_residual); the reconstruction is exactly what ``decode`` gives for the block."""
+
+    @abstractmethod
+    def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
+        """The float64 (size, size, 3) payload of a block, in code units; GvbError (naming path)
+        for a damaged one."""
+
+
+class StreamCodec(Codec):
+    """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples (planar 4:4:4,
+    plane k = channel k) at ``depth`` bits."""
+
+    pix_fmt: str
+
+    @abstractmethod
+    def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path, options: dict | None) -> None:
+        """Code ``frames`` (uint16 (size, size, 3) code units, streamed) into a video-only
+        Matroska file at ``out_path`` (atomically)."""
+
+    def from_samples(self, samples: np.ndarray) -> np.ndarray:
+        """uint16 (N, N, 3) code units of decoded uint16 samples at the codec's depth."""
+        return samples
