@@ -19,8 +19,7 @@ from pathlib import Path
 
 from common import SHARED, animations
 
-from geovideo_bridge.coding import avstream
-from geovideo_bridge.container import blocktrack
+from geovideo_bridge.container import ebml
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, pack, unpack
 
@@ -55,8 +54,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=257)
     ap.add_argument("--presets", default="wavelet-pb,ffv1-affine,x265-crf")
     args = ap.parse_args()
-    blocktrack._open_input = lambda p: CountingFile(p, "r")
-    avstream.open_input = lambda p: CountingFile(p, "r")
+    ebml.open_input = lambda p: CountingFile(p, "r")
     with tempfile.TemporaryDirectory() as tmp:
         for name, anim in animations(args.inputs):
             for preset in args.presets.split(","):

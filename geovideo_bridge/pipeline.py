@@ -12,13 +12,13 @@ import numpy as np
 
 from .animation import Animation
 from .chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
-from .coding import get_codec
-from .coding.codec import FrameCodec, Quality
-from .coding.sequence import (Coded, Plan, coding_sideband, decode_sequence, encode_sequence, frames_needed,
-                              stored_span)
+from .coding import CODECS, get_codec
+from .coding.codec import Quality
+from .coding.sequence import Coded, Plan, coding_sideband, decode_track, encode_sequence
 from .atomic import AtomicOutput
 from .container import sideband as sideband_schema
-from .container.mkv import read_attachment, read_sideband, sideband_bytes, write_mkv
+from .container.mkv import sideband_bytes
+from .container.track import GvbFile, check_track, open_gvb, write_gvb
 from .errors import GvbError
 from .gim.gridmesh import GridMesh, grid_mesh
 from .gim.levels import decimate, level_cost, level_size, max_level
@@ -148,14 +148,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
             sideband = {**base, "frame_types": types, "coding": coding}
             if p.options:
                 sideband["codec"] = {**sideband["codec"], "options": p.options}
-            sideband_schema.validate(sideband, out_path)
-            if isinstance(coded.track, list):
-                from .container.blocktrack import write_block_mkv
-
-                write_block_mkv(atomic.tmp, coded.track, codec.codec_id, size, anim.fps, sideband,
-                                keyframes=coded.keyframes, attachments=attachments)
-            else:
-                write_mkv(track, sideband, atomic.tmp, attachments)
+            sideband_schema.validate(sideband, out_path, codecs=CODECS)
+            write_gvb(atomic.tmp, coded.track, sideband, attachments, codec_id=codec.codec_id, size=size,
+                      fps=anim.fps, keyframes=coded.keyframes)
             return os.path.getsize(atomic.tmp), sideband, coded
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
@@ -263,15 +258,20 @@ def bits_per_vertex(nbytes: int, sideband: dict) -> float:
     return nbytes * 8 / (sideband["mesh"]["vertices"] * sideband["frames"])
 
 
-def read_header(path, limits: sideband_schema.Limits | None = None) -> dict:
-    """The validated sideband of a packed file whose video track agrees with it (codec, image
-    size, frame count). limits: what the file may ask for (None: those in effect, see
-    container/sideband.py)."""
-    from .container.mkv import check_track
+def open_packed(path, limits: sideband_schema.Limits | None = None) -> tuple[GvbFile, dict]:
+    """(the parsed file, its validated sideband) for a packed file whose track agrees with the
+    sideband (codec, image size, frame count). limits: what the file may ask for (None: those in
+    effect, see container/sideband.py)."""
+    file = open_gvb(path)
+    sideband = sideband_schema.validate(file.sideband, path, limits, codecs=CODECS)
+    check_track(file.track, get_codec(sideband["codec"]["name"]).codec_id, sideband["image"]["size"],
+                sideband["frames"], path)
+    return file, sideband
 
-    sideband = sideband_schema.validate(read_sideband(path), path, limits)
-    check_track(sideband, path)
-    return sideband
+
+def read_header(path, limits: sideband_schema.Limits | None = None) -> dict:
+    """The validated sideband of a packed file (see open_packed)."""
+    return open_packed(path, limits)[1]
 
 
 @dataclass
@@ -332,36 +332,16 @@ def non_b_frames(sideband: dict) -> list[int]:
     return [t for t, kind in enumerate(sideband["frame_types"]) if kind != "B"]
 
 
-def decode_codes(path, sideband: dict, wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+def decode_codes(source: GvbFile | str | os.PathLike, sideband: dict,
+                 wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
-    all), in display order. Reads and decodes only the stored frames those need: from the
-    I-frame that starts their GOP, through the Cues (frame codecs) or a seek (stream codecs)."""
-    size = sideband["image"]["size"]
-    codec = get_codec(sideband["codec"]["name"])
-    coding = sideband["coding"]
-    types = sideband["frame_types"]
-    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband["frames"]) if wanted is None
-                                                      else wanted))
-    order = coding["order"][first:stop]
-    if isinstance(codec, FrameCodec):
-        from .container.blocktrack import read_blocks
-
-        stored = ((lambda b=block, f=f: codec.decode(b, size, types[f] != "I", path))
-                  for f, (_, block) in zip(order, read_blocks(path, first, stop)))
-    else:
-        offset = coding["residual_offset"]
-        if first == 0 and stop == len(coding["order"]):
-            frames = codec.decode(path, size)
-        else:
-            from .coding.avstream import decode_range
-
-            frames = (codec.from_samples(x) for _, x in decode_range(path, size, sideband["fps"], first, stop))
-        stored = ((lambda x=frame, f=f: x.astype(np.float64) - (0 if types[f] == "I" else offset))
-                  for f, frame in zip(order, frames))
-    yield from decode_sequence(stored, sideband, path, wanted)
+    all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
+    stored frames those need: from the I-frame that starts their GOP."""
+    file = source if isinstance(source, GvbFile) else open_gvb(source)
+    yield from decode_track(get_codec(sideband["codec"]["name"]), file.track, sideband, file.path, wanted)
 
 
-def decode_images(path, sideband: dict, wanted: list[int] | None = None,
+def decode_images(file: GvbFile, sideband: dict, wanted: list[int] | None = None,
                   progress: Progress | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, dequantized seam-closed geometry image (N, N, 3) float64) for the wanted
     frames (default all), in display order."""
@@ -369,7 +349,7 @@ def decode_images(path, sideband: dict, wanted: list[int] | None = None,
     close = seam_closer(sideband["seams"]["groups"])
     top = (1 << q["bits"]) - 1
     total = sideband["frames"] if wanted is None else len(wanted)
-    for done, (t, codes) in enumerate(decode_codes(path, sideband, wanted), start=1):
+    for done, (t, codes) in enumerate(decode_codes(file, sideband, wanted), start=1):
         yield t, close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
         if progress:
             progress(done, total)
@@ -389,11 +369,12 @@ class Reader:
     colors: np.ndarray | None
 
 
-def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: bool = False) -> Reader:
+def mesh_reader(file: GvbFile, sideband: dict, level: int = 0, original_connectivity: bool = False) -> Reader:
     """The Reader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
     from .formats.texture import read_image
     from .gim import original
 
+    path = file.path
     size = sideband["image"]["size"]
     top = max_level(sideband)
     if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
@@ -402,28 +383,28 @@ def mesh_reader(path, sideband: dict, level: int = 0, original_connectivity: boo
     attached = sideband.get("attachments", {})
     colors_img = None
     if "colors" in attached:
-        colors_img = read_image(_attachment(path, attached["colors"]), path)
+        colors_img = read_image(_attachment(file, attached["colors"]), path)
         colors_img = colors_img.astype(np.float64) / 255
     if original_connectivity:
         if "connectivity" not in attached:
             raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
-        faces, places = original.decode(_attachment(path, attached["connectivity"]), size, path)
+        faces, places = original.decode(_attachment(file, attached["connectivity"]), size, path)
         places = places / (1 << level)
         return Reader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
                       faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
     grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
-    tex = read_image(_attachment(path, attached["texture"]), path) if "texture" in attached else None
+    tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     return Reader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
 
 
-def _attachment(path, entry) -> bytes:
+def _attachment(file: GvbFile, entry) -> bytes:
     name = entry.get("name") if isinstance(entry, dict) else None
-    data = read_attachment(path, name) if isinstance(name, str) else None
+    data = file.attachments.get(name) if isinstance(name, str) else None
     if data is None:
-        raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", path)
+        raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", file.path)
     return data
 
 
@@ -457,10 +438,10 @@ class FrameStream:
 def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
                 progress: Progress | None = None) -> FrameStream:
     """unpack's options, frames decoded lazily (see FrameStream)."""
-    sideband = read_header(path)
-    reader = mesh_reader(path, sideband, level, original_connectivity)
+    file, sideband = open_packed(path)
+    reader = mesh_reader(file, sideband, level, original_connectivity)
     wanted, fps = select_frames(sideband, frames, skip_b, path)
-    items = ((t, reader.vertices(image), image) for t, image in decode_images(path, sideband, wanted, progress))
+    items = ((t, reader.vertices(image), image) for t, image in decode_images(file, sideband, wanted, progress))
     return FrameStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
 
 
@@ -486,23 +467,14 @@ def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_con
 
 def file_info(path) -> dict:
     """What `gvb info` shows: codec, size, frames, fps, bytes, bpv and a sideband summary."""
-    from .container.blocktrack import block_track_info
-    from .container.mkv import video_stream_info
-
-    sideband = read_header(path)
-    if isinstance(get_codec(sideband["codec"]["name"]), FrameCodec):
-        track = block_track_info(path)
-        video = {"codec": track["codec_id"], "width": track["size"], "height": track["size"],
-                 "frames": track["n_blocks"], "pix_fmt": None, "fps": track["fps"]}
-    else:
-        video = video_stream_info(path)
+    file, sideband = open_packed(path)
     nbytes = os.path.getsize(path)
     return {
         "file": str(path),
         "bytes": nbytes,
         "bpv": bits_per_vertex(nbytes, sideband),
         "codec": sideband["codec"],
-        "video": video,
+        "video": file.track.info(),
         "image_size": sideband["image"]["size"],
         "frames": sideband["frames"],
         "fps": sideband["fps"],

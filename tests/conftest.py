@@ -9,6 +9,7 @@ import pytest
 
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart, chart_grid
+from geovideo_bridge.container.track import check_track, open_gvb
 from geovideo_bridge.pipeline import PackResult, pack
 from geovideo_bridge.samples import bending_torus, deforming_sphere, waving_sheet
 
@@ -18,6 +19,17 @@ SAMPLE_NAMES = ("sphere", "torus", "sheet")
 CLOSED = {"sphere": 0, "torus": 1}  # closed samples and their genus
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def video_codes():
+    """decode(codec, path, size): the frames of a stream codec's video track (a video-only or a
+    packed file) as uint16 (size, size, 3) code units, lazily; GvbError for another codec or size."""
+    def decode(codec, path, size):
+        track = open_gvb(path).track
+        check_track(track, codec.codec_id, track.size, None, path)  # the CodecID; samples checks the size
+        return (codec.from_samples(x) for x in track.samples(0, None, codec.pix_fmt, size))
+    return decode
 
 
 def make_sample(name: str, frames: int = SAMPLE_FRAMES) -> Animation:

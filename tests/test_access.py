@@ -12,8 +12,7 @@ import pytest
 import trimesh
 
 from geovideo_bridge import cli
-from geovideo_bridge.coding import avstream
-from geovideo_bridge.container import blocktrack
+from geovideo_bridge.container import ebml
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, pack, unpack
@@ -83,12 +82,10 @@ def test_coarse_level_vertices_are_the_fine_level_pixels(packed):
     assert np.array_equal(coarse.positions[0], fine.images[0].reshape(-1, 3)[pixels])
 
 
-@pytest.mark.parametrize("name,opener", [("wavelet-pb", (blocktrack, "_open_input")),
-                                         ("ffv1-affine", (avstream, "open_input"))])
-def test_a_frame_range_decodes_as_the_full_decode_and_reads_fewer_bytes(packed, monkeypatch, name, opener):
+@pytest.mark.parametrize("name", ["wavelet-pb", "ffv1-affine"])
+def test_a_frame_range_decodes_as_the_full_decode_and_reads_fewer_bytes(packed, monkeypatch, name):
     anim, path = packed[name]
-    module, attr = opener
-    monkeypatch.setattr(module, attr, lambda p: CountingFile(p, "r"))
+    monkeypatch.setattr(ebml, "open_input", lambda p: CountingFile(p, "r"))
     CountingFile.counter[0] = 0
     full = unpack(path, frames="0:23")  # a range too (not the whole track), so both are read the same way
     read_all = CountingFile.counter[0]

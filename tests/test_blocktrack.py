@@ -15,9 +15,10 @@ import imageio_ffmpeg
 import pytest
 
 from geovideo_bridge.container import blocktrack as bt
-from geovideo_bridge.container.blocktrack import (block_track_info, read_block_sideband, read_blocks,
-                                                  write_block_mkv)
-from geovideo_bridge.container.mkv import read_sideband, sideband_bytes
+from geovideo_bridge.container import ebml
+from geovideo_bridge.container.blocktrack import block_track_info, read_blocks, write_block_mkv
+from geovideo_bridge.container.mkv import sideband_bytes
+from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.errors import GvbError
 
 SIZE = 65
@@ -69,11 +70,21 @@ def test_round_trip(written):
     info = block_track_info(written.path)
     assert info == {"codec_id": CODEC, "size": SIZE, "n_blocks": 300, "fps": FPS,
                     "keyframes": [i for i, k in enumerate(written.keys) if k]}
-    assert read_block_sideband(written.path) == SIDEBAND
-
-
-def test_read_sideband_of_mkv_module_reads_block_files(written):
     assert read_sideband(written.path) == SIDEBAND
+
+
+def test_one_parse_gives_the_track_and_the_attachments(tmp_path, written, count_reads):
+    """open_gvb reads the head once (no blocks); the block track reads only what it is asked for."""
+    size = written.path.stat().st_size
+    f = open_gvb(written.path)
+    assert f.sideband == SIDEBAND and set(f.attachments) == {"gvb-sideband.json"}
+    assert isinstance(f.track, bt.BlockTrack) and count_reads() < size / 20
+    assert f.track.info() == {"codec": CODEC, "width": SIZE, "height": SIZE, "frames": 300, "pix_fmt": None,
+                              "fps": FPS}
+    assert list(f.track.blocks(37, 43)) == written.blocks[37:43]
+    CountingRaw.total = 0
+    f.track.info()  # once per file: nothing read again
+    assert count_reads() == 0
 
 
 def test_byte_identical_output(tmp_path, written):
@@ -100,7 +111,7 @@ def test_default_all_keyframes_and_views(tmp_path):
 def test_frame_index_from_timestamp(fps):
     reader = SimpleNamespace(fps=fps)
     for i in list(range(5000)) + list(range(10**6, 10**6 + 2000)) + [10**7]:
-        assert bt._Reader.index(reader, bt._ts(i, fps)) == i
+        assert bt.MatroskaFile.index(reader, bt._ts(i, fps)) == i
 
 
 # --- other readers ----------------------------------------------------------------------------
@@ -145,14 +156,14 @@ def test_mkvmerge_remux_reads_back(tmp_path, written):
     out = tmp_path / "remux.mkv"
     subprocess.run(["mkvmerge", "-q", "-o", str(out), str(written.path)], check=True)
     assert [b for _, b in read_blocks(out)] == written.blocks
-    assert read_block_sideband(out) == SIDEBAND
+    assert read_sideband(out) == SIDEBAND
 
 
 # --- layout -----------------------------------------------------------------------------------
 
 def clusters(path):
     """[(first frame, [relative timestamps])] per Cluster, from the module's own reader."""
-    r = bt._Reader(path)
+    r = bt.MatroskaFile(path)
     try:
         out = []
         for _, start, end in r.clusters(r.first_cluster):
@@ -194,7 +205,7 @@ class CountingRaw(io.FileIO):
 @pytest.fixture
 def count_reads(monkeypatch):
     CountingRaw.total = 0
-    monkeypatch.setattr(bt, "_open_input", lambda path: io.BufferedReader(CountingRaw(path, "r")))
+    monkeypatch.setattr(ebml, "open_input", lambda path: io.BufferedReader(CountingRaw(path, "r")))
     return lambda: CountingRaw.total
 
 
@@ -298,7 +309,7 @@ READERS = {
     "all": lambda p: list(read_blocks(p)),
     "range": lambda p: list(read_blocks(p, 80, 90)),
     "info": block_track_info,
-    "sideband": read_block_sideband,
+    "sideband": read_sideband,
 }
 
 
@@ -376,12 +387,12 @@ def crc_fixed(data) -> bytes:
     """``data`` with the CRC-32 of every level-1 element recomputed (to reach the checks behind it)."""
     data = bytes(data)
     out = bytearray(data)
-    _, size, hl = bt._header(data, 0, len(data), "file")
+    _, size, hl = ebml.element_header(data, 0, len(data), "file")
     pos = hl + size
-    _, _, hl = bt._header(data, pos, len(data), "file")
+    _, _, hl = ebml.element_header(data, pos, len(data), "file")
     pos += hl
     while pos < len(data):
-        _, size, hl = bt._header(data, pos, len(data), "Segment")
+        _, size, hl = ebml.element_header(data, pos, len(data), "Segment")
         body, end = pos + hl, pos + hl + size
         if data[body:body + 2] == b"\xbf\x84":
             out[body + 2:body + 6] = struct.pack("<I", zlib.crc32(data[body + 6:end]))

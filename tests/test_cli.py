@@ -16,7 +16,7 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from geovideo_bridge.cli import main
-from geovideo_bridge.container.mkv import read_sideband
+from geovideo_bridge.container.track import read_sideband
 from geovideo_bridge.formats import load_animation, write_animation, write_pc2
 from geovideo_bridge.metrics import surface_distance
 from geovideo_bridge.samples import deforming_sphere
@@ -442,7 +442,7 @@ def test_demo(tmp_path, capsys):
     assert re.search(rf"^unpacked .*: {n} OBJ frames", stdout, re.MULTILINE)
 
 
-def test_saved_chart_reproduces_pack(tmp_path, capsys, packed_cli):
+def test_saved_chart_reproduces_pack(video_codes, tmp_path, capsys, packed_cli):
     """gvb chart + gvb pack --chart gives the same codes as gvb pack computing its own chart."""
     from geovideo_bridge.coding import get_codec
 
@@ -457,7 +457,7 @@ def test_saved_chart_reproduces_pack(tmp_path, capsys, packed_cli):
     a, b = read_sideband(packed_cli["mkv"]), read_sideband(again)
     assert a["seams"] == b["seams"] and a["cut_nodes"] == b["cut_nodes"]
     codec = get_codec("ffv1")
-    for x, y in zip(codec.decode(packed_cli["mkv"], 65), codec.decode(again, 65), strict=True):
+    for x, y in zip(video_codes(codec, packed_cli["mkv"], 65), video_codes(codec, again, 65), strict=True):
         assert np.array_equal(x, y)
     # the same chart serves a larger image whose side - 1 is a multiple of its grid
     big = tmp_path / "big.mkv"

@@ -17,11 +17,11 @@ def _frames(size, n, seed=0):
 
 
 @pytest.mark.parametrize("size", [65, 33])
-def test_ffv1_round_trip_is_bit_exact(tmp_path, size):
+def test_ffv1_round_trip_is_bit_exact(video_codes, tmp_path, size):
     frames = _frames(size, 5, seed=size)
     out = tmp_path / "v.mkv"
     ffv1.CODEC.encode(iter(frames), size, 30.0, out, {})  # a generator-like iterable: streamed
-    decoded = list(ffv1.CODEC.decode(out, size))
+    decoded = list(video_codes(ffv1.CODEC, out, size))
     assert len(decoded) == len(frames)
     for a, b in zip(frames, decoded):
         assert b.dtype == np.uint16 and b.shape == (size, size, 3)
@@ -29,18 +29,18 @@ def test_ffv1_round_trip_is_bit_exact(tmp_path, size):
     assert decoded[0].min() == 0 and decoded[0].max() == 65535
 
 
-def test_ffv1_is_planar_without_colour_conversion(tmp_path):
+def test_ffv1_is_planar_without_colour_conversion(video_codes, tmp_path):
     size = 33
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = np.arange(size * size, dtype=np.uint16).reshape(size, size) * 60
     out = tmp_path / "p.mkv"
     ffv1.CODEC.encode([frame], size, 25, out, {"slices": 1})
-    (got,) = list(ffv1.CODEC.decode(out, size))
+    (got,) = list(video_codes(ffv1.CODEC, out, size))
     assert not got[..., 0].any() and not got[..., 2].any()
     np.testing.assert_array_equal(got[..., 1], frame[..., 1])
 
 
-def test_ffv1_options_and_determinism(tmp_path):
+def test_ffv1_options_and_determinism(video_codes, tmp_path):
     frames = _frames(33, 3)
     a, b, c = tmp_path / "a.mkv", tmp_path / "b.mkv", tmp_path / "c.mkv"
     ffv1.CODEC.encode(frames, 33, 30, a, {"slices": 4, "context": 1, "level": 3})
@@ -48,11 +48,11 @@ def test_ffv1_options_and_determinism(tmp_path):
     ffv1.CODEC.encode(frames, 33, 30, c, {"context": 0})
     assert a.read_bytes() == b.read_bytes()
     assert a.read_bytes() != c.read_bytes()  # the option reached the encoder
-    for got, want in zip(ffv1.CODEC.decode(c, 33), frames):
+    for got, want in zip(video_codes(ffv1.CODEC, c, 33), frames):
         np.testing.assert_array_equal(got, want)
 
 
-def test_ffv1_errors(tmp_path):
+def test_ffv1_errors(video_codes, tmp_path):
     out = tmp_path / "x.mkv"
     with pytest.raises(GvbError, match="unknown ffv1 option 'bogus'"):
         ffv1.CODEC.encode(_frames(33, 1), 33, 30, out, {"bogus": 1})
@@ -67,14 +67,14 @@ def test_ffv1_errors(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no output, no temporaries left behind
     ffv1.CODEC.encode(_frames(33, 2), 33, 30, out, {})
     with pytest.raises(GvbError, match=r"x\.mkv: video is 33x33, expected 65x65"):
-        next(ffv1.CODEC.decode(out, 65))
+        next(video_codes(ffv1.CODEC, out, 65))
 
 
-def test_ffv1_decode_is_lazy_and_closable(tmp_path):
+def test_ffv1_decode_is_lazy_and_closable(video_codes, tmp_path):
     out = tmp_path / "v.mkv"
     frames = _frames(33, 4)
     ffv1.CODEC.encode(frames, 33, 30, out, {})
-    gen = ffv1.CODEC.decode(out, 33)
+    gen = video_codes(ffv1.CODEC, out, 33)
     np.testing.assert_array_equal(next(gen), frames[0])
     gen.close()  # kills ffmpeg without error
 

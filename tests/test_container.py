@@ -8,7 +8,9 @@ import pytest
 
 from geovideo_bridge.coding import ffv1
 from geovideo_bridge.ffmpeg import run_ffmpeg
-from geovideo_bridge.container.mkv import read_sideband, video_stream_info, write_mkv
+from geovideo_bridge.coding import CODECS
+from geovideo_bridge.container.mkv import write_mkv
+from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.container.sideband import FORMAT_VERSION, Limits, validate
 from geovideo_bridge.errors import GvbError
 
@@ -38,15 +40,15 @@ def video(tmp_path):
     return path, frames
 
 
-def test_write_read_round_trip(tmp_path, video):
+def test_write_read_round_trip(video_codes, tmp_path, video):
     path, frames = video
     out = tmp_path / "out.mkv"
     side = good_sideband()
     write_mkv(path, side, out)
     assert read_sideband(out) == side
-    assert validate(read_sideband(out), out) == side
+    assert validate(read_sideband(out), out, codecs=CODECS) == side
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mkv", "video.mkv"]  # no temporaries
-    for got, want in zip(ffv1.CODEC.decode(out, SIZE), frames, strict=True):
+    for got, want in zip(video_codes(ffv1.CODEC, out, SIZE), frames, strict=True):
         np.testing.assert_array_equal(got, want)
 
 
@@ -59,7 +61,7 @@ def test_output_opens_in_pyav(tmp_path, video):
         (att,) = c.streams.attachments
         assert att.name == "gvb-sideband.json" and att.mimetype == "application/json"
         assert bytes(att.data).startswith(b'{"chart":{"method":"test"},"codec":{')  # sorted, compact
-    info = video_stream_info(out)
+    info = open_gvb(out).track.info()
     assert (info["codec"], info["width"], info["height"], info["pix_fmt"]) == ("ffv1", SIZE, SIZE, "yuv444p16le")
     assert info["fps"] == 30.0
 
@@ -83,7 +85,7 @@ def test_read_sideband_errors(tmp_path, video):
         read_sideband(missing)
     junk = tmp_path / "junk.mkv"
     junk.write_bytes(b"this is not a video\n" * 10)
-    with pytest.raises(GvbError, match=r"junk\.mkv: not a readable media file") as e:
+    with pytest.raises(GvbError, match=r"junk\.mkv: not a Matroska file \(no EBML header\)") as e:
         read_sideband(junk)
     assert "\n" not in str(e.value)
     with pytest.raises(GvbError, match=r"video\.mkv: no gvb-sideband\.json attachment"):
@@ -145,20 +147,20 @@ def test_validate_rejects(key, value, message):
     side = copy.deepcopy(good_sideband())
     _set(side, key, value)
     with pytest.raises(GvbError) as e:
-        validate(side, "f.mkv")
+        validate(side, "f.mkv", codecs=CODECS)
     assert str(e.value).startswith(f"f.mkv: sideband: {message}")
 
 
 def test_validate_accepts_good_with_unknown_keys():
     side = good_sideband() | {"future_key": {"anything": [1, 2]}}
     side["image"]["extra"] = 1
-    assert validate(side, "f.mkv") is side
+    assert validate(side, "f.mkv", codecs=CODECS) is side
     no_chart = good_sideband()
     del no_chart["chart"]
-    assert validate(no_chart, "f.mkv") is no_chart
+    assert validate(no_chart, "f.mkv", codecs=CODECS) is no_chart
     assert FORMAT_VERSION == 1
     big = good_sideband() | {"image": {"size": 8193, "padding": 0}}
     big["seams"]["groups"] = [[0, 8193 * 8193 - 1]]
     with pytest.raises(GvbError, match="--max-image-size"):
-        validate(big, "f.mkv")  # past the default limit ...
-    assert validate(big, "f.mkv", Limits(max_image_size=8193)) is big  # ... which a user can raise
+        validate(big, "f.mkv", codecs=CODECS)  # past the default limit ...
+    assert validate(big, "f.mkv", Limits(max_image_size=8193), codecs=CODECS) is big  # ... which a user can raise

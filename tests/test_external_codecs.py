@@ -12,6 +12,7 @@ import pytest
 from geovideo_bridge.coding import av1, exr, ffv1, j2k, x265
 from geovideo_bridge.coding.codec import FrameCodec, StreamCodec
 from geovideo_bridge.coding.depth import from_12bit, to_12bit
+from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.ffmpeg import probe
 
@@ -74,11 +75,11 @@ def test_12bit_mapping_error_and_end_points():
 # --- x265 --------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("size", [33, 65])
-def test_x265_lossless_is_exact_after_12bit_rounding(tmp_path, size):
+def test_x265_lossless_is_exact_after_12bit_rounding(video_codes, tmp_path, size):
     frames = _hard(size, 4, seed=size)
     out = tmp_path / "l.mkv"
     x265.CODEC.encode(iter(frames), size, 30.0, out, {"lossless": True, "preset": "ultrafast"})
-    decoded = list(x265.CODEC.decode(out, size))
+    decoded = list(video_codes(x265.CODEC, out, size))
     assert len(decoded) == len(frames)
     for want, got, orig in zip(_round12(frames), decoded, frames):
         assert got.dtype == np.uint16 and got.shape == (size, size, 3) and got.flags.c_contiguous
@@ -87,13 +88,13 @@ def test_x265_lossless_is_exact_after_12bit_rounding(tmp_path, size):
     assert decoded[0][-1, -1].tolist() == [65535] * 3 and decoded[0][0, -1].tolist() == [0] * 3
 
 
-def test_x265_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
+def test_x265_lossy_error_falls_and_size_grows_as_crf_falls(video_codes, tmp_path):
     frames = _smooth(65, 4)
     sizes, errors = [], []
     for crf in (40, 25, 10):
         out = tmp_path / f"c{crf}.mkv"
         x265.CODEC.encode(frames, 65, 30, out, {"crf": crf, "preset": "ultrafast"})
-        decoded = list(x265.CODEC.decode(out, 65))
+        decoded = list(video_codes(x265.CODEC, out, 65))
         assert len(decoded) == 4
         sizes.append(out.stat().st_size)
         errors.append(_rms(decoded, frames))
@@ -101,7 +102,7 @@ def test_x265_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
     assert errors[0] > errors[1] > errors[2] > 0, errors
 
 
-def test_x265_qp_and_options_reach_the_encoder(tmp_path):
+def test_x265_qp_and_options_reach_the_encoder(video_codes, tmp_path):
     frames = _smooth(33, 3)
     a, b, c = tmp_path / "a.mkv", tmp_path / "b.mkv", tmp_path / "c.mkv"
     x265.CODEC.encode(frames, 33, 30, a, {"qp": 4, "keyint": 1, "bframes": 0})
@@ -109,20 +110,20 @@ def test_x265_qp_and_options_reach_the_encoder(tmp_path):
     x265.CODEC.encode(frames, 33, 30, c, {"qp": 30, "keyint": 1, "bframes": 0})
     assert a.read_bytes() == b.read_bytes()  # deterministic
     assert a.stat().st_size > c.stat().st_size
-    assert _rms(list(x265.CODEC.decode(a, 33)), frames) < _rms(list(x265.CODEC.decode(c, 33)), frames)
+    assert _rms(list(video_codes(x265.CODEC, a, 33)), frames) < _rms(list(video_codes(x265.CODEC, c, 33)), frames)
 
 
-def test_x265_is_planar_and_treats_the_three_planes_alike(tmp_path):
+def test_x265_is_planar_and_treats_the_three_planes_alike(video_codes, tmp_path):
     size = 33
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = _smooth(size, 1)[0][..., 1]
     out = tmp_path / "p.mkv"
     x265.CODEC.encode([frame], size, 25, out, {"lossless": True})
-    (got,) = list(x265.CODEC.decode(out, size))
+    (got,) = list(video_codes(x265.CODEC, out, size))
     assert not got[..., 0].any() and not got[..., 2].any()  # no colour conversion
     np.testing.assert_array_equal(got[..., 1], from_12bit(to_12bit(frame[..., 1])))
     x265.CODEC.encode([frame], size, 25, out, {"crf": 20})
-    (got,) = list(x265.CODEC.decode(out, size))
+    (got,) = list(video_codes(x265.CODEC, out, size))
     # lossy: a few 12-bit steps of error only (a colour matrix would mix in thousands)
     assert got[..., 0].max() <= 320 and got[..., 2].max() <= 320
     assert _rms(got[..., 0], 0) < 160 and _rms(got[..., 2], 0) < 160
@@ -131,7 +132,7 @@ def test_x265_is_planar_and_treats_the_three_planes_alike(tmp_path):
     # (x265's psy-rd would quantize planes 1 and 2 six QP steps coarser on 4:4:4 input).
     same = [np.repeat(f[..., 1:2], 3, axis=-1) for f in _smooth(65, 3)]
     x265.CODEC.encode(same, 65, 25, out, {"crf": 20})
-    got = np.array(list(x265.CODEC.decode(out, 65)), float)
+    got = np.array(list(video_codes(x265.CODEC, out, 65)), float)
     per = [_rms(got[..., k], np.array(same)[..., k]) for k in range(3)]
     assert max(per) < 1.2 * min(per), per
 
@@ -161,48 +162,50 @@ def test_x265_options_and_errors(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no output, no temporaries
 
 
-def test_stream_decoders_reject_wrong_size_and_codec(tmp_path):
+def test_stream_decoders_reject_wrong_size_and_codec(video_codes, tmp_path):
     frames = _smooth(33, 2)
     hevc, aom, lossless = tmp_path / "h.mkv", tmp_path / "a.mkv", tmp_path / "f.mkv"
     x265.CODEC.encode(frames, 33, 30, hevc, {"preset": "ultrafast"})  # inter frames at 33: see SMALL_CTU_BELOW
     av1.CODEC.encode(frames, 33, 30, aom, {"cpu-used": 8})
     ffv1.CODEC.encode(frames, 33, 30, lossless, {})
     with pytest.raises(GvbError, match=r"h\.mkv: video is 33x33, expected 65x65"):
-        next(x265.CODEC.decode(hevc, 65))
+        next(video_codes(x265.CODEC, hevc, 65))
     with pytest.raises(GvbError, match=r"a\.mkv: video is 33x33, expected 65x65"):
-        next(av1.CODEC.decode(aom, 65))
-    with pytest.raises(GvbError, match="video is hevc yuv444p12le, expected av1"):
-        next(av1.CODEC.decode(hevc, 33))
-    with pytest.raises(GvbError, match="video is ffv1 yuv444p16le, expected hevc yuv444p12le"):
-        next(x265.CODEC.decode(lossless, 33))
+        next(video_codes(av1.CODEC, aom, 65))
+    with pytest.raises(GvbError, match="the track is V_MPEGH/ISO/HEVC, the sideband's codec writes V_AV1"):
+        next(video_codes(av1.CODEC, hevc, 33))
+    with pytest.raises(GvbError, match="the track is V_FFV1, the sideband's codec writes V_MPEGH/ISO/HEVC"):
+        next(video_codes(x265.CODEC, lossless, 33))
+    with pytest.raises(GvbError, match="video is ffv1 yuv444p16le, expected yuv444p12le"):
+        next(open_gvb(lossless).track.samples(0, None, "yuv444p12le", 33))  # ffmpeg would convert it
     with pytest.raises(GvbError, match="no such file"):
-        next(x265.CODEC.decode(tmp_path / "missing.mkv", 33))
+        next(video_codes(x265.CODEC, tmp_path / "missing.mkv", 33))
     info = probe(hevc)
     assert (info["codec_id"], info["pix_fmt"], info["profile"]) == ("hevc", "yuv444p12le", "Rext")
 
 
 # --- AV1 ---------------------------------------------------------------------------------------------
 
-def test_av1_lossless_is_exact_after_12bit_rounding(tmp_path):
+def test_av1_lossless_is_exact_after_12bit_rounding(video_codes, tmp_path):
     # 65 x 65 with several frames: libaom's inter-frame lossless was inexact here (last column).
     frames = _hard(65, 6, seed=3)
     out = tmp_path / "l.mkv"
     av1.CODEC.encode(frames, 65, 30, out, {"lossless": True, "cpu-used": 8})
     info = probe(out)
     assert (info["codec_id"], info["pix_fmt"], info["profile"]) == ("av1", "yuv444p12le", "Professional")
-    decoded = list(av1.CODEC.decode(out, 65))
+    decoded = list(video_codes(av1.CODEC, out, 65))
     assert len(decoded) == len(frames)
     for want, got in zip(_round12(frames), decoded):
         np.testing.assert_array_equal(got, want)
 
 
-def test_av1_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
+def test_av1_lossy_error_falls_and_size_grows_as_crf_falls(video_codes, tmp_path):
     frames = _smooth(65, 3, seed=1)
     sizes, errors = [], []
     for crf in (55, 35, 15):
         out = tmp_path / f"c{crf}.mkv"
         av1.CODEC.encode(frames, 65, 30, out, {"crf": crf, "cpu-used": 8, "keyint": 10})
-        decoded = list(av1.CODEC.decode(out, 65))
+        decoded = list(video_codes(av1.CODEC, out, 65))
         assert len(decoded) == 3
         sizes.append(out.stat().st_size)
         errors.append(_rms(decoded, frames))
@@ -210,13 +213,13 @@ def test_av1_lossy_error_falls_and_size_grows_as_crf_falls(tmp_path):
     assert errors[0] > errors[1] > errors[2] > 0, errors
 
 
-def test_av1_is_planar(tmp_path):
+def test_av1_is_planar(video_codes, tmp_path):
     size = 33
     frame = np.zeros((size, size, 3), np.uint16)
     frame[..., 1] = _smooth(size, 1)[0][..., 1]
     out = tmp_path / "p.mkv"
     av1.CODEC.encode([frame, frame], size, 25, out, {"crf": 20, "cpu-used": 8})
-    for got in av1.CODEC.decode(out, size):
+    for got in video_codes(av1.CODEC, out, size):
         # small leaks only (a colour matrix would mix in thousands of code units)
         assert got[..., 0].max() <= 320 and got[..., 2].max() <= 320
         assert _rms(got[..., 0], 0) < 160 and _rms(got[..., 2], 0) < 160

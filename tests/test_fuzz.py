@@ -32,11 +32,12 @@ from hypothesis import strategies as st
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.cli import main
-from geovideo_bridge.coding import get_codec
+from geovideo_bridge.coding import CODECS, get_codec
 from geovideo_bridge.coding.framing import HEADER, frame_block
 from geovideo_bridge.container import blocktrack
 from geovideo_bridge.container.blocktrack import read_blocks, write_block_mkv
-from geovideo_bridge.container.mkv import parse_sideband, read_sideband, sideband_bytes, write_mkv
+from geovideo_bridge.container.mkv import parse_sideband, sideband_bytes, write_mkv
+from geovideo_bridge.container.track import read_sideband
 from geovideo_bridge.container.sideband import validate
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_animation, write_pc2
@@ -152,7 +153,7 @@ def test_damaged_mkv_files(tmp_path, mkv, preset):
 def without_checksums(data: bytes, path: Path) -> bytes:
     """The block file `data` with every level-1 CRC-32 element turned into a Void of the same size."""
     path.write_bytes(data)
-    r = blocktrack._Reader(path)
+    r = blocktrack.MatroskaFile(path)
     b = bytearray(data)
     try:
         pos = r.seg_data
@@ -281,7 +282,7 @@ def test_mutated_sidebands(tmp_path, mkv, preset):
     @given(edits=EDITS)
     def case(edits):
         mutated = apply(side, edits)
-        if survives(validate, mutated, "f.mkv") is None:
+        if survives(validate, mutated, "f.mkv", codecs=CODECS) is None:
             return
         try:
             sideband_bytes(mutated)
@@ -306,7 +307,7 @@ def test_mutated_sideband_text(mkv, tmp_path):
     def case(ops):
         side = survives(parse_sideband, mutate(text, ops), "f.mkv")
         if side is not None:
-            survives(validate, side, "f.mkv")
+            survives(validate, side, "f.mkv", codecs=CODECS)
 
     case()
 

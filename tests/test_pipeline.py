@@ -13,7 +13,7 @@ from scipy.sparse.csgraph import connected_components
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import pixel_scale
 from geovideo_bridge.coding import get_codec
-from geovideo_bridge.container.mkv import read_sideband, video_stream_info
+from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.formats import load_animation, write_animation
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.metrics import surface_distance
@@ -42,8 +42,8 @@ def my_quantize(image: np.ndarray, lo, hi, bits: int) -> np.ndarray:
 
 def raw_codes(path, sideband) -> list[np.ndarray]:
     """The uint16 (N, N, 3) frames exactly as the codec decodes them (no dequantization, no seams)."""
-    codec = get_codec(sideband["codec"]["name"])
-    return list(codec.decode(path, sideband["image"]["size"]))
+    codec, size = get_codec(sideband["codec"]["name"]), sideband["image"]["size"]
+    return [codec.from_samples(x) for x in open_gvb(path).track.samples(0, None, codec.pix_fmt, size)]
 
 
 def boundary_edges(faces: np.ndarray) -> np.ndarray:
@@ -344,7 +344,7 @@ def test_sideband_matches_input_and_options(packed, name, size):
     assert stored["quantization"]["bits"] == load_preset("ffv1-lossless")["bits"] == 16
     assert stored["codec"]["name"] == "ffv1" and stored["codec"]["lossless"] is True
     assert stored["codec"]["preset"] == "ffv1-lossless"
-    video = video_stream_info(case.path)
+    video = open_gvb(case.path).track.info()
     assert (video["width"], video["height"]) == (size, size)
     assert video["fps"] == pytest.approx(anim.fps)
     nbytes = case.path.stat().st_size

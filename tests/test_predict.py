@@ -61,7 +61,7 @@ def test_b_prediction_weights_the_nearer_reference():
     assert np.allclose(pred, 0.75 * ref0 + 0.25 * ref4, atol=2.0)  # 16-bit coefficients: ~1 code
 
 
-def test_closed_loop_lossless_stream_round_trip(tmp_path):
+def test_closed_loop_lossless_stream_round_trip(video_codes, tmp_path):
     """FFV1 residual track: decoding gives back every frame exactly, in display order."""
     frames = [smooth_codes(33, 0.2 * t) for t in range(11)]
     codec = get_codec("ffv1")
@@ -71,7 +71,7 @@ def test_closed_loop_lossless_stream_round_trip(tmp_path):
     assert types[0] == "I" and "P" in types and "B" in types
     sideband = {"frames": len(frames), "frame_types": types, "coding": coding}
     stored = ((lambda f=f, i=i: f.astype(np.float64) - (0 if types[i] == "I" else coding["residual_offset"]))
-              for i, f in zip(coding["order"], codec.decode(tmp_path / "t.mkv", 33)))
+              for i, f in zip(coding["order"], video_codes(codec, tmp_path / "t.mkv", 33)))
     out = list(decode_sequence(stored, sideband, "t.mkv"))
     assert [t for t, _ in out] == list(range(len(frames)))
     for t, rec in out:

@@ -11,6 +11,7 @@ from scipy.sparse.csgraph import connected_components
 
 from geovideo_bridge.cli import main
 from geovideo_bridge.coding import get_codec
+from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.metrics import surface_distance
@@ -72,7 +73,8 @@ def test_real_codes_bit_exact(real, name):
     t = anim.n_frames // 2
     expected = np.clip(np.rint(((s @ anim.positions[t]) - lo) * (65535 / (hi - lo))), 0, 65535)
     expected = expected.astype(np.uint16).reshape(SIZE, SIZE, 3)
-    frames = get_codec("ffv1").decode(path, SIZE)
+    codec = get_codec("ffv1")
+    frames = (codec.from_samples(x) for x in open_gvb(path).track.samples(0, None, codec.pix_fmt, SIZE))
     try:
         for _ in range(t):
             next(frames)

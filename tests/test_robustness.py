@@ -22,10 +22,11 @@ import pytest
 from geovideo_bridge.atomic import AtomicOutput, atomic_dir, refuse_overwrite, signals_deferred
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.cli import main
-from geovideo_bridge.coding import exr, get_codec, j2k
+from geovideo_bridge.coding import CODECS, exr, get_codec, j2k
 from geovideo_bridge.coding.framing import HEADER, frame_block
 from geovideo_bridge.container.blocktrack import read_blocks, write_block_mkv
-from geovideo_bridge.container.mkv import parse_sideband, read_sideband, write_mkv
+from geovideo_bridge.container.mkv import parse_sideband, write_mkv
+from geovideo_bridge.container.track import read_sideband
 from geovideo_bridge.container.sideband import FORMAT_VERSION, Limits, limits_in_effect, validate
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_pc2
@@ -109,7 +110,7 @@ def test_missing_file(tmp_path):
 def test_not_a_media_file(tmp_path):
     p = tmp_path / "junk.mkv"
     p.write_bytes(b"\x00junk\n" * 100)
-    assert error_of(read_header, p).startswith(f"{p}: not a readable media file (")
+    assert error_of(read_header, p) == f"{p}: not a Matroska file (no EBML header)"
 
 
 def test_matroska_without_sideband(tmp_path):
@@ -220,22 +221,23 @@ def test_sideband_schema(tiny, key, value, message):
     if key == "quantization.bbox_min":
         side["quantization"]["bbox_max"] = [1e308, 1, 1]
     _set(side, key, value)
-    assert error_of(validate, side, "f.mkv").startswith(f"f.mkv: sideband: {message}")
+    assert error_of(validate, side, "f.mkv", codecs=CODECS).startswith(f"f.mkv: sideband: {message}")
 
 
 def test_the_packed_sidebands_pass(tiny):
     for path in tiny.values():
-        assert validate(read_sideband(path), path) is not None
+        assert validate(read_sideband(path), path, codecs=CODECS) is not None
 
 
 @pytest.mark.parametrize("preset, change, message", [
     ("wavelet", lambda s: s | {"codec": {**s["codec"], "name": "j2k"}},
-     "the track holds 4 V_GVB/WAVELET blocks of 33x33, the sideband says 4 V_GVB/J2K frames of 33x33 (damaged file)"),
+     "the track is V_GVB/WAVELET, the sideband's codec writes V_GVB/J2K (damaged file)"),
     ("wavelet", lambda s: s | {"frames": 3, "frame_types": s["frame_types"][:3],
                                "coding": {**s["coding"], "order": [0, 1, 2], "references": s["coding"]["references"][:3],
                                           "transforms": s["coding"]["transforms"][:3]}},
      "the track holds 4 V_GVB/WAVELET blocks of 33x33, the sideband says 3 V_GVB/WAVELET frames of 33x33 (damaged file)"),
-    ("wavelet", lambda s: s | {"codec": {**s["codec"], "name": "ffv1"}}, "the video track's codec is not one ffmpeg decodes"),
+    ("wavelet", lambda s: s | {"codec": {**s["codec"], "name": "ffv1"}},
+     "the track is V_GVB/WAVELET, the sideband's codec writes V_FFV1 (damaged file)"),
     ("ffv1-lossless", lambda s: s | {"image": {"size": 65, "padding": 0}, "seams": {"groups": []}, "cut_nodes": []},
      "the video track is 33x33, the sideband says 4 frames of 65x65 (damaged file)"),
 ])

@@ -70,7 +70,6 @@ class Av1(TwelveBitCodec):
 
     name = "av1"
     codec_id = "V_AV1"
-    decoder = "av1"
     # libaom's crf, 0..63, lower = more bytes; an integer (a real number is rounded)
     quality = Quality(option="crf", low=0, high=63, better="low", integer=True)
 
@@ -86,7 +85,7 @@ class Av1(TwelveBitCodec):
         """
         opts = _options(options, out_path)
         encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
-                      {"codec": self.decoder, "profiles": ("Professional",)})
+                      {"codec": "av1", "profiles": ("Professional",)})
 
 
 CODEC = Av1()

@@ -14,12 +14,8 @@ at 12 bits survive exactly when passed up as ``from_12bit(codes12)``: ``to_12bit
 """
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import numpy as np
 
-from ..errors import GvbError
-from ..ffmpeg import decode_stream, probe
 from .codec import StreamCodec
 
 BITS = 12
@@ -58,15 +54,3 @@ class TwelveBitCodec(StreamCodec):
 
     def round_to_depth(self, codes: np.ndarray) -> np.ndarray:
         return round_to_depth(codes)
-
-    def decode(self, path, size: int) -> Iterator[np.ndarray]:
-        """The frames of ``path`` as uint16 (size, size, 3) code units. GvbError before decoding if
-        the track is another codec, pixel format or size (ffmpeg would otherwise convert silently)."""
-        info = probe(path)
-        if (info["width"], info["height"]) != (size, size):
-            raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-        if info["codec_id"] != self.decoder or info["pix_fmt"] != PIX_FMT:
-            raise GvbError(f"video is {info['codec_id']} {info['pix_fmt']}, expected {self.decoder} {PIX_FMT}",
-                           path)
-        for samples in decode_stream(path, size, PIX_FMT):
-            yield self.from_samples(samples)

@@ -6,12 +6,12 @@ ffmpeg does no colour conversion, and FFV1 stores them exactly.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import decode_stream, encode_stream, probe
+from ..ffmpeg import encode_stream
 from .codec import StreamCodec
 
 DEFAULT_OPTIONS = {"level": 3, "slices": 4, "context": 1}
@@ -48,14 +48,6 @@ class Ffv1(StreamCodec):
         args = ["-c:v", "ffv1", "-level", str(opts["level"]), "-slices", str(opts["slices"]),
                 "-context", str(opts["context"]), "-g", "1"]
         encode_stream(args, frames, size, fps, out_path, self.pix_fmt)
-
-    def decode(self, path, size: int) -> Iterator[np.ndarray]:
-        """The frames of ``path`` as uint16 (size, size, 3) arrays; GvbError if the video track is
-        not size x size (checked before decoding starts)."""
-        info = probe(path)
-        if (info["width"], info["height"]) != (size, size):
-            raise GvbError(f"video is {info['width']}x{info['height']}, expected {size}x{size}", path)
-        return decode_stream(path, size, self.pix_fmt)
 
 
 CODEC = Ffv1()

@@ -189,6 +189,30 @@ def stored_span(sideband: dict, needed: set[int]) -> tuple[int, int]:
     return (at[0], at[-1] + 1) if at else (0, 0)
 
 
+def decode_track(codec: Codec, track, sideband: dict, path,
+                 wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) of the wanted frames (default all),
+    in display order, reading only the stored frames they need (from the I-frame of their GOP).
+
+    track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
+    ``samples(first, stop, pix_fmt, size)`` (uint16 at the codec's depth); stop None: to the end.
+    """
+    size = sideband["image"]["size"]
+    order, types = sideband["coding"]["order"], sideband["frame_types"]
+    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband["frames"]) if wanted is None
+                                                      else wanted))
+    end = None if stop == len(order) else stop
+    if isinstance(codec, FrameCodec):
+        stored = ((lambda b=block, f=f: codec.decode(b, size, types[f] != "I", path))
+                  for f, block in zip(order[first:stop], track.blocks(first, end)))
+    else:
+        offset = sideband["coding"]["residual_offset"]
+        stored = ((lambda x=x, f=f: codec.from_samples(x).astype(np.float64, order="C") - (0 if types[f] == "I"
+                                                                                          else offset))
+                  for f, x in zip(order[first:stop], track.samples(first, end, codec.pix_fmt, size)))
+    yield from decode_sequence(stored, sideband, path, wanted)
+
+
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict, path,
                     wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.

@@ -102,7 +102,6 @@ class X265(TwelveBitCodec):
 
     name = "x265"
     codec_id = "V_MPEGH/ISO/HEVC"
-    decoder = "hevc"
     # x265's crf, 0..51, lower = more bytes
     quality = Quality(option="crf", low=0, high=51, better="low")
 
@@ -121,7 +120,7 @@ class X265(TwelveBitCodec):
             raise GvbError(f"size = {size!r} must be an integer >= 16 (x265's smallest picture)", out_path)
         args = ["-c:v", "libx265", "-preset", opts["preset"], "-x265-params", _x265_params(opts, size)]
         encode_stream(args, frames, size, fps, out_path, PIX_FMT, to_12bit,
-                      {"codec": self.decoder, "profiles": ("Rext", "Main 4:4:4 12")})
+                      {"codec": "hevc", "profiles": ("Rext", "Main 4:4:4 12")})
 
 
 CODEC = X265()

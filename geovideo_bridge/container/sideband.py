@@ -13,9 +13,8 @@ import math
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Collection, Iterator
 
-from ..coding import CODECS
 from ..errors import GvbError
 
 FORMAT_NAME = "geovideo-bridge"
@@ -118,7 +117,7 @@ def _border_pixels(v, name: str, size: int, min_len: int, seen: set, other: str)
     seen |= mine
 
 
-def _check(s: dict, limits: Limits) -> None:
+def _check(s: dict, limits: Limits, codecs: Collection[str]) -> None:
     if not isinstance(s, dict):
         raise _Bad("must be a JSON object")
     if _get(s, "format", "") != FORMAT_NAME:
@@ -131,9 +130,9 @@ def _check(s: dict, limits: Limits) -> None:
     codec = _obj(s, "codec")
     for key in ("name", "pix_fmt", "preset"):
         _str(_get(codec, key, "codec"), f"codec.{key}")
-    if codec["name"] not in CODECS:
+    if codec["name"] not in codecs:
         raise _Bad(f"codec.name = {codec['name'][:40]!r} is not a codec this gvb knows "
-                   f"({', '.join(sorted(CODECS))})")
+                   f"({', '.join(sorted(codecs))})")
     if not isinstance(_get(codec, "lossless", "codec"), bool):
         raise _Bad(f"codec.lossless = {codec['lossless']!r} must be true or false")
     if "depth" in codec:
@@ -259,15 +258,16 @@ def _check_coding(c: dict, types: list) -> None:
             raise _Bad(f"coding.transforms[{f}] must hold {12 * need} integers within +-{top}")
 
 
-def validate(sideband: dict, path, limits: Limits | None = None) -> dict:
-    """Check ``sideband`` against the version-1 schema and return it unchanged.
+def validate(sideband: dict, path, limits: Limits | None = None, *, codecs: Collection[str]) -> dict:
+    """Check ``sideband`` against the version-1 schema and return it unchanged. codecs: the codec
+    names a file may name (the registry, coding.CODECS).
 
     limits: what the file may ask for (None: those of the innermost ``limits_in_effect``, else
     the defaults). Raises GvbError ``"<path>: sideband: <first problem>"``; unknown extra keys
     are ignored, so files of this version with more optional keys still open.
     """
     try:
-        _check(sideband, limits or _LIMITS.get())
+        _check(sideband, limits or _LIMITS.get(), codecs)
     except _Bad as bad:
         raise GvbError(f"sideband: {bad}", path) from None
     return sideband

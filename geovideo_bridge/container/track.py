@@ -1,0 +1,91 @@
+"""A packed file as the pipeline sees it: one parse gives the sideband, the attachments and the
+track, a ``BlockTrack`` (our own blocks, CodecID ``V_GVB/...``) or a ``VideoTrack`` (a stream
+ffmpeg decodes), chosen once from the file's CodecID. Writing is the mirror: one call writes a
+coded track (blocks, or a video-only Matroska file) with the sideband and attachments."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from ..errors import GvbError
+from .blocktrack import BlockTrack, MatroskaFile, guard, write_block_mkv
+from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, parse_sideband, write_mkv
+from .video import VideoTrack
+
+BLOCK_CODEC_PREFIX = "V_GVB/"   # the CodecIDs of our block tracks
+
+
+@dataclass(frozen=True)
+class GvbFile:
+    """A parsed file: ``track``, ``attachments`` (file name -> bytes, the first of a name) and the
+    sideband attachment's bytes (None when the file has none)."""
+
+    path: Path
+    track: BlockTrack | VideoTrack
+    attachments: dict[str, bytes]
+    sideband_data: bytes | None
+
+    @property
+    def sideband(self) -> dict:
+        """The parsed JSON sideband (not yet validated: see sideband.validate)."""
+        if self.sideband_data is None:
+            raise GvbError(f"no {SIDEBAND_NAME} attachment: not a geovideo-bridge file", self.path)
+        return parse_sideband(self.sideband_data, self.path)
+
+
+def open_gvb(path) -> GvbFile:
+    """Parse the head of the Matroska file ``path`` once (GvbError, one line naming it, for what is
+    not one): its track, its attachments and the sideband among them (by name, else by MIME type)."""
+    with guard(path):
+        f = MatroskaFile(path)
+        try:
+            files = f.attachments()
+        finally:
+            f.close()
+    data = next((d for n, m, d in files if n == SIDEBAND_NAME), None)
+    if data is None:
+        data = next((d for n, m, d in files if m == SIDEBAND_MIME), None)
+    attachments: dict[str, bytes] = {}
+    for name, _, payload in files:
+        if name is not None and payload is not None:
+            attachments.setdefault(name, payload)
+    track = BlockTrack(f) if f.codec_id.startswith(BLOCK_CODEC_PREFIX) else \
+        VideoTrack(path, f.codec_id, f.image_size, f.fps)
+    return GvbFile(path=Path(path), track=track, attachments=attachments, sideband_data=data)
+
+
+def read_sideband(path) -> dict:
+    """The parsed JSON sideband of ``path`` (not yet validated)."""
+    return open_gvb(path).sideband
+
+
+def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames: int, path) -> None:
+    """GvbError unless the track is the one a (validated) sideband describes: its codec's CodecID,
+    size x size pixels, and for a block track one block per frame."""
+    if track.codec_id != codec_id:
+        raise GvbError(f"the track is {track.codec_id}, the sideband's codec writes {codec_id} (damaged file)",
+                       path)
+    if isinstance(track, BlockTrack):
+        info = track.info()
+        if (info["width"], info["frames"]) != (size, frames):
+            raise GvbError(f"the track holds {info['frames']} {codec_id} blocks of {info['width']}x{info['width']}, "
+                           f"the sideband says {frames} {codec_id} frames of {size}x{size} (damaged file)", path)
+    elif track.size != size:
+        raise GvbError(f"the video track is {track.size}x{track.size}, the sideband says {frames} frames of "
+                       f"{size}x{size} (damaged file)", path)
+
+
+def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: dict, attachments: tuple = (), *,
+              codec_id: str, size: int, fps: float, keyframes: Sequence[bool]) -> None:
+    """Write a packed file at ``out_path`` (atomically): the coded ``track`` (one block per stored
+    frame, with its ``codec_id`` and ``keyframes`` flags; or a video-only Matroska file, remuxed)
+    with ``sideband`` attached first and each ``attachments`` entry (file name, MIME type, bytes)
+    after it."""
+    if isinstance(track, (str, os.PathLike)):
+        write_mkv(track, sideband, out_path, attachments)
+    else:
+        write_block_mkv(out_path, track, codec_id, size, fps, sideband, keyframes=keyframes,
+                        attachments=attachments)

@@ -1,0 +1,109 @@
+"""A video track that ffmpeg decodes (FFV1, HEVC, AV1): all of it through the ffmpeg binary's pipe,
+a range of it with PyAV.
+
+A full decode pipes the whole track through the ffmpeg binary; a short range instead seeks
+with the file's Cues to the codec keyframe at or before the first stored frame wanted and
+decodes from there, so it reads only that part of the file. Both use libavcodec's bit-exact
+decoders, so a frame comes out the same either way.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Iterator
+
+import numpy as np
+
+from ..errors import GvbError
+from ..ffmpeg import decode_stream, probe
+from . import ebml
+
+
+class VideoTrack:
+    """The video track of a parsed file: CodecID, image side and frame rate from the container;
+    what the decoder sees (pixel format...) from ``info``."""
+
+    def __init__(self, path, codec_id: str, size: int, fps: float):
+        self.path, self.codec_id, self.size, self.fps = path, codec_id, size, fps
+        self._info: dict | None = None
+
+    def info(self) -> dict:
+        """``{"codec", "width", "height", "frames", "pix_fmt", "fps"}`` as ffmpeg sees the track
+        (frames and fps None when it does not say), probed once."""
+        if self._info is None:
+            self._info = {k: v for k, v in probe(self.path).items() if k not in ("codec_id", "profile")}
+        return self._info
+
+    def samples(self, first: int, stop: int | None, pix_fmt: str, size: int) -> Iterator[np.ndarray]:
+        """uint16 (size, size, 3) samples at the codec's depth (``pix_fmt``: planar 4:4:4, plane k =
+        channel k) of stored frames first <= k < stop (None: to the end), in stored order. GvbError
+        before decoding if the track is not size x size or (a full decode) not ``pix_fmt``, which
+        ffmpeg would otherwise convert silently."""
+        if size != self.size:
+            raise GvbError(f"video is {self.size}x{self.size}, expected {size}x{size}", self.path)
+        if first == 0 and stop is None:
+            info = self.info()
+            if info["pix_fmt"] != pix_fmt:
+                raise GvbError(f"video is {info['codec']} {info['pix_fmt']}, expected {pix_fmt}", self.path)
+            return decode_stream(self.path, size, pix_fmt)
+        return (x for _, x in decode_range(self.path, size, self.fps, first, stop, pix_fmt))
+
+
+def _samples(frame, size: int) -> np.ndarray:
+    """(size, size, 3) uint16 samples of a decoded planar 16/12-bit 4:4:4 frame, plane k = channel k."""
+    planes = []
+    for plane in frame.planes:
+        rows = np.frombuffer(plane, dtype="<u2").reshape(frame.height, plane.line_size // 2)
+        planes.append(rows[:size, :size])
+    return np.ascontiguousarray(np.stack(planes, axis=2), dtype=np.uint16)
+
+
+def decode_range(path, size: int, fps: float, start: int, stop: int | None,
+                 pix_fmt: str) -> Iterator[tuple[int, np.ndarray]]:
+    """(stored index k, samples (size, size, 3) uint16 at the codec's depth) for start <= k < stop
+    (None: to the end).
+
+    Frame k of the track has the timestamp k / fps. Raises GvbError if a frame is not size x
+    size ``pix_fmt`` or a frame is missing.
+    """
+    import av
+
+    with ebml.open_input(path) as f:
+        try:
+            # no stream probing: it would read (and decode) the start of the track, up to megabytes
+            container = av.open(f, "r", options={"probesize": "4096", "analyzeduration": "0"})
+        except (av.error.FFmpegError, OSError, ValueError) as err:
+            raise GvbError(f"not a readable media file ({type(err).__name__})", path) from None
+        with container:
+            if not container.streams.video:
+                raise GvbError("no video track", path)
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            tb = float(stream.time_base or 0)
+            if tb <= 0:
+                raise GvbError("the video track has no time base", path)
+            expected = None
+            try:
+                if start > 0:
+                    # the frame's own timestamp (the container's, rounded to its time base)
+                    container.seek(round(start / fps / tb), stream=stream, backward=True, any_frame=False)
+                for frame in container.decode(stream):
+                    if frame.pts is None:
+                        raise GvbError("a video frame has no timestamp (damaged file)", path)
+                    k = int(round(frame.pts * tb * fps))
+                    if expected is None and k > start:
+                        raise GvbError(f"cannot seek to stored frame {start} (damaged index?)", path)
+                    expected = k + 1
+                    if stop is not None and k >= stop:
+                        return
+                    if k < start:
+                        continue
+                    if (frame.width, frame.height) != (size, size) or frame.format.name != pix_fmt:
+                        raise GvbError(f"video frame is {frame.width}x{frame.height} {frame.format.name}, "
+                                       f"expected {size}x{size} {pix_fmt}", path)
+                    yield k, _samples(frame, size)
+            except av.error.FFmpegError as err:
+                raise GvbError(f"cannot decode the video track ({err})", path) from None
+            if expected is None or (stop is not None and expected < stop):
+                raise GvbError(f"the track ends before stored frame {start if stop is None else stop - 1} "
+                               "(truncated file)", os.fspath(path))
