@@ -8,12 +8,12 @@ from __future__ import annotations
 import importlib
 
 from ..errors import GvbError
-from .codec import FrameCodec, StreamCodec
+from .codec import Codec
 
 CODECS = ("ffv1", "x265", "av1", "j2k", "exr", "wavelet")
 
 
-def get_codec(name: str) -> FrameCodec | StreamCodec:
+def get_codec(name: str) -> Codec:
     """The codec registered under ``name``; GvbError listing the known names otherwise."""
     if name not in CODECS:
         raise GvbError(f"unknown codec {name!r} (known: {', '.join(sorted(CODECS))})")

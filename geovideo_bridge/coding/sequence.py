@@ -22,7 +22,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from .codec import RESIDUAL_OFFSET, FrameCodec, StreamCodec
+from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from .predict import FrameSpec, choose_maps, gop_structure, predict
 
 
@@ -36,9 +36,6 @@ class Plan:
     affine_bound: float = 2.0
     lossless: bool = False
     options: dict = field(default_factory=dict)
-
-
-Codec = FrameCodec | StreamCodec
 
 
 @dataclass

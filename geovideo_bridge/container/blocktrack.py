@@ -47,7 +47,7 @@ from ..errors import GvbError
 from . import ebml
 from .ebml import (CRC32, DOC_TYPE, DOC_TYPE_READ_VERSION, DOC_TYPE_VERSION, EBML, EBML_MAX_ID_LENGTH,
                    EBML_MAX_SIZE_LENGTH, EBML_READ_VERSION, EBML_VERSION, VOID, Bad, as_float, as_text, as_uint,
-                   children, crc_el, el, element_header, float_el, id_bytes, id_size, master, str_el, uint_el,
+                   children, el, element_header, float_el, id_bytes, id_size, master, str_el, uint_el,
                    vint, vsize, vsize8)
 from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, sideband_bytes
 

@@ -1,0 +1,182 @@
+"""Decoding: a packed file opened and checked once, its frames decoded (only those a selection
+needs), seam-closed, and read as meshes at a level of detail or on the input's own connectivity."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ..coding import CODECS, get_codec
+from ..coding.sequence import decode_track
+from ..container import sideband as sideband_schema
+from ..container.track import GvbFile, check_track, open_gvb
+from ..errors import GvbError
+from ..gim.gridmesh import GridMesh, grid_mesh
+from ..gim.levels import decimate, level_size, max_level
+from ..gim.quantize import dequantize
+from ..gim.seams import seam_closer
+from .frames import select_frames
+
+Progress = Callable[[int, int], None]
+
+
+def open_packed(path, limits: sideband_schema.Limits | None = None) -> tuple[GvbFile, dict]:
+    """(the parsed file, its validated sideband) for a packed file whose track agrees with the
+    sideband (codec, image size, frame count). limits: what the file may ask for (None: those in
+    effect, see container/sideband.py)."""
+    file = open_gvb(path)
+    sideband = sideband_schema.validate(file.sideband, path, limits, codecs=CODECS)
+    check_track(file.track, get_codec(sideband["codec"]["name"]).codec_id, sideband["image"]["size"],
+                sideband["frames"], path)
+    return file, sideband
+
+
+def read_header(path, limits: sideband_schema.Limits | None = None) -> dict:
+    """The validated sideband of a packed file (see open_packed)."""
+    return open_packed(path, limits)[1]
+
+
+@dataclass
+class Decoded:
+    """A decoded geometry video as a mesh sequence (what `unpack` returns).
+
+    positions: (T', M, 3) float64 for the decoded frames (display indices in `frames`);
+    faces (F, 3) over the M vertices: the welded grid mesh at the decoded level, or the input's
+    own faces with original connectivity; uv (U, 2) in [0, 1] with faces_uv (F, 3), or None;
+    fps: the decoded frames' rate (the file's, divided by a frame step); texture (H, W, C) uint8
+    and colors (M, C) float64 in [0, 1] when the file has them; grid: the grid mesh (None with
+    original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None
+    faces_uv: np.ndarray | None
+    fps: float
+    frames: list[int]
+    sideband: dict
+    grid: GridMesh | None = None
+    texture: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    images: np.ndarray | None = None
+
+
+def decode_codes(source: GvbFile | str | os.PathLike, sideband: dict,
+                 wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
+    all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
+    stored frames those need: from the I-frame that starts their GOP."""
+    file = source if isinstance(source, GvbFile) else open_gvb(source)
+    yield from decode_track(get_codec(sideband["codec"]["name"]), file.track, sideband, file.path, wanted)
+
+
+def decode_images(file: GvbFile, sideband: dict, wanted: list[int] | None = None,
+                  progress: Progress | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, dequantized seam-closed geometry image (N, N, 3) float64) for the wanted
+    frames (default all), in display order."""
+    q = sideband["quantization"]
+    close = seam_closer(sideband["seams"]["groups"])
+    top = (1 << q["bits"]) - 1
+    total = sideband["frames"] if wanted is None else len(wanted)
+    for done, (t, codes) in enumerate(decode_codes(file, sideband, wanted), start=1):
+        yield t, close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
+        if progress:
+            progress(done, total)
+
+
+@dataclass(frozen=True)
+class MeshReader:
+    """How decoded images become meshes: vertices (M, 3) of an image, the faces, UVs, colours."""
+
+    n_vertices: int
+    vertices: Callable[[np.ndarray], np.ndarray]
+    faces: np.ndarray
+    uv: np.ndarray | None
+    faces_uv: np.ndarray | None
+    grid: GridMesh | None
+    texture: np.ndarray | None
+    colors: np.ndarray | None
+
+
+def mesh_reader(file: GvbFile, sideband: dict, level: int = 0, original_connectivity: bool = False) -> MeshReader:
+    """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
+    from ..formats.texture import read_image
+    from ..gim import original
+
+    path = file.path
+    size = sideband["image"]["size"]
+    top = max_level(sideband)
+    if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
+        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
+                       f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
+    attached = sideband.get("attachments", {})
+    colors_img = None
+    if "colors" in attached:
+        colors_img = read_image(_attachment(file, attached["colors"]), path)
+        colors_img = colors_img.astype(np.float64) / 255
+    if original_connectivity:
+        if "connectivity" not in attached:
+            raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
+        faces, places = original.decode(_attachment(file, attached["connectivity"]), size, path)
+        places = places / (1 << level)
+        return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
+                      faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
+                      colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
+    grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
+    return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
+                  faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
+                  colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
+
+
+def _attachment(file: GvbFile, entry) -> bytes:
+    name = entry.get("name") if isinstance(entry, dict) else None
+    data = file.attachments.get(name) if isinstance(name, str) else None
+    if data is None:
+        raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", file.path)
+    return data
+
+
+@dataclass
+class DecodedStream:
+    """A streaming unpack: frames come one at a time from `items`, (t, vertices (M, 3), image
+    (N, N, 3)), so memory stays bounded whatever the length."""
+
+    sideband: dict
+    reader: MeshReader
+    frames: list[int]
+    fps: float
+    items: Iterator[tuple[int, np.ndarray, np.ndarray]]
+
+
+def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
+                progress: Progress | None = None) -> DecodedStream:
+    """unpack's options, frames decoded lazily (see DecodedStream)."""
+    file, sideband = open_packed(path)
+    reader = mesh_reader(file, sideband, level, original_connectivity)
+    wanted, fps = select_frames(sideband, frames, skip_b, path)
+    items = ((t, reader.vertices(image), image) for t, image in decode_images(file, sideband, wanted, progress))
+    return DecodedStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
+
+
+def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
+           keep_images: bool = False, progress: Progress | None = None) -> Decoded:
+    """Decode a packed file into a mesh sequence.
+
+    level: level of detail L (the image decimated by 2^L: 257 -> 129 -> 65); frames: "A:B[:STEP]",
+    a slice or indices (only what they need is read and decoded); skip_b: only I and P frames;
+    original_connectivity: the input's own vertices and faces (if packed with keep_connectivity).
+    """
+    stream = iter_unpack(path, level, frames, skip_b, original_connectivity, progress)
+    positions, images = [], []
+    for _, vertices, image in stream.items:
+        positions.append(vertices)
+        if keep_images:
+            images.append(image)
+    r = stream.reader
+    return Decoded(positions=np.stack(positions), faces=r.faces, uv=r.uv, faces_uv=r.faces_uv, fps=stream.fps,
+                   frames=stream.frames, sideband=stream.sideband, grid=r.grid, texture=r.texture, colors=r.colors,
+                   images=np.stack(images) if keep_images else None)
