@@ -26,12 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, stretch_summary
+from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.gim.gridmesh import grid_mesh
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import seam_groups
 
-from common import SHARED, animations, eval_frames, frame_errors
+from common import SHARED, animations, frame_errors_of
 
 CONFIGS = {
     "minimal+floater": ChartOptions(cut="minimal", param="floater"),
@@ -42,13 +43,13 @@ CONFIGS = {
 }
 
 
-def remeshing_error(anim, chart, size: int, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def remeshing_error(anim, chart, size: int, frames: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """(RMS % of diagonal, PSNR dB) per evaluated frame of the 16-bit lossless geometry video."""
     s = sampling_matrix(chart, anim.n_vertices, size)
     grid = grid_mesh(size, seam_groups(chart, size))
     lo, hi = sequence_bbox(anim.positions)
     meshes = {t: dequantize(quantize(s @ anim.positions[t], lo, hi), lo, hi)[grid.vertex_pixels] for t in frames}
-    return frame_errors(anim, meshes, grid.faces, frames)
+    return frame_errors_of(anim, meshes, grid.faces, frames)
 
 
 def run(anim, name: str, size: int, label: str, options: ChartOptions, n_eval: int) -> dict:

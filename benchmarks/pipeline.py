@@ -21,9 +21,10 @@ from pathlib import Path
 
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.pipeline import pack, unpack
 
-from common import SHARED, animations, eval_frames, frame_errors
+from common import SHARED, animations, frame_errors_of
 
 
 def run_one(anim, size: int, n_eval: int, workdir: Path) -> dict:
@@ -37,8 +38,8 @@ def run_one(anim, size: int, n_eval: int, workdir: Path) -> dict:
     decoded = unpack(out)
     t_unpack = time.perf_counter() - t0
     T = anim.n_frames
-    pick = eval_frames(T, n_eval)
-    rms, psnr = frame_errors(anim, decoded.positions, decoded.grid.faces, pick)
+    pick = eval_frames(T, n_eval or T)
+    rms, psnr = frame_errors_of(anim, decoded.positions, decoded.grid.faces, pick)
     return {
         "size": size, "frames": T, "vertices": anim.n_vertices,
         "cut_s": chart.seconds["cut"], "param_s": chart.seconds["param"], "chart_s": t_chart,

@@ -23,9 +23,10 @@ from pathlib import Path
 
 
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.pipeline import pack, unpack
 
-from common import SHARED, animations, eval_frames, frame_errors
+from common import SHARED, animations, frame_errors_of
 LOSSY = {  # name: (preset, overrides)
     "wavelet-i": ("wavelet", {"gop": 1}),
     "wavelet-p": ("wavelet", {"gop": 16, "bframes": 0}),
@@ -41,7 +42,7 @@ def measure(anim, path: Path, n_eval: int) -> dict:
     t0 = time.perf_counter()
     dec = unpack(path)
     t_dec = time.perf_counter() - t0
-    _, psnr = frame_errors(anim, dec.positions, dec.grid.faces, eval_frames(anim.n_frames, n_eval))
+    _, psnr = frame_errors_of(anim, dec.positions, dec.grid.faces, eval_frames(anim.n_frames, n_eval))
     return {"psnr_mean": float(psnr.mean()), "psnr_min": float(psnr.min()), "decode_fps": anim.n_frames / t_dec}
 
 

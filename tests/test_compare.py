@@ -17,7 +17,7 @@ from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.cli import main
 from geovideo_bridge.compare.claims import bpv_at, psnr_at
-from geovideo_bridge.compare.driver import CompareOptions, compare, select_frames
+from geovideo_bridge.compare.driver import CompareOptions, compare, animation_frames
 from geovideo_bridge.compare.measure import eval_frames, frame_errors, vertex_errors
 from geovideo_bridge.compare.render import opengl_works, render, view_of
 from geovideo_bridge.compare.runs import Context, Job, execute
@@ -102,11 +102,11 @@ def test_rates_interpolate_in_log_bpv():
 
 def test_frames_option_takes_a_sub_range_and_divides_the_rate():
     anim = replace(deforming_sphere(frames=10), fps=30.0)
-    part = select_frames(anim, "2:10:2")
+    part = animation_frames(anim, "2:10:2")
     assert part.n_frames == 4 and part.fps == 15.0
     np.testing.assert_array_equal(part.positions[1], anim.positions[4])
     with pytest.raises(GvbError, match="empty"):
-        select_frames(anim, "8:2")
+        animation_frames(anim, "8:2")
 
 
 # ---------------------------------------------------------------- one small report

@@ -68,7 +68,7 @@ class ChartOptions:
     rotations: int = 4
 
 
-def default_levels(size: int) -> int:
+def default_lod_levels(size: int) -> int:
     """Decimation levels L such that the coarsest level is 65 pixels wide (0 for small images)."""
     return max(0, int(round(np.log2((size - 1) / 64))))
 
@@ -82,7 +82,7 @@ def check_size(size: int) -> None:
 def chart_grid(size: int, levels: int | None = None) -> int:
     """G = (N - 1) / 2^L for image side N and L levels of detail (default: 65 is the coarsest)."""
     check_size(size)
-    lv = default_levels(size) if levels is None else levels
+    lv = default_lod_levels(size) if levels is None else levels
     if lv < 0 or (size - 1) >> lv < 2:
         raise GvbError(f"--lod-levels {lv} is too many for --size {size}")
     return (size - 1) >> lv

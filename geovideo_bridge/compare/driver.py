@@ -18,7 +18,7 @@ from ..animation import Animation
 from ..chart.chart import ChartOptions, build_chart, chart_grid
 from ..coding import get_codec
 from ..errors import GvbError
-from ..pipeline import parse_frames
+from ..pipeline import parse_frames, selected_rate
 from ..presets import load_preset, preset_names
 from . import pictures, plots
 from .claims import all_claims
@@ -83,15 +83,13 @@ def plan_jobs(presets: list[str], opts: CompareOptions) -> list[Job]:
     return jobs
 
 
-def select_frames(anim: Animation, spec: str | None) -> Animation:
+def animation_frames(anim: Animation, spec: str | None) -> Animation:
     """anim with the frames "A:B[:STEP]" (Python slice rules; the frame rate divided by STEP)."""
     if spec is None:
         return anim
     pick = parse_frames(spec, anim.n_frames, anim.source)
-    parts = spec.split(":")
-    step = int(parts[2]) if len(parts) == 3 and parts[2].strip() else 1
     names = tuple(anim.frame_names[t] for t in pick) if anim.frame_names else ()
-    return replace(anim, positions=anim.positions[pick], frame_names=names, fps=anim.fps / step)
+    return replace(anim, positions=anim.positions[pick], frame_names=names, fps=selected_rate(pick, anim.fps))
 
 
 def check(opts: CompareOptions) -> None:
@@ -186,7 +184,7 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
         raise GvbError("the folder it would go in does not exist", out_dir.parent)
     check(opts)
     presets = resolve_presets(opts.presets)
-    anim = select_frames(anim, opts.frames)
+    anim = animation_frames(anim, opts.frames)
     frames = eval_frames(anim.n_frames, opts.eval_frames)
     grid = chart_grid(opts.size, opts.levels)
     say(f"charting {anim.n_vertices} vertices, {anim.n_frames} frames onto {opts.size}x{opts.size}")

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import sparse
 
 from ..animation import Animation
-from .gltfanim import pick_animation, read_channels, sample, timeline, trs_matrices
+from .gltfanim import channel_at, pick_animation, read_channels, timeline, trs_matrices
 from .gltfdoc import Gltf, is_int, load_gltf, read_accessor, read_uri, view_bytes
 from .parts import Part, merge_parts
 from .texture import read_image
@@ -59,13 +59,13 @@ def read_gltf(path: str | Path, fps: float | None = None, animation: str | None 
     for n, m in mesh_of.items():
         g.item("meshes", m, f"node {n}")
         if m not in meshes:
-            meshes[m] = read_mesh(g, m)
+            meshes[m] = read_primitives(g, m)
     n_targets = {n: _n_targets(meshes[m]) for n, m in mesh_of.items()}
     index = pick_animation(g, animation)
     channels = read_channels(g, index, n_targets) if index is not None else []
     rate = float(fps) if fps is not None else animation_fps(g, index)
     times = timeline(g, channels, rate)
-    tracks = {(c.node, c.path): sample(c, times) for c in channels}
+    tracks = {(c.node, c.path): channel_at(c, times) for c in channels}
     world = world_matrices(g, parent, order, tracks, len(times))
     parts = [part for n in instances for part in pose(g, n, meshes, world, tracks)]
     if not parts:
@@ -183,7 +183,7 @@ def _n_targets(prims: list[Primitive]) -> int:
     return prims[0].deltas.shape[0] if prims else 0
 
 
-def read_mesh(g: Gltf, index: int) -> list[Primitive]:
+def read_primitives(g: Gltf, index: int) -> list[Primitive]:
     """The triangle primitives of mesh `index` (points and lines are skipped)."""
     mesh = g.item("meshes", index, "a node")
     prims = mesh.get("primitives")

@@ -117,7 +117,7 @@ def timeline(g: Gltf, channels: list[Channel], fps: float) -> np.ndarray:
     return np.arange(n) / fps
 
 
-def sample(channel: Channel, t: np.ndarray) -> np.ndarray:
+def channel_at(channel: Channel, t: np.ndarray) -> np.ndarray:
     """The channel's value at times t (T,) -> (T, w); held constant before the first key and
     after the last. Rotations come out as unit quaternions."""
     times, vals, interp = channel.times, channel.values, channel.interpolation

@@ -40,11 +40,16 @@ def non_b_frames(sideband: dict) -> list[int]:
     return [t for t, kind in enumerate(sideband["frame_types"]) if kind != "B"]
 
 
+def selected_rate(frames: list[int], fps: float) -> float:
+    """The frame rate of sorted display indices: fps / STEP for every STEP-th frame, else fps."""
+    steps = set(np.diff(frames).tolist())
+    return fps / (steps.pop() if len(steps) == 1 else 1)
+
+
 def select_frames(sideband: dict, frames=None, skip_b: bool = False, path=None) -> tuple[list[int], float]:
     """(display indices to decode, their frame rate) for a frame selection and/or --skip-b."""
     wanted = parse_frames(frames, sideband["frames"], path)
-    steps = set(np.diff(wanted).tolist())
-    fps = sideband["fps"] / (steps.pop() if len(steps) == 1 else 1)  # every STEP-th frame: fps / STEP
+    fps = selected_rate(wanted, sideband["fps"])
     if skip_b:
         keep = set(non_b_frames(sideband))
         kept = [t for t in wanted if t in keep]
