@@ -1,0 +1,118 @@
+"""Whole `gvb` commands as a user runs them, timed for one or more checkouts in the same run.
+
+    python benchmarks/commands.py                                   # this checkout
+    python benchmarks/commands.py --tree /path/to/old --tree .      # before/after, interleaved
+
+Every command runs in a fresh interpreter (imports included), `--repeat` times per tree, the trees
+interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
+for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
+per input (with the first tree) and passed to every pack with --chart, as a user coding one
+sequence many ways does. Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
+and the bundled sphere sample. The files each tree writes are compared byte for byte.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+# (label, input name, command template); {in} input, {chart} its chart, {out} an output path
+PACKS = [
+    ("pack ffv1-lossless", "gvb pack {in} --chart {chart} -p ffv1-lossless -o {out}.mkv"),
+    ("pack wavelet --bpv 4", "gvb pack {in} --chart {chart} -p wavelet --bpv 4 -o {out}.mkv"),
+    ("pack wavelet-pb --bpv 2", "gvb pack {in} --chart {chart} -p wavelet-pb --bpv 2 -o {out}.mkv"),
+    ("pack x265-crf --bpv 2", "gvb pack {in} --chart {chart} -p x265-crf --bpv 2 -o {out}.mkv"),
+]
+# run on the file the pack of the same preset wrote
+UNPACKS = [
+    ("unpack npz", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack npz", "pack x265-crf --bpv 2", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack npz", "pack ffv1-lossless", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack --frames 10:12", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --frames 10:12"),
+    ("info", "pack wavelet-pb --bpv 2", "gvb info {file}"),
+]
+
+
+def inputs() -> list[tuple[str, str]]:
+    found = [("sphere", str(ROOT / "samples" / "sphere.npz"))]
+    for name, rel in (("pcow", "pcow.npz"), ("horse-gallop", "horse-gallop")):
+        if (SHARED / rel).exists():
+            found.append((name, str(SHARED / rel)))
+    return found
+
+
+def run(tree: Path, command: str) -> float:
+    """Wall seconds of one `gvb ...` command run with tree's package first on the path."""
+    argv = command.split()
+    assert argv[0] == "gvb"
+    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code, *argv[1:], "-q"] if argv[1] in ("pack", "unpack")
+                          else [sys.executable, "-c", code, *argv[1:]], env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{tree}: {command} failed: {proc.stderr.strip().splitlines()[-1:]}")
+    return seconds
+
+
+def digest(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tree", action="append", type=Path, help="checkout to time (repeatable; default this one)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--size", type=int, default=257)
+    ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop)")
+    args = ap.parse_args()
+    trees = [t.resolve() for t in (args.tree or [ROOT])]
+    print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}, size {args.size}, median of {args.repeat}")
+    print("# trees: " + ", ".join(f"[{k}] {t}" for k, t in enumerate(trees)))
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, path in inputs():
+            if args.only and name not in args.only:
+                continue
+            import numpy as np  # noqa: F401  (frame count below)
+            from geovideo_bridge.formats import load_animation
+
+            frames = load_animation(path).n_frames
+            chart = f"{tmp}/{name}-chart.npz"
+            run(trees[0], f"gvb chart {path} --size {args.size} -o {chart}")
+            written: dict[tuple[int, str], str] = {}
+            jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
+            for label, cmd, src in jobs:
+                times: list[list[float]] = [[] for _ in trees]
+                for r in range(args.repeat):
+                    for k, tree in enumerate(trees):
+                        out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
+                        file = written.get((k, src or ""), "")
+                        times[k].append(run(tree, cmd.format(**{"in": path, "chart": chart, "out": out,
+                                                                "file": file})))
+                        if src is None:
+                            written[(k, label)] = out + ".mkv"
+                medians = [statistics.median(t) for t in times]
+                what = label if src is None else f"{label} ({src.split()[1]})"
+                same = ""
+                if src is None and len(trees) > 1:
+                    hashes = {digest(written[(k, label)]) for k in range(len(trees))}
+                    same = "  files identical" if len(hashes) == 1 else "  FILES DIFFER"
+                cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s"
+                                  + ("" if k == 0 else f" {m / medians[0]:5.2f}x") for k, m in enumerate(medians))
+                print(f"{name:<13} {what:<34} {cells}{same}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
