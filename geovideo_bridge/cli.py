@@ -144,8 +144,15 @@ def cmd_presets(args) -> int:
 
 
 def cmd_info(args) -> int:
+    from .extras import versions
     from .pipeline import file_info
 
+    if args.versions:
+        found = versions()
+        print(json.dumps(found, indent=2) if args.json else "\n".join(f"{k + ':':<24}{v}" for k, v in found.items()))
+        return 0
+    if args.input is None:
+        raise GvbError("gvb info needs a FILE (or --versions)")
     info = file_info(args.input)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -198,6 +205,9 @@ def cmd_compare(args) -> int:
     import shlex
 
     from .atomic import refuse_overwrite
+    from .extras import require
+
+    require("compare", "gvb compare")
     from .compare import QUICK, CompareOptions, compare
 
     for name in ("report.html", "results.json", "results.csv"):
@@ -226,6 +236,9 @@ def cmd_compare(args) -> int:
 def cmd_demo(args) -> int:
     import numpy as np
 
+    from .extras import require
+
+    require("compare", "gvb demo")  # its error figures come from pymeshlab
     from .formats import write_animation
     from .metrics import surface_distance
     from .pipeline import pack, unpack
@@ -343,8 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.set_defaults(run=cmd_presets)
 
     inf = sub.add_parser("info", help="describe a .mkv geometry video")
-    inf.add_argument("input")
+    inf.add_argument("input", nargs="?")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
+    inf.add_argument("--versions", action="store_true",
+                     help="print the versions of gvb, Python and the libraries that make the bytes (both ffmpeg builds)")
     limit_args(inf)
     inf.set_defaults(run=cmd_info)
 

@@ -112,8 +112,9 @@ def test_pyav_opens_it(written):
         st = c.streams.video[0]
         assert st.average_rate == FPS
         assert st.metadata.get("GVB_FPS") == repr(FPS)
-        if st.codec_context is not None:  # PyAV 18 gives none for a codec ffmpeg does not know
-            assert (st.codec_context.width, st.codec_context.height) == (SIZE, SIZE)
+        # ffmpeg knows no V_GVB/* codec: PyAV 18 gives the stream no codec context (the size is
+        # checked on ffmpeg's own report below)
+        assert st.codec_context is None
         (att,) = c.streams.attachments
         assert att.name == "gvb-sideband.json" and att.mimetype == "application/json"
         assert bytes(att.data) == sideband_bytes(SIDEBAND)
@@ -139,7 +140,7 @@ def test_ffmpeg_reports_size_and_attachment(written):
     assert "Attachment" in log
 
 
-@pytest.mark.skipif(shutil.which("mkvmerge") is None, reason="mkvtoolnix not installed")
+@pytest.mark.skipif(shutil.which("mkvmerge") is None, reason="no mkvmerge (Debian: apt-get install mkvtoolnix)")
 def test_mkvmerge_remux_reads_back(tmp_path, written):
     """mkvmerge (libebml) accepts the file, and its remux, with its own CRC-32s, reads back."""
     out = tmp_path / "remux.mkv"

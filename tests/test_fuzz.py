@@ -40,6 +40,8 @@ from geovideo_bridge.container.mkv import parse_sideband, read_sideband, sideban
 from geovideo_bridge.container.sideband import validate
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_animation, write_pc2
+from geovideo_bridge.formats.glbwrite import write_glb
+from geovideo_bridge.formats.gltf import read_gltf
 from geovideo_bridge.pipeline import file_info, pack, read_header, unpack
 from geovideo_bridge.samples import deforming_sphere, waving_sheet
 
@@ -348,18 +350,16 @@ def test_damaged_inputs(tmp_path, kind):
 
 
 def test_damaged_gltf_binary(tmp_path):
-    glbwrite = pytest.importorskip("geovideo_bridge.formats.glbwrite")
-    gltf = pytest.importorskip("geovideo_bridge.formats.gltf")
     a = waving_sheet(frames=3, n=5)
-    path = glbwrite.write_glb(tmp_path / "a.glb", a.faces, a.positions, None, None, 24.0)
+    path = write_glb(tmp_path / "a.glb", a.faces, a.positions, None, None, 24.0)
     data = Path(path).read_bytes()
-    assert gltf.read_gltf(path).n_frames >= 1
+    assert read_gltf(path).n_frames >= 1
     case_path = tmp_path / "case.glb"
 
     @fuzz(200)
     @given(ops=MUTATIONS)
     def case(ops):
         case_path.write_bytes(mutate(data, ops))
-        survives(gltf.read_gltf, case_path)
+        survives(read_gltf, case_path)
 
     case()

@@ -225,7 +225,11 @@ def test_sideband_schema(tiny, key, value, message):
 
 def test_the_packed_sidebands_pass(tiny):
     for path in tiny.values():
-        assert validate(read_sideband(path), path) is not None
+        side = read_sideband(path)
+        assert validate(copy.deepcopy(side), path) == side
+        damaged = copy.deepcopy(side)
+        damaged["frame_types"] = damaged["frame_types"][:-1]
+        assert error_of(validate, damaged, path).startswith(f"{path}: sideband: frame_types")
 
 
 @pytest.mark.parametrize("preset, change, message", [

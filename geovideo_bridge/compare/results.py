@@ -7,14 +7,14 @@ import json
 import math
 import os
 import platform
-from importlib import metadata
 from pathlib import Path
 
+from .. import extras
 from ..atomic import AtomicOutput
 from .runs import Run
 
-PACKAGES = ("geovideo-bridge", "numpy", "scipy", "trimesh", "pymeshlab", "libigl", "matplotlib", "pyvista", "vtk",
-            "DracoPy", "av", "imageio-ffmpeg", "constriction", "PyWavelets", "opencv-python-headless", "OpenEXR")
+# the packages that make the bytes (extras.PACKAGES), and those that measure and draw the figures
+PACKAGES = (*extras.PACKAGES, "scipy", "trimesh", "pymeshlab", "libigl", "matplotlib", "pyvista", "vtk", "DracoPy")
 CSV_COLUMNS = ("name", "kind", "family", "codec", "status", "error", "lossless", "target_bpv", "bpv", "bytes",
                "sideband_bytes", "psnr_mean", "psnr_worst", "worst_frame", "rms_pct_mean", "rms_pct_worst",
                "hausdorff_pct_mean", "hausdorff_pct_worst", "kg", "encode_fps", "decode_fps", "encode_s", "search_s",
@@ -34,17 +34,9 @@ def machine() -> dict:
 
 
 def versions() -> dict:
-    """Installed versions of the packages that make or measure the figures (None where missing), and ffmpeg's."""
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    import imageio_ffmpeg
-
-    out["ffmpeg"] = imageio_ffmpeg.get_ffmpeg_version()
-    return out
+    """Installed versions of the packages that make or measure the figures (None where missing), ffmpeg's
+    version line and PyAV's libav* versions (extras.versions)."""
+    return extras.versions(PACKAGES)
 
 
 def finite(value):

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import GvbError
+from ..extras import require
 from .frames import FrameStream
 
 OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2")
@@ -51,7 +52,6 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
     from .objattr import mesh_attributes
     from .objply import MESH_SUFFIXES, find_frames, is_glob, read_sequence
     from .pc2 import read_pc2
-    from .usd import read_usd
 
     p = Path(path)
     if fps is not None and not (math.isfinite(fps) and fps > 0):
@@ -72,6 +72,9 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
     if suffix in GLTF_SUFFIXES:
         return read_gltf(p, fps, animation, progress)
     if suffix in USD_SUFFIXES:
+        require("usd", "reading USD", p)
+        from .usd import read_usd  # usd-core: the usd extra
+
         return read_usd(p, fps, progress)
     if suffix in (".pc2", ".mdd"):
         anim = read_pc2(p, base, rate) if suffix == ".pc2" else read_mdd(p, base, fps)
@@ -140,9 +143,10 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     from .npz import write_npz
     from .objply import write_obj_sequence, write_ply_sequence
     from .texture import check_colors, check_texture
-    from .usd import write_usd
 
     out = Path(out)
+    if fmt == "usd":
+        require("usd", "writing USD", out)
     faces = np.asarray(faces, dtype=np.int64)
     if not isinstance(positions, FrameStream):
         positions = np.asarray(positions)
@@ -176,6 +180,8 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
             return [write_glb(target, faces, positions, uv, faces_uv, fps, texture, colors,
                               progress)]
         elif fmt == "usd":
+            from .usd import write_usd  # usd-core: the usd extra
+
             return write_usd(target, faces, positions, uv, faces_uv, fps, texture, colors,
                              progress)
         else:
