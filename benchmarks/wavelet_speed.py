@@ -16,11 +16,12 @@ per pixel (per N x N pixel position, all three channels together).
 
 JPEG 2000: cv2.imencode(".jp2") of each channel as a uint16 image (residuals offset by 32768),
 IMWRITE_JPEG2000_COMPRESSION_X1000 = c; the wavelet coder is then run at the step that makes at
-most the same number of bytes (step_for_bits) and both PSNRs are printed.
+most the same number of bytes (step_at_most, a bisection of the step) and both PSNRs are printed.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 
@@ -62,6 +63,19 @@ def rate(f, repeat: int) -> float:
 def residual(frame0: np.ndarray, frame1: np.ndarray, step: float) -> np.ndarray:
     """Rounded to integers, so that JPEG 2000 (which needs integers) codes the same image."""
     return np.rint(frame1 - W.encode_frame_with_reconstruction(frame0, step)[1])
+
+
+def step_at_most(img: np.ndarray, target_bytes: int, opts: dict) -> float:
+    """The smallest step (best quality) whose block has at most target_bytes: 14 bisections of
+    log(step) over the codec's QUALITY range (bytes fall monotonically as the step grows)."""
+    lo, hi = math.log(W.QUALITY["low"]), math.log(W.QUALITY["high"])
+    for _ in range(14):
+        mid = 0.5 * (lo + hi)
+        if len(W.encode_frame(img, math.exp(mid), opts)) <= target_bytes:
+            hi = mid
+        else:
+            lo = mid
+    return math.exp(hi)
 
 
 def jp2(img: np.ndarray, c: int, offset: float) -> tuple[int, np.ndarray]:
@@ -118,7 +132,7 @@ def main() -> None:
             jq = psnr(jrec, np.clip(np.rint(img + offset), 0, 65535) - offset)
             if not np.isfinite(jq):
                 break
-            step = W.step_for_bits(img, jb, opts)
+            step = step_at_most(img, jb, opts)
             data, rec = W.encode_frame_with_reconstruction(img, step, opts)
             wq = psnr(rec, img)
             print(f"{kind:5} {c:5d} {jb:9d} {jq:7.2f} {len(data):9d} {wq:7.2f} {wq - jq:7.2f}")

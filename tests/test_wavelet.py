@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from geovideo_bridge.coding import wavelet as W
+from geovideo_bridge.coding import wavelet_transform as T
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.samples import torus_geometry_image
 
@@ -99,10 +100,15 @@ def test_default_levels_leave_a_coarsest_band_of_8_to_16():
 
 
 def test_the_transform_is_non_expansive_and_symmetric():
-    plan = W._plan("bior4.4", 257, 5)
+    plan = T.Plan("bior4.4", 257, 5)
     assert plan.ll_shape == (9, 9)
     assert [s[0] for s in plan.shapes] == [(129, 128), (65, 64), (33, 32), (17, 16), (9, 8)]
     assert 9 * 9 + sum(r * c for sh in plan.shapes for r, c in sh) == 257 * 257
+
+
+def test_the_supported_wavelets_are_the_lifting_ones():
+    assert W.WAVELETS == ("bior4.4", "bior2.2") and set(W.WAVELETS) == set(T.LIFTING)
+    assert W.DEFAULT_OPTIONS["wavelet"] in W.WAVELETS
 
 
 @pytest.mark.parametrize("wavelet", W.WAVELETS)
@@ -111,24 +117,32 @@ def test_every_wavelet_round_trips(wavelet):
     data, rec = W.encode_frame_with_reconstruction(img, 8.0, {"wavelet": wavelet})
     assert np.array_equal(W.decode_frame(data, 65), rec)
     assert np.abs(rec - img).max() <= 24.0
-    assert data[5] == W.WAVELETS.index(wavelet)
+    assert data[5] == W.WAVELET_IDS.index(wavelet)
 
 
-@pytest.mark.parametrize("wavelet", sorted(W._LIFTING))
-def test_lifting_equals_pywt(wavelet):
-    """The fast lifting path computes pywt's filter bank (mode "reflect", cropped)."""
-    x = np.random.default_rng(1).normal(0, 1000, (3, 33, 33))
-    fast = W._fwd_level(x, wavelet)
-    saved = W._LIFTING.pop(wavelet)
-    try:
-        ref = W._fwd_level(x, wavelet)
-    finally:
-        W._LIFTING[wavelet] = saved
-    for a, b in zip(fast, ref):
-        assert a.shape == b.shape
-        assert np.abs(a - b).max() < 1e-8 * np.abs(x).max()
-    back = W._inv_level(*[np.ascontiguousarray(b) for b in fast], wavelet, 33)
+@pytest.mark.parametrize("wavelet", W.WAVELETS)
+@pytest.mark.parametrize("n", [33, 32])
+def test_lifting_inverts(wavelet, n):
+    x = np.random.default_rng(1).normal(0, 1000, (3, n, n))
+    bands = T.forward_level(x, wavelet)
+    assert [b.shape for b in bands] == [(3, (n + 1) // 2, (n + 1) // 2), (3, (n + 1) // 2, n // 2),
+                                        (3, n // 2, (n + 1) // 2), (3, n // 2, n // 2)]
+    back = T.inverse_level(*[np.ascontiguousarray(b) for b in bands], wavelet)
     assert np.abs(back - x).max() < 1e-9 * np.abs(x).max()
+
+
+@pytest.mark.parametrize("wavelet", W.WAVELETS)
+def test_lifting_equals_pywt(wavelet):
+    """The lifting computes PyWavelets' filter bank of the same name: its mode="reflect" (whole-
+    sample symmetric) coefficients, of which ours are the one window without repeats."""
+    pywt = pytest.importorskip("pywt")
+    x = np.random.default_rng(1).normal(0, 1000, (3, 33, 33))
+    ref = pywt.dwtn(x, wavelet, mode="reflect", axes=(-2, -1))
+    for ours, key in zip(T.forward_level(x, wavelet), ("aa", "ad", "da", "dd")):
+        full, (_, r, c) = ref[key], ours.shape
+        windows = [(i, j) for i in range(full.shape[1] - r + 1) for j in range(full.shape[2] - c + 1)
+                   if np.abs(full[:, i:i + r, j:j + c] - ours).max() < 1e-8 * np.abs(x).max()]
+        assert len(windows) == 1, (key, windows)
 
 
 def test_levels_option(image):
@@ -172,12 +186,14 @@ def test_options_table_in_second_place(image):
     assert W.QUALITY["option"] in W.DEFAULT_OPTIONS
 
 
-def test_step_for_bits(image):
-    target = 6000
-    step = W.step_for_bits(image, target)
-    n = len(W.encode_frame(image, step))
-    assert 0.9 * target <= n <= target
-    assert len(W.encode_frame(image, step * 0.9)) > n
+@pytest.mark.parametrize("kind", ["iframe", "residual"])
+def test_bytes_fall_monotonically_as_the_step_grows(image, kind):
+    """What the pipeline's rate search (a bisection of QUALITY's knob) relies on, over its range."""
+    img = image if kind == "iframe" else residual_like(129)
+    steps = np.geomspace(W.QUALITY["low"], W.QUALITY["high"], 41)
+    sizes = [len(W.encode_frame(img, float(step))) for step in steps]
+    assert all(a >= b for a, b in zip(sizes, sizes[1:])), sizes
+    assert sizes[0] > 20 * sizes[-1]
 
 
 def test_block_header(block):
@@ -206,8 +222,9 @@ def test_bad_steps(image, step):
 
 @pytest.mark.parametrize("options, message", [
     ({"wavlet": "bior4.4"}, "unknown wavelet option"),
-    ({"wavelet": "db4"}, "not supported"),
+    ({"wavelet": "db4"}, r"^wavelet db4 is not supported \(supported: bior4\.4, bior2\.2\)$"),
     ({"wavelet": "bior3.3"}, "not supported"),
+    ({"wavelet": "rbio2.2"}, r"^wavelet rbio2\.2 is not supported \(supported: bior4\.4, bior2\.2\)$"),
     ({"levels": 9}, "levels"),
     ({"levels": -1}, "levels"),
     ({"levels": 2.5}, "levels"),
@@ -313,11 +330,13 @@ def _decodes_or_gvberror(data: bytes, size: int) -> bool:
 
 
 def test_random_mutations_fail_cleanly():
-    """Raw mutations: the checksum catches them; decode never raises anything but GvbError."""
+    """Raw mutations: every one that changes the block is rejected (by the magic, the length or
+    the checksum) with GvbError; decode never raises anything else."""
     rng = np.random.default_rng(2024)
     blocks = [W.encode_frame(torus_geometry_image(65), s) for s in (2.0, 64.0)] + [W.encode_frame(residual_like(65), 4.0)]
     for i in range(300):
-        _decodes_or_gvberror(_mutate(rng, blocks[i % 3]), 65)
+        bad = _mutate(rng, blocks[i % 3])
+        assert bad == blocks[i % 3] or not _decodes_or_gvberror(bad, 65), i
 
 
 def test_random_mutations_behind_a_valid_checksum_fail_cleanly():
@@ -346,6 +365,11 @@ def test_header_fields_checked_before_allocating(block):
     body[5] = 250                                   # wavelet id
     with pytest.raises(GvbError, match="wavelet id"):
         W.decode_frame(_with_crc(bytes(body)), 129)
+    body[5] = W.WAVELET_IDS.index("bior6.8")        # a wavelet of earlier versions
+    with pytest.raises(GvbError) as err:
+        W.decode_frame(_with_crc(bytes(body)), 129, path="old.mkv")
+    assert str(err.value) == (f"old.mkv: wavelet block ({len(body) + 4} bytes): "
+                              "wavelet bior6.8 is not supported (supported: bior4.4, bior2.2)")
     body = bytearray(block[:-4])
     body[10:14] = struct.pack("<f", float("nan"))   # step
     with pytest.raises(GvbError, match="step"):

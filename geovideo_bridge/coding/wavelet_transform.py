@@ -1,0 +1,225 @@
+"""The wavelet coder's transform: a non-expansive 2D dyadic DWT by lifting, pure numpy.
+
+    plan = Plan(wavelet, size, levels)        # wavelet: a name in LIFTING
+    ll, flats = plan.forward(x)               # x (C, N, N) -> LL (C, n, n), flats[k] (nsyms[k],)
+    x = plan.inverse(ll, flats)               # back to (C, N, N)
+
+Mallat's 2D DWT, level by level, with a biorthogonal wavelet given by its lifting factorization
+(LIFTING: ``bior4.4`` = CDF 9/7, ``bior2.2`` = LeGall 5/3, scaled and signed like PyWavelets'
+filters of those names) and *whole-sample symmetric* boundary extension, which for these
+odd-length symmetric filters is non-expansive: a length-n signal gives ceil(n/2) lowpass and
+floor(n/2) highpass coefficients. For N = 2^k + 1 that is exactly 2^(k-1) + 1 and 2^(k-1), with
+no wrap-around seam (unlike periodic extension) and no extra coefficients (unlike an expansive
+symmetric extension). Level k = 0 is the finest; a level's bands LH (vertically low,
+horizontally high), HL, HH are kept as one flat vector, each band (C, rows, cols) in C order.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_S2 = math.sqrt(2.0)
+_K97 = 1.230174104914001
+# name: (lifting steps as (predict, update) pairs, lowpass scale, highpass scale)
+LIFTING = {
+    "bior4.4": (((-1.586134342059924, -0.052980118572961), (0.882911075530934, 0.443506852043971)),
+                _S2 / _K97, -_K97 / _S2),
+    "bior2.2": (((-0.5, 0.25),), _S2, -1.0 / _S2),
+}
+
+
+def max_levels(size: int) -> int:
+    """The most levels for an N x N image: every transformed length stays >= 5."""
+    levels, n = 0, size
+    while n >= 5:
+        levels += 1
+        n = (n + 1) // 2
+    return levels
+
+
+def default_levels(size: int) -> int:
+    """Levels that leave a coarsest (LL) band of 8..16 samples (fewer for tiny images)."""
+    levels, n = 0, size
+    while n > 16:
+        levels += 1
+        n = (n + 1) // 2
+    return min(levels, max_levels(size))
+
+
+class Plan:
+    """The subband layout of an N x N image over `levels` levels, its forward and inverse
+    transform, and the energy of each band's synthesis basis function.
+
+    lengths[k]: side of the level-k input (lengths[0] = N, lengths[levels] = the LL side);
+    shapes[k]: (rows, cols) of level k's LH, HL, HH; offsets[k]: their starts in level k's flat
+    vector (then its end); nsyms[k]: that vector's length (C = 3 channels)."""
+
+    def __init__(self, wavelet: str, size: int, levels: int):
+        self.wavelet, self.size, self.levels = wavelet, size, levels
+        self.lengths = [size]
+        for _ in range(levels):
+            self.lengths.append((self.lengths[-1] + 1) // 2)
+        self.ll_shape = (self.lengths[-1], self.lengths[-1])
+        self.shapes = []
+        for n in self.lengths[:-1]:
+            lo, hi = (n + 1) // 2, n // 2
+            self.shapes.append(((lo, hi), (hi, lo), (hi, hi)))
+        self.offsets = [np.cumsum([0] + [3 * r * c for r, c in sh]).tolist() for sh in self.shapes]
+        self.nsyms = [off[-1] for off in self.offsets]
+        self.gain_ll, self.gains = self._gains()
+
+    def bands(self, k: int, flat: np.ndarray):
+        """Views (LH, HL, HH), each (3, rows, cols), of level k's flat vector."""
+        off = self.offsets[k]
+        return tuple(flat[off[o]:off[o + 1]].reshape(3, r, c) for o, (r, c) in enumerate(self.shapes[k]))
+
+    def forward(self, x: np.ndarray, dtype=None):
+        """x (C, N, N), any layout -> (LL (C, n, n), [flat vector of level k for k = 0 (finest) ..]),
+        in dtype (default x's)."""
+        flats = []
+        a = x
+        if self.levels == 0:
+            return np.array(x, dtype=dtype), flats
+        for k in range(self.levels):
+            a, *bands = forward_level(a, self.wavelet, dtype)
+            flat = np.empty(self.nsyms[k], dtype=a.dtype)
+            for view, band in zip(self.bands(k, flat), bands):
+                view[...] = band
+            flats.append(flat)
+        return a, flats
+
+    def inverse(self, ll: np.ndarray, details, out: np.ndarray | None = None) -> np.ndarray:
+        """details[k] = (LH, HL, HH) arrays or a flat vector; the image (C, N, N) is written
+        into out (any layout and dtype) if given."""
+        a = ll
+        if self.levels == 0:
+            if out is None:
+                return a
+            out[...] = a
+            return out
+        for k in range(self.levels - 1, -1, -1):
+            d = details[k]
+            if isinstance(d, np.ndarray):
+                d = self.bands(k, d)
+            a = inverse_level(a, *d, self.wavelet, out=out if k == 0 else None)
+        return a
+
+    def _gains(self) -> tuple[float, list[tuple[float, float, float]]]:
+        """Energy of each band's synthesis basis function (an impulse at the band centre): the
+        LL band's, and per level (LH, HL, HH)'s; rounded to 6 digits, the same on every platform."""
+        zero_ll = np.zeros((1,) + self.ll_shape)
+        zero_d = [tuple(np.zeros((1, r, c)) for r, c in sh) for sh in self.shapes]
+
+        def energy(ll, details) -> float:
+            e = float(np.sum(self.inverse(ll, details) ** 2))
+            return float(f"{e:.6g}")
+
+        ll = zero_ll.copy()
+        ll[0, ll.shape[1] // 2, ll.shape[2] // 2] = 1.0
+        gain_ll = energy(ll, zero_d)
+        gains = []
+        for k in range(self.levels):
+            row = []
+            for o in range(3):
+                d = [list(t) for t in zero_d]
+                b = np.zeros_like(d[k][o])
+                b[0, b.shape[1] // 2, b.shape[2] // 2] = 1.0
+                d[k][o] = b
+                row.append(energy(zero_ll, [tuple(t) for t in d]))
+            gains.append(tuple(row))
+        return gain_ll, gains
+
+
+def forward_level(x: np.ndarray, wavelet: str, dtype=None):
+    """One 2D level of x (C, n, n), any layout: (LL, LH, HL, HH) of dtype (default x's), shapes
+    (C, ceil(n/2), ceil(n/2)), (C, ceil, floor), (C, floor, ceil), (C, floor, floor)."""
+    steps, ks, kd = LIFTING[wavelet]
+    lo, hi = _lift_forward(x, steps, ks, kd, dtype=dtype)                   # vertical
+    ll, lh = _lift_forward(lo.swapaxes(-1, -2), steps, ks, kd)              # horizontal
+    hl, hh = _lift_forward(hi.swapaxes(-1, -2), steps, ks, kd)
+    return (np.ascontiguousarray(ll.swapaxes(-1, -2)), lh.swapaxes(-1, -2),
+            hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
+
+
+def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of forward_level: (C, n, n), written into out (any layout and dtype) if given."""
+    steps, ks, kd = LIFTING[wavelet]
+    lo = _lift_inverse(ll, lh, steps, ks, kd, axis=-1)                      # horizontal
+    hi = _lift_inverse(hl, hh, steps, ks, kd, axis=-1)
+    return _lift_inverse(lo, hi, steps, ks, kd, out=out)                    # vertical
+
+
+def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
+                  dtype=None) -> tuple[np.ndarray, np.ndarray]:
+    """Lifting DWT of x along axis (-2 or -1), length n >= 2, whole-sample symmetric: (s, d)
+    with ceil(n/2) and floor(n/2) samples along axis, of dtype (default x's)."""
+    dtype = x.dtype if dtype is None else dtype
+    s = x[_along(axis, 0, None, 2)].astype(dtype)
+    d = x[_along(axis, 1, None, 2)].astype(dtype)
+    ns, nd = s.shape[axis], d.shape[axis]
+    head, tail = _along(axis, None, -1), _along(axis, 1, None)
+    buf = np.empty_like(d)
+    for cp, cu in steps:
+        if ns > nd:                       # predict: d[i] += cp * (s[i] + s[i + 1])
+            np.add(s[head], s[tail], out=buf)
+            buf *= cp
+            d += buf
+        else:                             # even length: the last d mirrors s[-1]
+            b = buf[head]
+            np.add(s[head], s[tail], out=b)
+            b *= cp
+            d[head] += b
+            d[_along(axis, nd - 1, nd)] += (2.0 * cp) * s[_along(axis, nd - 1, nd)]
+        if nd > 1:                        # update: s[i] += cu * (d[i - 1] + d[i])
+            b = buf[head]
+            np.add(d[head], d[tail], out=b)
+            b *= cu
+            s[_along(axis, 1, nd)] += b
+        s[_along(axis, 0, 1)] += (2.0 * cu) * d[_along(axis, 0, 1)]
+        if ns > nd:
+            s[_along(axis, nd, nd + 1)] += (2.0 * cu) * d[_along(axis, nd - 1, nd)]
+    s *= ks
+    d *= kd
+    return s, d
+
+
+def _lift_inverse(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
+                  out: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of _lift_forward: (s, d) -> x with ns + nd samples along axis (written into out
+    if given, any layout and dtype)."""
+    s = s * (1.0 / ks)
+    d = d * (1.0 / kd)
+    ns, nd = s.shape[axis], d.shape[axis]
+    head, tail = _along(axis, None, -1), _along(axis, 1, None)
+    buf = np.empty_like(d)
+    for cp, cu in reversed(steps):
+        if nd > 1:
+            b = buf[head]
+            np.add(d[head], d[tail], out=b)
+            b *= cu
+            s[_along(axis, 1, nd)] -= b
+        s[_along(axis, 0, 1)] -= (2.0 * cu) * d[_along(axis, 0, 1)]
+        if ns > nd:
+            s[_along(axis, nd, nd + 1)] -= (2.0 * cu) * d[_along(axis, nd - 1, nd)]
+        if ns > nd:
+            np.add(s[head], s[tail], out=buf)
+            buf *= cp
+            d -= buf
+        else:
+            b = buf[head]
+            np.add(s[head], s[tail], out=b)
+            b *= cp
+            d[head] -= b
+            d[_along(axis, nd - 1, nd)] -= (2.0 * cp) * s[_along(axis, nd - 1, nd)]
+    shape = list(s.shape)
+    shape[axis] = ns + nd
+    x = np.empty(shape, dtype=s.dtype) if out is None else out
+    x[_along(axis, 0, None, 2)] = s
+    x[_along(axis, 1, None, 2)] = d
+    return x
+
+
+def _along(axis: int, start, stop, step=None) -> tuple:
+    """Index selecting start:stop:step along axis -1 or -2."""
+    return (Ellipsis, slice(start, stop, step)) if axis == -1 else (Ellipsis, slice(start, stop, step), slice(None))
