@@ -152,6 +152,16 @@ def test_levels_option(image):
         assert np.array_equal(W.decode_frame(data, 129), rec)
 
 
+@pytest.mark.parametrize("size", [40, 24, 12, 6])
+def test_every_level_count_of_even_sizes(size):
+    """Even sizes give parents with up to 3 x 3 children (40 -> 20 -> 10 -> 5 -> 3)."""
+    img = residual_like(size)
+    for levels in range(W.max_levels(size) + 1):
+        data, rec = W.encode_frame_with_reconstruction(img, 0.5, {"levels": levels})
+        assert np.array_equal(W.decode_frame(data, size), rec), levels
+        assert np.abs(rec - img).max() <= 1.5, levels
+
+
 def test_large_outliers_are_coded():
     """A lone huge value (far beyond any model's main range) still comes back."""
     img = np.zeros((65, 65, 3))

@@ -197,7 +197,7 @@ class Reader:
 class ZeroTrees:
     """Parent/child links between the levels of a transform plan (level k = 0 is the finest).
 
-    children[k] (k >= 1): (nsyms[k], 4 or 8) flat indices into level k - 1 of the children of
+    children[k] (k >= 1): (nsyms[k], 4, 8 or 16) flat indices into level k - 1 of the children of
     each coefficient of level k (-1 = none); nchild[k]: their number; parent_of[k] (k < levels
     - 1): the index in level k + 1 of each coefficient's parent. Child i of an axis has parent
     min(i // 2, n_parent - 1), band by band and channel by channel."""
@@ -218,7 +218,7 @@ class ZeroTrees:
                 for ch in range(3):
                     tables.append(np.where(t >= 0, t + self.offsets[k - 1][o] + ch * r * c, -1))
             width = max(t.shape[1] for t in tables)
-            width = 4 if width <= 4 else 8          # so that a row of bools is one uint32/uint64
+            width = 4 if width <= 4 else 8 if width <= 8 else 16    # a row of bools: one uint32/uint64
             table = np.full((self.nsyms[k], width), -1, dtype=np.int32)
             row = 0
             for t in tables:
@@ -283,6 +283,8 @@ def any_child(trees: ZeroTrees, k: int, child_flags: np.ndarray) -> np.ndarray:
     children? bool (nsyms[k],)."""
     table = trees.children[k]
     rows = np.append(child_flags, False)[table]          # -1 picks the appended False
+    if table.shape[1] == 16:                             # up to 3 x 3 children (even sizes)
+        return rows.any(axis=1)
     return rows.view(np.uint32 if table.shape[1] == 4 else np.uint64).ravel() != 0
 
 
