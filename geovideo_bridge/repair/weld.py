@@ -31,6 +31,8 @@ class Weld:
     source_to_welded: (V_in,) int32, welded vertex of each input vertex:
                       anim.positions[:, source_to_welded] equals the input within `tolerance`.
     kept_faces:       (F_out,) int64, the input face of each welded face.
+    representative:   (V_out,) int64, the input vertex each welded vertex takes its data from
+                      (the lowest-numbered of its cluster).
     tolerance:        the absolute tolerance used, model units.
     n_collapsed:      input faces dropped because welding made them repeat a vertex.
     """
@@ -38,6 +40,7 @@ class Weld:
     anim: Animation
     source_to_welded: np.ndarray
     kept_faces: np.ndarray
+    representative: np.ndarray
     tolerance: float
     n_collapsed: int
 
@@ -129,4 +132,4 @@ def weld(anim: Animation, relative: float = DEFAULT_TOLERANCE) -> Weld:
         faces_uv=None if anim.faces_uv is None else anim.faces_uv[keep],
         colors=None if anim.colors is None else anim.colors[rep])
     return Weld(anim=welded, source_to_welded=labels.astype(np.int32), kept_faces=keep,
-                tolerance=tol, n_collapsed=len(anim.faces) - len(keep))
+                representative=rep, tolerance=tol, n_collapsed=len(anim.faces) - len(keep))
