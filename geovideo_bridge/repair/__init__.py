@@ -16,10 +16,10 @@ from ..errors import GvbError
 from ..formats.validate import check_faces, check_positions
 from .manifold import Repair, repair_connectivity
 from .parts import Parts, mesh_parts
-from .size import choose_size
+from .size import SIZES, choose_size
 from .weld import DEFAULT_TOLERANCE, Weld, weld
 
-__all__ = ["DEFAULT_TOLERANCE", "Parts", "Prepared", "Repair", "Weld", "choose_size", "mesh_parts", "prepare",
+__all__ = ["DEFAULT_TOLERANCE", "SIZES", "Parts", "Prepared", "Repair", "Weld", "choose_size", "mesh_parts", "prepare",
            "repair_connectivity", "weld"]
 
 
