@@ -88,7 +88,7 @@ def _pick_pairs(slots: list[int], sign: np.ndarray, piece: np.ndarray) -> list[t
     return pairs
 
 
-def _gluing(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _gluing(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """(glued (G, 2) pairs of half-edge ids, extra (K,) bool per face on a non-manifold edge, beyond the
     kept pair, n_nonmanifold_edges); half-edge h = 3 f + k is the edge of face f opposite corner k."""
     topo = edge_topology(faces)
