@@ -1,4 +1,4 @@
-"""The `gvb` command line: pack, unpack, chart, info, presets, demo, compare."""
+"""The `gvb` command line: pack, unpack, view, chart, info, presets, demo, compare."""
 
 from __future__ import annotations
 
@@ -131,6 +131,18 @@ def cmd_unpack(args) -> int:
                                   progress=bar, texture=r.texture, colors=r.colors)
     print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
           f"and {len(r.faces)} triangles at {stream.fps:g} fps")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .atomic import refuse_overwrite
+    from .view import build_page, write_page
+
+    refuse_overwrite(args.output, args.force)
+    page = build_page(args.input, level=args.level, frames=args.frames)
+    write_page(page, args.output)
+    print(f"{args.output}: {page.bytes / 1e6:.1f} MB, {len(page.frames)} frames at {page.size}x{page.size} "
+          f"(level {page.level}); open it in a browser with WebGL2")
     return 0
 
 
@@ -351,6 +363,16 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-q", "--quiet", action="store_true")
     limit_args(up)
     up.set_defaults(run=cmd_unpack)
+
+    vw = sub.add_parser("view", help=".mkv geometry video -> one self-contained HTML page that plays it (WebGL2)")
+    vw.add_argument("input")
+    vw.add_argument("-o", "--output", required=True, help="output .html")
+    vw.add_argument("--level", type=int, default=None,
+                    help="level of detail L (default: the finest whose page stays under 40 MB)")
+    vw.add_argument("--frames", help="A:B[:STEP] (B exclusive): only these frames")
+    vw.add_argument("--force", action="store_true", help="overwrite an existing output")
+    limit_args(vw)
+    vw.set_defaults(run=cmd_view)
 
     pr = sub.add_parser("presets", help="list the codec presets")
     pr.set_defaults(run=cmd_presets)
