@@ -1,4 +1,4 @@
-"""The `gvb` command line: pack, unpack, chart, info, presets, demo, compare."""
+"""The `gvb` command line: pack, unpack, view, chart, info, presets, demo, compare."""
 
 from __future__ import annotations
 
@@ -134,6 +134,18 @@ def cmd_unpack(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .atomic import refuse_overwrite
+    from .view import build_page, write_page
+
+    refuse_overwrite(args.output, args.force)
+    page = build_page(args.input, level=args.level, frames=args.frames)
+    write_page(page, args.output)
+    print(f"{args.output}: {page.bytes / 1e6:.1f} MB, {len(page.frames)} frames at {page.size}x{page.size} "
+          f"(level {page.level}); open it in a browser with WebGL2")
+    return 0
+
+
 def cmd_presets(args) -> int:
     from .presets import load_preset, preset_names
 
@@ -144,8 +156,15 @@ def cmd_presets(args) -> int:
 
 
 def cmd_info(args) -> int:
+    from .extras import versions
     from .pipeline import file_info
 
+    if args.versions:
+        found = versions()
+        print(json.dumps(found, indent=2) if args.json else "\n".join(f"{k + ':':<24}{v}" for k, v in found.items()))
+        return 0
+    if args.input is None:
+        raise GvbError("gvb info needs a FILE (or --versions)")
     info = file_info(args.input)
     if args.json:
         print(json.dumps(info, indent=2))
@@ -198,6 +217,9 @@ def cmd_compare(args) -> int:
     import shlex
 
     from .atomic import refuse_overwrite
+    from .extras import require
+
+    require("compare", "gvb compare")
     from .compare import QUICK, CompareOptions, compare
 
     for name in ("report.html", "results.json", "results.csv"):
@@ -226,6 +248,9 @@ def cmd_compare(args) -> int:
 def cmd_demo(args) -> int:
     import numpy as np
 
+    from .extras import require
+
+    require("compare", "gvb demo")  # its error figures come from pymeshlab
     from .formats import write_animation
     from .metrics import surface_distance
     from .pipeline import pack, unpack
@@ -339,12 +364,24 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(up)
     up.set_defaults(run=cmd_unpack)
 
+    vw = sub.add_parser("view", help=".mkv geometry video -> one self-contained HTML page that plays it (WebGL2)")
+    vw.add_argument("input")
+    vw.add_argument("-o", "--output", required=True, help="output .html")
+    vw.add_argument("--level", type=int, default=None,
+                    help="level of detail L (default: the finest whose page stays under 40 MB)")
+    vw.add_argument("--frames", help="A:B[:STEP] (B exclusive): only these frames")
+    vw.add_argument("--force", action="store_true", help="overwrite an existing output")
+    limit_args(vw)
+    vw.set_defaults(run=cmd_view)
+
     pr = sub.add_parser("presets", help="list the codec presets")
     pr.set_defaults(run=cmd_presets)
 
     inf = sub.add_parser("info", help="describe a .mkv geometry video")
-    inf.add_argument("input")
+    inf.add_argument("input", nargs="?")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
+    inf.add_argument("--versions", action="store_true",
+                     help="print the versions of gvb, Python and the libraries that make the bytes (both ffmpeg builds)")
     limit_args(inf)
     inf.set_defaults(run=cmd_info)
 

@@ -2,18 +2,18 @@
 
 Stages, low to high; a module may import its own stage and the stages below it:
 
-    0  errors, atomic, animation, ffmpeg, presets, samples, metrics   (base tools)
+    0  errors, atomic, animation, ffmpeg, presets, samples, metrics, extras   (base tools)
     1  formats
     2  chart
-    3  gim
+    3  gim | repair
     4  container | coding   (siblings: neither imports the other; the pipeline joins them)
     5  pipeline
-    6  compare
+    6  compare | view
     7  cli
     8  the package itself (geovideo_bridge/__init__.py, which loads names lazily)
 
 So container never imports coding (nor coding container), gim never imports coding, and nothing
-imports cli or compare but cli. Every import counts, also those inside functions.
+imports cli, compare or view but cli. Every import counts, also those inside functions.
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "geovideo_bridge"
 STAGES = {
-    **dict.fromkeys(("errors", "atomic", "animation", "ffmpeg", "presets", "samples", "metrics"), 0),
-    "formats": 1, "chart": 2, "gim": 3, "container": 4, "coding": 4, "pipeline": 5, "compare": 6, "cli": 7,
-    "": 8,
+    **dict.fromkeys(("errors", "atomic", "animation", "ffmpeg", "presets", "samples", "metrics", "extras"), 0),
+    "formats": 1, "chart": 2, "gim": 3, "repair": 3, "container": 4, "coding": 4, "pipeline": 5, "compare": 6,
+    "view": 6, "cli": 7, "": 8,
 }
-SIBLINGS = {frozenset(("container", "coding"))}
+SIBLINGS = {frozenset(("container", "coding")), frozenset(("gim", "repair")), frozenset(("compare", "view"))}
 
 
 def module_name(path: Path) -> str:
