@@ -128,7 +128,7 @@ def cmd_unpack(args) -> int:
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
     with progress_bar("decoding and writing", args.quiet) as bar:
         written = write_animation(args.output, r.faces, frames, r.uv, r.faces_uv, args.format, stream.fps,
-                                  progress=bar, texture=r.texture, colors=r.colors)
+                                  progress=bar, texture=r.texture, colors=r.colors, vat_format=args.vat_format)
     print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
           f"and {len(r.faces)} triangles at {stream.fps:g} fps")
     return 0
@@ -294,7 +294,7 @@ def _whole(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .formats import OUTPUT_FORMATS
+    from .formats import OUTPUT_FORMATS, VAT_FORMATS
 
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -353,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("input")
     up.add_argument("-o", "--output", required=True, help="output folder (obj, ply) or .npz file")
     up.add_argument("--format", choices=OUTPUT_FORMATS, default="obj")
+    up.add_argument("--vat-format", choices=VAT_FORMATS,
+                    help="--format vat: the position texture as png16 (default), exr-half or exr-float")
     up.add_argument("--level", type=int, default=0,
                     help="level of detail L: the image decimated by 2^L (257 -> 129 -> 65; gvb info lists them)")
     up.add_argument("--frames", help="A:B[:STEP] (B exclusive): decode only these frames, from the nearest I-frame")

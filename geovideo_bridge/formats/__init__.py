@@ -3,7 +3,7 @@ caches, glTF 2.0 / GLB (morph targets and skins) and USD (time-sampled points).
 
 load_animation(path, base=None, fps=None, progress=None, animation=None) -> Animation
 write_animation(out, faces, positions, uv, faces_uv, fmt, fps, progress=None, texture=None,
-                colors=None) -> list[Path]
+                colors=None, vat_format=None) -> list[Path]
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from ..errors import GvbError
 from ..extras import require
 from .frames import FrameStream
 
-OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2")
+OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2", "vat")
+VAT_FORMATS = ("png16", "exr-half", "exr-float")  # --format vat: the position texture
 GLTF_SUFFIXES = (".gltf", ".glb")
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 INPUT_FORMATS = ("a folder or glob of OBJ/PLY frames, or a .obj, .ply, .npz, .gltf, .glb, .usd, "
@@ -87,11 +88,12 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
 def output_target(out: str | Path, fmt: str) -> Path:
     """What write_animation(out, ..., fmt) writes: the folder for obj / ply; for the one-file
     formats the file (out/animation.EXT for a folder `out`, EXT appended to a name without it;
-    for pc2 the .pc2 file, with its base mesh .obj beside it)."""
+    for pc2 the .pc2 file, with its base mesh .obj beside it; for vat the .glb mesh, with its
+    texture and remap JSON beside it)."""
     out = Path(out)
     if fmt in ("obj", "ply"):
         return out
-    ext = {"npz": ".npz", "glb": ".glb", "usd": ".usd", "pc2": ".pc2"}.get(fmt)
+    ext = {"npz": ".npz", "glb": ".glb", "usd": ".usd", "pc2": ".pc2", "vat": ".glb"}.get(fmt)
     if ext is None:
         raise GvbError(f"unknown output format {fmt!r} (expected one of: "
                        f"{', '.join(OUTPUT_FORMATS)})", out)
@@ -124,18 +126,20 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                     uv: np.ndarray | None, faces_uv: np.ndarray | None, fmt: str, fps: float,
                     progress: Callable[[int, int], None] | None = None,
                     texture: np.ndarray | None = None,
-                    colors: np.ndarray | None = None) -> list[Path]:
+                    colors: np.ndarray | None = None, vat_format: str | None = None) -> list[Path]:
     """Write an animation; returns the written file paths.
 
     faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply and pc2 then write
-    one frame at a time), uv (U, 2) float in [0, 1] (v up) or None,
+    one frame at a time; vat reads it once), uv (U, 2) float in [0, 1] (v up) or None,
     faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top),
     used with uv; colors (N, 3|4) float in [0, 1].
     fmt "obj": folder `out` of frame_0001.obj ... (v, vt, f v/vt; material.mtl + texture.png);
     "ply": folder of binary frame_0001.ply ...; "npz": one file (no texture or colours);
     "glb": one animated GLB (morph target per frame, STEP weights at fps; PNG embedded);
     "usd": one USD file (.usd, .usda or .usdc; points time-sampled at timeCodesPerSecond = fps;
-    OUT_STEM.png beside it); "pc2": OUT.pc2 with its base mesh OUT.obj.
+    OUT_STEM.png beside it); "pc2": OUT.pc2 with its base mesh OUT.obj; "vat": vertex animation
+    textures in OpenVAT's layout (formats/vat.py), OUT.glb, OUT_vat.png (vat_format "png16", the
+    default) or OUT_vat.exr ("exr-half", "exr-float") and OUT-remap_info.json.
     The file names of the one-file formats follow output_target(out, fmt). Output is written
     under temporary names and renamed at the end.
     """
@@ -145,6 +149,8 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     from .texture import check_colors, check_texture
 
     out = Path(out)
+    if vat_format is not None and fmt != "vat":
+        raise GvbError("--vat-format applies to --format vat only", out)
     if fmt == "usd":
         require("usd", "writing USD", out)
     faces = np.asarray(faces, dtype=np.int64)
@@ -184,6 +190,11 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
 
             return write_usd(target, faces, positions, uv, faces_uv, fps, texture, colors,
                              progress)
+        elif fmt == "vat":
+            from .vat import write_vat
+
+            return write_vat(target, faces, positions, uv, faces_uv, fps, texture, colors, progress,
+                             vat_format or "png16")
         else:
             written = write_pc2_with_base(target, faces, positions, uv, faces_uv, texture, colors)
         if progress is not None:
@@ -196,7 +207,8 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
 _EXPORTS = {"read_mesh": "objply", "read_sequence": "objply", "find_frames": "objply",
             "natural_key": "objply", "read_npz": "npz", "write_npz": "npz", "read_pc2": "pc2",
             "read_pc2_positions": "pc2", "write_pc2": "pc2", "read_mdd": "mdd", "write_mdd": "mdd",
-            "read_gltf": "gltf", "write_glb": "glbwrite", "read_usd": "usd", "write_usd": "usd"}
+            "read_gltf": "gltf", "write_glb": "glbwrite", "read_usd": "usd", "write_usd": "usd",
+            "write_vat": "vat"}
 
 
 def __getattr__(name: str):
@@ -208,4 +220,4 @@ def __getattr__(name: str):
 
 
 __all__ = ["load_animation", "write_animation", "output_target", "FrameStream", "OUTPUT_FORMATS",
-           "INPUT_FORMATS", *_EXPORTS]
+           "VAT_FORMATS", "INPUT_FORMATS", *_EXPORTS]
