@@ -91,7 +91,8 @@ def rot_z(deg):
 # ---------------------------------------------------------------- round trips
 
 def test_output_formats_and_targets(tmp_path):
-    assert OUTPUT_FORMATS == ("obj", "ply", "npz", "glb", "usd", "pc2")
+    assert OUTPUT_FORMATS == ("obj", "ply", "npz", "glb", "usd", "pc2", "vat")
+    assert output_target(tmp_path / "v", "vat") == tmp_path / "v.glb"
     assert output_target(tmp_path / "a", "glb") == tmp_path / "a.glb"
     assert output_target(tmp_path / "a.usda", "usd") == tmp_path / "a.usda"
     assert output_target(tmp_path, "usd") == tmp_path / "animation.usd"
