@@ -351,7 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
     up.add_argument("input")
-    up.add_argument("-o", "--output", required=True, help="output folder (obj, ply) or .npz file")
+    up.add_argument("-o", "--output", required=True,
+                    help="output folder (obj, ply) or file (npz, glb, usd, pc2; vat: OUT.glb with its texture and JSON)")
     up.add_argument("--format", choices=OUTPUT_FORMATS, default="obj")
     up.add_argument("--vat-format", choices=VAT_FORMATS,
                     help="--format vat: the position texture as png16 (default), exr-half or exr-float")
