@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -206,13 +207,31 @@ def check_options(options: ChartOptions, n_frames: int) -> None:
         raise GvbError("--cut-frames must be at least 1")
 
 
-def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,
-                progress: Callable[[str], None] | None = None) -> Chart:
-    """Cut anim into a disk, lay its boundary on a G x G grid and parametrize the interior.
+@dataclass
+class ChartCut:
+    """The grid-independent half of a chart: the cut, the opened mesh and its boundary segments.
 
-    grid: G, see Chart; when the cut has too many segments for G, G doubles up to max_grid
-    (default G) before a GvbError names the size needed.
+    cut_faces: (Fc, 3) cut-mesh triangles over cut-mesh vertices with original ids source (Vc,);
+    loop:      (B,) cut-mesh boundary loop, starting at a cut-node;
+    segments:  the boundary segments (not yet laid out on a grid);
+    info:      the cut's figures for Chart.info; seconds: its time.
     """
+
+    cut_faces: np.ndarray
+    source: np.ndarray
+    loop: np.ndarray
+    segments: list[Segment]
+    info: dict
+    seconds: float
+
+    def min_grid(self) -> int:
+        """The smallest grid G whose perimeter 4G holds every segment's minimum length (at least 2)."""
+        return max(2, -(-sum(s.min_length for s in self.segments) // 4))
+
+
+def cut_chart(anim: Animation, options: ChartOptions = ChartOptions(),
+              progress: Callable[[str], None] | None = None) -> ChartCut:
+    """Cut anim into a disk and split its boundary into segments (paper section 4.1); no grid yet."""
     check_options(options, anim.n_frames)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -228,7 +247,6 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         cut, steps = grown.cut, grown.steps
     t_cut = time.perf_counter() - t0
 
-    t1 = time.perf_counter()
     cut_faces, source = open_along_cut(faces, topo, cut)
     loop = check_disk(cut_faces, anim.source)
     open_edges = cut | (topo.edge_faces == 1)
@@ -249,6 +267,29 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
 
     segments = split_segments(loop_orig, is_node, is_border, edge_length)
     keep_loops_open(segments, {int(v): k for k, lp in enumerate(boundary_loops(faces)) for v in lp})
+    info = {"cut": options.cut, "cut_frames": judges.tolist(), "cut_steps": steps, "cut_edges": int(cut.sum()),
+            "segments": len(segments), "cut_nodes": int(is_node.sum())}
+    return ChartCut(cut_faces=cut_faces, source=source, loop=loop, segments=segments, info=info,
+                    seconds=t_cut)
+
+
+def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,
+                progress: Callable[[str], None] | None = None) -> Chart:
+    """Cut anim into a disk, lay its boundary on a G x G grid and parametrize the interior.
+
+    grid: G, see Chart; when the cut has too many segments for G, G doubles up to max_grid
+    (default G) before a GvbError names the size needed.
+    """
+    return chart_on_grid(anim, cut_chart(anim, options, progress), grid, options, max_grid)
+
+
+def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptions = ChartOptions(),
+                  max_grid: int | None = None) -> Chart:
+    """Lay cut's boundary on a G x G grid and parametrize the interior (cut is not changed, so one
+    cut serves several grids). G doubles up to max_grid (default G) while the segments do not fit."""
+    t1 = time.perf_counter()
+    segments = [dataclasses.replace(seg) for seg in cut.segments]
+    cut_faces, source, loop = cut.cut_faces, cut.source, cut.loop
     requested, top = grid, max(grid, max_grid or grid)
     while not lay_out(segments, grid):
         if grid * 2 > top:
@@ -273,14 +314,9 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
                        f"{len(area)} triangles", anim.source)
     t_param = time.perf_counter() - t1
     chart = Chart(grid=grid, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments,
-                  seconds={"cut": t_cut, "param": t_param})
+                  seconds={"cut": cut.seconds, "param": t_param})
     chart.info = {
-        "cut": options.cut,
-        "cut_frames": judges.tolist(),
-        "cut_steps": steps,
-        "cut_edges": int(cut.sum()),
-        "segments": len(segments),
-        "cut_nodes": int(is_node.sum()),
+        **cut.info,
         "param": options.param,
         "param_frame": options.param_frame,
         "param_history": [round(h, 6) for h in history],
