@@ -92,10 +92,16 @@ def chart_grid(size: int, levels: int | None = None) -> int:
 def pixel_scale(chart: Chart, size: int) -> int:
     """Pixels per grid unit of the chart at image side N; GvbError when N - 1 is not a multiple of G."""
     check_size(size)
-    if (size - 1) % chart.grid:
-        raise GvbError(f"this chart has a {chart.grid}-unit boundary grid and cannot be sampled at size {size}; "
+    return side_scale(chart, size)
+
+
+def side_scale(chart: Chart, side: int) -> int:
+    """Pixels per grid unit of the chart drawn as a square of `side` pixels (any side with side - 1 a
+    multiple of G: the atlas places charts of many sides); GvbError otherwise."""
+    if (side - 1) % chart.grid:
+        raise GvbError(f"this chart has a {chart.grid}-unit boundary grid and cannot be sampled at size {side}; "
                        f"use a size of k * {chart.grid} + 1")
-    return (size - 1) // chart.grid
+    return (side - 1) // chart.grid
 
 
 def proxy_edge_lengths(positions: np.ndarray, edges: np.ndarray, max_frames: int = 64) -> np.ndarray:

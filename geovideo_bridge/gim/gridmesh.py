@@ -42,6 +42,16 @@ def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     Faces that collapse after welding (two corners in one group) are dropped, and so are pairs
     of faces folded onto each other; pixels no face uses are left out.
     """
+    used, faces, uv_pixels, faces_uv = grid_mesh_pixels(size, groups, step)
+    r, c = np.divmod(uv_pixels, size)
+    uv = np.stack([c, r], axis=1) / (size - 1)
+    return GridMesh(vertex_pixels=used, faces=faces, uv=uv, faces_uv=faces_uv)
+
+
+def grid_mesh_pixels(size: int, groups: list[list[int]], step: int = 1
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """grid_mesh's parts with texture coordinates as flat pixel ids: (vertex_pixels (M,), faces (F, 3),
+    uv_pixels (U,), faces_uv (F, 3))."""
     coarse = np.arange(0, size, step)
     n = len(coarse)
     pixel_of = (coarse[:, None] * size + coarse[None, :]).ravel()  # coarse index -> flat pixel
@@ -61,7 +71,4 @@ def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     tri_px, welded = tri_px[single], welded[single]
     used, faces = np.unique(welded, return_inverse=True)
     uv_pixels, faces_uv = np.unique(tri_px, return_inverse=True)
-    r, c = np.divmod(uv_pixels, size)
-    uv = np.stack([c, r], axis=1) / (size - 1)
-    return GridMesh(vertex_pixels=used, faces=faces.reshape(-1, 3).astype(np.int64), uv=uv,
-                    faces_uv=faces_uv.reshape(-1, 3).astype(np.int64))
+    return (used, faces.reshape(-1, 3).astype(np.int64), uv_pixels, faces_uv.reshape(-1, 3).astype(np.int64))

@@ -13,7 +13,7 @@ import zlib
 
 import numpy as np
 
-from ..chart.chart import Chart, pixel_scale
+from ..chart.chart import Chart, side_scale
 from ..errors import GvbError
 
 ATTACHMENT = "gvb-connectivity.bin"
@@ -36,7 +36,7 @@ def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
     first[source[::-1]] = copies[::-1]  # the lowest copy wins
     if (first < 0).any():
         raise ValueError(f"{int((first < 0).sum())} vertices have no copy in the chart")
-    return chart.uv[first] * pixel_scale(chart, size)
+    return chart.uv[first] * side_scale(chart, size)
 
 
 def encode(faces: np.ndarray, places: np.ndarray, size: int) -> bytes:

@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..chart.boundary import perimeter_pixels
-from ..chart.chart import Chart, pixel_scale
+from ..chart.chart import Chart, side_scale
 
 
 def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +67,7 @@ def boundary_rows(chart: Chart, n_vertices: int, size: int) -> tuple[np.ndarray,
     Pixel k of a cut segment and pixel length - k of its mate get the same row, computed once
     on the segment with the lower index, so both decode to bit-identical positions.
     """
-    side, scale = size - 1, pixel_scale(chart, size)
+    side, scale = size - 1, side_scale(chart, size)
     rows, cols, vals = [], [], []
     for s, seg in enumerate(chart.segments):
         length = seg.length * scale
@@ -92,7 +92,7 @@ def boundary_rows(chart: Chart, n_vertices: int, size: int) -> tuple[np.ndarray,
 def sampling_matrix(chart: Chart, n_vertices: int, size: int) -> sp.csr_matrix:
     """S (N*N, V) at image side N: row r holds the weights of original vertices for pixel r = row * N + column."""
     n_pix = size * size
-    tri, bary = rasterize(chart.uv * pixel_scale(chart, size), chart.faces, size)
+    tri, bary = rasterize(chart.uv * side_scale(chart, size), chart.faces, size)
     corners = chart.faces[tri]  # (N*N, 3) cut-mesh vertices
     b = sp.csr_matrix((bary.ravel(), (np.repeat(np.arange(n_pix), 3), corners.ravel())),
                       shape=(n_pix, chart.lift.shape[0]))

@@ -7,7 +7,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..chart.boundary import perimeter_pixels
-from ..chart.chart import Chart, pixel_scale
+from ..chart.chart import Chart, side_scale
 
 
 def seam_groups(chart: Chart, size: int) -> list[list[int]]:
@@ -16,7 +16,7 @@ def seam_groups(chart: Chart, size: int) -> list[list[int]]:
     Pixel k of a cut segment mates with pixel length - k of the other copy; chains of mates
     through cut-nodes merge into one group.
     """
-    n_perim, scale = 4 * (size - 1), pixel_scale(chart, size)
+    n_perim, scale = 4 * (size - 1), side_scale(chart, size)
     a, b = [], []
     for s, seg in enumerate(chart.segments):
         if seg.mate > s:
@@ -38,7 +38,7 @@ def seam_groups(chart: Chart, size: int) -> list[list[int]]:
 
 def cut_nodes(chart: Chart, size: int) -> list[dict]:
     """Each cut-node's original vertex id and the flat pixel ids where it sits on the perimeter."""
-    pix, scale = perimeter_pixels(size), pixel_scale(chart, size)
+    pix, scale = perimeter_pixels(size), side_scale(chart, size)
     nodes: dict[int, list[int]] = {}
     for seg in chart.segments:
         nodes.setdefault(int(seg.vertices[0]), []).append(int(pix[(seg.start * scale) % len(pix)]))

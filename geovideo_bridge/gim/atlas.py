@@ -1,0 +1,354 @@
+"""The atlas: one chart per connected part, packed as squares into one N x N geometry image.
+
+Multi-chart geometry images (Sander, Wood, Gortler, Snyder & Hoppe, SGP 2003) pack charts into one
+image and close the seams between them after decoding; here every chart is a square geometry
+image of its own (cut, square boundary, stretch-minimized interior), placed at a pixel rectangle.
+The atlas is the one owner of the map from chart units to image pixels:
+
+    pixel (row, column) of chart i = (row_i, col_i) + chart.uv (u -> column, v -> row) * scale_i,
+    scale_i = (side_i - 1) / chart.grid = 2^L.
+
+Alignment: every chart's offset and (side - 1) are multiples of 2^L, so decimating the image by
+2^l (l <= L) keeps every chart's corners and cut-nodes on pixels: each level of detail is again an
+atlas of smaller charts, crack-free within each part. Charts are at least 4 * 2^L + 1 pixels wide
+(5 at the coarsest level: a 3 x 3 grid cannot keep a closed surface's seams apart, see
+levels.max_level), and at least 2 gutter pixels (outside every chart) separate two charts at
+level 0; gutter pixels copy the nearest chart pixel, so lossy coding sees smooth content.
+
+A single part gives an atlas of one chart filling the image: exactly the single-chart result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+
+from ..animation import Animation
+from ..chart.boundary import lay_out
+from ..chart.chart import (Chart, ChartCut, ChartOptions, build_chart, chart_grid, chart_on_grid, check_size,
+                           cut_chart, default_lod_levels, pixel_scale)
+from ..errors import GvbError
+from .gridmesh import GridMesh, grid_mesh_pixels
+from .original import vertex_places
+from .sampling import sampling_matrix
+from .seams import cut_nodes, seam_groups
+
+MIN_COARSE_SIDE = 5  # pixels of a chart at the coarsest level
+MIN_GUTTER = 2  # pixels between two charts at level 0
+PROVISIONAL_GRID = 8  # grid of the first parametrization, which only measures each part's stretch
+
+
+@dataclass(frozen=True)
+class AtlasChart:
+    """One chart placed in the image.
+
+    chart:    the part's chart (its lift is over the part's own vertices, 0..V_i - 1).
+    vertices: (V_i,) int64 vertex id in the whole mesh of each of the part's vertices.
+    row, col: pixel offset of the chart's corner (0, 0) in the N x N image.
+    side:     s_i, the chart's square is pixels [row, row + s_i) x [col, col + s_i).
+    """
+
+    chart: Chart
+    vertices: np.ndarray
+    row: int
+    col: int
+    side: int
+
+
+@dataclass(frozen=True)
+class Atlas:
+    """Charts packed into one N x N image with L levels of detail (see the module's docstring)."""
+
+    size: int
+    levels: int
+    charts: tuple[AtlasChart, ...]
+
+    @property
+    def rects(self) -> np.ndarray:
+        """(K, 3) int64 (row, col, side) of every chart in pixels at level 0."""
+        return np.array([[c.row, c.col, c.side] for c in self.charts], dtype=np.int64).reshape(-1, 3)
+
+
+def part_animation(anim: Animation, faces: np.ndarray) -> tuple[Animation, np.ndarray]:
+    """(the sub-animation of faces (F_i, 3) over their own vertices, its vertex ids (V_i,) in anim)."""
+    vertices, local = np.unique(faces, return_inverse=True)
+    sub = dataclasses.replace(anim, faces=local.reshape(-1, 3).astype(np.int64), positions=anim.positions[:, vertices],
+                              uv=None, faces_uv=None, texture=None, colors=None)
+    return sub, vertices.astype(np.int64)
+
+
+def fitting_grid(cut: ChartCut) -> int:
+    """The smallest grid G whose perimeter lays out every segment of cut."""
+    grid = cut.min_grid()
+    while not lay_out([dataclasses.replace(s) for s in cut.segments], grid):
+        grid += 1
+    return grid
+
+
+def gap_units(levels: int) -> int:
+    """Units of 2^L pixels between the far side of one chart and the next chart's offset: the
+    smallest number that leaves a gutter of MIN_GUTTER pixels (g 2^L - 1 >= 2)."""
+    return -(-(MIN_GUTTER + 1) // (1 << levels))
+
+
+def pack_squares(sides: np.ndarray, bin_side: int) -> np.ndarray | None:
+    """Place squares of integer sides (K,) without overlap in a B x B bin, largest first.
+
+    Two greedy rules are tried, each square taking the free position that is first in row-major
+    order, or the one that keeps the packed region's bounding square smallest; the first that
+    places every square wins. Returns (K, 2) int64 (row, col) or None.
+    """
+    for rule in ("rows", "square"):
+        placed = _greedy_pack(np.asarray(sides, dtype=np.int64), bin_side, rule)
+        if placed is not None:
+            return placed
+    return None
+
+
+def _greedy_pack(sides: np.ndarray, bin_side: int, rule: str) -> np.ndarray | None:
+    occupied = np.zeros((bin_side, bin_side), dtype=np.int32)
+    out = np.zeros((len(sides), 2), dtype=np.int64)
+    for k in np.lexsort((np.arange(len(sides)), -sides)):
+        w = int(sides[k])
+        if w > bin_side:
+            return None
+        sat = np.zeros((bin_side + 1, bin_side + 1), dtype=np.int32)
+        sat[1:, 1:] = occupied.cumsum(0).cumsum(1)
+        window = sat[w:, w:] - sat[:-w, w:] - sat[w:, :-w] + sat[:-w, :-w]
+        free = np.argwhere(window == 0)  # row-major order
+        if not len(free):
+            return None
+        pick = 0 if rule == "rows" else int(np.argmin(np.maximum(free[:, 0], free[:, 1]) * bin_side * 2
+                                                       + free[:, 0] + free[:, 1]))
+        r, c = free[pick]
+        occupied[r:r + w, c:c + w] = 1
+        out[k] = r, c
+    return out
+
+
+def fit_grids(weights: np.ndarray, min_grids: np.ndarray, size: int, levels: int
+              ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Grids G_i (K,) and unit offsets (K, 2) of the largest packing of charts at L levels.
+
+    Chart i is G_i 2^L + 1 pixels wide, G_i = max(min_grids_i, floor(lam sqrt(weights_i))), with
+    the one scale lam as large as fits (bisection), then charts grown one unit at a time, the most
+    undersized first, while they fit. None when even the minimum grids do not fit.
+    """
+    unit, gap = 1 << levels, gap_units(levels)
+    bin_side = (size - 1) // unit + gap
+    root = np.sqrt(np.maximum(weights, 1e-300))
+
+    def grids(lam: float) -> np.ndarray:
+        return np.maximum(min_grids, np.floor(lam * root).astype(np.int64))
+
+    best = pack_squares(min_grids + gap, bin_side)
+    if best is None:
+        return None
+    best_g = min_grids.copy()
+    lo, hi = 0.0, (bin_side - gap + 1) / root.max()
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        g = grids(mid)
+        placed = pack_squares(g + gap, bin_side) if (g + gap).astype(float) @ (g + gap) <= bin_side ** 2 else None
+        if placed is None:
+            hi = mid
+        else:
+            lo, best, best_g = mid, placed, g
+    for k in np.argsort(best_g / root, kind="stable"):  # grow the most undersized first
+        while True:
+            g = best_g.copy()
+            g[k] += 1
+            placed = pack_squares(g + gap, bin_side)
+            if placed is None:
+                break
+            best, best_g = placed, g
+    return best_g, best
+
+
+def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOptions = ChartOptions(),
+                levels: int | None = None, progress: Callable[[str], None] | None = None) -> Atlas:
+    """Chart every part of anim and pack the charts into one N x N image.
+
+    labels: (F,) int part of each face (0..P-1, e.g. repair.mesh_parts(...).labels). One part
+    gives pipeline.pack's single chart (build_chart on the whole animation with today's grid
+    rules). Several: each part is cut once, parametrized at a provisional grid to measure its
+    mean L2 stretch sigma_i, and given image area in proportion to area_i * sigma_i (Sander et al.
+    2001: that minimizes the summed squared sampling error); levels: L, default as many as keep
+    every chart at least MIN_COARSE_SIDE pixels at the coarsest level, at most chart_grid's default.
+    GvbError when the parts do not fit the image even at their minimum size.
+    """
+    check_size(size)
+    say = progress or (lambda msg: None)
+    labels = np.asarray(labels, dtype=np.int64)
+    n_parts = int(labels.max()) + 1 if len(labels) else 0
+    if n_parts <= 1:
+        chart = build_chart(anim, chart_grid(size, levels), options, max_grid=size - 1 if levels is None else None,
+                            progress=say)
+        scale = pixel_scale(chart, size)
+        return Atlas(size=size, levels=int(np.log2(scale)),
+                     charts=(AtlasChart(chart, np.arange(anim.n_vertices, dtype=np.int64), 0, 0, size),))
+    parts = [part_animation(anim, anim.faces[labels == i]) for i in range(n_parts)]
+    say(f"cutting {n_parts} parts")
+    cuts = [cut_chart(sub, options) for sub, _ in parts]
+    min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(c)) for c in cuts], dtype=np.int64)
+    lv = atlas_levels(min_grids, size, levels, anim.source)
+    first = [chart_on_grid(sub, cut, int(max(g, PROVISIONAL_GRID)), options)
+             for (sub, _), cut, g in zip(parts, cuts, min_grids)]
+    frame = options.param_frame
+    area = np.array([surface_area(sub.positions[frame], sub.faces) for sub, _ in parts])
+    weights = area * np.array([c.info["mean_l2_stretch"] for c in first])
+    grids, offsets = fit_grids(weights, min_grids, size, lv)
+    unit = 1 << lv
+    say(f"packed {n_parts} charts with {lv} levels of detail")
+    charts = []
+    for i, ((sub, vertices), cut, g) in enumerate(zip(parts, cuts, grids)):
+        chart = first[i] if first[i].grid == g else chart_on_grid(sub, cut, int(g), options)
+        charts.append(AtlasChart(chart, vertices, int(offsets[i, 0]) * unit, int(offsets[i, 1]) * unit,
+                                 int(g) * unit + 1))
+    return Atlas(size=size, levels=lv, charts=tuple(charts))
+
+
+def atlas_levels(min_grids: np.ndarray, size: int, levels: int | None, source) -> int:
+    """L: the given levels, or the most (at most default_lod_levels) at which charts of min_grids (K,)
+    units fit the N x N image; GvbError when they fit at none."""
+    top = default_lod_levels(size) if levels is None else levels
+    chart_grid(size, top)  # GvbError for more levels than the image has
+    for lv in range(top, -1 if levels is None else top - 1, -1):
+        bin_side = (size - 1) // (1 << lv) + gap_units(lv)
+        if pack_squares(min_grids + gap_units(lv), bin_side) is not None:
+            return lv
+    raise GvbError(f"{len(min_grids)} parts do not fit a {size}x{size} image at {MIN_COARSE_SIDE}x{MIN_COARSE_SIDE} "
+                   "pixels or more each; use a larger --size" + ("" if levels is None else " or fewer --lod-levels"),
+                   source)
+
+
+def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Total area of faces (F, 3) over verts (V, 3), model units squared."""
+    tri = verts[faces]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+
+
+def chart_labels(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N, N) int64 chart of every pixel, -1 for gutter pixels."""
+    out = np.full((size, size), -1, dtype=np.int64)
+    for k, (r, c, s) in enumerate(np.asarray(rects).reshape(-1, 3)):
+        out[r:r + s, c:c + s] = k
+    return out
+
+
+def chart_mask(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N, N) bool, True on chart pixels."""
+    return chart_labels(size, rects) >= 0
+
+
+def packing_efficiency(size: int, rects: np.ndarray) -> float:
+    """Chart pixels / N^2."""
+    return float(chart_mask(size, rects).sum()) / (size * size)
+
+
+def level_rects(rects: np.ndarray, level: int) -> np.ndarray:
+    """(K, 3) (row, col, side) of every chart in the image decimated by 2^level."""
+    r = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
+    return np.stack([r[:, 0] >> level, r[:, 1] >> level, ((r[:, 2] - 1) >> level) + 1], axis=1)
+
+
+def to_image(local: np.ndarray, side: int, row: int, col: int, size: int) -> np.ndarray:
+    """Flat pixel ids of a side x side chart image placed at (row, col) -> flat ids in the N x N image."""
+    r, c = np.divmod(np.asarray(local, dtype=np.int64), side)
+    return (r + row) * size + c + col
+
+
+def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N*N,) int64 flat id of the nearest chart pixel of every pixel (itself on a chart pixel)."""
+    mask = chart_mask(size, rects)
+    if mask.all():
+        return np.arange(size * size, dtype=np.int64)
+    _, (ri, ci) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    return (ri * size + ci).ravel().astype(np.int64)
+
+
+def atlas_sampling_matrix(atlas: Atlas, n_vertices: int) -> sp.csr_matrix:
+    """S (N*N, V): geometry image of a frame = S @ positions (V, 3). Each chart's own sampling
+    matrix at its side, moved into its rectangle and onto the mesh's vertex ids; a gutter pixel
+    takes the row of its nearest chart pixel."""
+    n = atlas.size
+    rows, cols, vals = [], [], []
+    for c in atlas.charts:
+        s = sampling_matrix(c.chart, len(c.vertices), c.side).tocoo()
+        rows.append(to_image(s.row, c.side, c.row, c.col, n))
+        cols.append(c.vertices[s.col])
+        vals.append(s.data)
+    placed = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                           shape=(n * n, n_vertices))
+    placed.sort_indices()
+    nearest = nearest_chart_pixel(n, atlas.rects)
+    if np.array_equal(nearest, np.arange(n * n)):
+        return placed
+    return placed[nearest]
+
+
+def atlas_seam_groups(atlas: Atlas) -> list[list[int]]:
+    """Every chart's seam groups (seams.seam_groups) as flat pixel ids of the N x N image, sorted."""
+    groups = []
+    for c in atlas.charts:
+        groups += [sorted(to_image(g, c.side, c.row, c.col, atlas.size).tolist())
+                   for g in seam_groups(c.chart, c.side)]
+    return sorted(groups)
+
+
+def atlas_cut_nodes(atlas: Atlas) -> list[dict]:
+    """Every chart's cut-nodes (seams.cut_nodes): vertex ids of the whole mesh, pixels of the image."""
+    nodes = []
+    for c in atlas.charts:
+        nodes += [{"vertex": int(c.vertices[node["vertex"]]),
+                   "pixels": sorted(to_image(node["pixels"], c.side, c.row, c.col, atlas.size).tolist())}
+                  for node in cut_nodes(c.chart, c.side)]
+    return sorted(nodes, key=lambda node: node["vertex"])
+
+
+def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step: int = 1) -> GridMesh:
+    """The grid mesh of every chart (gridmesh.grid_mesh on its rectangle, decimated by step, its seam
+    groups welded), vertex ids running on from chart to chart; gutter pixels are not meshed.
+
+    Works from the sideband alone: rects (K, 3) (row, col, side), groups as flat image pixel ids.
+    Texture coordinates are the pixels' (column, row) / (N - 1) in the whole image.
+    """
+    rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
+    labels = chart_labels(size, rects).ravel()
+    by_chart: list[list[list[int]]] = [[] for _ in rects]
+    for g in groups:
+        by_chart[labels[g[0]]].append(g)
+    parts, n_vertices, n_uv = [], 0, 0
+    for (r0, c0, s), chart_groups in zip(rects.tolist(), by_chart):
+        local = [((np.asarray(g) // size - r0) * s + np.asarray(g) % size - c0).tolist() for g in chart_groups]
+        used, faces, uv_pixels, faces_uv = grid_mesh_pixels(s, local, step)
+        parts.append((to_image(used, s, r0, c0, size), faces + n_vertices, to_image(uv_pixels, s, r0, c0, size),
+                      faces_uv + n_uv))
+        n_vertices, n_uv = n_vertices + len(used), n_uv + len(uv_pixels)
+    vertex_pixels, faces, uv_pixels, faces_uv = (np.concatenate(x) for x in zip(*parts))
+    r, c = np.divmod(uv_pixels, size)
+    return GridMesh(vertex_pixels=vertex_pixels, faces=faces, uv=np.stack([c, r], axis=1) / (size - 1),
+                    faces_uv=faces_uv)
+
+
+def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:
+    """(V, 2) float64 (column, row) pixel coordinates of every vertex of the mesh in the image
+    (original.vertex_places of its part's chart, moved to the chart's rectangle)."""
+    places = np.full((n_vertices, 2), np.nan)
+    for c in atlas.charts:
+        places[c.vertices] = vertex_places(c.chart, len(c.vertices), c.side) + [c.col, c.row]
+    if np.isnan(places).any():
+        raise ValueError(f"{int(np.isnan(places[:, 0]).sum())} vertices are in no chart")
+    return places
+
+
+def atlas_sideband(atlas: Atlas) -> dict:
+    """The sideband's description of the atlas: levels, and per chart its rectangle, grid and vertex count."""
+    return {"levels": atlas.levels,
+            "charts": [{"row": c.row, "col": c.col, "side": c.side, "grid": c.chart.grid,
+                        "vertices": int(len(c.vertices))} for c in atlas.charts]}
