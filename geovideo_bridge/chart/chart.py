@@ -290,9 +290,10 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
 
 
 def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptions = ChartOptions(),
-                  max_grid: int | None = None) -> Chart:
+                  max_grid: int | None = None, rotation: int | None = None) -> Chart:
     """Lay cut's boundary on a G x G grid and parametrize the interior (cut is not changed, so one
-    cut serves several grids). G doubles up to max_grid (default G) while the segments do not fit."""
+    cut serves several grids). G doubles up to max_grid (default G) while the segments do not fit.
+    rotation: the boundary shift in grid units (0 <= r < G) instead of best_rotation's search."""
     t1 = time.perf_counter()
     segments = [dataclasses.replace(seg) for seg in cut.segments]
     cut_faces, source, loop = cut.cut_faces, cut.source, cut.loop
@@ -305,9 +306,10 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
                            "with --lod-levels 0)", anim.source)
         grid *= 2
     pos = vertex_perimeter_positions(segments, len(loop))
-    rotation = 0
-    if options.rotations > 1:
-        rotation = best_rotation(cut_faces, source, loop, pos, grid, anim, options)
+    shift = rotation is not None or options.rotations > 1
+    if rotation is None:
+        rotation = best_rotation(cut_faces, source, loop, pos, grid, anim, options) if options.rotations > 1 else 0
+    if shift:
         for seg in segments:
             seg.start = (seg.start + rotation) % (4 * grid)
         pos = (pos + rotation) % (4 * grid)

@@ -99,11 +99,13 @@ def gap_units(levels: int) -> int:
 def pack_squares(sides: np.ndarray, bin_side: int) -> np.ndarray | None:
     """Place squares of integer sides (K,) without overlap in a B x B bin, largest first.
 
-    Two greedy rules are tried, each square taking the free position that is first in row-major
-    order, or the one that keeps the packed region's bounding square smallest; the first that
-    places every square wins. Returns (K, 2) int64 (row, col) or None.
+    Greedy rules, tried in turn until one places every square: each square takes the free position
+    that touches the most occupied cells and bin walls along its sides (the contact-point rule,
+    first in row-major order among equals), or the first free position in row-major order, or the
+    one that keeps the packed region's bounding square smallest. Returns (K, 2) int64 (row, col)
+    or None.
     """
-    for rule in ("rows", "square"):
+    for rule in ("contact", "rows", "square"):
         placed = _greedy_pack(np.asarray(sides, dtype=np.int64), bin_side, rule)
         if placed is not None:
             return placed
@@ -111,23 +113,35 @@ def pack_squares(sides: np.ndarray, bin_side: int) -> np.ndarray | None:
 
 
 def _greedy_pack(sides: np.ndarray, bin_side: int, rule: str) -> np.ndarray | None:
-    occupied = np.zeros((bin_side, bin_side), dtype=np.int32)
+    b = bin_side
+    occupied = np.ones((b + 2, b + 2), dtype=np.int32)  # a wall of occupied cells around the bin
+    occupied[1:-1, 1:-1] = 0
     out = np.zeros((len(sides), 2), dtype=np.int64)
     for k in np.lexsort((np.arange(len(sides)), -sides)):
         w = int(sides[k])
-        if w > bin_side:
+        if w > b:
             return None
-        sat = np.zeros((bin_side + 1, bin_side + 1), dtype=np.int32)
-        sat[1:, 1:] = occupied.cumsum(0).cumsum(1)
+        inner = occupied[1:-1, 1:-1]
+        sat = np.zeros((b + 1, b + 1), dtype=np.int32)
+        sat[1:, 1:] = inner.cumsum(0).cumsum(1)
         window = sat[w:, w:] - sat[:-w, w:] - sat[w:, :-w] + sat[:-w, :-w]
         free = np.argwhere(window == 0)  # row-major order
         if not len(free):
             return None
-        pick = 0 if rule == "rows" else int(np.argmin(np.maximum(free[:, 0], free[:, 1]) * bin_side * 2
-                                                       + free[:, 0] + free[:, 1]))
-        r, c = free[pick]
-        occupied[r:r + w, c:c + w] = 1
-        out[k] = r, c
+        r, c = free[:, 0], free[:, 1]
+        if rule == "contact":
+            run_r = np.concatenate([np.zeros((b + 2, 1), np.int32), occupied.cumsum(1)], axis=1)
+            run_c = np.concatenate([np.zeros((1, b + 2), np.int32), occupied.cumsum(0)], axis=0)
+            # padded coordinates: the square covers rows r + 1 .. r + w, columns c + 1 .. c + w
+            touch = (run_r[r, c + 1 + w] - run_r[r, c + 1] + run_r[r + 1 + w, c + 1 + w] - run_r[r + 1 + w, c + 1]
+                     + run_c[r + 1 + w, c] - run_c[r + 1, c] + run_c[r + 1 + w, c + 1 + w] - run_c[r + 1, c + 1 + w])
+            pick = int(np.argmax(touch))
+        elif rule == "rows":
+            pick = 0
+        else:
+            pick = int(np.argmin(np.maximum(r, c) * b * 2 + r + c))
+        out[k] = r[pick], c[pick]
+        occupied[r[pick] + 1:r[pick] + 1 + w, c[pick] + 1:c[pick] + 1 + w] = 1
     return out
 
 
@@ -136,8 +150,8 @@ def fit_grids(weights: np.ndarray, min_grids: np.ndarray, size: int, levels: int
     """Grids G_i (K,) and unit offsets (K, 2) of the largest packing of charts at L levels.
 
     Chart i is G_i 2^L + 1 pixels wide, G_i = max(min_grids_i, floor(lam sqrt(weights_i))), with
-    the one scale lam as large as fits (bisection), then charts grown one unit at a time, the most
-    undersized first, while they fit. None when even the minimum grids do not fit.
+    the one scale lam as large as fits (bisection), then charts grown one unit at a time, always the
+    most undersized (G_i / sqrt(weights_i) smallest) that still fits. None when even the minimum grids do not fit.
     """
     unit, gap = 1 << levels, gap_units(levels)
     bin_side = (size - 1) // unit + gap
@@ -159,13 +173,15 @@ def fit_grids(weights: np.ndarray, min_grids: np.ndarray, size: int, levels: int
             hi = mid
         else:
             lo, best, best_g = mid, placed, g
-    for k in np.argsort(best_g / root, kind="stable"):  # grow the most undersized first
-        while True:
-            g = best_g.copy()
-            g[k] += 1
-            placed = pack_squares(g + gap, bin_side)
-            if placed is None:
-                break
+    frozen = np.zeros(len(best_g), dtype=bool)
+    while not frozen.all():  # one unit to the most undersized chart that can still grow
+        k = int(np.argmin(np.where(frozen, np.inf, (best_g + 1) / root)))
+        g = best_g.copy()
+        g[k] += 1
+        placed = pack_squares(g + gap, bin_side)
+        if placed is None:
+            frozen[k] = True
+        else:
             best, best_g = placed, g
     return best_g, best
 
@@ -177,7 +193,8 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
     labels: (F,) int part of each face (0..P-1, e.g. repair.mesh_parts(...).labels). One part
     gives pipeline.pack's single chart (build_chart on the whole animation with today's grid
     rules). Several: each part is cut once, parametrized at a provisional grid to measure its
-    mean L2 stretch sigma_i, and given image area in proportion to area_i * sigma_i (Sander et al.
+    mean L2 stretch sigma_i (and choose its boundary rotation, kept as a fraction of the side for
+    the final grid), and given image area in proportion to area_i * sigma_i (Sander et al.
     2001: that minimizes the summed squared sampling error); levels: L, default as many as keep
     every chart at least MIN_COARSE_SIDE pixels at the coarsest level, at most chart_grid's default.
     GvbError when the parts do not fit the image even at their minimum size.
@@ -207,7 +224,8 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
     say(f"packed {n_parts} charts with {lv} levels of detail")
     charts = []
     for i, ((sub, vertices), cut, g) in enumerate(zip(parts, cuts, grids)):
-        chart = first[i] if first[i].grid == g else chart_on_grid(sub, cut, int(g), options)
+        turn = first[i].info["boundary_rotation"] * int(g) // first[i].grid  # the same fraction of a side
+        chart = first[i] if first[i].grid == g else chart_on_grid(sub, cut, int(g), options, rotation=turn)
         charts.append(AtlasChart(chart, vertices, int(offsets[i, 0]) * unit, int(offsets[i, 1]) * unit,
                                  int(g) * unit + 1))
     return Atlas(size=size, levels=lv, charts=tuple(charts))
