@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -91,10 +92,16 @@ def chart_grid(size: int, levels: int | None = None) -> int:
 def pixel_scale(chart: Chart, size: int) -> int:
     """Pixels per grid unit of the chart at image side N; GvbError when N - 1 is not a multiple of G."""
     check_size(size)
-    if (size - 1) % chart.grid:
-        raise GvbError(f"this chart has a {chart.grid}-unit boundary grid and cannot be sampled at size {size}; "
+    return side_scale(chart, size)
+
+
+def side_scale(chart: Chart, side: int) -> int:
+    """Pixels per grid unit of the chart drawn as a square of `side` pixels (any side with side - 1 a
+    multiple of G: the atlas places charts of many sides); GvbError otherwise."""
+    if (side - 1) % chart.grid:
+        raise GvbError(f"this chart has a {chart.grid}-unit boundary grid and cannot be sampled at size {side}; "
                        f"use a size of k * {chart.grid} + 1")
-    return (size - 1) // chart.grid
+    return (side - 1) // chart.grid
 
 
 def proxy_edge_lengths(positions: np.ndarray, edges: np.ndarray, max_frames: int = 64) -> np.ndarray:
@@ -206,13 +213,31 @@ def check_options(options: ChartOptions, n_frames: int) -> None:
         raise GvbError("--cut-frames must be at least 1")
 
 
-def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,
-                progress: Callable[[str], None] | None = None) -> Chart:
-    """Cut anim into a disk, lay its boundary on a G x G grid and parametrize the interior.
+@dataclass
+class ChartCut:
+    """The grid-independent half of a chart: the cut, the opened mesh and its boundary segments.
 
-    grid: G, see Chart; when the cut has too many segments for G, G doubles up to max_grid
-    (default G) before a GvbError names the size needed.
+    cut_faces: (Fc, 3) cut-mesh triangles over cut-mesh vertices with original ids source (Vc,);
+    loop:      (B,) cut-mesh boundary loop, starting at a cut-node;
+    segments:  the boundary segments (not yet laid out on a grid);
+    info:      the cut's figures for Chart.info; seconds: its time.
     """
+
+    cut_faces: np.ndarray
+    source: np.ndarray
+    loop: np.ndarray
+    segments: list[Segment]
+    info: dict
+    seconds: float
+
+    def min_grid(self) -> int:
+        """The smallest grid G whose perimeter 4G holds every segment's minimum length (at least 2)."""
+        return max(2, -(-sum(s.min_length for s in self.segments) // 4))
+
+
+def cut_chart(anim: Animation, options: ChartOptions = ChartOptions(),
+              progress: Callable[[str], None] | None = None) -> ChartCut:
+    """Cut anim into a disk and split its boundary into segments (paper section 4.1); no grid yet."""
     check_options(options, anim.n_frames)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -228,7 +253,6 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
         cut, steps = grown.cut, grown.steps
     t_cut = time.perf_counter() - t0
 
-    t1 = time.perf_counter()
     cut_faces, source = open_along_cut(faces, topo, cut)
     loop = check_disk(cut_faces, anim.source)
     open_edges = cut | (topo.edge_faces == 1)
@@ -249,6 +273,30 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
 
     segments = split_segments(loop_orig, is_node, is_border, edge_length)
     keep_loops_open(segments, {int(v): k for k, lp in enumerate(boundary_loops(faces)) for v in lp})
+    info = {"cut": options.cut, "cut_frames": judges.tolist(), "cut_steps": steps, "cut_edges": int(cut.sum()),
+            "segments": len(segments), "cut_nodes": int(is_node.sum())}
+    return ChartCut(cut_faces=cut_faces, source=source, loop=loop, segments=segments, info=info,
+                    seconds=t_cut)
+
+
+def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,
+                progress: Callable[[str], None] | None = None) -> Chart:
+    """Cut anim into a disk, lay its boundary on a G x G grid and parametrize the interior.
+
+    grid: G, see Chart; when the cut has too many segments for G, G doubles up to max_grid
+    (default G) before a GvbError names the size needed.
+    """
+    return chart_on_grid(anim, cut_chart(anim, options, progress), grid, options, max_grid)
+
+
+def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptions = ChartOptions(),
+                  max_grid: int | None = None, rotation: int | None = None) -> Chart:
+    """Lay cut's boundary on a G x G grid and parametrize the interior (cut is not changed, so one
+    cut serves several grids). G doubles up to max_grid (default G) while the segments do not fit.
+    rotation: the boundary shift in grid units (0 <= r < G) instead of best_rotation's search."""
+    t1 = time.perf_counter()
+    segments = [dataclasses.replace(seg) for seg in cut.segments]
+    cut_faces, source, loop = cut.cut_faces, cut.source, cut.loop
     requested, top = grid, max(grid, max_grid or grid)
     while not lay_out(segments, grid):
         if grid * 2 > top:
@@ -258,9 +306,10 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
                            "with --lod-levels 0)", anim.source)
         grid *= 2
     pos = vertex_perimeter_positions(segments, len(loop))
-    rotation = 0
-    if options.rotations > 1:
-        rotation = best_rotation(cut_faces, source, loop, pos, grid, anim, options)
+    shift = rotation is not None or options.rotations > 1
+    if rotation is None:
+        rotation = best_rotation(cut_faces, source, loop, pos, grid, anim, options) if options.rotations > 1 else 0
+    if shift:
         for seg in segments:
             seg.start = (seg.start + rotation) % (4 * grid)
         pos = (pos + rotation) % (4 * grid)
@@ -273,14 +322,9 @@ def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOp
                        f"{len(area)} triangles", anim.source)
     t_param = time.perf_counter() - t1
     chart = Chart(grid=grid, faces=cut_faces, lift=lift, uv=uv, loop=loop, segments=segments,
-                  seconds={"cut": t_cut, "param": t_param})
+                  seconds={"cut": cut.seconds, "param": t_param})
     chart.info = {
-        "cut": options.cut,
-        "cut_frames": judges.tolist(),
-        "cut_steps": steps,
-        "cut_edges": int(cut.sum()),
-        "segments": len(segments),
-        "cut_nodes": int(is_node.sum()),
+        **cut.info,
         "param": options.param,
         "param_frame": options.param_frame,
         "param_history": [round(h, 6) for h in history],
