@@ -112,7 +112,7 @@ def _set(d, dotted, value):
 
 
 @pytest.mark.parametrize("key, value, message", [
-    ("version", 3, "file format version 3 is newer than this gvb (1); upgrade geovideo-bridge"),
+    ("version", 3, "file format version 3 is newer than this gvb (2); upgrade geovideo-bridge"),
     ("version", 0, "version = 0 must be >= 1"),
     ("format", "other", "format = 'other', expected 'geovideo-bridge'"),
     ("image.size", 32, "image.size = 32 must be 2^k+1"),
@@ -156,7 +156,7 @@ def test_validate_accepts_good_with_unknown_keys():
     no_chart = good_sideband()
     del no_chart["chart"]
     assert validate(no_chart, "f.mkv") is no_chart
-    assert FORMAT_VERSION == 1
+    assert FORMAT_VERSION == 2
     big = good_sideband() | {"image": {"size": 8193, "padding": 0}}
     big["seams"]["groups"] = [[0, 8193 * 8193 - 1]]
     with pytest.raises(GvbError, match="--max-image-size"):

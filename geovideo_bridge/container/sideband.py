@@ -1,27 +1,52 @@
-"""Schema of the JSON sideband (format version 1) and its validation.
+"""The sideband: what a decoder needs besides the track to rebuild the meshes. Format version 2;
+version 1 is still read.
 
-``validate`` walks only the parsed JSON: it runs before any image or mesh array is allocated, so a
-hostile or damaged file cannot make gvb allocate frames x size x size memory it should not. What
-a file may ask for is bounded by ``Limits`` (image side, frame count); a user raises them for an
-unusual file (``gvb unpack --max-image-size``), for one call or for a ``limits_in_effect`` block.
-Every pixel index is checked against the image, every seam and cut-node pixel against its
-perimeter (so seam groups hold at most 4 (N - 1) pixels), every frame index against the frames.
+Defined once, by the frozen dataclasses below (``Sideband`` and its parts): each field's metadata
+says how it is read and checked (``_json``), or, for the bulky arrays, how it is stored (``_packed``).
+The writer (``encode_sideband``), the reader (``decode_sideband``) and the validator (``check``)
+all walk that one definition. On disk, version 2 is
+
+- a JSON header (attachment ``gvb-sideband.json``): sorted keys, compact, ASCII, e.g.
+  ``{"codec": {...}, "coding": {"affine_bits": 11}, "format": "geovideo-bridge", "fps": 30.0,
+  "frames": 16, "image": {"size": 65}, "mesh": {...}, "quantization": {...}, "version": 2}``;
+- the arrays (attachment ``gvb-sideband.bin``): one zlib stream (level 9) of int32 values, stored
+  as their 4 little-endian byte planes (every value's lowest byte first, then every second byte,
+  ...), in the order of the packed fields: frame types (0 I, 1 P, 2 B); coding order as
+  order[k] - k; references as frame - reference; affine maps minus the identity, coefficient by
+  coefficient; seam groups and cut-nodes each as a count, the group lengths, then the groups'
+  j-th pixels for j = 0, 1, ... as differences of border positions (0 at pixel (0, 0), clockwise).
+
+Reading runs before any image or mesh array is allocated, so a hostile or damaged file cannot make
+gvb allocate frames x size x size memory it should not: what a file may ask for is bounded by
+``Limits`` (image side, frame count), and the arrays are inflated only up to the size the header's
+frames and image side allow. Every pixel index is checked against the image, every seam and
+cut-node pixel against its border (so seam groups hold at most 4 (N - 1) pixels), every frame index
+against the frames. Errors are one line, ``<path>: sideband: <field path> ...``.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import zlib
 from contextlib import contextmanager
 from contextvars import ContextVar
-from dataclasses import dataclass
-from typing import Iterator
+from dataclasses import dataclass, field, fields
+from typing import Any, Callable, Collection, Iterator
 
-from ..coding import CODECS
+import numpy as np
+
 from ..errors import GvbError
 
 FORMAT_NAME = "geovideo-bridge"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 FRAME_TYPES = ("I", "P", "B")
 MAX_BITS = 16
+AFFINE_BOUND = 2.0  # affine coefficients are quantized over [-2, 2] (coding/predict.py); not stored
+STREAM_RESIDUAL_OFFSET = 32768  # a stream track stores P/B residuals + this (coding/sequence.py); not stored
+HEADER_NAME, HEADER_MIME = "gvb-sideband.json", "application/json"
+ARRAYS_NAME, ARRAYS_MIME = "gvb-sideband.bin", "application/octet-stream"
+_REFERENCES = {"I": 0, "P": 1, "B": 2}  # references a frame of each type has
 
 
 @dataclass(frozen=True)
@@ -44,7 +69,7 @@ _LIMITS: ContextVar[Limits] = ContextVar("gvb_sideband_limits", default=Limits()
 
 @contextmanager
 def limits_in_effect(limits: Limits | None) -> Iterator[None]:
-    """Within the block, ``validate`` without explicit limits uses ``limits`` (None: the defaults)."""
+    """Within the block, reading without explicit limits uses ``limits`` (None: the defaults)."""
     token = _LIMITS.set(limits or Limits())
     try:
         yield
@@ -54,6 +79,9 @@ def limits_in_effect(limits: Limits | None) -> Iterator[None]:
 
 class _Bad(Exception):
     pass
+
+
+# ---------------------------------------------------------------- checks of single JSON values
 
 
 def _get(d: dict, key: str, where: str):
@@ -90,20 +118,458 @@ def _str(v, name: str) -> str:
     return v
 
 
-def _list(v, name: str, min_len: int = 0) -> list:
-    if not isinstance(v, list):
+def _list(v, name: str, min_len: int = 0) -> list | tuple:
+    if not isinstance(v, (list, tuple)):
         raise _Bad(f"{name} must be a list")
     if len(v) < min_len:
         raise _Bad(f"{name} has {len(v)} entries, needs at least {min_len}")
     return v
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+class _Context:
+    """What a read or a check knows: the limits, the codec names, the version being read, the
+    values read so far by field path ("image.size"), and (version 2) the arrays not yet read."""
+
+    def __init__(self, limits: Limits, codecs: Collection[str], version: int = FORMAT_VERSION,
+                 arrays: "_Cursor | None" = None):
+        self.limits, self.codecs, self.version, self.arrays = limits, codecs, version, arrays
+        self.values: dict[str, Any] = {}
+
+
+Read = Callable[[Any, str, _Context], Any]
+
+
+def _json(read: Read, **kw):
+    """A field stored in the JSON header (both versions): read(value, field path, context)."""
+    return field(metadata={"read": read}, **kw)
+
+
+def _nested(cls, **kw):
+    return field(metadata={"nested": cls}, **kw)
+
+
+# ---------------------------------------------------------------- the arrays of version 2
+
+
+class _Cursor:
+    """Reads int64 values (decoded from the int32 arrays) in order; one-line errors past the end."""
+
+    def __init__(self, values: np.ndarray):
+        self.values, self.at = values, 0
+
+    def take(self, count: int, name: str) -> np.ndarray:
+        if count > len(self.values) - self.at:
+            raise _Bad(f"{name}: the arrays end after {len(self.values)} values, {name} needs "
+                       f"{count} more at value {self.at}")
+        self.at += count
+        return self.values[self.at - count:self.at]
+
+
+@dataclass(frozen=True)
+class _Packed:
+    """A field stored in the arrays (version 2) and as a JSON list (version 1).
+
+    encode(value, sideband) -> int values; decode(cursor, field path, context) -> value;
+    v1(JSON value, field path, context) -> value, checked only for shape (the rest is in ``_relations``).
+    """
+
+    encode: Callable[[Any, "Sideband"], list[int] | np.ndarray]
+    decode: Callable[[_Cursor, str, _Context], Any]
+    v1: Read
+
+
+def _packed(codec: _Packed, **kw):
+    return field(metadata={"packed": codec}, **kw)
+
+
+def _border_position(pixels: np.ndarray, size: int) -> np.ndarray:
+    """Flat pixel ids on the border of an N x N image -> their place on it, 0 .. 4 (N - 1) - 1,
+    clockwise from pixel (0, 0) along the top row."""
+    m = size - 1
+    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
+    return np.select([r == 0, c == m, r == m], [c, m + r, 3 * m - c], 4 * m - r)
+
+
+def _border_pixel(places: np.ndarray, size: int) -> np.ndarray:
+    """The inverse of _border_position (places within 0 .. 4 (N - 1) - 1)."""
+    m = size - 1
+    i = np.asarray(places, dtype=np.int64)
+    r = np.select([i <= m, i <= 2 * m, i <= 3 * m], [0, i - m, m], 4 * m - i)
+    c = np.select([i <= m, i <= 2 * m, i <= 3 * m], [i, m, 3 * m - i], 0)
+    return r * size + c
+
+
+def _encode_groups(groups, size: int) -> np.ndarray:
+    """[count, lengths..., then for j = 0, 1, ...: the j-th border places of the groups that long, as
+    differences]."""
+    lengths = np.array([len(g) for g in groups], dtype=np.int64)
+    out = [np.array([len(groups)]), lengths]
+    for j in range(int(lengths.max(initial=0))):
+        places = _border_position([g[j] for g in groups if len(g) > j], size)
+        out.append(np.diff(places, prepend=0))
+    return np.concatenate(out)
+
+
+def _decode_groups(cursor: _Cursor, name: str, size: int) -> list[tuple[int, ...]]:
+    border = 4 * (size - 1)
+    count = int(cursor.take(1, name)[0])
+    if not 0 <= count <= border:
+        raise _Bad(f"{name} has {count} entries, the {size}x{size} image's border only {border} pixels")
+    lengths = cursor.take(count, name)
+    if len(lengths) and (lengths.min() < 0 or lengths.sum() > border):
+        raise _Bad(f"{name} hold {int(lengths.sum())} pixels (lengths {int(lengths.min())} .. "
+                   f"{int(lengths.max())}), the {size}x{size} image's border only {border}")
+    groups: list[list[int]] = [[] for _ in range(count)]
+    for j in range(int(lengths.max(initial=0))):
+        members = np.flatnonzero(lengths > j)
+        places = np.cumsum(cursor.take(len(members), name))
+        bad = np.flatnonzero((places < 0) | (places >= border))
+        if len(bad):
+            g = int(members[bad[0]])
+            raise _Bad(f"{name}[{g}][{j}] is at border place {int(places[bad[0]])}, outside 0..{border - 1}")
+        for g, p in zip(members.tolist(), _border_pixel(places, size).tolist()):
+            groups[g].append(p)
+    return [tuple(g) for g in groups]
+
+
+def _v1_lists(v, name: str, min_len: int = 0) -> tuple:
+    """A JSON list of lists -> a tuple of tuples (the elements are checked in ``_relations``)."""
+    return tuple(tuple(_list(x, f"{name}[{i}]")) for i, x in enumerate(_list(v, name, min_len)))
+
+
+def _decode_types(cursor: _Cursor, name: str, ctx: _Context) -> str:
+    codes = cursor.take(ctx.values["frames"], name)
+    bad = np.flatnonzero((codes < 0) | (codes > 2))
+    if len(bad):
+        raise _Bad(f"{name}[{bad[0]}] = {codes[bad[0]]} is not one of 0 (I), 1 (P), 2 (B)")
+    return "".join(FRAME_TYPES[k] for k in codes.tolist())
+
+
+def _types_from_list(v, name: str, ctx: _Context) -> str:
+    types, frames = _list(v, name), ctx.values["frames"]
+    if len(types) != frames:
+        raise _Bad(f"{name} has {len(types)} entries, frames = {frames}")
+    for i, t in enumerate(types):
+        if t not in FRAME_TYPES:
+            raise _Bad(f"{name}[{i}] = {t!r} is not one of {', '.join(FRAME_TYPES)}")
+    return "".join(types)
+
+
+def _decode_order(cursor: _Cursor, name: str, ctx: _Context) -> tuple[int, ...]:
+    n = ctx.values["frames"]
+    return tuple((cursor.take(n, name) + np.arange(n)).tolist())
+
+
+def _reference_counts(ctx: _Context) -> list[int]:
+    return [_REFERENCES[t] for t in ctx.values["frame_types"]]
+
+
+def _decode_references(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
+    counts = _reference_counts(ctx)
+    frame = np.repeat(np.arange(len(counts)), counts)
+    refs = (frame - cursor.take(len(frame), name)).tolist()
+    starts = np.cumsum([0, *counts]).tolist()
+    return tuple(tuple(refs[a:b]) for a, b in zip(starts, starts[1:]))
+
+
+def _identity(bits: int) -> np.ndarray:
+    """The 12 quantized coefficients of the identity map [I | 0] over +-AFFINE_BOUND, roughly."""
+    out = np.zeros(12, dtype=np.int64)
+    out[[0, 5, 10]] = np.rint(((1 << (bits - 1)) - 1) / AFFINE_BOUND)
+    return out
+
+
+def _encode_transforms(transforms, sb: "Sideband") -> np.ndarray:
+    maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12)
+    return (maps - _identity(sb.coding.affine_bits)).T.ravel()
+
+
+def _decode_transforms(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
+    counts = _reference_counts(ctx)
+    total = sum(counts)
+    maps = cursor.take(12 * total, name).reshape(12, total).T + _identity(ctx.values["coding.affine_bits"])
+    flat = maps.ravel().tolist()
+    starts = np.cumsum([0, *counts]).tolist()
+    return tuple(tuple(flat[12 * a:12 * b]) for a, b in zip(starts, starts[1:]))
+
+
+def _v1_cut_nodes(v, name: str, ctx: _Context) -> tuple:
+    nodes = []
+    for c, node in enumerate(_list(v, name)):
+        where = f"{name}[{c}]"
+        if not isinstance(node, dict):
+            raise _Bad(f"{where} must be an object")
+        _int(_get(node, "vertex", where), f"{where}.vertex", 0, ctx.values["mesh.vertices"] - 1)
+        nodes.append(CutNode(pixels=tuple(_list(_get(node, "pixels", where), f"{where}.pixels"))))
+    return tuple(nodes)
+
+
+TYPES = _Packed(encode=lambda types, sb: [FRAME_TYPES.index(t) for t in types], decode=_decode_types,
+                v1=_types_from_list)
+ORDER = _Packed(encode=lambda order, sb: np.subtract(order, np.arange(len(order))), decode=_decode_order,
+                v1=lambda v, name, ctx: tuple(_list(v, name)))
+REFERENCES = _Packed(encode=lambda refs, sb: [f - r for f, rs in enumerate(refs) for r in rs], decode=_decode_references,
+                     v1=lambda v, name, ctx: _v1_lists(v, name))
+TRANSFORMS = _Packed(encode=_encode_transforms, decode=_decode_transforms, v1=lambda v, name, ctx: _v1_lists(v, name))
+SEAM_GROUPS = _Packed(encode=lambda groups, sb: _encode_groups(groups, sb.image.size),
+                      decode=lambda cur, name, ctx: tuple(_decode_groups(cur, name, ctx.values["image.size"])),
+                      v1=lambda v, name, ctx: _v1_lists(v, name))
+CUT_NODES = _Packed(encode=lambda nodes, sb: _encode_groups([n.pixels for n in nodes], sb.image.size),
+                    decode=lambda cur, name, ctx: tuple(CutNode(pixels=p) for p in
+                                                        _decode_groups(cur, name, ctx.values["image.size"])),
+                    v1=_v1_cut_nodes)
+
+
+# ---------------------------------------------------------------- readers of the JSON fields
+
+
+def _codec_name(v, name: str, ctx: _Context) -> str:
+    if _str(v, name) not in ctx.codecs:
+        raise _Bad(f"{name} = {v[:40]!r} is not a codec this gvb knows ({', '.join(sorted(ctx.codecs))})")
+    return v
+
+
+def _flag(v, name: str, ctx: _Context) -> bool:
+    if not isinstance(v, bool):
+        raise _Bad(f"{name} = {v!r} must be true or false")
+    return v
+
+
+def _object(v, name: str, ctx: _Context) -> dict:
+    if not isinstance(v, dict):
+        raise _Bad(f"{name} must be an object")
+    return v
+
+
+def _image_size(v, name: str, ctx: _Context) -> int:
+    size = _int(v, name, 3, ctx.limits.max_image_size, " (raise the limit with --max-image-size)")
+    if (size - 1) & (size - 2):
+        raise _Bad(f"{name} = {size} must be 2^k+1 (3, 5, 9, ..., 2049, 4097, ...)")
+    return size
+
+
+def _box_corner(v, name: str, ctx: _Context) -> tuple[float, float, float]:
+    if len(_list(v, name)) != 3:
+        raise _Bad(f"{name} has {len(v)} entries, needs 3")
+    return tuple(_number(x, f"{name}[{i}]") for i, x in enumerate(v))
+
+
+def _fps(v, name: str, ctx: _Context) -> float:
+    if _number(v, name) <= 0:
+        raise _Bad(f"{name} = {v} must be > 0")
+    return float(v)
+
+
+def _whole(lo: int, hi: int | None = None) -> Read:
+    return lambda v, name, ctx: _int(v, name, lo, hi)
+
+
+# The chart summary is informative only (gvb info); these keys are printed as numbers.
+_CHART_NUMBERS = ("mean_l2_stretch", "max_l2_stretch")
+_STRETCH_NUMBERS = ("mean", "worst")
+
+
+def _chart(chart, name: str, ctx: _Context) -> dict:
+    _object(chart, name, ctx)
+    for key in _CHART_NUMBERS:
+        if key in chart:
+            _number(chart[key], f"{name}.{key}")
+    if "stretch_all_frames" in chart:
+        every = _object(chart["stretch_all_frames"], f"{name}.stretch_all_frames", ctx)
+        for key in _STRETCH_NUMBERS:
+            if key in every:
+                _number(every[key], f"{name}.stretch_all_frames.{key}")
+    return chart
+
+
+def _attachments(att, name: str, ctx: _Context) -> dict[str, str]:
+    """Role -> file name of a Matroska attachment; version 1 wrote {role: {"name": ..., ...}}."""
+    _object(att, name, ctx)
+    if ctx.version == 1:
+        for role, entry in att.items():
+            _object(entry, f"{name}.{role}", ctx)
+        return {role: _str(_get(entry, "name", f"{name}.{role}"), f"{name}.{role}.name") for role, entry in att.items()}
+    return {role: _str(entry, f"{name}.{role}") for role, entry in att.items()}
+
+
+# ---------------------------------------------------------------- the definition
+
+
+@dataclass(frozen=True, kw_only=True)
+class Codec:
+    """name: a codec of the registry; lossless, preset, options: how it was coded (gvb info, compare)."""
+
+    name: str = _json(_codec_name)
+    lossless: bool = _json(_flag)
+    preset: str = _json(lambda v, name, ctx: _str(v, name))
+    options: dict = _json(_object, default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Image:
+    """size: N, the side of the square geometry images (2^k + 1)."""
+
+    size: int = _json(_image_size)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Quantization:
+    """Codes 0 .. 2^bits - 1 span the box [bbox_min, bbox_max] (model units, per axis)."""
+
+    bits: int = _json(_whole(1, MAX_BITS))
+    bbox_min: tuple[float, float, float] = _json(_box_corner)
+    bbox_max: tuple[float, float, float] = _json(_box_corner)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mesh:
+    """The input mesh: vertices per frame (the bpv denominator) and faces (gvb info)."""
+
+    vertices: int = _json(_whole(1))
+    faces: int = _json(_whole(1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Seams:
+    """groups: flat pixel ids on the image border that hold one surface point (seam mates)."""
+
+    groups: tuple[tuple[int, ...], ...] = _packed(SEAM_GROUPS)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CutNode:
+    """pixels: the border pixels (flat ids) of one cut-node; they fix the levels of detail."""
+
+    pixels: tuple[int, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Coding:
+    """Frames in coding (= track) order; per display frame its references and quantized affine maps
+    (12 per reference, ``affine_bits`` bits over +-AFFINE_BOUND)."""
+
+    order: tuple[int, ...] = _packed(ORDER)
+    affine_bits: int = _json(_whole(2, 30))
+    references: tuple[tuple[int, ...], ...] = _packed(REFERENCES)
+    transforms: tuple[tuple[int, ...], ...] = _packed(TRANSFORMS)
+
+
+def _frames(v, name: str, ctx: _Context) -> int:
+    return _int(v, name, 1, ctx.limits.max_frames, " (raise the limit with --max-frames)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sideband:
+    """A geometry video's sideband. frame_types: one letter (I, P, B) per display frame.
+    chart: the chart summary (informative: gvb info); attachments: role -> attachment file name.
+    version: the format version it was read from (not compared, not written: files get FORMAT_VERSION)."""
+
+    codec: Codec = _nested(Codec)
+    image: Image = _nested(Image)
+    quantization: Quantization = _nested(Quantization)
+    fps: float = _json(_fps)
+    frames: int = _json(_frames)
+    frame_types: str = _packed(TYPES)
+    mesh: Mesh = _nested(Mesh)
+    seams: Seams = _nested(Seams)
+    cut_nodes: tuple[CutNode, ...] = _packed(CUT_NODES)
+    chart: dict = _json(_chart, default_factory=dict)
+    attachments: dict = _json(_attachments, default_factory=dict)
+    coding: Coding = _nested(Coding)
+    version: int = field(default=FORMAT_VERSION, compare=False)
+
+    @classmethod
+    def from_v1(cls, sideband: dict, path, codecs: Collection[str], limits: Limits | None = None) -> "Sideband":
+        """The typed sideband of a version-1 JSON object, checked as strictly as version 1 always was."""
+        return _bad_to_error(lambda: _from_v1(sideband, _Context(limits or _LIMITS.get(), codecs, 1)), path)
+
+
+# Version-1 keys that version 2 dropped: still checked when reading version 1, then forgotten.
+_V1_ONLY: dict[type, dict[str, tuple[bool, Read]]] = {
+    Codec: {"pix_fmt": (True, lambda v, name, ctx: _str(v, name)),
+            "depth": (False, _whole(1, MAX_BITS))},
+    Image: {"padding": (True, lambda v, name, ctx: _int(v, name, 0, (ctx.values["image.size"] - 1) // 2))},
+    Coding: {"affine_bound": (True, lambda v, name, ctx: _v1_affine_bound(v, name)),
+             "residual_offset": (True, lambda v, name, ctx: _v1_residual_offset(v, name))},
+}
+
+
+def _v1_affine_bound(v, name: str) -> None:
+    if _number(v, name) <= 0:
+        raise _Bad(f"{name} must be > 0")
+    if v != AFFINE_BOUND:  # the decoder always dequantized over +-2: any other bound decodes wrong
+        raise _Bad(f"{name} = {v} is not supported: this gvb decodes affine maps over +-{AFFINE_BOUND:g} only")
+
+
+def _v1_residual_offset(v, name: str) -> None:
+    # 0 (frame codecs, whose blocks carry their own offset) or 32768 (stream tracks) is what was written
+    if _int(v, name, 0, 1 << 16) not in (0, STREAM_RESIDUAL_OFFSET):
+        raise _Bad(f"{name} = {v} must be 0 or {STREAM_RESIDUAL_OFFSET}")
+
+
+# ---------------------------------------------------------------- reading, checking, writing
+
+
+def _has_json(cls) -> bool:
+    return any("packed" not in f.metadata for f in fields(cls) if f.init and f.name != "version")
+
+
+def _read(cls, obj: dict, where: str, ctx: _Context):
+    """An instance of the dataclass cls from its JSON object obj (field paths start with where)."""
+    values = {}
+    for f in fields(cls):
+        if f.name == "version" and cls is Sideband:
+            continue
+        name, meta = where + f.name, f.metadata
+        if "nested" in meta:
+            sub = meta["nested"]
+            inner = _obj(obj, f.name, where.rstrip(".")) if ctx.version == 1 or _has_json(sub) else {}
+            value = _read(sub, inner, name + ".", ctx)
+        elif "packed" in meta and ctx.version >= 2:
+            value = meta["packed"].decode(ctx.arrays, name, ctx)
+        elif f.name not in obj and f.default_factory is not dataclasses.MISSING:
+            value = f.default_factory()
+        else:
+            raw = _get(obj, f.name, where.rstrip("."))
+            value = meta["packed"].v1(raw, name, ctx) if "packed" in meta else meta["read"](raw, name, ctx)
+        ctx.values[name] = values[f.name] = value
+    if ctx.version == 1:
+        for key, (required, read) in _V1_ONLY.get(cls, {}).items():
+            if required or key in obj:
+                read(_get(obj, key, where.rstrip(".")), where + key, ctx)
+    return cls(**values)
+
+
+def _header_fields(obj: dict, ctx: _Context) -> int:
+    """Check format and version; the version."""
+    if not isinstance(obj, dict):
+        raise _Bad("must be a JSON object")
+    if _get(obj, "format", "") != FORMAT_NAME:
+        raise _Bad(f"format = {obj['format']!r}, expected {FORMAT_NAME!r}")
+    version = _int(_get(obj, "version", ""), "version", 1)
+    if version > FORMAT_VERSION:
+        raise _Bad(f"file format version {version} is newer than this gvb ({FORMAT_VERSION}); "
+                   "upgrade geovideo-bridge")
+    return version
+
+
+def _from_v1(obj: dict, ctx: _Context) -> Sideband:
+    _header_fields(obj, ctx)
+    sb = _read(Sideband, obj, "", ctx)
+    _relations(sb)
+    return dataclasses.replace(sb, version=1)
+
+
 def _border_pixels(v, name: str, size: int, min_len: int, seen: set, other: str) -> None:
-    """A list of distinct flat pixel ids on the image's perimeter, none of them in ``seen`` (the
+    """A list of distinct flat pixel ids on the image's border, none of them in ``seen`` (the
     pixels of the ``other`` lists before it; updated)."""
     mine: set = set()
     for i, p in enumerate(_list(v, name, min_len)):
-        if isinstance(p, bool) or not isinstance(p, int):
+        if not _is_int(p):
             raise _Bad(f"{name}[{i}] = {p!r} must be an integer pixel index")
         if not 0 <= p < size * size:
             raise _Bad(f"{name}[{i}] = {p} is outside the {size}x{size} image")
@@ -118,156 +584,211 @@ def _border_pixels(v, name: str, size: int, min_len: int, seen: set, other: str)
     seen |= mine
 
 
-def _check(s: dict, limits: Limits) -> None:
-    if not isinstance(s, dict):
-        raise _Bad("must be a JSON object")
-    if _get(s, "format", "") != FORMAT_NAME:
-        raise _Bad(f"format = {s['format']!r}, expected {FORMAT_NAME!r}")
-    version = _int(_get(s, "version", ""), "version", 1)
-    if version > FORMAT_VERSION:
-        raise _Bad(f"file format version {version} is newer than this gvb ({FORMAT_VERSION}); "
-                   "upgrade geovideo-bridge")
-
-    codec = _obj(s, "codec")
-    for key in ("name", "pix_fmt", "preset"):
-        _str(_get(codec, key, "codec"), f"codec.{key}")
-    if codec["name"] not in CODECS:
-        raise _Bad(f"codec.name = {codec['name'][:40]!r} is not a codec this gvb knows "
-                   f"({', '.join(sorted(CODECS))})")
-    if not isinstance(_get(codec, "lossless", "codec"), bool):
-        raise _Bad(f"codec.lossless = {codec['lossless']!r} must be true or false")
-    if "depth" in codec:
-        _int(codec["depth"], "codec.depth", 1, MAX_BITS)
-    if "options" in codec and not isinstance(codec["options"], dict):
-        raise _Bad("codec.options must be an object")
-
-    image = _obj(s, "image")
-    top = limits.max_image_size
-    size = _int(_get(image, "size", "image"), "image.size", 3, top,
-                " (raise the limit with --max-image-size)")
-    if (size - 1) & (size - 2):
-        raise _Bad(f"image.size = {size} must be 2^k+1 (3, 5, 9, ..., 2049, 4097, ...)")
-    _int(_get(image, "padding", "image"), "image.padding", 0, (size - 1) // 2)
-
-    q = _obj(s, "quantization")
-    _int(_get(q, "bits", "quantization"), "quantization.bits", 1, MAX_BITS)
-    lo, hi = (_list(_get(q, k, "quantization"), f"quantization.{k}") for k in ("bbox_min", "bbox_max"))
-    for k, v in (("bbox_min", lo), ("bbox_max", hi)):
-        if len(v) != 3:
-            raise _Bad(f"quantization.{k} has {len(v)} entries, needs 3")
-        for i, x in enumerate(v):
-            _number(x, f"quantization.{k}[{i}]")
+def _relations(sb: Sideband) -> None:
+    """The checks that involve several fields: the box, seams and cut-nodes on the border and
+    disjoint, the coding order and references."""
+    lo, hi = sb.quantization.bbox_min, sb.quantization.bbox_max
     for i in range(3):
         if lo[i] > hi[i]:
             raise _Bad(f"quantization.bbox_min[{i}] = {lo[i]} > bbox_max[{i}] = {hi[i]}")
-        if not math.isfinite(float(hi[i]) - float(lo[i])):
+        if not math.isfinite(hi[i] - lo[i]):
             raise _Bad(f"quantization box side {i} ({lo[i]} .. {hi[i]}) is too large for float64")
-
-    if _number(_get(s, "fps", ""), "fps") <= 0:
-        raise _Bad(f"fps = {s['fps']} must be > 0")
-    frames = _int(_get(s, "frames", ""), "frames", 1, limits.max_frames, " (raise the limit with --max-frames)")
-    types = _list(_get(s, "frame_types", ""), "frame_types")
-    if len(types) != frames:
-        raise _Bad(f"frame_types has {len(types)} entries, frames = {frames}")
-    for i, t in enumerate(types):
-        if t not in FRAME_TYPES:
-            raise _Bad(f"frame_types[{i}] = {t!r} is not one of {', '.join(FRAME_TYPES)}")
-
-    mesh = _obj(s, "mesh")
-    vertices = _int(_get(mesh, "vertices", "mesh"), "mesh.vertices", 1)
-    _int(_get(mesh, "faces", "mesh"), "mesh.faces", 1)
-
+    size = sb.image.size
     seen: set = set()
-    for g, group in enumerate(_list(_get(_obj(s, "seams"), "groups", "seams"), "seams.groups")):
+    for g, group in enumerate(sb.seams.groups):
         _border_pixels(group, f"seams.groups[{g}]", size, 2, seen, "seam group")
-
     seen = set()
-    for c, node in enumerate(_list(_get(s, "cut_nodes", ""), "cut_nodes")):
-        name = f"cut_nodes[{c}]"
-        if not isinstance(node, dict):
-            raise _Bad(f"{name} must be an object")
-        _int(_get(node, "vertex", name), f"{name}.vertex", 0, vertices - 1)
-        _border_pixels(_get(node, "pixels", name), f"{name}.pixels", size, 1, seen, "cut-node")
-
-    if "chart" in s:
-        _check_chart(s["chart"])
-    if "attachments" in s:
-        _check_attachments(s["attachments"])
-    _check_coding(_obj(s, "coding"), types)
+    for c, node in enumerate(sb.cut_nodes):
+        _border_pixels(node.pixels, f"cut_nodes[{c}].pixels", size, 1, seen, "cut-node")
+    _check_coding(sb.coding, sb.frame_types)
 
 
-# The chart summary is informative only; these keys are printed as numbers by `gvb info`.
-_CHART_NUMBERS = ("mean_l2_stretch", "max_l2_stretch")
-_STRETCH_NUMBERS = ("mean", "worst")
-
-
-def _check_chart(chart) -> None:
-    if not isinstance(chart, dict):
-        raise _Bad("chart must be an object")
-    for key in _CHART_NUMBERS:
-        if key in chart:
-            _number(chart[key], f"chart.{key}")
-    if "stretch_all_frames" in chart:
-        every = chart["stretch_all_frames"]
-        if not isinstance(every, dict):
-            raise _Bad("chart.stretch_all_frames must be an object")
-        for key in _STRETCH_NUMBERS:
-            if key in every:
-                _number(every[key], f"chart.stretch_all_frames.{key}")
-
-
-def _check_attachments(att) -> None:
-    """``{role: {"name": file name of a Matroska attachment, ...}}``."""
-    if not isinstance(att, dict):
-        raise _Bad("attachments must be an object")
-    for role, entry in att.items():
-        if not isinstance(entry, dict):
-            raise _Bad(f"attachments.{role} must be an object")
-        _str(_get(entry, "name", f"attachments.{role}"), f"attachments.{role}.name")
-
-
-def _check_coding(c: dict, types: list) -> None:
+def _check_coding(c: Coding, types: str) -> None:
     """Coding order, references and affine maps: every index in range, references decoded first."""
     n = len(types)
-    order = _list(_get(c, "order", "coding"), "coding.order")
-    if len(order) != n or sorted(x if isinstance(x, int) and not isinstance(x, bool) else -1 for x in order) != list(range(n)):
+    if len(c.order) != n or sorted(x if _is_int(x) else -1 for x in c.order) != list(range(n)):
         raise _Bad(f"coding.order must list each of the {n} frames once")
-    bits = _int(_get(c, "affine_bits", "coding"), "coding.affine_bits", 2, 30)
-    if _number(_get(c, "affine_bound", "coding"), "coding.affine_bound") <= 0:
-        raise _Bad("coding.affine_bound must be > 0")
-    _int(_get(c, "residual_offset", "coding"), "coding.residual_offset", 0, 1 << 16)
-    refs = _list(_get(c, "references", "coding"), "coding.references")
-    maps = _list(_get(c, "transforms", "coding"), "coding.transforms")
-    if len(refs) != n or len(maps) != n:
+    if len(c.references) != n or len(c.transforms) != n:
         raise _Bad(f"coding.references and coding.transforms need {n} entries each")
-    position = {f: k for k, f in enumerate(order)}
-    top = (1 << (bits - 1)) - 1
+    position = {f: k for k, f in enumerate(c.order)}
+    top = (1 << (c.affine_bits - 1)) - 1
     for f in range(n):
-        r = _list(refs[f], f"coding.references[{f}]")
-        need = {"I": 0, "P": 1, "B": 2}[types[f]]
+        r, need = c.references[f], _REFERENCES[types[f]]
         if len(r) != need:
             raise _Bad(f"coding.references[{f}] has {len(r)} frames, a {types[f]}-frame needs {need}")
         for x in r:
-            if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < n:
-                raise _Bad(f"coding.references[{f}] = {r!r} names a frame outside 0..{n - 1}")
+            if not _is_int(x) or not 0 <= x < n:
+                raise _Bad(f"coding.references[{f}] = {list(r)!r} names a frame outside 0..{n - 1}")
             if position[x] >= position[f]:
                 raise _Bad(f"coding.references[{f}]: frame {x} is decoded after frame {f}")
             if types[x] == "B":
                 raise _Bad(f"coding.references[{f}]: frame {x} is a B-frame, which nothing may reference")
-        m = _list(maps[f], f"coding.transforms[{f}]")
-        if len(m) != 12 * need or any(isinstance(v, bool) or not isinstance(v, int) or abs(v) > top for v in m):
+        m = c.transforms[f]
+        if len(m) != 12 * need or any(not _is_int(v) or abs(v) > top for v in m):
             raise _Bad(f"coding.transforms[{f}] must hold {12 * need} integers within +-{top}")
 
 
-def validate(sideband: dict, path, limits: Limits | None = None) -> dict:
-    """Check ``sideband`` against the version-1 schema and return it unchanged.
-
-    limits: what the file may ask for (None: those of the innermost ``limits_in_effect``, else
-    the defaults). Raises GvbError ``"<path>: sideband: <first problem>"``; unknown extra keys
-    are ignored, so files of this version with more optional keys still open.
-    """
+def _bad_to_error(run: Callable[[], Any], path):
     try:
-        _check(sideband, limits or _LIMITS.get())
+        return run()
     except _Bad as bad:
         raise GvbError(f"sideband: {bad}", path) from None
+
+
+def parse_header(data: bytes, path) -> dict:
+    """The JSON object in the header's bytes; one-line GvbError for text that is not one."""
+    try:
+        side = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise GvbError("sideband attachment is not UTF-8 text", path) from None
+    except json.JSONDecodeError as err:
+        raise GvbError(f"sideband attachment is not valid JSON ({err.msg} at line {err.lineno} "
+                       f"column {err.colno})", path) from None
+    except RecursionError:
+        raise GvbError("sideband attachment is nested too deeply", path) from None
+    except ValueError as err:  # e.g. an integer of more digits than Python converts
+        raise GvbError(f"sideband attachment is not readable JSON ({str(err).split(':')[0]})", path) from None
+    if not isinstance(side, dict):
+        raise GvbError("sideband attachment is not a JSON object", path)
+    return side
+
+
+def _max_values(frames: int, size: int) -> int:
+    """The most int32 values the arrays of a valid sideband with this header hold: per frame a type,
+    a place in the order, up to 2 references with 12 coefficients each; seams and cut-nodes (counts,
+    lengths, pixels) cover the 4 (N - 1) border pixels at most once each."""
+    border = 4 * (size - 1)
+    return 28 * frames + 2 + 4 * border
+
+
+def _inflate(data: bytes, frames: int, size: int) -> _Cursor:
+    """The arrays' int32 values, inflated no further than a valid sideband of this header needs."""
+    most = 4 * _max_values(frames, size)
+    inflate = zlib.decompressobj()
+    try:
+        raw = inflate.decompress(data, most + 1)
+    except zlib.error as err:
+        raise _Bad(f"arrays are damaged ({err})") from None
+    if len(raw) > most or inflate.unconsumed_tail:
+        raise _Bad(f"arrays hold more than the {most} bytes {frames} frames of {size}x{size} can need")
+    if not inflate.eof:
+        raise _Bad("arrays are truncated")
+    if inflate.unused_data:
+        raise _Bad(f"arrays have {len(inflate.unused_data)} bytes after their end")
+    if len(raw) % 4:
+        raise _Bad(f"arrays hold {len(raw)} bytes, not a whole number of 4-byte values")
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(4, -1)
+    return _Cursor(np.ascontiguousarray(planes.T).view("<i4").ravel().astype(np.int64))
+
+
+def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
+    if arrays is None:
+        raise _Bad(f"version {ctx.version} keeps its arrays in a {ARRAYS_NAME} attachment, which is missing")
+    # the header's image side and frame count bound the arrays: read (and check) them first
+    size = _image_size(_get(_obj(obj, "image"), "size", "image"), "image.size", ctx)
+    frames = _frames(_get(obj, "frames", ""), "frames", ctx)
+    ctx.arrays = _inflate(arrays, frames, size)
+    sb = _read(Sideband, obj, "", ctx)
+    left = len(ctx.arrays.values) - ctx.arrays.at
+    if left:
+        raise _Bad(f"arrays have {left} values after the last field (cut_nodes)")
+    _relations(sb)
+    return dataclasses.replace(sb, version=ctx.version)
+
+
+def decode_sideband(header: bytes | dict, arrays: bytes | None, path, codecs: Collection[str],
+                    limits: Limits | None = None) -> Sideband:
+    """The checked, typed sideband of a file: its JSON header (bytes, or already parsed) and, from
+    version 2 on, its arrays attachment (None when the file has none).
+
+    codecs: the codec names this gvb knows. limits: what the file may ask for (None: those of the
+    innermost ``limits_in_effect``, else the defaults). Raises GvbError ``"<path>: sideband: ..."``;
+    unknown extra JSON keys are ignored, so files of this version with more optional keys still open.
+    """
+    obj = parse_header(header, path) if isinstance(header, (bytes, bytearray)) else header
+    ctx = _Context(limits or _LIMITS.get(), codecs)
+
+    def run() -> Sideband:
+        ctx.version = _header_fields(obj, ctx)
+        return _from_v1(obj, ctx) if ctx.version == 1 else _from_v2(obj, arrays, ctx)
+
+    return _bad_to_error(run, path)
+
+
+def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = None) -> Sideband:
+    """``sb`` unchanged when it is a valid sideband that reads back as written (GvbError
+    ``"<path>: sideband: ..."`` otherwise): what a writer calls before encode_sideband."""
+    ctx = _Context(limits or _LIMITS.get(), codecs)
+    ctx.values["frames"] = sb.frames
+
+    def relations() -> None:  # first: the arrays can only hold valid frame types, border pixels, maps
+        _types_from_list(list(sb.frame_types), "frame_types", ctx)
+        _relations(sb)
+
+    _bad_to_error(relations, path)
+    back = decode_sideband(*encode_sideband(sb), path, codecs, limits)
+    changed = next((f.name for f in fields(sb) if f.compare and getattr(back, f.name) != getattr(sb, f.name)), None)
+    if changed is not None:
+        raise GvbError(f"sideband: {changed} does not read back as written (JSON keeps no tuples or "
+                       "non-string keys)", path)
+    return sb
+
+
+def _jsonable(v):
+    return [_jsonable(x) for x in v] if isinstance(v, tuple) else v
+
+
+def _write(obj, sb: Sideband, packed: list) -> dict:
+    """The JSON object of the dataclass instance obj; packed fields' values go to ``packed``."""
+    out = {}
+    for f in fields(obj):
+        if f.name == "version" and obj is sb:
+            continue
+        v, meta = getattr(obj, f.name), f.metadata
+        if "nested" in meta:
+            inner = _write(v, sb, packed)
+            if _has_json(meta["nested"]):
+                out[f.name] = inner
+        elif "packed" in meta:
+            packed.append(np.asarray(meta["packed"].encode(v, sb), dtype=np.int64))
+        elif f.default_factory is dataclasses.MISSING or v != f.default_factory():
+            out[f.name] = _jsonable(v)
+    return out
+
+
+def encode_sideband(sb: Sideband) -> tuple[bytes, bytes]:
+    """(JSON header, arrays) of a valid sideband, as version 2 stores them; the same bytes for the
+    same sideband. GvbError for a chart or options value JSON cannot hold (NaN, infinity, objects)."""
+    packed: list[np.ndarray] = []
+    obj = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **_write(sb, sb, packed)}
+    try:
+        header = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
+    except (TypeError, ValueError) as err:
+        raise GvbError(f"sideband cannot be stored as JSON: {err}") from None
+    values = np.concatenate(packed)
+    if len(values) and (values.min() < -(1 << 31) or values.max() >= 1 << 31):
+        raise GvbError("sideband arrays do not fit 32-bit integers (more than 2^31 frames?)")
+    planes = values.astype("<i4").view(np.uint8).reshape(-1, 4).T
+    return header, zlib.compress(np.ascontiguousarray(planes).tobytes(), 9)
+
+
+def encoded_size(sb: Sideband) -> int:
+    """Bytes the sideband takes in a version-2 file: JSON header plus arrays (the Matroska
+    attachment elements around them add about 60 bytes each)."""
+    return sum(len(part) for part in encode_sideband(sb))
+
+
+def validate(sideband: dict, path, limits: Limits | None = None, codecs: Collection[str] | None = None) -> dict:
+    """Check a sideband written in the version-1 layout (any version up to FORMAT_VERSION) and
+    return it unchanged: the dict API of the consumers not yet moved to ``Sideband``.
+
+    codecs: the known codec names (None: those of coding.CODECS). Raises GvbError
+    ``"<path>: sideband: <first problem>"``; unknown extra keys are ignored.
+    """
+    if codecs is None:
+        from ..coding import CODECS  # only until the consumers pass the registry (then this goes)
+
+        codecs = CODECS
+    ctx = _Context(limits or _LIMITS.get(), codecs, 1)
+    _bad_to_error(lambda: _from_v1(sideband, ctx), path)
     return sideband
