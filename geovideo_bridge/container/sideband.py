@@ -11,10 +11,10 @@ all walk that one definition. On disk, version 2 is
   "frames": 16, "image": {"size": 65}, "mesh": {...}, "quantization": {...}, "version": 2}``;
 - the arrays (attachment ``gvb-sideband.bin``): one zlib stream (level 9) of int32 values, stored
   as their 4 little-endian byte planes (every value's lowest byte first, then every second byte,
-  ...), in the order of the packed fields: frame types (0 I, 1 P, 2 B); coding order as
-  order[k] - k; references as frame - reference; affine maps minus the identity, coefficient by
-  coefficient; seam groups and cut-nodes each as a count, the group lengths, then the groups'
-  j-th pixels for j = 0, 1, ... as differences of border positions (0 at pixel (0, 0), clockwise).
+  ...), in the order of the packed fields: frame types (0 I, 1 P, 2 B); seam groups and
+  cut-nodes, each as a count, the group lengths, then the groups' j-th pixels for j = 0, 1, ...
+  as differences of border places (0 at pixel (0, 0), clockwise); coding order as order[k] - k;
+  references as frame - reference; affine maps minus the identity, coefficient by coefficient.
 
 Reading runs before any image or mesh array is allocated, so a hostile or damaged file cannot make
 gvb allocate frames x size x size memory it should not: what a file may ask for is bounded by
@@ -529,8 +529,8 @@ def _read(cls, obj: dict, where: str, ctx: _Context):
             sub = meta["nested"]
             inner = _obj(obj, f.name, where.rstrip(".")) if ctx.version == 1 or _has_json(sub) else {}
             value = _read(sub, inner, name + ".", ctx)
-        elif "packed" in meta and ctx.version >= 2:
-            value = meta["packed"].decode(ctx.arrays, name, ctx)
+        elif "packed" in meta and ctx.version >= 2:  # no arrays: only the header is being checked
+            value = None if ctx.arrays is None else meta["packed"].decode(ctx.arrays, name, ctx)
         elif f.name not in obj and f.default_factory is not dataclasses.MISSING:
             value = f.default_factory()
         else:
@@ -691,7 +691,7 @@ def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
     sb = _read(Sideband, obj, "", ctx)
     left = len(ctx.arrays.values) - ctx.arrays.at
     if left:
-        raise _Bad(f"arrays have {left} values after the last field (cut_nodes)")
+        raise _Bad(f"arrays have {left} values after their last field")
     _relations(sb)
     return dataclasses.replace(sb, version=ctx.version)
 
@@ -719,14 +719,14 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
     """``sb`` unchanged when it is a valid sideband that reads back as written (GvbError
     ``"<path>: sideband: ..."`` otherwise): what a writer calls before encode_sideband."""
     ctx = _Context(limits or _LIMITS.get(), codecs)
-    ctx.values["frames"] = sb.frames
 
-    def relations() -> None:  # first: the arrays can only hold valid frame types, border pixels, maps
+    def header_and_relations() -> None:  # first: the arrays can only hold valid types, border pixels, maps
+        _read(Sideband, json.loads(_dumps(_write(sb, sb))), "", ctx)
         _types_from_list(list(sb.frame_types), "frame_types", ctx)
         _relations(sb)
 
-    _bad_to_error(relations, path)
-    back = decode_sideband(*encode_sideband(sb), path, codecs, limits)
+    _bad_to_error(header_and_relations, path)
+    back = decode_sideband(*encode_sideband(sb, path), path, codecs, limits)
     changed = next((f.name for f in fields(sb) if f.compare and getattr(back, f.name) != getattr(sb, f.name)), None)
     if changed is not None:
         raise GvbError(f"sideband: {changed} does not read back as written (JSON keeps no tuples or "
@@ -738,8 +738,8 @@ def _jsonable(v):
     return [_jsonable(x) for x in v] if isinstance(v, tuple) else v
 
 
-def _write(obj, sb: Sideband, packed: list) -> dict:
-    """The JSON object of the dataclass instance obj; packed fields' values go to ``packed``."""
+def _write(obj, sb: Sideband, packed: list | None = None) -> dict:
+    """The JSON object of the dataclass instance obj; packed fields' values go to ``packed`` (if given)."""
     out = {}
     for f in fields(obj):
         if f.name == "version" and obj is sb:
@@ -750,24 +750,30 @@ def _write(obj, sb: Sideband, packed: list) -> dict:
             if _has_json(meta["nested"]):
                 out[f.name] = inner
         elif "packed" in meta:
-            packed.append(np.asarray(meta["packed"].encode(v, sb), dtype=np.int64))
+            if packed is not None:
+                packed.append(np.asarray(meta["packed"].encode(v, sb), dtype=np.int64))
         elif f.default_factory is dataclasses.MISSING or v != f.default_factory():
             out[f.name] = _jsonable(v)
     return out
 
 
-def encode_sideband(sb: Sideband) -> tuple[bytes, bytes]:
-    """(JSON header, arrays) of a valid sideband, as version 2 stores them; the same bytes for the
-    same sideband. GvbError for a chart or options value JSON cannot hold (NaN, infinity, objects)."""
-    packed: list[np.ndarray] = []
-    obj = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **_write(sb, sb, packed)}
+def _dumps(obj: dict) -> bytes:
+    """Deterministic JSON: sorted keys, compact separators, ASCII, no NaN or infinity."""
+    obj = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **obj}
     try:
-        header = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
+        return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
     except (TypeError, ValueError) as err:
-        raise GvbError(f"sideband cannot be stored as JSON: {err}") from None
+        raise _Bad(f"cannot be stored as JSON ({err})") from None
+
+
+def encode_sideband(sb: Sideband, path=None) -> tuple[bytes, bytes]:
+    """(JSON header, arrays) of a valid sideband (see check), as version 2 stores them; the same
+    bytes for the same sideband. GvbError naming path for a chart or options value JSON cannot hold."""
+    packed: list[np.ndarray] = []
+    header = _bad_to_error(lambda: _dumps(_write(sb, sb, packed)), path)
     values = np.concatenate(packed)
     if len(values) and (values.min() < -(1 << 31) or values.max() >= 1 << 31):
-        raise GvbError("sideband arrays do not fit 32-bit integers (more than 2^31 frames?)")
+        raise GvbError("sideband: arrays do not fit 32-bit integers (more than 2^31 frames?)", path)
     planes = values.astype("<i4").view(np.uint8).reshape(-1, 4).T
     return header, zlib.compress(np.ascontiguousarray(planes).tobytes(), 9)
 
