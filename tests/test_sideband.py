@@ -86,7 +86,8 @@ def test_version_1_reads_to_the_same_sideband_as_its_version_2_bytes(name):
     header, arrays = encode_sideband(sb)
     back = decode_sideband(header, arrays, "f.mkv", CODECS)
     assert back == sb and back.version == FORMAT_VERSION
-    assert decode_sideband(V1[name], None, "f.mkv", CODECS) == sb  # the dict API reads version 1 too
+    assert decode_sideband(V1[name], None, "f.mkv", CODECS) == sb  # version 1 as parsed JSON ...
+    assert decode_sideband(json.dumps(V1[name]).encode(), None, "f.mkv", CODECS) == sb  # ... or as its bytes
     assert json.loads(header)["version"] == 2 and json.loads(header)["format"] == "geovideo-bridge"
     old = V1[name]  # what each typed field holds
     assert sb.frame_types == "".join(old["frame_types"]) and sb.seams.groups == tuple(map(tuple, old["seams"]["groups"]))
@@ -213,6 +214,7 @@ V1_CASES = [
     ("quantization.bbox_min", [0, 0, float("nan")], "quantization.bbox_min[2] = nan must be a finite number"),
     ("quantization.bbox_max", [1.0, 2.0], "quantization.bbox_max has 2 entries, needs 3"),
     ("quantization.bbox_max", 1.0, "quantization.bbox_max must be a list"),
+    ("quantization.bbox_max", [1, 1, float("inf")], "quantization.bbox_max[2] = inf must be a finite number"),
     ("quantization.bbox_max", [1.0, -3.0, 1.0], "quantization.bbox_min[1] = -2.0 > bbox_max[1] = -3.0"),
     ("quantization.bbox_min", KeyError, "quantization.bbox_min is missing"),
     ("fps", 0, "fps = 0 must be > 0"),
@@ -307,6 +309,10 @@ def test_version_1_good_and_tolerant():
     big["seams"]["groups"] = [[0, 8193 * 8193 - 1]]
     assert "--max-image-size" in error_of(validate, big, "f.mkv")  # past the default limit ...
     assert validate(big, "f.mkv", Limits(max_image_size=8193)) is big  # ... which a user can raise
+    huge = good_v1()
+    huge["quantization"] |= {"bbox_min": [-1e308, 0, 0], "bbox_max": [1e308, 1, 1]}
+    assert error_of(validate, huge, "f.mkv") == \
+        "f.mkv: sideband: quantization box side 0 (-1e+308 .. 1e+308) is too large for float64"
     with limits_in_effect(Limits(max_frames=3)):
         assert "frames = 4 must be in [1, 3]" in error_of(Sideband.from_v1, good_v1(), "f.mkv", CODECS)
 

@@ -44,9 +44,8 @@ FRAME_TYPES = ("I", "P", "B")
 MAX_BITS = 16
 AFFINE_BOUND = 2.0  # affine coefficients are quantized over [-2, 2] (coding/predict.py); not stored
 STREAM_RESIDUAL_OFFSET = 32768  # a stream track stores P/B residuals + this (coding/sequence.py); not stored
-HEADER_NAME, HEADER_MIME = "gvb-sideband.json", "application/json"
 ARRAYS_NAME, ARRAYS_MIME = "gvb-sideband.bin", "application/octet-stream"
-_REFERENCES = {"I": 0, "P": 1, "B": 2}  # references a frame of each type has
+_REFERENCE_COUNT = {"I": 0, "P": 1, "B": 2}  # references a frame of each type has
 
 
 @dataclass(frozen=True)
@@ -265,7 +264,7 @@ def _decode_order(cursor: _Cursor, name: str, ctx: _Context) -> tuple[int, ...]:
 
 
 def _reference_counts(ctx: _Context) -> list[int]:
-    return [_REFERENCES[t] for t in ctx.values["frame_types"]]
+    return [_REFERENCE_COUNT[t] for t in ctx.values["frame_types"]]
 
 
 def _decode_references(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
@@ -277,7 +276,8 @@ def _decode_references(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple
 
 
 def _identity(bits: int) -> np.ndarray:
-    """The 12 quantized coefficients of the identity map [I | 0] over +-AFFINE_BOUND, roughly."""
+    """The identity map [I | 0] quantized like the maps (12 coefficients): what the arrays store them
+    relative to, so that near-identity maps give small numbers."""
     out = np.zeros(12, dtype=np.int64)
     out[[0, 5, 10]] = np.rint(((1 << (bits - 1)) - 1) / AFFINE_BOUND)
     return out
@@ -308,17 +308,17 @@ def _v1_cut_nodes(v, name: str, ctx: _Context) -> tuple:
     return tuple(nodes)
 
 
-TYPES = _Packed(encode=lambda types, sb: [FRAME_TYPES.index(t) for t in types], decode=_decode_types,
+_TYPES = _Packed(encode=lambda types, sb: [FRAME_TYPES.index(t) for t in types], decode=_decode_types,
                 v1=_types_from_list)
-ORDER = _Packed(encode=lambda order, sb: np.subtract(order, np.arange(len(order))), decode=_decode_order,
+_ORDER = _Packed(encode=lambda order, sb: np.subtract(order, np.arange(len(order))), decode=_decode_order,
                 v1=lambda v, name, ctx: tuple(_list(v, name)))
-REFERENCES = _Packed(encode=lambda refs, sb: [f - r for f, rs in enumerate(refs) for r in rs], decode=_decode_references,
+_REFERENCES = _Packed(encode=lambda refs, sb: [f - r for f, rs in enumerate(refs) for r in rs], decode=_decode_references,
                      v1=lambda v, name, ctx: _v1_lists(v, name))
-TRANSFORMS = _Packed(encode=_encode_transforms, decode=_decode_transforms, v1=lambda v, name, ctx: _v1_lists(v, name))
-SEAM_GROUPS = _Packed(encode=lambda groups, sb: _encode_groups(groups, sb.image.size),
+_TRANSFORMS = _Packed(encode=_encode_transforms, decode=_decode_transforms, v1=lambda v, name, ctx: _v1_lists(v, name))
+_SEAM_GROUPS = _Packed(encode=lambda groups, sb: _encode_groups(groups, sb.image.size),
                       decode=lambda cur, name, ctx: tuple(_decode_groups(cur, name, ctx.values["image.size"])),
                       v1=lambda v, name, ctx: _v1_lists(v, name))
-CUT_NODES = _Packed(encode=lambda nodes, sb: _encode_groups([n.pixels for n in nodes], sb.image.size),
+_CUT_NODES = _Packed(encode=lambda nodes, sb: _encode_groups([n.pixels for n in nodes], sb.image.size),
                     decode=lambda cur, name, ctx: tuple(CutNode(pixels=p) for p in
                                                         _decode_groups(cur, name, ctx.values["image.size"])),
                     v1=_v1_cut_nodes)
@@ -437,7 +437,7 @@ class Mesh:
 class Seams:
     """groups: flat pixel ids on the image border that hold one surface point (seam mates)."""
 
-    groups: tuple[tuple[int, ...], ...] = _packed(SEAM_GROUPS)
+    groups: tuple[tuple[int, ...], ...] = _packed(_SEAM_GROUPS)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -452,10 +452,10 @@ class Coding:
     """Frames in coding (= track) order; per display frame its references and quantized affine maps
     (12 per reference, ``affine_bits`` bits over +-AFFINE_BOUND)."""
 
-    order: tuple[int, ...] = _packed(ORDER)
+    order: tuple[int, ...] = _packed(_ORDER)
     affine_bits: int = _json(_whole(2, 30))
-    references: tuple[tuple[int, ...], ...] = _packed(REFERENCES)
-    transforms: tuple[tuple[int, ...], ...] = _packed(TRANSFORMS)
+    references: tuple[tuple[int, ...], ...] = _packed(_REFERENCES)
+    transforms: tuple[tuple[int, ...], ...] = _packed(_TRANSFORMS)
 
 
 def _frames(v, name: str, ctx: _Context) -> int:
@@ -473,10 +473,10 @@ class Sideband:
     quantization: Quantization = _nested(Quantization)
     fps: float = _json(_fps)
     frames: int = _json(_frames)
-    frame_types: str = _packed(TYPES)
+    frame_types: str = _packed(_TYPES)
     mesh: Mesh = _nested(Mesh)
     seams: Seams = _nested(Seams)
-    cut_nodes: tuple[CutNode, ...] = _packed(CUT_NODES)
+    cut_nodes: tuple[CutNode, ...] = _packed(_CUT_NODES)
     chart: dict = _json(_chart, default_factory=dict)
     attachments: dict = _json(_attachments, default_factory=dict)
     coding: Coding = _nested(Coding)
@@ -613,7 +613,7 @@ def _check_coding(c: Coding, types: str) -> None:
     position = {f: k for k, f in enumerate(c.order)}
     top = (1 << (c.affine_bits - 1)) - 1
     for f in range(n):
-        r, need = c.references[f], _REFERENCES[types[f]]
+        r, need = c.references[f], _REFERENCE_COUNT[types[f]]
         if len(r) != need:
             raise _Bad(f"coding.references[{f}] has {len(r)} frames, a {types[f]}-frame needs {need}")
         for x in r:
