@@ -545,7 +545,7 @@ def _read(cls, obj: dict, where: str, ctx: _Context):
 
 
 def _header_fields(obj: dict, ctx: _Context) -> int:
-    """Check format and version; the version."""
+    """The format version of a header object, after checking its format name and version."""
     if not isinstance(obj, dict):
         raise _Bad("must be a JSON object")
     if _get(obj, "format", "") != FORMAT_NAME:
