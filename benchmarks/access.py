@@ -66,7 +66,7 @@ def main() -> None:
                 print(f"\n{name} ({n} frames, {anim.n_vertices} vertices), {preset} at {args.size}: "
                       f"{packed.bytes} bytes, {packed.bpv:.2f} bpv with the connectivity "
                       f"(+{packed.bytes - plain.bytes} bytes, +{packed.bpv - plain.bpv:.2f} bpv), "
-                      f"types {''.join(packed.sideband['frame_types'][:24])}...")
+                      f"types {packed.sideband.frame_types[:24]}...")
                 cases = [("all frames (range 0:n-1)", f"0:{n - 1}", False, 0),
                          (f"--frames {a}:{a + 2}", f"{a}:{a + 2}", False, 0),
                          ("--skip-b", None, True, 0)]

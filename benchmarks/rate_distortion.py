@@ -76,8 +76,8 @@ def main() -> int:
                 row = {"sequence": name, "config": label, "preset": preset, "target_bpv": target, "bpv": r.bpv,
                        "bytes": r.bytes, "encode_fps": anim.n_frames / r.seconds["encode"],  # the final pass
                        "pack_seconds": time.perf_counter() - t0, "seconds": r.seconds, **m,
-                       "frame_types": "".join(r.sideband["frame_types"][:32]),
-                       "options": r.sideband["codec"].get("options", {})}
+                       "frame_types": r.sideband.frame_types[:32],
+                       "options": r.sideband.codec.options}
                 rows.append(row)
                 print(f"{name:<13}{label:<15}{target or 0:>7g}{r.bpv:>8.3f}{r.bytes:>10}{m['psnr_mean']:>10.2f}"
                       f"{m['psnr_min']:>9.2f}{row['encode_fps']:>9.1f}{m['decode_fps']:>9.1f}", flush=True)

@@ -87,8 +87,8 @@ def cmd_pack(args) -> int:
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
                       overrides={k: v for k, v in overrides.items() if v is not None},
                       keep_connectivity=args.keep_connectivity, say=say, progress=bar)
-    say(_describe_chart(result.sideband["chart"], None if chart else result.seconds["chart"]))
-    n = result.sideband["image"]["size"]
+    say(_describe_chart(result.sideband.chart, None if chart else result.seconds["chart"]))
+    n = result.sideband.image.size
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
           f"{n}x{n} (chart {result.seconds['chart']:.2f} s, encode "
           f"{anim.n_frames / max(result.seconds['encode'], 1e-9):.1f} frames/s)")
@@ -172,13 +172,18 @@ def cmd_info(args) -> int:
     c = info["chart"]
     lines = [
         f"file:        {info['file']} ({info['bytes']} bytes, format version {info['version']})",
-        f"codec:       {info['codec']['name']} {info['codec']['pix_fmt']} "
+        f"codec:       {info['codec']['name']} {info['video']['codec']}"
+        f"{' ' + info['video']['pix_fmt'] if info['video']['pix_fmt'] else ''} "
         f"({'lossless' if info['codec']['lossless'] else 'lossy'}, preset {info['codec']['preset']})",
         f"image:       {info['image_size']}x{info['image_size']}, {info['quantization']['bits']}-bit XYZ",
         f"frames:      {info['frames']} at {info['fps']:g} fps ({info['frames'] / info['fps']:.2f} s), "
         f"types {info['frame_types'][:40]}{'...' if len(info['frame_types']) > 40 else ''}",
         f"mesh:        {info['mesh']['vertices']} vertices, {info['mesh']['faces']} faces per frame",
-        f"rate:        {info['bpv']:.3f} bits per vertex ({info['bytes'] * 8 / info['frames'] / 1000:.1f} kbit/frame)",
+        f"rate:        {info['bpv']:.3f} bits per vertex"
+        + (f", {info['bpv_stored']:.3f} per stored vertex ({info['mesh']['stored_vertices']})"
+           if info["bpv_stored"] != info["bpv"] else "")
+        + f" ({info['bytes'] * 8 / info['frames'] / 1000:.1f} kbit/frame)",
+        f"sideband:    {_sideband_bytes(info['sideband_bytes'], info['bytes'])}",
         f"seams:       {info['seam_groups']} seam-mate groups, {info['cut_nodes']} cut-nodes",
         f"bounding box: {info['quantization']['bbox_min']} .. {info['quantization']['bbox_max']}",
     ]
@@ -200,6 +205,12 @@ def cmd_info(args) -> int:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
     print("\n".join(lines))
     return 0
+
+
+def _sideband_bytes(b: dict, file_bytes: int) -> str:
+    """'5324 bytes (930 JSON header + 4394 arrays), 14.5 % of the file' (version 1: JSON only)."""
+    parts = f"{b['header']} JSON header + {b['arrays']} arrays" if b["arrays"] else "JSON"
+    return f"{b['total']} bytes ({parts}), {100 * b['total'] / file_bytes:.1f} % of the file"
 
 
 def _numbers(text: str | None, kind, flag: str) -> tuple | None:

@@ -9,6 +9,7 @@ import pytest
 
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart, chart_grid
+from geovideo_bridge.container.sideband import Sideband
 from geovideo_bridge.container.track import check_track, open_gvb
 from geovideo_bridge.pipeline import PackResult, pack
 from geovideo_bridge.samples import bending_torus, deforming_sphere, waving_sheet
@@ -58,7 +59,7 @@ class Packed:
         return self.result.path
 
     @property
-    def sideband(self) -> dict:
+    def sideband(self) -> Sideband:
         return self.result.sideband
 
 

@@ -111,7 +111,7 @@ def test_a_frame_step_halves_the_frame_rate(packed):
 def test_skip_b_gives_the_full_decodes_i_and_p_frames(packed):
     _, path = packed["wavelet-pb"]
     full = unpack(path)
-    types = full.sideband["frame_types"]
+    types = full.sideband.frame_types
     no_b = unpack(path, skip_b=True)
     assert "B" in types
     assert no_b.frames == [t for t, k in enumerate(types) if k != "B"]

@@ -17,7 +17,7 @@ import pytest
 from geovideo_bridge.container import blocktrack as bt
 from geovideo_bridge.container import ebml
 from geovideo_bridge.container.blocktrack import block_track_info, read_blocks, write_block_mkv
-from geovideo_bridge.container.mkv import sideband_bytes
+from geovideo_bridge.container.sideband import json_bytes
 from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.errors import GvbError
 
@@ -26,6 +26,7 @@ FPS = 30.0
 CODEC = "V_GVB/WAVELET"
 SIDEBAND = {"format": "geovideo-bridge", "version": 1, "codec": {"name": "wavelet"},
             "image": {"size": SIZE}, "fps": FPS, "frames": 300, "seams": {"groups": [[0, 5], [9, 1]]}}
+SIDEBAND_BYTES = json_bytes(SIDEBAND)
 
 
 def random_blocks(n=300, seed=1):
@@ -47,7 +48,7 @@ def written(tmp_path_factory):
     path = tmp_path_factory.mktemp("blocks") / "video.mkv"
     blocks = random_blocks()
     keys = keyframe_flags(len(blocks))
-    write_block_mkv(path, blocks, CODEC, SIZE, FPS, SIDEBAND, keys)
+    write_block_mkv(path, blocks, CODEC, SIZE, FPS, SIDEBAND_BYTES, keys)
     return SimpleNamespace(path=path, blocks=blocks, keys=keys)
 
 
@@ -57,7 +58,7 @@ def long_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("long") / "long.mkv"
     rng = random.Random(5)
     blocks = [rng.randbytes(2000) for _ in range(3000)]
-    write_block_mkv(path, iter(blocks), CODEC, SIZE, FPS, SIDEBAND, iter(keyframe_flags(3000, 30)))
+    write_block_mkv(path, iter(blocks), CODEC, SIZE, FPS, SIDEBAND_BYTES, iter(keyframe_flags(3000, 30)))
     return SimpleNamespace(path=path, blocks=blocks)
 
 
@@ -77,7 +78,7 @@ def test_one_parse_gives_the_track_and_the_attachments(tmp_path, written, count_
     """open_gvb reads the head once (no blocks); the block track reads only what it is asked for."""
     size = written.path.stat().st_size
     f = open_gvb(written.path)
-    assert f.sideband == SIDEBAND and set(f.attachments) == {"gvb-sideband.json"}
+    assert f.sideband_parts() == (SIDEBAND_BYTES, None) and set(f.attachments) == {"gvb-sideband.json"}
     assert isinstance(f.track, bt.BlockTrack) and count_reads() < size / 20
     assert f.track.info() == {"codec": CODEC, "width": SIZE, "height": SIZE, "frames": 300, "pix_fmt": None,
                               "fps": FPS}
@@ -89,7 +90,7 @@ def test_one_parse_gives_the_track_and_the_attachments(tmp_path, written, count_
 
 def test_byte_identical_output(tmp_path, written):
     other = tmp_path / "again.mkv"
-    write_block_mkv(other, iter(written.blocks), CODEC, SIZE, FPS, SIDEBAND, iter(written.keys))
+    write_block_mkv(other, iter(written.blocks), CODEC, SIZE, FPS, SIDEBAND_BYTES, iter(written.keys))
     digest = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
     assert digest(other) == digest(written.path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again.mkv"]  # no temporaries
@@ -101,7 +102,7 @@ def test_default_all_keyframes_and_views(tmp_path):
     arr = np.arange(12, dtype=np.uint16)
     blocks = [b"ab", bytearray(b"cd"), memoryview(arr), memoryview(b"0123456789")[::2]]
     path = tmp_path / "k.mkv"
-    write_block_mkv(path, blocks, "V_GVB/J2K", 4, 24, {})
+    write_block_mkv(path, blocks, "V_GVB/J2K", 4, 24, b"{}")
     assert [b for _, b in read_blocks(path)] == [b"ab", b"cd", arr.tobytes(), b"02468"]
     assert block_track_info(path)["keyframes"] == [0, 1, 2, 3]
     assert block_track_info(path)["fps"] == 24.0
@@ -128,7 +129,7 @@ def test_pyav_opens_it(written):
         assert st.codec_context is None
         (att,) = c.streams.attachments
         assert att.name == "gvb-sideband.json" and att.mimetype == "application/json"
-        assert bytes(att.data) == sideband_bytes(SIDEBAND)
+        assert bytes(att.data) == SIDEBAND_BYTES
         packets = [(p.pts, bytes(p), p.is_keyframe) for p in c.demux(st) if p.pts is not None]
         # ffmpeg reads the Cues when it first seeks: then its index holds exactly the keyframes
         key_times = [bt._ts(i, FPS) for i, k in enumerate(written.keys) if k]
@@ -184,7 +185,7 @@ def clusters(path):
 ])
 def test_cluster_layout(tmp_path, fps, every, starts):
     path = tmp_path / "c.mkv"
-    write_block_mkv(path, [b"x"] * 300, CODEC, 5, fps, {}, keyframe_flags(300, every))
+    write_block_mkv(path, [b"x"] * 300, CODEC, 5, fps, b"{}", keyframe_flags(300, every))
     got = clusters(path)
     assert [first for first, _ in got] == starts
     assert all(0 <= rel[-1] < 5000 for _, rel in got)
@@ -241,7 +242,7 @@ def test_seek_without_nearby_keyframe(tmp_path, count_reads):
     """Only frame 0 is a keyframe: the reader skips Clusters by their headers, not their data."""
     path = tmp_path / "p.mkv"
     blocks = [bytes([i % 256]) * 3000 for i in range(3000)]
-    write_block_mkv(path, blocks, CODEC, SIZE, FPS, {}, [i == 0 for i in range(3000)])
+    write_block_mkv(path, blocks, CODEC, SIZE, FPS, b"{}", [i == 0 for i in range(3000)])
     CountingRaw.total = 0
     assert list(read_blocks(path, 2995)) == list(enumerate(blocks))[2995:]
     assert count_reads() < path.stat().st_size / 10
@@ -257,12 +258,12 @@ def test_no_temp_files_after_error_while_writing(tmp_path):
 
     path = tmp_path / "out.mkv"
     with pytest.raises(RuntimeError, match="encoder failed"):
-        write_block_mkv(path, failing(), CODEC, SIZE, FPS, SIDEBAND)
+        write_block_mkv(path, failing(), CODEC, SIZE, FPS, SIDEBAND_BYTES)
     assert list(tmp_path.iterdir()) == []
 
     path.write_bytes(b"old content")
     with pytest.raises(RuntimeError):
-        write_block_mkv(path, failing(), CODEC, SIZE, FPS, SIDEBAND)
+        write_block_mkv(path, failing(), CODEC, SIZE, FPS, SIDEBAND_BYTES)
     assert path.read_bytes() == b"old content" and list(tmp_path.iterdir()) == [path]
 
 
@@ -278,19 +279,20 @@ def test_no_temp_files_after_error_while_writing(tmp_path):
     ({"keyframes": [True, False]}, "fewer keyframe flags"),
     ({"keyframes": [True] * 4}, "more keyframe flags"),
     ({"keyframes": [False, True, True]}, "first block must be a keyframe"),
-    ({"sideband": {"x": float("nan")}}, "JSON"),
 ])
 def test_bad_arguments(tmp_path, kwargs, message):
     args = {"blocks": [b"1", b"2", b"3"], "codec_id": CODEC, "size": SIZE, "fps": FPS,
-            "sideband": {}, "keyframes": None} | kwargs
+            "sideband": b"{}", "keyframes": None} | kwargs
     with pytest.raises(GvbError, match=message):
         write_block_mkv(tmp_path / "x.mkv", **args)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_non_bytes_block(tmp_path):
+def test_non_bytes_block_or_sideband(tmp_path):
     with pytest.raises(TypeError):
-        write_block_mkv(tmp_path / "x.mkv", [b"1", 2], CODEC, SIZE, FPS, {})
+        write_block_mkv(tmp_path / "x.mkv", [b"1", 2], CODEC, SIZE, FPS, b"{}")
+    with pytest.raises(TypeError, match="sideband is dict, not bytes"):
+        write_block_mkv(tmp_path / "x.mkv", [b"1"], CODEC, SIZE, FPS, {})
     assert list(tmp_path.iterdir()) == []
 
 
@@ -302,7 +304,7 @@ def small(tmp_path_factory):
     rng = random.Random(7)
     blocks = [rng.randbytes(rng.choice([0, 1, 2, 10, 127, 128, 200])) for _ in range(100)]
     path = tmp_path_factory.mktemp("small") / "small.mkv"
-    write_block_mkv(path, blocks, "V_GVB/X", 9, 25.0, {"k": [1, 2]}, keyframe_flags(100, 7))
+    write_block_mkv(path, blocks, "V_GVB/X", 9, 25.0, json_bytes({"k": [1, 2]}), keyframe_flags(100, 7))
     return SimpleNamespace(path=path, data=path.read_bytes(), blocks=blocks)
 
 

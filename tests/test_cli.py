@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +17,11 @@ import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from geovideo_bridge.cli import main
-from geovideo_bridge.container.track import read_sideband
+from geovideo_bridge.container.sideband import encode_sideband, to_json
+from geovideo_bridge.container.track import open_gvb, read_sideband, write_gvb
 from geovideo_bridge.formats import load_animation, write_animation, write_pc2
 from geovideo_bridge.metrics import surface_distance
+from geovideo_bridge.pipeline import read_header
 from geovideo_bridge.samples import deforming_sphere
 
 
@@ -335,8 +338,12 @@ def test_sidecar_equals_embedded_sideband(packed_cli):
     mkv = packed_cli["mkv"]
     side = mkv.with_name("sphere.gvb.json")
     assert side.is_file()
-    assert json.loads(side.read_text()) == read_sideband(mkv)
-    assert read_sideband(mkv)["frames"] == packed_cli["frames"]
+    sidecar, sb = json.loads(side.read_text()), read_header(mkv)
+    assert sidecar == to_json(sb) and sidecar["version"] == 2 and sidecar["frames"] == packed_cli["frames"]
+    # readable without gvb: the arrays as plain JSON lists
+    assert sidecar["seams"]["groups"] == [list(g) for g in sb.seams.groups] and len(sidecar["seams"]["groups"]) > 0
+    assert sidecar["cut_nodes"] == [{"pixels": list(n.pixels)} for n in sb.cut_nodes]
+    assert sidecar["frame_types"] == "I" * packed_cli["frames"]
 
 
 def test_no_sidecar_without_the_flag(tmp_path, capsys, packed_cli):
@@ -353,8 +360,12 @@ def test_info_text(capsys, packed_cli):
     assert re.search(rf"^frames:\s+{packed_cli['frames']} at 30 fps", out, re.MULTILINE), out
     assert re.search(rf"^mesh:\s+{packed_cli['vertices']} vertices", out, re.MULTILINE), out
     assert re.search(r"^image:\s+65x65, 16-bit", out, re.MULTILINE), out
-    bpv = float(re.search(r"^rate:\s+([\d.]+) bits per vertex", out, re.MULTILINE).group(1))
+    bpv = float(re.search(r"^rate:\s+([\d.]+) bits per vertex \(", out, re.MULTILINE).group(1))
     assert bpv == pytest.approx(my_bpv(mkv, packed_cli["vertices"], packed_cli["frames"]), abs=5e-4)
+    header, arrays = open_gvb(mkv).sideband_parts()
+    assert re.search(rf"^sideband:\s+{len(header) + len(arrays)} bytes \({len(header)} JSON header \+ {len(arrays)} "
+                     r"arrays\), \d+\.\d % of the file$", out, re.MULTILINE), out
+    assert re.search(r"^codec:\s+ffv1 ffv1 yuv444p16le \(lossless, preset ffv1-lossless\)$", out, re.MULTILINE), out
 
 
 def test_info_json(capsys, packed_cli):
@@ -372,6 +383,25 @@ def test_info_json(capsys, packed_cli):
     assert info["codec"]["name"] == "ffv1" and info["codec"]["lossless"] is True
     assert info["frame_types"] == "I" * packed_cli["frames"]
     assert info["fps"] == 30.0
+    header, arrays = open_gvb(mkv).sideband_parts()
+    assert info["sideband_bytes"] == {"header": len(header), "arrays": len(arrays), "total": len(header) + len(arrays)}
+    assert info["version"] == 2 and info["bpv_stored"] == info["bpv"]
+
+
+def test_info_shows_bpv_per_stored_vertex_when_vertices_were_welded(tmp_path, capsys, packed_cli):
+    mkv, n, t = packed_cli["mkv"], packed_cli["vertices"], packed_cli["frames"]
+    sb = read_header(mkv)
+    welded = replace(sb, mesh=replace(sb.mesh, stored_vertices=n + 10))  # as if 10 split vertices were welded
+    out = tmp_path / "welded.mkv"
+    write_gvb(out, mkv, encode_sideband(welded), codec_id="", size=65, fps=30.0, keyframes=())  # the video remuxed
+    rc, text, err = run_gvb(capsys, "info", str(out))
+    assert rc == 0, err
+    size = out.stat().st_size
+    assert re.search(rf"^rate:\s+{size * 8 / (n * t):.3f} bits per vertex, {size * 8 / ((n + 10) * t):.3f} per "
+                     rf"stored vertex \({n + 10}\) \(", text, re.MULTILINE), text
+    rc, text, _ = run_gvb(capsys, "info", "--json", str(out))
+    info = json.loads(text)
+    assert info["mesh"]["stored_vertices"] == n + 10 and info["bpv_stored"] == pytest.approx(size * 8 / ((n + 10) * t))
 
 
 def test_unpack_obj(tmp_path, capsys, packed_cli):
@@ -454,8 +484,8 @@ def test_saved_chart_reproduces_pack(video_codes, tmp_path, capsys, packed_cli):
     again = tmp_path / "again.mkv"
     rc, _, err = run_gvb(capsys, "pack", str(frames), "--chart", str(chart), "-o", str(again), "--size", "65", "-q")
     assert rc == 0, err
-    a, b = read_sideband(packed_cli["mkv"]), read_sideband(again)
-    assert a["seams"] == b["seams"] and a["cut_nodes"] == b["cut_nodes"]
+    a, b = read_header(packed_cli["mkv"]), read_header(again)
+    assert a.seams == b.seams and a.cut_nodes == b.cut_nodes
     codec = get_codec("ffv1")
     for x, y in zip(video_codes(codec, packed_cli["mkv"], 65), video_codes(codec, again, 65), strict=True):
         assert np.array_equal(x, y)

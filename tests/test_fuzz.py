@@ -2,9 +2,9 @@
 
 Targets: .mkv files of every codec path (byte flips, overwrites, insertions, deletions, truncation),
 a block track stripped of its CRC-32 elements (so damage reaches the EBML parser), frame-codec blocks
-with valid checksums (so damage reaches OpenJPEG, OpenEXR and the wavelet decoder), sidebands
-mutated as parsed JSON (validated, then written into real files and decoded) and as text, and the
-mesh inputs (OBJ, PLY, npz, PC2, glTF binary). Any other exception, a case running past
+with valid checksums (so damage reaches OpenJPEG, OpenEXR and the wavelet decoder), version-2
+sidebands mutated as parsed JSON header and as int32 arrays (written into real files and decoded)
+and as bytes, and the mesh inputs (OBJ, PLY, npz, PC2, glTF binary). Any other exception, a case running past
 CASE_SECONDS, or one allocating more than CASE_BYTES through Python or numpy fails.
 
 A short, derandomized run is the default (CI). A long random one:
@@ -36,9 +36,9 @@ from geovideo_bridge.coding import CODECS, get_codec
 from geovideo_bridge.coding.framing import HEADER, frame_block
 from geovideo_bridge.container import blocktrack
 from geovideo_bridge.container.blocktrack import read_blocks, write_block_mkv
-from geovideo_bridge.container.mkv import parse_sideband, sideband_bytes, write_mkv
-from geovideo_bridge.container.track import read_sideband
-from geovideo_bridge.container.sideband import validate
+from geovideo_bridge.container.mkv import write_mkv
+from geovideo_bridge.container.sideband import ARRAYS_MIME, ARRAYS_NAME, decode_sideband, parse_header
+from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_animation, write_pc2
 from geovideo_bridge.formats.glbwrite import write_glb
@@ -251,17 +251,49 @@ def apply(side: dict, edits) -> dict:
 
 
 EDITS = st.lists(st.tuples(st.integers(0, 1 << 16), st.sampled_from(["set", "set", "delete", "insert"]), JSON),
-                 min_size=1, max_size=3)
+                 max_size=3)
 
 
-def write_with_sideband(src: Path, side: dict, out: Path) -> None:
-    """src's track (stream copy, or its blocks) with the sideband `side`."""
-    old = read_sideband(src)
-    if old["codec"]["name"] == "ffv1":
-        write_mkv(src, side, out)
+ARRAY_EDGE = st.sampled_from([0, 1, -1, 2, 3, 4 * (SIZE - 1), 4 * (SIZE - 1) - 1, SIZE * SIZE, 1023, 1024,
+                               -(1 << 31), (1 << 31) - 1])
+ARRAY_EDITS = st.lists(st.tuples(st.integers(0, 1 << 16), st.sampled_from(["set", "set", "delete", "insert"]),
+                                 st.one_of(ARRAY_EDGE, st.integers(-(1 << 31), (1 << 31) - 1))), max_size=3)
+
+
+def array_values(arrays: bytes) -> list[int]:
+    """The int32 values of a version-2 arrays attachment (zlib of 4 little-endian byte planes)."""
+    planes = np.frombuffer(zlib.decompress(arrays), np.uint8).reshape(4, -1)
+    return np.ascontiguousarray(planes.T).view("<i4").ravel().tolist()
+
+
+def arrays_bytes(values: list[int]) -> bytes:
+    planes = np.asarray(values, dtype="<i4").view(np.uint8).reshape(-1, 4).T
+    return zlib.compress(np.ascontiguousarray(planes).tobytes(), 9)
+
+
+def edit_values(values: list[int], edits) -> list[int]:
+    values = list(values)
+    for pick, how, value in edits:
+        at = pick % (len(values) + 1)
+        if how == "insert":
+            values.insert(at, value)
+        elif at < len(values):
+            if how == "delete":
+                del values[at]
+            else:
+                values[at] = value
+    return values
+
+
+def write_with_sideband(src: Path, header: bytes, arrays: bytes, out: Path) -> None:
+    """src's track (stream copy, or its blocks) with the sideband attachments header and arrays."""
+    sb = read_header(src)
+    extra = ((ARRAYS_NAME, ARRAYS_MIME, arrays),)
+    if sb.codec.name == "ffv1":
+        write_mkv(src, header, out, extra)
     else:
-        keys = [old["frame_types"][f] == "I" for f in old["coding"]["order"]]
-        write_block_mkv(out, [b for _, b in read_blocks(src)], "V_GVB/WAVELET", SIZE, old["fps"], side, keyframes=keys)
+        keys = [sb.frame_types[f] == "I" for f in sb.coding.order]
+        write_block_mkv(out, [b for _, b in read_blocks(src)], "V_GVB/WAVELET", SIZE, sb.fps, header, keys, extra)
 
 
 def cli_info(path: Path) -> None:
@@ -274,42 +306,40 @@ def cli_info(path: Path) -> None:
 
 @pytest.mark.parametrize("preset", ["wavelet", "ffv1-lossless"])
 def test_mutated_sidebands(tmp_path, mkv, preset):
+    """Version-2 sidebands with edited JSON headers and int32 arrays, written into real files: every
+    way of opening them reads or fails in one line."""
     src = tmp_path / "src.mkv"
     src.write_bytes(mkv[preset])
-    side = read_sideband(src)
+    header, arrays = open_gvb(src).sideband_parts()
+    side, values = parse_header(header, src), array_values(arrays)
     out = tmp_path / "case.mkv"
     passed = []
 
     @fuzz(200 if preset == "wavelet" else 40)
-    @given(edits=EDITS)
-    def case(edits):
-        mutated = apply(side, edits)
-        if survives(validate, mutated, "f.mkv", codecs=CODECS) is None:
-            return
-        try:
-            sideband_bytes(mutated)
-        except GvbError:  # NaN or infinity in an unknown key: pack would never write it
-            return
-        passed.append(1)
-        write_with_sideband(src, mutated, out)
-        open_every_way(out)
+    @given(edits=EDITS, array_edits=ARRAY_EDITS)
+    def case(edits, array_edits):
+        # allow_nan: a file may hold what gvb never writes
+        write_with_sideband(src, json.dumps(apply(side, edits)).encode(), arrays_bytes(edit_values(values, array_edits)),
+                            out)
+        if survives(read_header, out) is not None:
+            passed.append(1)
+            open_every_way(out)
         survives(cli_info, out)
 
     case()
     assert passed  # some mutations are valid sidebands, so the decoders saw them too
 
 
-def test_mutated_sideband_text(mkv, tmp_path):
+def test_mutated_sideband_bytes(mkv, tmp_path):
+    """The header's text and the arrays' deflated bytes, damaged: decoding reads or fails in one line."""
     path = tmp_path / "src.mkv"
     path.write_bytes(mkv["wavelet"])
-    text = json.dumps(read_sideband(path)).encode()
+    header, arrays = open_gvb(path).sideband_parts()
 
     @fuzz(400)
-    @given(ops=MUTATIONS)
-    def case(ops):
-        side = survives(parse_sideband, mutate(text, ops), "f.mkv")
-        if side is not None:
-            survives(validate, side, "f.mkv", codecs=CODECS)
+    @given(header_ops=st.one_of(st.just([]), MUTATIONS), array_ops=st.one_of(st.just([]), MUTATIONS))
+    def case(header_ops, array_ops):
+        survives(decode_sideband, mutate(header, header_ops), mutate(arrays, array_ops), "f.mkv", CODECS)
 
     case()
 

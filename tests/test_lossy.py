@@ -28,22 +28,23 @@ def sphere():
 
 
 def expected_codes(anim, chart, sideband, t):
-    q = sideband["quantization"]
+    q = sideband.quantization
     s = sampling_matrix(chart, anim.n_vertices, SIZE)
-    return quantize((s @ anim.positions[t]).reshape(SIZE, SIZE, 3), q["bbox_min"], q["bbox_max"], q["bits"])
+    return quantize((s @ anim.positions[t]).reshape(SIZE, SIZE, 3), q.bbox_min, q.bbox_max, q.bits)
 
 
 @pytest.mark.parametrize("preset", [p for p in preset_names() if load_preset(p).get("lossless")])
 def test_every_lossless_preset_round_trips_exactly(tmp_path, sphere, preset):
     anim, chart = sphere
     r = pack(anim, tmp_path / "x.mkv", preset=preset, size=SIZE, chart=chart)
-    codec = get_codec(r.sideband["codec"]["name"])
+    codec = get_codec(r.sideband.codec.name)
     for t, codes in decode_codes(r.path, read_header(r.path)):
         assert np.array_equal(codes, codec.round_to_depth(expected_codes(anim, chart, r.sideband, t))), f"{preset} frame {t}"
 
 
 @pytest.mark.parametrize("preset,target,tolerance", [("wavelet", 30.0, 0.05), ("wavelet-i", 60.0, 0.05),
-                                                     ("x265-crf", 12.0, 0.10), ("j2k-lossy", 60.0, 0.10)])
+                                                     ("x265-crf", 6.0, 0.10), ("j2k-lossy", 60.0, 0.10)])
+# (x265 at crf 0 gives about 7 bpv on this 33 x 33 sphere: 12 was in reach only with the 3 KB sideband of version 1)
 def test_rate_control_hits_the_target(tmp_path, sphere, preset, target, tolerance):
     anim, chart = sphere
     r = pack(anim, tmp_path / "x.mkv", preset=preset, size=SIZE, chart=chart, overrides={"bpv": target})
@@ -60,7 +61,7 @@ def test_p_frames_beat_i_frames_at_equal_rate(tmp_path, sphere):
         err = [np.sqrt(np.mean((codes - expected_codes(anim, chart, r.sideband, t)) ** 2))
                for t, codes in decode_codes(r.path, read_header(r.path))]
         errs[preset] = np.mean(err)
-    assert "P" in "".join(read_header(tmp_path / "wavelet.mkv")["frame_types"])
+    assert "P" in read_header(tmp_path / "wavelet.mkv").frame_types
     assert errs["wavelet"] < 0.7 * errs["wavelet-i"]
 
 
@@ -75,11 +76,13 @@ def test_closed_loop_decoder_matches_encoder_reconstruction(sphere):
     plan = Plan(gop=8, bframes=1, options={"step": 40.0})
     recon: dict = {}
     coded = encode_sequence(lambda t: frames[t], anim.n_frames, SIZE, 30.0, codec, plan, recon_out=recon)
-    from geovideo_bridge.coding.sequence import coding_sideband, decode_sequence
+    from geovideo_bridge.coding.sequence import decode_sequence
+    from geovideo_bridge.pipeline.pack import coded_sideband, make_sideband
 
-    types, coding = coding_sideband(coded, anim.n_frames, plan)
-    sideband = {"frames": anim.n_frames, "frame_types": types, "coding": coding}
-    loads = ((lambda b=b, f=f: codec.decode(b, SIZE, types[f] != "I")) for f, b in zip(coding["order"], coded.track))
+    base = make_sideband(anim, chart, SIZE, load_preset("wavelet"), codec, lo, hi, 16)
+    sideband = coded_sideband(base, coded, plan)
+    types = sideband.frame_types
+    loads = ((lambda b=b, f=f: codec.decode(b, SIZE, types[f] != "I")) for f, b in zip(sideband.coding.order, coded.track))
     decoded = dict(decode_sequence(loads, sideband, "memory"))
     assert set(decoded) == set(range(anim.n_frames))
     for t in range(anim.n_frames):
@@ -95,7 +98,7 @@ def test_dropping_b_frames_leaves_the_others_unchanged(tmp_path, sphere):
     sb = read_header(r.path)
     full = dict(decode_codes(r.path, sb))
     no_b = dict(decode_codes(r.path, sb, non_b_frames(sb)))
-    b_frames = {t for t, k in enumerate(sb["frame_types"]) if k == "B"}
+    b_frames = {t for t, k in enumerate(sb.frame_types) if k == "B"}
     assert b_frames and set(no_b) == set(full) - b_frames
     for t, codes in no_b.items():
         assert np.array_equal(codes, full[t])
@@ -108,7 +111,7 @@ def test_seams_stay_closed_after_lossy_decoding(tmp_path, preset, target):
     dec = unpack(r.path, keep_images=True)
     for t in range(anim.n_frames):
         flat = dec.images[t].reshape(-1, 3)
-        for g in r.sideband["seams"]["groups"]:
+        for g in map(list, r.sideband.seams.groups):
             assert np.array_equal(flat[g], np.broadcast_to(flat[g[0]], flat[g].shape))
         m = trimesh.Trimesh(dec.positions[t], dec.grid.faces, process=False)
         assert m.is_watertight and m.euler_number == 0, f"{preset} frame {t}"

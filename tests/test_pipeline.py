@@ -13,9 +13,11 @@ from scipy.sparse.csgraph import connected_components
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import pixel_scale
 from geovideo_bridge.coding import get_codec
+from geovideo_bridge.container.sideband import Mesh
 from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.formats import load_animation, write_animation
 from geovideo_bridge.gim.sampling import sampling_matrix
+from geovideo_bridge.gim.seams import cut_nodes
 from geovideo_bridge.metrics import surface_distance
 from geovideo_bridge.pipeline import pack, read_header, unpack
 from geovideo_bridge.presets import load_preset
@@ -42,7 +44,7 @@ def my_quantize(image: np.ndarray, lo, hi, bits: int) -> np.ndarray:
 
 def raw_codes(path, sideband) -> list[np.ndarray]:
     """The uint16 (N, N, 3) frames exactly as the codec decodes them (no dequantization, no seams)."""
-    codec, size = get_codec(sideband["codec"]["name"]), sideband["image"]["size"]
+    codec, size = get_codec(sideband.codec.name), sideband.image.size
     return [codec.from_samples(x) for x in open_gvb(path).track.samples(0, None, codec.pix_fmt, size)]
 
 
@@ -82,8 +84,8 @@ def test_codes_are_bit_exact(packed, name, size):
     """The decoded track holds exactly quantize(S @ positions[t]) for every frame."""
     case = packed(name, size)
     anim, sb, n = case.anim, case.sideband, size
-    q = sb["quantization"]
-    lo, hi = np.array(q["bbox_min"]), np.array(q["bbox_max"])
+    q = sb.quantization
+    lo, hi = np.array(q.bbox_min), np.array(q.bbox_max)
     # the stored box is the sequence's own box (so no code saturates and none is wasted)
     flat = anim.positions.reshape(-1, 3)
     np.testing.assert_array_equal(lo, flat.min(axis=0))
@@ -92,7 +94,7 @@ def test_codes_are_bit_exact(packed, name, size):
     codes = raw_codes(case.path, sb)
     assert len(codes) == anim.n_frames
     for t in range(anim.n_frames):
-        expected = my_quantize((s @ anim.positions[t]).reshape(n, n, 3), lo, hi, q["bits"])
+        expected = my_quantize((s @ anim.positions[t]).reshape(n, n, 3), lo, hi, q.bits)
         assert codes[t].dtype == np.uint16 and codes[t].shape == (n, n, 3)
         assert np.array_equal(codes[t], expected), f"frame {t} differs"
     # the codes use the whole 16-bit range over the sequence, per axis
@@ -105,8 +107,8 @@ def test_unpacked_positions_are_dequantized_samples(packed, name):
     """unpack() gives S @ positions[t] at each vertex's pixel, to within half a quantization step."""
     case = packed(name, 129)
     anim, sb = case.anim, case.sideband
-    q = sb["quantization"]
-    half_step = 0.5 * (np.array(q["bbox_max"]) - np.array(q["bbox_min"])) / (2 ** q["bits"] - 1)
+    q = sb.quantization
+    half_step = 0.5 * (np.array(q.bbox_max) - np.array(q.bbox_min)) / (2 ** q.bits - 1)
     s = sampling_matrix(case.chart, anim.n_vertices, case.size)
     dec = unpack(case.path)
     assert dec.positions.shape == (anim.n_frames, len(dec.grid.vertex_pixels), 3)
@@ -244,25 +246,26 @@ def test_vertex_order_does_not_matter(tmp_path, packed, name):
 def test_seam_mates_identical_in_raw_codes(packed, name):
     case = packed(name, 129)
     sb = case.sideband
-    groups, nodes = sb["seams"]["groups"], sb["cut_nodes"]
+    groups, nodes = sb.seams.groups, cut_nodes(case.chart, sb.image.size)  # with their vertices
+    assert [n["pixels"] for n in nodes] == [list(n.pixels) for n in sb.cut_nodes]
     if name == "sheet":  # already a disk: no cut, hence no seams, one node where the loop starts
-        assert groups == [] and case.chart.info["cut_edges"] == 0
+        assert groups == () and case.chart.info["cut_edges"] == 0
     else:
         assert len(groups) > 0 and case.chart.info["cut_edges"] > 0
     assert len(nodes) >= 1
-    n = sb["image"]["size"]
+    n = sb.image.size
     perimeter = {r * n + c for r in range(n) for c in range(n) if r in (0, n - 1) or c in (0, n - 1)}
     for t, codes in enumerate(raw_codes(case.path, sb)):
         flat = codes.reshape(-1, 3)
         for g in groups:
             assert set(g) <= perimeter
-            assert (flat[g] == flat[g[0]]).all(), f"frame {t}: seam group {g[:4]}... differs"
+            assert (flat[list(g)] == flat[g[0]]).all(), f"frame {t}: seam group {g[:4]}... differs"
         for node in nodes:
             px = node["pixels"]
             assert (flat[px] == flat[px[0]]).all(), f"frame {t}: cut-node {node['vertex']} differs"
             # a cut-node's pixels hold that original vertex
-            want = my_quantize(case.anim.positions[t, node["vertex"]], sb["quantization"]["bbox_min"],
-                               sb["quantization"]["bbox_max"], sb["quantization"]["bits"])
+            want = my_quantize(case.anim.positions[t, node["vertex"]], sb.quantization.bbox_min,
+                               sb.quantization.bbox_max, sb.quantization.bits)
             assert (flat[px[0]] == want).all()
 
 
@@ -317,10 +320,10 @@ def test_one_chart_serves_several_sizes(tmp_path, packed):
     for size in (chart.grid + 1, 2 * chart.grid + 1):
         result = pack(anim, tmp_path / f"t{size}.mkv", size=size, chart=chart)
         sb = result.sideband
-        assert sb["image"]["size"] == size
+        assert sb.image.size == size
         flat = raw_codes(result.path, sb)[0].reshape(-1, 3)
-        for grp in sb["seams"]["groups"]:
-            assert (flat[grp] == flat[grp[0]]).all()
+        for grp in sb.seams.groups:
+            assert (flat[list(grp)] == flat[grp[0]]).all()
         dec = unpack(result.path)
         assert trimesh.Trimesh(dec.positions[0], dec.grid.faces, process=False).is_watertight
 
@@ -334,16 +337,17 @@ def test_sideband_matches_input_and_options(packed, name, size):
     anim, sb = case.anim, case.sideband
     assert anim.fps != 30.0  # so the check below can tell the input's rate from the default
     stored = read_header(case.path)
-    assert stored == sb == read_sideband(case.path)
-    assert stored["frames"] == anim.n_frames
-    assert stored["frame_types"] == ["I"] * anim.n_frames
-    assert stored["mesh"] == {"vertices": anim.n_vertices, "faces": anim.n_faces}
-    assert stored["fps"] == anim.fps
-    assert stored["image"]["size"] == size
-    assert 2 ** stored["chart"]["lod_levels"] * case.chart.grid == size - 1
-    assert stored["quantization"]["bits"] == load_preset("ffv1-lossless")["bits"] == 16
-    assert stored["codec"]["name"] == "ffv1" and stored["codec"]["lossless"] is True
-    assert stored["codec"]["preset"] == "ffv1-lossless"
+    assert stored == sb and stored.version == read_sideband(case.path)["version"] == 2
+    assert stored.frames == anim.n_frames
+    assert stored.frame_types == "I" * anim.n_frames
+    assert stored.mesh == Mesh(vertices=anim.n_vertices, faces=anim.n_faces)
+    assert stored.mesh.stored_vertices == anim.n_vertices  # nothing welds yet
+    assert stored.fps == anim.fps
+    assert stored.image.size == size
+    assert 2 ** stored.chart["lod_levels"] * case.chart.grid == size - 1
+    assert stored.quantization.bits == load_preset("ffv1-lossless")["bits"] == 16
+    assert stored.codec.name == "ffv1" and stored.codec.lossless is True
+    assert stored.codec.preset == "ffv1-lossless"
     video = open_gvb(case.path).track.info()
     assert (video["width"], video["height"]) == (size, size)
     assert video["fps"] == pytest.approx(anim.fps)

@@ -7,8 +7,12 @@ import pytest
 
 from geovideo_bridge.coding.predict import (apply_affine, choose_maps, dequantize_affine, fit_affine, gop_structure,
                                             predict, quantize_affine, to_unit)
-from geovideo_bridge.coding.sequence import Plan, decode_sequence, encode_sequence, coding_sideband
-from geovideo_bridge.coding import get_codec
+from geovideo_bridge.coding.codec import RESIDUAL_OFFSET
+from geovideo_bridge.coding.sequence import Plan, decode_sequence, encode_sequence
+from geovideo_bridge.coding import CODECS, get_codec
+from geovideo_bridge.container.sideband import (Codec, Coding, Image, Mesh, Quantization, Seams, Sideband,
+                                                check)
+from geovideo_bridge.pipeline.pack import coded_sideband
 
 
 def smooth_codes(size: int, t: float = 0.0) -> np.ndarray:
@@ -67,11 +71,17 @@ def test_closed_loop_lossless_stream_round_trip(video_codes, tmp_path):
     codec = get_codec("ffv1")
     plan = Plan(gop=8, bframes=1, lossless=True)
     coded = encode_sequence(lambda t: frames[t], len(frames), 33, 30.0, codec, plan, tmp_path / "t.mkv")
-    types, coding = coding_sideband(coded, len(frames), plan)
+    n = len(frames)
+    base = Sideband(codec=Codec(name="ffv1", lossless=True, preset="ffv1-affine"), image=Image(size=33),
+                    quantization=Quantization(bits=16, bbox_min=(0.0,) * 3, bbox_max=(1.0,) * 3), fps=30.0,
+                    frames=n, frame_types="I" * n, mesh=Mesh(vertices=1, faces=1), seams=Seams(groups=()),
+                    cut_nodes=(), coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n,
+                                                transforms=((),) * n))
+    sideband = check(coded_sideband(base, coded, plan), "t.mkv", CODECS)
+    types = sideband.frame_types
     assert types[0] == "I" and "P" in types and "B" in types
-    sideband = {"frames": len(frames), "frame_types": types, "coding": coding}
-    stored = ((lambda f=f, i=i: f.astype(np.float64) - (0 if types[i] == "I" else coding["residual_offset"]))
-              for i, f in zip(coding["order"], video_codes(codec, tmp_path / "t.mkv", 33)))
+    stored = ((lambda f=f, i=i: f.astype(np.float64) - (0 if types[i] == "I" else RESIDUAL_OFFSET))
+              for i, f in zip(sideband.coding.order, video_codes(codec, tmp_path / "t.mkv", 33)))
     out = list(decode_sequence(stored, sideband, "t.mkv"))
     assert [t for t, _ in out] == list(range(len(frames)))
     for t, rec in out:

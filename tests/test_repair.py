@@ -249,7 +249,7 @@ def test_welded_gltf_packs_losslessly(shared_data, tmp_path, name):
     anim = dataclasses.replace(prep.anim, positions=prep.anim.positions[:12])
     out = tmp_path / f"{name}.mkv"
     result = pack(anim, out, preset="ffv1-lossless", size=65, keep_connectivity=True)  # verified lossless
-    assert result.sideband["image"]["size"] == 65
+    assert result.sideband.image.size == 65
     d = unpack(out, original_connectivity=True)
     assert np.array_equal(d.faces, anim.faces) and d.positions.shape == anim.positions.shape
     diag = np.linalg.norm(np.ptp(anim.positions.reshape(-1, 3), axis=0))

@@ -3,7 +3,6 @@ SIGINT/SIGTERM, byte-identical packing, decoding that stays bit-exact, version t
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import os
@@ -13,6 +12,7 @@ import subprocess
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import av
@@ -22,12 +22,13 @@ import pytest
 from geovideo_bridge.atomic import AtomicOutput, atomic_dir, refuse_overwrite, signals_deferred
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.cli import main
-from geovideo_bridge.coding import CODECS, exr, get_codec, j2k
+from geovideo_bridge.coding import exr, get_codec, j2k
 from geovideo_bridge.coding.framing import HEADER, frame_block
 from geovideo_bridge.container.blocktrack import read_blocks, write_block_mkv
-from geovideo_bridge.container.mkv import parse_sideband, write_mkv
-from geovideo_bridge.container.track import read_sideband
-from geovideo_bridge.container.sideband import FORMAT_VERSION, Limits, limits_in_effect, validate
+from geovideo_bridge.container.mkv import write_mkv
+from geovideo_bridge.container.sideband import (ARRAYS_MIME, ARRAYS_NAME, FORMAT_VERSION, Image, Limits, Seams, Sideband,
+                                                encode_sideband, json_bytes, limits_in_effect, parse_header)
+from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_pc2
 from geovideo_bridge.pipeline import pack, read_header, unpack
@@ -52,30 +53,34 @@ def tiny(tmp_path_factory) -> dict[str, Path]:
     return {p: pack(anim, folder / f"{p}.mkv", preset=p, size=SIZE, chart=chart).path for p in PRESETS}
 
 
-def codec_id(side: dict) -> str:
-    return get_codec(side["codec"]["name"]).codec_id
+def rewrite(src: Path, out: Path, sideband: tuple[bytes, bytes | None], blocks=None) -> Path:
+    """A copy of the packed file src (same track; its blocks, or ``blocks``) with another sideband:
+    (JSON header, arrays) bytes, written as they are (arrays None: none)."""
+    sb = read_header(src)
+    header, arrays = sideband
+    extra = () if arrays is None else ((ARRAYS_NAME, ARRAYS_MIME, arrays),)
+    if sb.codec.name in ("ffv1", "x265", "av1"):
+        write_mkv(src, header, out, extra)
+    else:
+        write_block_mkv(out, blocks or [b for _, b in read_blocks(src)], get_codec(sb.codec.name).codec_id,
+                        sb.image.size, sb.fps, header, [sb.frame_types[f] == "I" for f in sb.coding.order], extra)
+    return out
+
+
+def with_header(src: Path, out: Path, change) -> Path:
+    """A copy of src whose sideband's JSON header is change(header as a dict) (the same arrays)."""
+    header, arrays = open_gvb(src).sideband_parts()
+    return rewrite(src, out, (json_bytes(change(parse_header(header, src))), arrays))
 
 
 def with_sideband(src: Path, out: Path, change) -> Path:
-    """A copy of the packed file src whose sideband is change(sideband) (same track, same blocks)."""
-    side = read_sideband(src)
-    new = change(copy.deepcopy(side))
-    if side["codec"]["name"] in ("ffv1", "x265", "av1"):
-        write_mkv(src, new, out)
-    else:
-        keys = [side["frame_types"][f] == "I" for f in side["coding"]["order"]]
-        write_block_mkv(out, [b for _, b in read_blocks(src)], codec_id(side), side["image"]["size"], side["fps"], new,
-                        keyframes=keys)
-    return out
+    """A copy of src whose sideband is change(its Sideband), encoded as gvb writes it."""
+    return rewrite(src, out, encode_sideband(change(read_header(src))))
 
 
 def with_blocks(src: Path, out: Path, change) -> Path:
     """A copy of the block file src whose blocks are change(list of blocks)."""
-    side = read_sideband(src)
-    keys = [side["frame_types"][f] == "I" for f in side["coding"]["order"]]
-    write_block_mkv(out, change([b for _, b in read_blocks(src)]), codec_id(side), SIZE, side["fps"], side,
-                    keyframes=keys)
-    return out
+    return rewrite(src, out, open_gvb(src).sideband_parts(), change([b for _, b in read_blocks(src)]))
 
 
 def error_of(call, *args, **kwargs) -> str:
@@ -130,7 +135,7 @@ def test_matroska_without_sideband(tmp_path):
      "sideband attachment is not readable JSON (Exceeds the limit (4300 digits) for integer string conversion)"),
 ])
 def test_sideband_text_that_is_not_a_json_object(text, message):
-    assert error_of(parse_sideband, text, "f.mkv") == f"f.mkv: {message}"
+    assert error_of(parse_header, text, "f.mkv") == f"f.mkv: {message}"
 
 
 def test_truncated_block_file(tmp_path, tiny):
@@ -163,7 +168,7 @@ def test_range_decode_of_a_truncated_stream_file(tmp_path, tiny):
 
 
 def test_newer_format_version_is_refused_naming_both(tmp_path, tiny, capsys):
-    p = with_sideband(tiny["wavelet"], tmp_path / "v2.mkv", lambda s: s | {"version": FORMAT_VERSION + 1})
+    p = with_header(tiny["wavelet"], tmp_path / "v3.mkv", lambda s: s | {"version": FORMAT_VERSION + 1})
     message = (f"{p}: sideband: file format version {FORMAT_VERSION + 1} is newer than this gvb "
                f"({FORMAT_VERSION}); upgrade geovideo-bridge")
     assert error_of(read_header, p) == message
@@ -180,69 +185,42 @@ def test_unknown_optional_keys_are_ignored(tmp_path, tiny, preset):
         s["coding"]["entropy"] = "new"
         return s
 
-    p = with_sideband(tiny[preset], tmp_path / "more.mkv", more)
-    assert read_header(p)["from_the_future"] == {"anything": [1, 2, 3]}
+    p = with_header(tiny[preset], tmp_path / "more.mkv", more)
+    assert read_sideband(p)["from_the_future"] == {"anything": [1, 2, 3]} and read_header(p) == read_header(tiny[preset])
     a, b = unpack(tiny[preset]), unpack(p)
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
 
 
-def ffv1_sideband(tiny) -> dict:
-    return read_sideband(tiny["ffv1-lossless"])
-
-
-def _set(side: dict, dotted: str, value) -> None:
-    *parents, last = dotted.split(".")
-    for k in parents:
-        side = side[int(k)] if isinstance(side, list) else side[k]
-    side[last] = value
-
-
-@pytest.mark.parametrize("key, value, message", [
-    ("codec.name", "h266", "codec.name = 'h266' is not a codec this gvb knows (av1, exr, ffv1, j2k, wavelet, x265)"),
-    ("codec.depth", 17, "codec.depth = 17 must be in [1, 16]"),
-    ("codec.options", [1], "codec.options must be an object"),
-    ("seams.groups", [[0, 1], [SIZE * 5 + 5, 2]], "seams.groups[1][0] = 170 (row 5, column 5) is not on the image border"),
-    ("seams.groups", [[0, 1], [2, 1]], "seams.groups[1][1] = 1 is also in an earlier seam group"),
-    ("seams.groups", [[0, 1, 0]], "seams.groups[0] repeats a pixel (0)"),
-    ("cut_nodes", [{"vertex": 0, "pixels": [0]}, {"vertex": 1, "pixels": [0]}],
-     "cut_nodes[1].pixels[0] = 0 is also in an earlier cut-node"),
-    ("cut_nodes", [{"vertex": 0, "pixels": [SIZE * SIZE]}], "cut_nodes[0].pixels[0] = 1089 is outside the 33x33 image"),
-    ("quantization.bbox_min", [-1e308, 0, 0], "quantization box side 0 ("),
-    ("quantization.bbox_max", [1, 1, float("inf")], "quantization.bbox_max[2] = inf must be a finite number"),
-    ("chart.mean_l2_stretch", "1.2", "chart.mean_l2_stretch = '1.2' must be a finite number"),
-    ("chart.stretch_all_frames", 1.0, "chart.stretch_all_frames must be an object"),
-    ("chart.stretch_all_frames", {"worst": [1]}, "chart.stretch_all_frames.worst = [1] must be a finite number"),
-    ("attachments", ["texture"], "attachments must be an object"),
-    ("attachments", {"texture": {"size": 4}}, "attachments.texture.name is missing"),
-    ("coding.references", [[], [5], [], []], "coding.references[1] has 1 frames, a I-frame needs 0"),
-])
-def test_sideband_schema(tiny, key, value, message):
-    side = ffv1_sideband(tiny)
-    if key == "quantization.bbox_min":
-        side["quantization"]["bbox_max"] = [1e308, 1, 1]
-    _set(side, key, value)
-    assert error_of(validate, side, "f.mkv", codecs=CODECS).startswith(f"f.mkv: sideband: {message}")
-
-
-def test_the_packed_sidebands_pass(tiny):
+def test_the_packed_sidebands_are_version_2_and_read_back_to_their_bytes(tiny):
     for path in tiny.values():
-        side = read_sideband(path)
-        assert validate(copy.deepcopy(side), path, codecs=CODECS) == side
-        damaged = copy.deepcopy(side)
-        damaged["frame_types"] = damaged["frame_types"][:-1]
-        assert error_of(validate, damaged, path, codecs=CODECS).startswith(f"{path}: sideband: frame_types")
+        parts = open_gvb(path).sideband_parts()
+        assert read_sideband(path)["version"] == 2 and parts[1] is not None
+        assert encode_sideband(read_header(path)) == parts  # what is read is what was written
+
+
+def test_a_version_2_file_without_its_arrays_is_refused(tmp_path, tiny):
+    header, _ = open_gvb(tiny["wavelet"]).sideband_parts()
+    p = rewrite(tiny["wavelet"], tmp_path / "x.mkv", (header, None))
+    assert error_of(read_header, p) == (f"{p}: sideband: version 2 keeps its arrays in a gvb-sideband.bin "
+                                        "attachment, which is missing")
+
+
+def first_frames(sb: Sideband, n: int) -> Sideband:
+    """sb for its first n display frames (coded in display order)."""
+    c = sb.coding
+    assert c.order == tuple(range(sb.frames))
+    return replace(sb, frames=n, frame_types=sb.frame_types[:n],
+                   coding=replace(c, order=c.order[:n], references=c.references[:n], transforms=c.transforms[:n]))
 
 
 @pytest.mark.parametrize("preset, change, message", [
-    ("wavelet", lambda s: s | {"codec": {**s["codec"], "name": "j2k"}},
+    ("wavelet", lambda s: replace(s, codec=replace(s.codec, name="j2k")),
      "the track is V_GVB/WAVELET, the sideband's codec writes V_GVB/J2K (damaged file)"),
-    ("wavelet", lambda s: s | {"frames": 3, "frame_types": s["frame_types"][:3],
-                               "coding": {**s["coding"], "order": [0, 1, 2], "references": s["coding"]["references"][:3],
-                                          "transforms": s["coding"]["transforms"][:3]}},
+    ("wavelet", lambda s: first_frames(s, 3),
      "the track holds 4 V_GVB/WAVELET blocks of 33x33, the sideband says 3 V_GVB/WAVELET frames of 33x33 (damaged file)"),
-    ("wavelet", lambda s: s | {"codec": {**s["codec"], "name": "ffv1"}},
+    ("wavelet", lambda s: replace(s, codec=replace(s.codec, name="ffv1")),
      "the track is V_GVB/WAVELET, the sideband's codec writes V_FFV1 (damaged file)"),
-    ("ffv1-lossless", lambda s: s | {"image": {"size": 65, "padding": 0}, "seams": {"groups": []}, "cut_nodes": []},
+    ("ffv1-lossless", lambda s: replace(s, image=Image(size=65), seams=Seams(groups=()), cut_nodes=()),
      "the video track is 33x33, the sideband says 4 frames of 65x65 (damaged file)"),
 ])
 def test_the_track_must_agree_with_the_sideband(tmp_path, tiny, preset, change, message):
@@ -256,7 +234,7 @@ def test_limits_bound_image_size_and_frames(tmp_path, tiny, capsys):
         f"{p}: sideband: image.size = 33 must be in [3, 17] (raise the limit with --max-image-size)"
     assert error_of(read_header, p, Limits(max_frames=3)) == \
         f"{p}: sideband: frames = 4 must be in [1, 3] (raise the limit with --max-frames)"
-    assert read_header(p, Limits(max_image_size=33, max_frames=4))["frames"] == 4
+    assert read_header(p, Limits(max_image_size=33, max_frames=4)).frames == 4
     with limits_in_effect(Limits(max_frames=2)):  # what the CLI flags set for one command
         assert "frames = 4 must be in [1, 2]" in error_of(unpack, p)
     assert unpack(p).positions.shape[0] == 4      # the defaults again outside the block
@@ -378,7 +356,7 @@ def test_pack_unpack_chart_keep_an_existing_output_without_force(tmp_path, capsy
     line = one_line_cli_error(capsys, "pack", str(src), "-o", str(tmp_path / "y.mkv"), "--size", "33", "-q", "--sidecar")
     assert line == f"{side}: already exists (use --force to overwrite)" and not (tmp_path / "y.mkv").exists()
     assert main(["pack", str(src), "-o", str(out), "--size", "33", "-q", "--force"]) == 0
-    assert read_sideband(out)["frames"] == 4
+    assert read_header(out).frames == 4
 
     frames = tmp_path / "frames"
     assert main(["unpack", str(out), "-o", str(frames), "-q"]) == 0
@@ -477,6 +455,7 @@ def test_a_signal_during_pack_leaves_nothing_behind(tmp_path, sig, rc, last):
 
 PACK_SCRIPT = """
 import sys
+from dataclasses import replace
 from pathlib import Path
 from geovideo_bridge.pipeline import pack
 from geovideo_bridge.samples import deforming_sphere
@@ -525,9 +504,14 @@ def test_golden_file_still_decodes_to_the_same_hash(name):
     assert sha256(d.faces, "<i8") == want["faces_sha256"]
 
 
-def test_golden_files_are_small_and_cover_lossless_and_lossy():
-    codecs = {read_sideband(DATA / name)["codec"]["name"]: read_sideband(DATA / name)["codec"]["lossless"]
-              for name in GOLDEN["files"]}
-    assert codecs == {"ffv1": True, "wavelet": False}
+def test_golden_files_are_small_and_cover_lossless_lossy_and_every_version():
+    read = {name: read_header(DATA / name) for name in GOLDEN["files"]}
+    kinds = {(sb.version, sb.codec.name, sb.codec.lossless) for sb in read.values()}
+    assert kinds == {(v, "ffv1", True) for v in (1, 2)} | {(v, "wavelet", False) for v in (1, 2)}
+    assert all(sb.version == GOLDEN["files"][name]["version"] for name, sb in read.items())
     assert all((DATA / name).stat().st_size < 100_000 for name in GOLDEN["files"])
-    assert "P" in read_sideband(DATA / "golden-wavelet.mkv")["frame_types"]  # prediction is covered
+    assert all("P" in sb.frame_types for sb in read.values() if sb.codec.name == "wavelet")  # prediction is covered
+    for old, new in (("golden-ffv1.mkv", "golden-v2-ffv1.mkv"), ("golden-wavelet.mkv", "golden-v2-wavelet.mkv")):
+        # the same input in both versions: the same meshes (version 2 changed only how the sideband is stored)
+        assert GOLDEN["files"][old]["positions_sha256"] == GOLDEN["files"][new]["positions_sha256"]
+        assert read[old] == read[new] and (DATA / new).stat().st_size < (DATA / old).stat().st_size

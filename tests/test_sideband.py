@@ -24,7 +24,7 @@ from geovideo_bridge.coding.sequence import RESIDUAL_OFFSET
 from geovideo_bridge.container.track import read_sideband
 from geovideo_bridge.container.sideband import (AFFINE_BOUND, FORMAT_VERSION, STREAM_RESIDUAL_OFFSET, CutNode,
                                                 Limits, Sideband, check, decode_sideband, encode_sideband,
-                                                encoded_size, limits_in_effect, validate)
+                                                encoded_size, json_bytes, limits_in_effect, to_json)
 from geovideo_bridge.errors import GvbError
 
 DATA = Path(__file__).parent / "data"
@@ -146,6 +146,16 @@ def test_version_2_is_smaller(capsys):
               "; ".join(f"{k} {a} -> {b} + {c}" for k, (a, b, c) in sizes.items()))
     v1, header, arrays = sizes["wavelet-pb"]  # 16 frames with P and B frames: under half
     assert header + arrays < v1 / 2
+
+
+def test_json_bytes_is_the_header_encoding():
+    header, _ = encode_sideband(small())
+    assert json_bytes(json.loads(header)) == header
+    assert error_of(json_bytes, {"x": float("nan")}, "f.mkv").startswith("f.mkv: sideband cannot be stored as JSON")
+    plain = json.loads(json_bytes(to_json(small())))  # the sidecar: everything, the arrays as lists
+    assert plain["format"] == "geovideo-bridge" and plain["version"] == 1 and plain["frame_types"] == "IPBP"
+    assert plain["seams"]["groups"] == [[1, 3], [5, 9, 24]] and plain["cut_nodes"] == [{"pixels": [0, 4]}]
+    assert plain["coding"]["references"] == [[], [0], [1, 3], [1]] and plain["mesh"]["stored_vertices"] == 10
 
 
 def test_the_format_constants_are_the_coders():
@@ -281,8 +291,7 @@ V1_CASES = [
 def test_version_1_is_checked_as_before(key, value, message):
     side = good_v1()
     _set(side, key, value)
-    for read in (lambda: Sideband.from_v1(side, "f.mkv", CODECS), lambda: decode_sideband(side, None, "f.mkv", CODECS),
-                 lambda: validate(side, "f.mkv", codecs=CODECS)):
+    for read in (lambda: Sideband.from_v1(side, "f.mkv", CODECS), lambda: decode_sideband(side, None, "f.mkv", CODECS)):
         assert error_of(read).startswith(f"f.mkv: sideband: {message}")
 
 
@@ -291,27 +300,27 @@ def test_a_b_frame_may_not_be_referenced():
     side["frame_types"] = ["I", "B", "P", "P"]
     side["coding"] |= {"order": [0, 2, 1, 3], "references": [[], [0, 2], [0], [1]],
                        "transforms": [[], [0] * 24, [0] * 12, [0] * 12]}
-    assert error_of(validate, side, "f.mkv", codecs=CODECS) == \
+    assert error_of(decode_sideband, side, None, "f.mkv", CODECS) == \
         "f.mkv: sideband: coding.references[3]: frame 1 is a B-frame, which nothing may reference"
 
 
 def test_version_1_good_and_tolerant():
     side = good_v1() | {"future_key": {"anything": [1, 2]}}
     side["image"]["extra"] = 1
-    assert validate(side, "f.mkv", codecs=CODECS) is side
-    sb = Sideband.from_v1(side, "f.mkv", CODECS)
+    sb = decode_sideband(side, None, "f.mkv", CODECS)
+    assert sb == Sideband.from_v1(side, "f.mkv", CODECS) and sb.version == 1
     assert sb.chart == {"method": "test"} and sb.attachments == {} and sb.codec.options == {}
     del side["chart"], side["codec"]["pix_fmt"]
-    assert "codec.pix_fmt is missing" in error_of(validate, side, "f.mkv", codecs=CODECS)
-    assert error_of(validate, good_v1(), "f.mkv", codecs=("wavelet",)) == \
+    assert "codec.pix_fmt is missing" in error_of(decode_sideband, side, None, "f.mkv", CODECS)
+    assert error_of(decode_sideband, good_v1(), None, "f.mkv", ("wavelet",)) == \
         "f.mkv: sideband: codec.name = 'ffv1' is not a codec this gvb knows (wavelet)"
     big = good_v1() | {"image": {"size": 8193, "padding": 0}}
     big["seams"]["groups"] = [[0, 8193 * 8193 - 1]]
-    assert "--max-image-size" in error_of(validate, big, "f.mkv", codecs=CODECS)  # past the default limit ...
-    assert validate(big, "f.mkv", Limits(max_image_size=8193), codecs=CODECS) is big  # ... which a user can raise
+    assert "--max-image-size" in error_of(decode_sideband, big, None, "f.mkv", CODECS)  # past the default limit ...
+    assert decode_sideband(big, None, "f.mkv", CODECS, Limits(max_image_size=8193)).image.size == 8193  # ... or raised
     huge = good_v1()
     huge["quantization"] |= {"bbox_min": [-1e308, 0, 0], "bbox_max": [1e308, 1, 1]}
-    assert error_of(validate, huge, "f.mkv", codecs=CODECS) == \
+    assert error_of(decode_sideband, huge, None, "f.mkv", CODECS) == \
         "f.mkv: sideband: quantization box side 0 (-1e+308 .. 1e+308) is too large for float64"
     with limits_in_effect(Limits(max_frames=3)):
         assert "frames = 4 must be in [1, 3]" in error_of(Sideband.from_v1, good_v1(), "f.mkv", CODECS)
@@ -352,6 +361,7 @@ TYPED_CASES = [
     ("chart", {"levels": (1, 2)}, "sideband: chart does not read back as written"),
     ("fps", -1.0, "fps = -1.0 must be > 0"),
     ("mesh.vertices", 0, "mesh.vertices = 0 must be >= 1"),
+    ("mesh.stored_vertices", 9, "mesh.stored_vertices = 9 must be >= 10"),
     ("attachments", {"texture": 3}, "attachments.texture = 3 must be a string"),
 ]
 
@@ -364,6 +374,23 @@ def test_a_typed_sideband_is_checked_before_writing(key, value, message):
     if message is not None:
         assert message in got
     assert check(small(), "f.mkv", CODECS) == small()
+
+
+def test_stored_vertices_default_to_the_vertices_and_are_written_only_when_they_differ():
+    sb = small()
+    assert sb.mesh.stored_vertices == sb.mesh.vertices == 10
+    assert "stored_vertices" not in json.loads(encode_sideband(sb)[0])["mesh"]
+    welded = replace(sb, "mesh.stored_vertices", 14)  # 14 stored vertices welded into 10
+    header, arrays = encode_sideband(check(welded, "f.mkv", CODECS))
+    assert json.loads(header)["mesh"] == {"faces": 12, "stored_vertices": 14, "vertices": 10}
+    back = decode_sideband(header, arrays, "f.mkv", CODECS)
+    assert back == welded and back.mesh.stored_vertices == 14
+    v1 = good_v1()
+    v1["mesh"]["stored_vertices"] = 1000  # version 2 only: a version-1 file's key is an unknown one
+    assert decode_sideband(v1, None, "f.mkv", CODECS).mesh.stored_vertices == 100
+    bad = json.loads(header)
+    bad["mesh"]["stored_vertices"] = 3
+    assert v2_error(bad, arrays) == "f.mkv: sideband: mesh.stored_vertices = 3 must be >= 10"
 
 
 # ---------------------------------------------------------------- version 2: crafted files

@@ -12,9 +12,8 @@ import pytest
 
 from geovideo_bridge.cli import main
 from geovideo_bridge.formats import load_animation
-from geovideo_bridge.gim.levels import max_level
 from geovideo_bridge.gim.quantize import quantize
-from geovideo_bridge.pipeline import pack, read_header, unpack
+from geovideo_bridge.pipeline import levels_of, pack, read_header, unpack
 from geovideo_bridge.view import build_page, choose_level, page_estimate
 from geovideo_bridge.view.player import META_ALLOWANCE, decode_frames, render
 
@@ -41,9 +40,9 @@ def test_embedded_frames_are_the_codes_of_the_decoded_images(sphere_mkv, level, 
     page = build_page(sphere_mkv, level=level, frames=frames)
     meta, text = embedded(page.html)
     decoded = unpack(sphere_mkv, frames=frames, keep_images=True)
-    q = decoded.sideband["quantization"]
+    q = decoded.sideband.quantization
     step = 1 << level
-    expected = quantize(decoded.images[:, ::step, ::step], q["bbox_min"], q["bbox_max"], q["bits"])
+    expected = quantize(decoded.images[:, ::step, ::step], q.bbox_min, q.bbox_max, q.bits)
     n = (65 - 1) // step + 1
     assert meta["size"] == page.size == n and meta["level"] == page.level == level
     codes = decode_frames(text, n)
@@ -51,12 +50,12 @@ def test_embedded_frames_are_the_codes_of_the_decoded_images(sphere_mkv, level, 
     np.testing.assert_array_equal(codes, expected)
     assert meta["frames"] == page.frames == decoded.frames
     assert meta["fps"] == pytest.approx(decoded.fps)
-    assert meta["bbox_min"] == q["bbox_min"] and meta["bbox_max"] == q["bbox_max"] and meta["bits"] == 16
+    assert meta["bbox_min"] == list(q.bbox_min) and meta["bbox_max"] == list(q.bbox_max) and meta["bits"] == 16
     assert meta["name"] == "sphere.mkv" and meta["bpv"] > 0
 
 
 def test_frame_selections_and_their_rate(sphere_mkv):
-    fps = read_header(sphere_mkv)["fps"]
+    fps = read_header(sphere_mkv).fps
     page = build_page(sphere_mkv, frames="2:10:2")
     meta, _ = embedded(page.html)
     assert page.frames == [2, 4, 6, 8] and meta["fps"] == pytest.approx(fps / 2)
@@ -80,7 +79,7 @@ def test_the_automatic_level_is_the_finest_under_the_budget(sphere_mkv):
     assert choose_level(sideband, frames, "sphere.mkv", budget=sizes[0] - 1) == 1
     assert choose_level(sideband, frames, "sphere.mkv", budget=sizes[1]) == 1
     assert choose_level(sideband, frames, "sphere.mkv", budget=sizes[1] - 1) == 2
-    assert max_level(sideband) == 4
+    assert levels_of(sideband) == 4
     assert choose_level(sideband, frames, "sphere.mkv", budget=1000) == 4  # none fits: the coarsest (5 x 5)
     page = build_page(sphere_mkv, budget=sizes[0] - 1)
     assert page.level == 1 and page.bytes < sizes[0] - 1

@@ -33,21 +33,19 @@ class Plan:
     gop: int = 1
     bframes: int = 0
     affine_bits: int = 11
-    affine_bound: float = 2.0
     lossless: bool = False
     options: dict = field(default_factory=dict)
 
 
 @dataclass
 class Coded:
-    """The result of encode_sequence: frames in coding order and the coded track: one block per
-    frame (a frame codec) or a video-only Matroska file (a stream codec), whose residual frames
-    carry ``residual_offset``."""
+    """The result of encode_sequence: frames in coding order, the quantized affine maps of each
+    predicted frame (12 per reference) and the coded track: one block per frame (a frame codec)
+    or a video-only Matroska file (a stream codec), whose residual frames carry RESIDUAL_OFFSET."""
 
     specs: list[FrameSpec]
     maps: dict[int, list[int]]
     track: list[bytes] | Path
-    residual_offset: int
 
     @property
     def keyframes(self) -> list[bool]:
@@ -146,30 +144,14 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
         track = track_path
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
-                 track=track, residual_offset=0 if blocks else RESIDUAL_OFFSET)
+                 track=track)
 
 
-def coding_sideband(coded: Coded, n_frames: int, plan: Plan) -> tuple[list[str], dict]:
-    """(frame_types in display order, the sideband's "coding" object)."""
-    types = ["I"] * n_frames
-    refs: list[list[int]] = [[] for _ in range(n_frames)]
-    for spec in coded.specs:
-        types[spec.index] = spec.kind
-        refs[spec.index] = list(spec.refs)
-    return types, {
-        "order": [s.index for s in coded.specs],
-        "references": refs,
-        "transforms": [coded.maps.get(t, []) for t in range(n_frames)],
-        "affine_bits": plan.affine_bits,
-        "affine_bound": plan.affine_bound,
-        "residual_offset": coded.residual_offset,
-    }
-
-
-def frames_needed(sideband: dict, wanted: Iterable[int]) -> set[int]:
+def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:
     """Display indices that must be decoded to reconstruct `wanted`: those frames and, transitively,
-    their references (a GOP's I-frame, the anchors of a B-frame)."""
-    refs = sideband["coding"]["references"]
+    their references (a GOP's I-frame, the anchors of a B-frame). sideband: a checked sideband
+    (container/sideband.py ``Sideband``, read by attribute here and below)."""
+    refs = sideband.coding.references
     needed: set[int] = set()
     todo = list(wanted)
     while todo:
@@ -180,13 +162,13 @@ def frames_needed(sideband: dict, wanted: Iterable[int]) -> set[int]:
     return needed
 
 
-def stored_span(sideband: dict, needed: set[int]) -> tuple[int, int]:
+def stored_span(sideband, needed: set[int]) -> tuple[int, int]:
     """(first, stop): the positions in coding order (= track order) that cover `needed`."""
-    at = [k for k, f in enumerate(sideband["coding"]["order"]) if f in needed]
+    at = [k for k, f in enumerate(sideband.coding.order) if f in needed]
     return (at[0], at[-1] + 1) if at else (0, 0)
 
 
-def decode_track(codec: Codec, track, sideband: dict, path,
+def decode_track(codec: Codec, track, sideband, path,
                  wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) of the wanted frames (default all),
     in display order, reading only the stored frames they need (from the I-frame of their GOP).
@@ -194,23 +176,22 @@ def decode_track(codec: Codec, track, sideband: dict, path,
     track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
     ``samples(first, stop, pix_fmt, size)`` (uint16 at the codec's depth); stop None: to the end.
     """
-    size = sideband["image"]["size"]
-    order, types = sideband["coding"]["order"], sideband["frame_types"]
-    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband["frames"]) if wanted is None
+    size = sideband.image.size
+    order, types = sideband.coding.order, sideband.frame_types
+    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband.frames) if wanted is None
                                                       else wanted))
     end = None if stop == len(order) else stop
     if isinstance(codec, FrameCodec):
         stored = ((lambda b=block, f=f: codec.decode(b, size, types[f] != "I", path))
                   for f, block in zip(order[first:stop], track.blocks(first, end)))
     else:
-        offset = sideband["coding"]["residual_offset"]
         stored = ((lambda x=x, f=f: codec.from_samples(x).astype(np.float64, order="C") - (0 if types[f] == "I"
-                                                                                          else offset))
+                                                                                          else RESIDUAL_OFFSET))
                   for f, x in zip(order[first:stop], track.samples(first, end, codec.pix_fmt, size)))
     yield from decode_sequence(stored, sideband, path, wanted)
 
 
-def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict, path,
+def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,
                     wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.
 
@@ -219,14 +200,14 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict
     already removed). Frames in the span that no wanted frame needs are not decoded. wanted:
     display indices to return (default all); e.g. every non-B frame for half the frame rate.
     """
-    coding = sideband["coding"]
-    types = sideband["frame_types"]
-    n = sideband["frames"]
+    coding = sideband.coding
+    types = sideband.frame_types
+    n = sideband.frames
     wanted = sorted(set(range(n) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
-    span = coding["order"][first:stop]
-    last_use = last_uses([(f, coding["references"][f] if f in needed else ()) for f in span])
+    span = coding.order[first:stop]
+    last_use = last_uses([(f, coding.references[f] if f in needed else ()) for f in span])
     recon: dict[int, np.ndarray] = {}
     ready: dict[int, np.ndarray] = {}
     want = set(wanted)
@@ -237,9 +218,9 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband: dict
         if index in needed:
             rec = load()
             if types[index] != "I":
-                spec = FrameSpec(index, types[index], tuple(coding["references"][index]))
-                maps = [coding["transforms"][index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
-                rec = np.rint(predict(spec, recon, maps, coding["affine_bits"])) + rec
+                spec = FrameSpec(index, types[index], tuple(coding.references[index]))
+                maps = [coding.transforms[index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
+                rec = np.rint(predict(spec, recon, maps, coding.affine_bits)) + rec
             keep_references(recon, index, rec, last_use, count - 1)
             if index in want:
                 ready[index] = rec

@@ -86,25 +86,25 @@ def residual_images(run: Run) -> bytes | None:
     """The geometry image of a P-frame (XYZ as RGB), its difference from its reference frame and its
     affine-prediction residual (magnitudes in % of the sequence's bounding-box diagonal)."""
     sideband = read_header(run.file)
-    types = sideband["frame_types"]
+    types = sideband.frame_types
     if len(types) < 2:
         return None
     t = types.index("P") if "P" in types else 1
-    r = sideband["coding"]["references"][t][0] if types[t] == "P" else t - 1
+    r = sideband.coding.references[t][0] if types[t] == "P" else t - 1
     codes = dict(decode_codes(run.file, sideband, sorted({t, r})))
-    q = sideband["quantization"]
-    top = (1 << q["bits"]) - 1
-    step = (np.asarray(q["bbox_max"]) - np.asarray(q["bbox_min"])) / top  # model units per code
-    diag = float(np.linalg.norm(np.asarray(q["bbox_max"]) - np.asarray(q["bbox_min"])))
+    q = sideband.quantization
+    top = (1 << q.bits) - 1
+    step = (np.asarray(q.bbox_max) - np.asarray(q.bbox_min)) / top  # model units per code
+    diag = float(np.linalg.norm(np.asarray(q.bbox_max) - np.asarray(q.bbox_min)))
 
     def magnitude(delta: np.ndarray) -> np.ndarray:
         return 100 * np.linalg.norm(delta * step, axis=-1) / diag
 
     maps = [(f"|frame {t} - frame {r}|", magnitude(codes[t] - codes[r]))]
     if types[t] == "P":
-        coding = sideband["coding"]
+        coding = sideband.coding
         spec = FrameSpec(t, "P", (r,))
-        prediction = np.rint(predict(spec, {r: codes[r]}, [coding["transforms"][t][:12]], coding["affine_bits"]))
+        prediction = np.rint(predict(spec, {r: codes[r]}, [coding.transforms[t][:12]], coding.affine_bits))
         maps.append((f"affine P residual of frame {t}", magnitude(codes[t] - prediction)))
     clim = (0.0, max(float(np.percentile(m, 99.5)) for _, m in maps) or 1e-9)
     return images_chart(np.clip(codes[t] / top, 0, 1), maps, f"{run.name}: geometry image of frame {t}",

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..chart.chart import Chart
-from ..container.mkv import sideband_bytes
+from ..container.sideband import encoded_size
 from ..metrics import kg_error
 from ..presets import load_preset
 from .measure import frame_errors, summarize
@@ -131,8 +131,8 @@ def video_run(ctx: Context, job: Job) -> Run:
     decode_s = min(decode_s, seconds)
     return Run(name=job_name(job), family=settings["name"], kind="video", codec=settings["codec"],
                lossless=bool(settings.get("lossless")), target_bpv=job.target_bpv,
-               params=result.sideband["codec"].get("options", {}), bytes=result.bytes, bpv=result.bpv,
-               sideband_bytes=len(sideband_bytes(result.sideband)), frame_types="".join(result.sideband["frame_types"]),
+               params=result.sideband.codec.options, bytes=result.bytes, bpv=result.bpv,
+               sideband_bytes=encoded_size(result.sideband), frame_types=result.sideband.frame_types,
                encode_s=result.seconds["encode"], search_s=result.seconds["rate_search"], decode_s=decode_s,
                n_frames=ctx.anim.n_frames, frames=ctx.frames, errors=errors, kg=kg, file=str(path), hidden=job.hidden)
 

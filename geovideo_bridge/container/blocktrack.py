@@ -15,7 +15,8 @@ with a CRC-32 child, as mkvmerge and ffmpeg write them)::
                         FlagLacing 0, CodecID, DefaultDuration (ns), Video PixelWidth/PixelHeight
       Tags              GVB_FPS = repr(fps) for the track (the exact frame rate; DefaultDuration
                         is rounded to whole nanoseconds)
-      Attachments       AttachedFile gvb-sideband.json, application/json, fixed FileUID
+      Attachments       AttachedFile gvb-sideband.json (application/json), then the others (the
+                        sideband arrays gvb-sideband.bin, textures, ...), each with a fixed FileUID
       Cluster ...       Timestamp + one SimpleBlock per frame; size and CRC patched on close
       Cues              one CuePoint per keyframe: CueTime, CueTrack, CueClusterPosition,
                         CueRelativePosition
@@ -49,7 +50,7 @@ from .ebml import (CRC32, DOC_TYPE, DOC_TYPE_READ_VERSION, DOC_TYPE_VERSION, EBM
                    EBML_MAX_SIZE_LENGTH, EBML_READ_VERSION, EBML_VERSION, VOID, Bad, as_float, as_text, as_uint,
                    children, el, element_header, float_el, id_bytes, id_size, master, str_el, uint_el,
                    vint, vsize, vsize8)
-from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, sideband_bytes
+from .mkv import SIDEBAND_MIME, SIDEBAND_NAME
 
 # --- Matroska element IDs (RFC 9559) ------------------------------------------------------------
 SEGMENT = 0x18538067
@@ -213,11 +214,11 @@ class _ClusterWriter:
 
 
 def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int, fps: float,
-                    sideband: dict, keyframes: Iterable[bool] | None = None,
+                    sideband: bytes, keyframes: Iterable[bool] | None = None,
                     attachments: tuple = ()) -> None:
     """Write ``blocks`` (one opaque block per frame, in order) as the one video track of a
-    Matroska file ``out_path``, with ``sideband`` attached as ``gvb-sideband.json`` and each
-    ``attachments`` entry (file name, MIME type, bytes) after it.
+    Matroska file ``out_path``, with ``sideband`` (the JSON header's bytes) attached as
+    ``gvb-sideband.json`` and each ``attachments`` entry (file name, MIME type, bytes) after it.
 
     ``codec_id`` is the Matroska CodecID (e.g. ``"V_GVB/WAVELET"``), ``size`` the image side
     (PixelWidth = PixelHeight), ``fps`` the frame rate (0.001 to 1000). ``keyframes`` gives one
@@ -227,12 +228,13 @@ def write_block_mkv(out_path, blocks: Iterable[bytes], codec_id: str, size: int,
     no output and no temporary file is left.
     """
     codec_id, size, fps = _check_args(codec_id, size, fps)
-    side = sideband_bytes(sideband)
+    if not isinstance(sideband, bytes):
+        raise TypeError(f"sideband is {type(sideband).__name__}, not bytes")
     out = AtomicOutput(out_path)
     with out as tmp:
         try:
             with open(tmp, "wb") as f:
-                _write(f, blocks, keyframes, codec_id, size, fps, side, out_path, attachments)
+                _write(f, blocks, keyframes, codec_id, size, fps, sideband, out_path, attachments)
         except OSError as err:
             raise GvbError(f"cannot write: {err.strerror or err}", out_path) from None
 

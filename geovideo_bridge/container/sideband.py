@@ -142,9 +142,10 @@ class _Context:
 Read = Callable[[Any, str, _Context], Any]
 
 
-def _json(read: Read, **kw):
-    """A field stored in the JSON header (both versions): read(value, field path, context)."""
-    return field(metadata={"read": read}, **kw)
+def _json(read: Read, v2: bool = False, **kw):
+    """A field stored in the JSON header (from version 2 on if v2, else in both versions):
+    read(value, field path, context). A field with a default may be missing."""
+    return field(metadata={"read": read, "v2": v2}, **kw)
 
 
 def _nested(cls, **kw):
@@ -425,12 +426,23 @@ class Quantization:
     bbox_max: tuple[float, float, float] = _json(_box_corner)
 
 
+def _stored_vertices(v, name: str, ctx: _Context) -> int:
+    return _int(v, name, ctx.values["mesh.vertices"])
+
+
 @dataclass(frozen=True, kw_only=True)
 class Mesh:
-    """The input mesh: vertices per frame (the bpv denominator) and faces (gvb info)."""
+    """The input mesh: vertices per frame (the bpv denominator) and faces (gvb info).
+    stored_vertices: the vertices the input stored before split vertices were welded into
+    ``vertices`` (>= vertices; None: the same; version 2 only, written when it differs)."""
 
     vertices: int = _json(_whole(1))
     faces: int = _json(_whole(1))
+    stored_vertices: int | None = _json(_stored_vertices, default=None, v2=True)
+
+    def __post_init__(self):
+        if self.stored_vertices is None:
+            object.__setattr__(self, "stored_vertices", self.vertices)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -514,6 +526,14 @@ def _v1_residual_offset(v, name: str) -> None:
 # ---------------------------------------------------------------- reading, checking, writing
 
 
+def _has_default(f: dataclasses.Field) -> bool:
+    return f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+
+
+def _default(f: dataclasses.Field):
+    return f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+
+
 def _has_json(cls) -> bool:
     return any("packed" not in f.metadata for f in fields(cls) if f.init and f.name != "version")
 
@@ -531,8 +551,8 @@ def _read(cls, obj: dict, where: str, ctx: _Context):
             value = _read(sub, inner, name + ".", ctx)
         elif "packed" in meta and ctx.version >= 2:  # no arrays: only the header is being checked
             value = None if ctx.arrays is None else meta["packed"].decode(ctx.arrays, name, ctx)
-        elif f.name not in obj and f.default_factory is not dataclasses.MISSING:
-            value = f.default_factory()
+        elif _has_default(f) and (f.name not in obj or (meta.get("v2") and ctx.version == 1)):
+            value = _default(f)
         else:
             raw = _get(obj, f.name, where.rstrip("."))
             value = meta["packed"].v1(raw, name, ctx) if "packed" in meta else meta["read"](raw, name, ctx)
@@ -734,10 +754,6 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
     return sb
 
 
-def _jsonable(v):
-    return [_jsonable(x) for x in v] if isinstance(v, tuple) else v
-
-
 def _write(obj, sb: Sideband, packed: list | None = None) -> dict:
     """The JSON object of the dataclass instance obj; packed fields' values go to ``packed`` (if given)."""
     out = {}
@@ -752,18 +768,44 @@ def _write(obj, sb: Sideband, packed: list | None = None) -> dict:
         elif "packed" in meta:
             if packed is not None:
                 packed.append(np.asarray(meta["packed"].encode(v, sb), dtype=np.int64))
-        elif f.default_factory is dataclasses.MISSING or v != f.default_factory():
-            out[f.name] = _jsonable(v)
+        elif not _has_default(f) or v != getattr(dataclasses.replace(obj, **{f.name: _default(f)}), f.name):
+            out[f.name] = _plain(v)  # what reading gives when the key is missing is not written
     return out
 
 
+def _text(obj) -> bytes:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
+
+
 def _dumps(obj: dict) -> bytes:
-    """Deterministic JSON: sorted keys, compact separators, ASCII, no NaN or infinity."""
-    obj = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **obj}
+    """The header: deterministic JSON (sorted keys, compact separators, ASCII, no NaN or infinity)."""
     try:
-        return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
+        return _text({"format": FORMAT_NAME, "version": FORMAT_VERSION, **obj})
     except (TypeError, ValueError) as err:
         raise _Bad(f"cannot be stored as JSON ({err})") from None
+
+
+def json_bytes(obj: dict, path=None) -> bytes:
+    """Any object as deterministic JSON text, as the header is written; GvbError naming path for
+    what JSON cannot hold."""
+    try:
+        return _text(obj)
+    except (TypeError, ValueError) as err:
+        raise GvbError(f"sideband cannot be stored as JSON ({err})", path) from None
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return [_plain(x) for x in v] if isinstance(v, (tuple, list)) else v
+
+
+def to_json(sb: Sideband) -> dict:
+    """The whole sideband as one plain JSON object, the arrays as lists (OUT.gvb.json, gvb info
+    --json): "format", "version" (the one it was read from) and every field of the dataclasses by
+    name, e.g. {"frame_types": "IPPB...", "seams": {"groups": [[...], ...]}, "cut_nodes":
+    [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. Not a file gvb reads back."""
+    return {"format": FORMAT_NAME, **_plain(dataclasses.asdict(sb))}
 
 
 def encode_sideband(sb: Sideband, path=None) -> tuple[bytes, bytes]:
@@ -782,15 +824,3 @@ def encoded_size(sb: Sideband) -> int:
     """Bytes the sideband takes in a version-2 file: JSON header plus arrays (the Matroska
     attachment elements around them add about 60 bytes each)."""
     return sum(len(part) for part in encode_sideband(sb))
-
-
-def validate(sideband: dict, path, limits: Limits | None = None, *, codecs: Collection[str]) -> dict:
-    """Check a sideband written in the version-1 layout (any version up to FORMAT_VERSION) and
-    return it unchanged: the dict API of the consumers not yet moved to ``Sideband``.
-
-    codecs: the known codec names (the registry, coding.CODECS). Raises GvbError
-    ``"<path>: sideband: <first problem>"``; unknown extra keys are ignored.
-    """
-    ctx = _Context(limits or _LIMITS.get(), codecs, 1)
-    _bad_to_error(lambda: _from_v1(sideband, ctx), path)
-    return sideband

@@ -12,7 +12,8 @@ from typing import Sequence
 
 from ..errors import GvbError
 from .blocktrack import BlockTrack, MatroskaFile, guard, write_block_mkv
-from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, parse_sideband, write_mkv
+from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, write_mkv
+from .sideband import ARRAYS_MIME, ARRAYS_NAME, parse_header
 from .video import VideoTrack
 
 BLOCK_CODEC_PREFIX = "V_GVB/"   # the CodecIDs of our block tracks
@@ -28,12 +29,12 @@ class GvbFile:
     attachments: dict[str, bytes]
     sideband_data: bytes | None
 
-    @property
-    def sideband(self) -> dict:
-        """The parsed JSON sideband (not yet validated: see sideband.validate)."""
+    def sideband_parts(self) -> tuple[bytes, bytes | None]:
+        """(the sideband's JSON header, its arrays attachment or None: version 1 has none), not
+        yet checked (see sideband.decode_sideband); GvbError for a file without a header."""
         if self.sideband_data is None:
             raise GvbError(f"no {SIDEBAND_NAME} attachment: not a geovideo-bridge file", self.path)
-        return parse_sideband(self.sideband_data, self.path)
+        return self.sideband_data, self.attachments.get(ARRAYS_NAME)
 
 
 def open_gvb(path) -> GvbFile:
@@ -58,8 +59,8 @@ def open_gvb(path) -> GvbFile:
 
 
 def read_sideband(path) -> dict:
-    """The parsed JSON sideband of ``path`` (not yet validated)."""
-    return open_gvb(path).sideband
+    """The parsed JSON header of ``path``'s sideband (not checked; version 2 keeps its arrays apart)."""
+    return parse_header(open_gvb(path).sideband_parts()[0], path)
 
 
 def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames: int, path) -> None:
@@ -78,14 +79,17 @@ def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames
                        f"{size}x{size} (damaged file)", path)
 
 
-def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: dict, attachments: tuple = (), *,
-              codec_id: str, size: int, fps: float, keyframes: Sequence[bool]) -> None:
+def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: tuple[bytes, bytes],
+              attachments: tuple = (), *, codec_id: str, size: int, fps: float, keyframes: Sequence[bool]) -> None:
     """Write a packed file at ``out_path`` (atomically): the coded ``track`` (one block per stored
     frame, with its ``codec_id`` and ``keyframes`` flags; or a video-only Matroska file, remuxed)
-    with ``sideband`` attached first and each ``attachments`` entry (file name, MIME type, bytes)
-    after it."""
+    with the ``sideband`` (JSON header, arrays: sideband.encode_sideband) attached first, as
+    gvb-sideband.json and gvb-sideband.bin, and each ``attachments`` entry (file name, MIME type,
+    bytes) after them."""
+    header, arrays = sideband
+    attachments = ((ARRAYS_NAME, ARRAYS_MIME, arrays), *attachments)
     if isinstance(track, (str, os.PathLike)):
-        write_mkv(track, sideband, out_path, attachments)
+        write_mkv(track, header, out_path, attachments)
     else:
-        write_block_mkv(out_path, track, codec_id, size, fps, sideband, keyframes=keyframes,
+        write_block_mkv(out_path, track, codec_id, size, fps, header, keyframes=keyframes,
                         attachments=attachments)

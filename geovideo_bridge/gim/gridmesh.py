@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -36,7 +37,7 @@ def grid_faces(size: int) -> np.ndarray:
     return np.concatenate([np.stack([a, b, cc], 1), np.stack([a, cc, d], 1)]).astype(np.int64)
 
 
-def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
+def grid_mesh(size: int, groups: Sequence[Sequence[int]], step: int = 1) -> GridMesh:
     """Triangulate the grid of an N x N image, decimated by `step`, welding every seam group.
 
     Faces that collapse after welding (two corners in one group) are dropped, and so are pairs
@@ -47,7 +48,7 @@ def grid_mesh(size: int, groups: list[list[int]], step: int = 1) -> GridMesh:
     pixel_of = (coarse[:, None] * size + coarse[None, :]).ravel()  # coarse index -> flat pixel
     rep = np.arange(size * size)
     for g in groups:
-        rep[g] = min(g)
+        rep[np.asarray(g, dtype=np.int64)] = min(g)  # a tuple index would mean one element of an N-d array
     tri_px = pixel_of[grid_faces(n)]
     welded = rep[tri_px]
     ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])

@@ -2,10 +2,13 @@
 
 Cut-nodes sit on multiples of 2^L for every level the chart was made for, and seam mates
 keep their distance to the cut-nodes, so the decimated boundary still pairs up: seams stay
-closed at every level. Everything here works from the sideband alone.
+closed at every level. Everything here works from the sideband alone (image side, cut-node
+pixels, seam groups).
 """
 
 from __future__ import annotations
+
+from typing import Iterable
 
 import numpy as np
 
@@ -17,12 +20,10 @@ def level_size(size: int, level: int) -> int:
     return (size - 1) // (1 << level) + 1
 
 
-def max_level(sideband: dict) -> int:
-    """The coarsest level whose grid holds every cut-node of the file and is at least 5 pixels a
-    side (a 3 x 3 grid cannot close a cut surface)."""
-    size = sideband["image"]["size"]
-    pixels = [p for node in sideband["cut_nodes"] for p in node["pixels"]]
-    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
+def max_level(size: int, cut_pixels: Iterable[int]) -> int:
+    """The coarsest level whose grid holds every cut-node pixel (flat ids in the N x N image) and
+    is at least 5 pixels a side (a 3 x 3 grid cannot close a cut surface)."""
+    r, c = np.divmod(np.fromiter(cut_pixels, dtype=np.int64), size)
     level = 0
     while (size - 1) % (2 << level) == 0 and (size - 1) // (2 << level) >= 4:
         step = 2 << level
@@ -38,16 +39,15 @@ def decimate(image: np.ndarray, level: int) -> np.ndarray:
     return image[::step, ::step]
 
 
-def level_cost(sideband: dict, level: int) -> dict:
+def level_cost(size: int, seam_groups, level: int) -> dict:
     """What decoding one frame at `level` gives and costs, from the header alone.
 
     {"level", "size", "vertices", "triangles", "mesh_bytes", "image_bytes"}: the welded output
     mesh; the memory of one decoded frame's float64 positions (M, 3); and of the float64 geometry
     image (N, N, 3) the decoder holds while reading it (always at full size: the codecs decode
-    every level).
+    every level). seam_groups: the sideband's (flat pixel ids).
     """
-    size = sideband["image"]["size"]
-    mesh = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    mesh = grid_mesh(size, seam_groups, step=1 << level)
     n = level_size(size, level)
     return {"level": level, "size": n, "vertices": int(len(mesh.vertex_pixels)), "triangles": int(len(mesh.faces)),
             "mesh_bytes": int(len(mesh.vertex_pixels) * 3 * 8), "image_bytes": int(size * size * 3 * 8)}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
@@ -45,7 +47,7 @@ def cut_nodes(chart: Chart, size: int) -> list[dict]:
     return [{"vertex": v, "pixels": sorted(p)} for v, p in sorted(nodes.items())]
 
 
-def seam_closer(groups: list[list[int]]):
+def seam_closer(groups: Sequence[Sequence[int]]):
     """A function setting every seam group of an image (N, N, 3) to the group's mean (a new float64
     array). The group index is built once, here, not for every frame."""
     if not groups:

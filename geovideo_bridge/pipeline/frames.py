@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..container.sideband import Sideband
 from ..errors import GvbError
 
 
@@ -35,9 +36,9 @@ def parse_frames(spec, n_frames: int, path=None) -> list[int]:
     return frames
 
 
-def non_b_frames(sideband: dict) -> list[int]:
+def non_b_frames(sideband: Sideband) -> list[int]:
     """The I and P frames: decoding only them gives a lower frame rate (half with one B between anchors)."""
-    return [t for t, kind in enumerate(sideband["frame_types"]) if kind != "B"]
+    return [t for t, kind in enumerate(sideband.frame_types) if kind != "B"]
 
 
 def selected_rate(frames: list[int], fps: float) -> float:
@@ -46,10 +47,10 @@ def selected_rate(frames: list[int], fps: float) -> float:
     return fps / (steps.pop() if len(steps) == 1 else 1)
 
 
-def select_frames(sideband: dict, frames=None, skip_b: bool = False, path=None) -> tuple[list[int], float]:
+def select_frames(sideband: Sideband, frames=None, skip_b: bool = False, path=None) -> tuple[list[int], float]:
     """(display indices to decode, their frame rate) for a frame selection and/or --skip-b."""
-    wanted = parse_frames(frames, sideband["frames"], path)
-    fps = selected_rate(wanted, sideband["fps"])
+    wanted = parse_frames(frames, sideband.frames, path)
+    fps = selected_rate(wanted, sideband.fps)
     if skip_b:
         keep = set(non_b_frames(sideband))
         kept = [t for t in wanted if t in keep]

@@ -4,42 +4,49 @@ from __future__ import annotations
 
 import os
 
-from ..gim.levels import level_cost, max_level
+from ..container.sideband import Sideband, to_json
+from ..gim.levels import level_cost
 from .frames import non_b_frames
-from .unpack import open_packed
+from .unpack import levels_of, open_packed
 
 
 def file_info(path) -> dict:
-    """What `gvb info` shows: codec, size, frames, fps, bytes, bpv and a sideband summary."""
+    """What `gvb info` shows (plain JSON values): codec, size, frames, fps, bytes, bpv (per vertex
+    and, when they differ, per stored vertex), the sideband's bytes as stored and a summary of it."""
     file, sideband = open_packed(path)
     nbytes = os.path.getsize(path)
+    header, arrays = file.sideband_parts()
+    plain = to_json(sideband)
     return {
         "file": str(path),
         "bytes": nbytes,
         "bpv": bits_per_vertex(nbytes, sideband),
-        "codec": sideband["codec"],
+        "bpv_stored": bits_per_vertex(nbytes, sideband, stored=True),
+        "sideband_bytes": {"header": len(header), "arrays": len(arrays or b""),
+                           "total": len(header) + len(arrays or b"")},
+        "codec": plain["codec"],
         "video": file.track.info(),
-        "image_size": sideband["image"]["size"],
-        "frames": sideband["frames"],
-        "fps": sideband["fps"],
-        "mesh": sideband["mesh"],
-        "quantization": sideband["quantization"],
-        "frame_types": "".join(sideband["frame_types"]),
-        "seam_groups": len(sideband["seams"]["groups"]),
-        "cut_nodes": len(sideband["cut_nodes"]),
-        "chart": sideband.get("chart", {}),
-        "version": sideband["version"],
-        "attachments": sorted(sideband.get("attachments", {})),
-        "levels": [level_cost(sideband, k) for k in range(max_level(sideband) + 1)],
+        "image_size": sideband.image.size,
+        "frames": sideband.frames,
+        "fps": sideband.fps,
+        "mesh": plain["mesh"],
+        "quantization": plain["quantization"],
+        "frame_types": sideband.frame_types,
+        "seam_groups": len(sideband.seams.groups),
+        "cut_nodes": len(sideband.cut_nodes),
+        "chart": sideband.chart,
+        "version": sideband.version,
+        "attachments": sorted(sideband.attachments),
+        "levels": [level_cost(sideband.image.size, sideband.seams.groups, k) for k in range(levels_of(sideband) + 1)],
         "rates": frame_rates(sideband),
     }
 
 
-def frame_rates(sideband: dict) -> list[dict]:
+def frame_rates(sideband: Sideband) -> list[dict]:
     """The frame rates a decoder can choose: every frame, and (when there are B-frames) only I
     and P frames, which nothing else needs to decode. {"name", "frames", "fps", "decoded"}:
     decoded counts the frames that must be decoded for it."""
-    n, fps = sideband["frames"], sideband["fps"]
+    n, fps = sideband.frames, sideband.fps
     rates = [{"name": "all frames", "frames": n, "fps": fps, "decoded": n}]
     anchors = non_b_frames(sideband)
     if len(anchors) < n:
@@ -48,6 +55,8 @@ def frame_rates(sideband: dict) -> list[dict]:
     return rates
 
 
-def bits_per_vertex(nbytes: int, sideband: dict) -> float:
-    """All file bytes x 8 / (original vertices x frames)."""
-    return nbytes * 8 / (sideband["mesh"]["vertices"] * sideband["frames"])
+def bits_per_vertex(nbytes: int, sideband: Sideband, stored: bool = False) -> float:
+    """All file bytes x 8 / (vertices x frames): the mesh's vertices, or (stored) the vertices the
+    input stored before welding (sideband Mesh.stored_vertices)."""
+    mesh = sideband.mesh
+    return nbytes * 8 / ((mesh.stored_vertices if stored else mesh.vertices) * sideband.frames)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -16,9 +16,9 @@ from ..atomic import AtomicOutput
 from ..chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
-from ..coding.sequence import Coded, Plan, coding_sideband, encode_sequence
-from ..container import sideband as sideband_schema
-from ..container.mkv import sideband_bytes
+from ..coding.sequence import Coded, Plan, encode_sequence
+from ..container.sideband import (Codec as CodecPart, Coding, CutNode, Image, Mesh, Quantization, Seams, Sideband,
+                                  check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
 from ..gim.quantize import quantize, sequence_bbox
@@ -30,26 +30,35 @@ from .rate import quality_knob, search_rate
 from .unpack import Progress, decode_codes
 
 
-def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec: Codec, lo, hi, bits: int) -> dict:
-    """The JSON sideband (schema in container/sideband.py) for a packed animation, before coding."""
-    return {
-        "format": "geovideo-bridge",
-        "version": sideband_schema.FORMAT_VERSION,
-        "codec": {"name": codec.name, "pix_fmt": codec.pix_fmt or codec.codec_id,
-                  "lossless": bool(preset.get("lossless", codec.lossless)), "preset": preset["name"],
-                  # samples are 16-bit codes; a 12-bit codec (x265, AV1) rounds them to its depth
-                  "depth": codec.depth},
-        "image": {"size": size, "padding": 0},
-        "quantization": {"bits": bits, "bbox_min": [float(x) for x in lo], "bbox_max": [float(x) for x in hi]},
-        "fps": float(anim.fps),
-        "frames": anim.n_frames,
-        "frame_types": ["I"] * anim.n_frames,
-        "mesh": {"vertices": anim.n_vertices, "faces": anim.n_faces},
-        "seams": {"groups": seam_groups(chart, size)},
-        "cut_nodes": cut_nodes(chart, size),
-        "chart": {**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size))),
-                  "stretch_all_frames": frames_stretch(chart, anim)},
-    }
+def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec: Codec, lo, hi, bits: int,
+                  attachments: dict | None = None) -> Sideband:
+    """The sideband (schema in container/sideband.py) of a packed animation before coding: every
+    frame an I-frame, in display order. attachments: role -> attachment file name."""
+    n = anim.n_frames
+    return Sideband(
+        codec=CodecPart(name=codec.name, lossless=bool(preset.get("lossless", codec.lossless)), preset=preset["name"]),
+        image=Image(size=size),
+        quantization=Quantization(bits=bits, bbox_min=tuple(float(x) for x in lo), bbox_max=tuple(float(x) for x in hi)),
+        fps=float(anim.fps), frames=n, frame_types="I" * n,
+        mesh=Mesh(vertices=anim.n_vertices, faces=anim.n_faces),
+        seams=Seams(groups=tuple(tuple(g) for g in seam_groups(chart, size))),
+        cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in cut_nodes(chart, size)),
+        chart={**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size))),
+               "stretch_all_frames": frames_stretch(chart, anim)},
+        attachments=attachments or {},
+        coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
+
+
+def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
+    """base with the frame types, coding order, references and affine maps of a coded sequence,
+    and the codec options it was coded with."""
+    n = base.frames
+    types, refs = ["I"] * n, [()] * n
+    for spec in coded.specs:
+        types[spec.index], refs[spec.index] = spec.kind, tuple(spec.refs)
+    coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, references=tuple(refs),
+                    transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
+    return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options))
 
 
 def frames_stretch(chart: Chart, anim: Animation) -> dict:
@@ -66,7 +75,7 @@ class PackResult:
     path: Path
     bytes: int
     bpv: float
-    sideband: dict
+    sideband: Sideband
     seconds: dict
 
 
@@ -116,10 +125,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t1 = time.perf_counter()
     sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
-    base = make_sideband(anim, chart, size, settings, codec, lo, hi, bits)
     attachments, listed = static_attachments(anim, chart, sampling, size, keep_connectivity)
-    if listed:
-        base["attachments"] = listed
+    base = make_sideband(anim, chart, size, settings, codec, lo, hi, bits, listed)
 
     def codes_of(t: int) -> np.ndarray:
         return quantize((sampling @ anim.positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
@@ -128,15 +135,11 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     with atomic:
         track = Path(atomic.temp(".video.mkv"))
 
-        def write(p: Plan, bar: Progress | None = None) -> tuple[int, dict, Coded]:
+        def write(p: Plan, bar: Progress | None = None) -> tuple[int, Sideband, Coded]:
             coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
-            types, coding = coding_sideband(coded, anim.n_frames, p)
-            sideband = {**base, "frame_types": types, "coding": coding}
-            if p.options:
-                sideband["codec"] = {**sideband["codec"], "options": p.options}
-            sideband_schema.validate(sideband, out_path, codecs=CODECS)
-            write_gvb(atomic.tmp, coded.track, sideband, attachments, codec_id=codec.codec_id, size=size,
-                      fps=anim.fps, keyframes=coded.keyframes)
+            sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
+            write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
+                      codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
             return os.path.getsize(atomic.tmp), sideband, coded
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
@@ -161,9 +164,9 @@ def texture_resolution(texture: np.ndarray, size: int) -> int:
 
 
 def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
-                       keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict]:
-    """(attachments [(name, MIME, bytes)], the sideband's "attachments" object) for what does not
-    change over time: texture, vertex colours, the original connectivity."""
+                       keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict[str, str]]:
+    """(attachments [(name, MIME, bytes)], the sideband's attachments: role -> file name) for what
+    does not change over time: texture, vertex colours, the original connectivity."""
     from ..formats.texture import png_bytes
     from ..gim import original, texture
 
@@ -172,28 +175,28 @@ def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
         r = texture_resolution(anim.texture, size)
         image = texture.resample_texture(chart, anim.faces, anim.uv, anim.faces_uv, anim.texture, r)
         files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, png_bytes(image)))
-        listed["texture"] = {"name": texture.TEXTURE_ATTACHMENT, "size": r}
+        listed["texture"] = texture.TEXTURE_ATTACHMENT
     if anim.colors is not None:
         image = texture.colors_image(sampling, anim.colors, size)
         files.append((texture.COLORS_ATTACHMENT, texture.MIME, png_bytes(image)))
-        listed["colors"] = {"name": texture.COLORS_ATTACHMENT, "size": size, "channels": int(image.shape[2])}
+        listed["colors"] = texture.COLORS_ATTACHMENT
     if keep_connectivity:
         places = original.vertex_places(chart, anim.n_vertices, size)
         files.append((original.ATTACHMENT, original.MIME, original.encode(anim.faces, places, size)))
-        listed["connectivity"] = {"name": original.ATTACHMENT, "vertices": anim.n_vertices, "faces": anim.n_faces}
+        listed["connectivity"] = original.ATTACHMENT
     return files, listed
 
 
-def verify_lossless(path, sideband: dict, codes_of, out_path) -> None:
+def verify_lossless(path, sideband: Sideband, codes_of, out_path) -> None:
     """Decode the written file and compare with the quantized samples; GvbError on any difference.
 
     A codec with fewer bits than the samples (x265, AV1: 12) is lossless up to its own rounding.
     """
-    codec = get_codec(sideband["codec"]["name"])
+    codec = get_codec(sideband.codec.name)
     for t, codes in decode_codes(path, sideband):
         expected = codec.round_to_depth(codes_of(t))
         if not np.array_equal(codes, expected):
-            raise GvbError(f"the {sideband['codec']['name']} encode is not lossless: frame {t} decodes with "
+            raise GvbError(f"the {sideband.codec.name} encode is not lossless: frame {t} decodes with "
                            f"{int((codes != expected).sum())} differing samples; nothing was written", out_path)
 
 
@@ -202,6 +205,8 @@ def sidecar_path(mkv_path: Path) -> Path:
     return mkv_path.with_name(mkv_path.stem + ".gvb.json")
 
 
-def write_sidecar(sideband: dict, path: Path) -> None:
+def write_sidecar(sideband: Sideband, path: Path) -> None:
+    """The whole sideband as readable JSON, its arrays as plain lists (sideband.to_json)."""
+    data = json_bytes(to_json(sideband), path)
     with AtomicOutput(path, suffix=".json") as tmp:
-        Path(tmp).write_bytes(sideband_bytes(sideband))
+        Path(tmp).write_bytes(data)

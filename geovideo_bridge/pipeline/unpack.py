@@ -11,7 +11,7 @@ import numpy as np
 
 from ..coding import CODECS, get_codec
 from ..coding.sequence import decode_track
-from ..container import sideband as sideband_schema
+from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
 from ..errors import GvbError
 from ..gim.gridmesh import GridMesh, grid_mesh
@@ -23,20 +23,24 @@ from .frames import select_frames
 Progress = Callable[[int, int], None]
 
 
-def open_packed(path, limits: sideband_schema.Limits | None = None) -> tuple[GvbFile, dict]:
-    """(the parsed file, its validated sideband) for a packed file whose track agrees with the
-    sideband (codec, image size, frame count). limits: what the file may ask for (None: those in
-    effect, see container/sideband.py)."""
+def open_packed(path, limits: Limits | None = None) -> tuple[GvbFile, Sideband]:
+    """(the parsed file, its checked sideband, of any format version) for a packed file whose
+    track agrees with the sideband (codec, image size, frame count). limits: what the file may ask
+    for (None: those in effect, see container/sideband.py)."""
     file = open_gvb(path)
-    sideband = sideband_schema.validate(file.sideband, path, limits, codecs=CODECS)
-    check_track(file.track, get_codec(sideband["codec"]["name"]).codec_id, sideband["image"]["size"],
-                sideband["frames"], path)
+    sideband = decode_sideband(*file.sideband_parts(), path, CODECS, limits)
+    check_track(file.track, get_codec(sideband.codec.name).codec_id, sideband.image.size, sideband.frames, path)
     return file, sideband
 
 
-def read_header(path, limits: sideband_schema.Limits | None = None) -> dict:
-    """The validated sideband of a packed file (see open_packed)."""
+def read_header(path, limits: Limits | None = None) -> Sideband:
+    """The checked sideband of a packed file (see open_packed)."""
     return open_packed(path, limits)[1]
+
+
+def levels_of(sideband: Sideband) -> int:
+    """The coarsest level of detail a file offers (gim/levels.py max_level)."""
+    return max_level(sideband.image.size, (p for node in sideband.cut_nodes for p in node.pixels))
 
 
 @dataclass
@@ -57,32 +61,32 @@ class Decoded:
     faces_uv: np.ndarray | None
     fps: float
     frames: list[int]
-    sideband: dict
+    sideband: Sideband
     grid: GridMesh | None = None
     texture: np.ndarray | None = None
     colors: np.ndarray | None = None
     images: np.ndarray | None = None
 
 
-def decode_codes(source: GvbFile | str | os.PathLike, sideband: dict,
+def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
                  wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
     all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
     stored frames those need: from the I-frame that starts their GOP."""
     file = source if isinstance(source, GvbFile) else open_gvb(source)
-    yield from decode_track(get_codec(sideband["codec"]["name"]), file.track, sideband, file.path, wanted)
+    yield from decode_track(get_codec(sideband.codec.name), file.track, sideband, file.path, wanted)
 
 
-def decode_images(file: GvbFile, sideband: dict, wanted: list[int] | None = None,
+def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = None,
                   progress: Progress | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, dequantized seam-closed geometry image (N, N, 3) float64) for the wanted
     frames (default all), in display order."""
-    q = sideband["quantization"]
-    close = seam_closer(sideband["seams"]["groups"])
-    top = (1 << q["bits"]) - 1
-    total = sideband["frames"] if wanted is None else len(wanted)
+    q = sideband.quantization
+    close = seam_closer(sideband.seams.groups)
+    top = (1 << q.bits) - 1
+    total = sideband.frames if wanted is None else len(wanted)
     for done, (t, codes) in enumerate(decode_codes(file, sideband, wanted), start=1):
-        yield t, close(dequantize(np.clip(codes, 0, top), q["bbox_min"], q["bbox_max"], q["bits"]))
+        yield t, close(dequantize(np.clip(codes, 0, top), q.bbox_min, q.bbox_max, q.bits))
         if progress:
             progress(done, total)
 
@@ -101,18 +105,18 @@ class MeshReader:
     colors: np.ndarray | None
 
 
-def mesh_reader(file: GvbFile, sideband: dict, level: int = 0, original_connectivity: bool = False) -> MeshReader:
+def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False) -> MeshReader:
     """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
     from ..formats.texture import read_image
     from ..gim import original
 
     path = file.path
-    size = sideband["image"]["size"]
-    top = max_level(sideband)
+    size = sideband.image.size
+    top = levels_of(sideband)
     if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
         raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
                        f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
-    attached = sideband.get("attachments", {})
+    attached = sideband.attachments
     colors_img = None
     if "colors" in attached:
         colors_img = read_image(_attachment(file, attached["colors"]), path)
@@ -125,16 +129,15 @@ def mesh_reader(file: GvbFile, sideband: dict, level: int = 0, original_connecti
         return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
                       faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
-    grid = grid_mesh(size, sideband["seams"]["groups"], step=1 << level)
+    grid = grid_mesh(size, sideband.seams.groups, step=1 << level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
 
 
-def _attachment(file: GvbFile, entry) -> bytes:
-    name = entry.get("name") if isinstance(entry, dict) else None
-    data = file.attachments.get(name) if isinstance(name, str) else None
+def _attachment(file: GvbFile, name: str) -> bytes:
+    data = file.attachments.get(name)
     if data is None:
         raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", file.path)
     return data
@@ -145,7 +148,7 @@ class DecodedStream:
     """A streaming unpack: frames come one at a time from `items`, (t, vertices (M, 3), image
     (N, N, 3)), so memory stays bounded whatever the length."""
 
-    sideband: dict
+    sideband: Sideband
     reader: MeshReader
     frames: list[int]
     fps: float

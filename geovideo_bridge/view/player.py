@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import AtomicOutput
-from ..gim.levels import level_size, max_level
+from ..gim.levels import level_size
 from ..gim.quantize import quantize
 
 BUDGET = 40_000_000  # bytes: the automatic level of detail keeps the page under this
@@ -56,16 +56,20 @@ def page_estimate(frames: list[int], size: int, name: str = "") -> int:
     return fixed + meta + base64_length(len(frames) * size * size * 6)
 
 
-def choose_level(sideband: dict, frames: list[int], name: str = "", budget: int = BUDGET) -> int:
-    """The finest level of detail whose page fits in budget bytes (the coarsest if none does)."""
-    size, top = sideband["image"]["size"], max_level(sideband)
+def choose_level(sideband, frames: list[int], name: str = "", budget: int = BUDGET) -> int:
+    """The finest level of detail whose page fits in budget bytes (the coarsest if none does), for a
+    file of this sideband (container/sideband.py)."""
+    from ..pipeline import levels_of
+
+    size, top = sideband.image.size, levels_of(sideband)
     return next((k for k in range(top + 1) if page_estimate(frames, level_size(size, k), name) <= budget), top)
 
 
-def frame_codes(images: np.ndarray, quantization: dict, level: int) -> np.ndarray:
-    """(T, n, n, 3) uint16 codes of seam-closed geometry images (T, N, N, 3) float64 at a level."""
+def frame_codes(images: np.ndarray, quantization, level: int) -> np.ndarray:
+    """(T, n, n, 3) uint16 codes of seam-closed geometry images (T, N, N, 3) float64 at a level;
+    quantization: the sideband's."""
     step = 1 << level
-    return quantize(images[:, ::step, ::step], quantization["bbox_min"], quantization["bbox_max"], quantization["bits"])
+    return quantize(images[:, ::step, ::step], quantization.bbox_min, quantization.bbox_max, quantization.bits)
 
 
 def encode_frames(codes: np.ndarray) -> str:
@@ -93,14 +97,14 @@ def build_page(path, level: int | None = None, frames=None, budget: int = BUDGET
 
     sideband = read_header(path)
     if level is None:
-        level = choose_level(sideband, parse_frames(frames, sideband["frames"], path), Path(path).name, budget)
+        level = choose_level(sideband, parse_frames(frames, sideband.frames, path), Path(path).name, budget)
     decoded = unpack(path, level=level, frames=frames, keep_images=True)
-    q = decoded.sideband["quantization"]
+    q = decoded.sideband.quantization
     codes = frame_codes(decoded.images, q, level)
     meta = {"name": Path(path).name, "size": int(codes.shape[1]), "level": level, "frames": decoded.frames,
             "fps": float(decoded.fps), "bpv": bits_per_vertex(os.path.getsize(path), decoded.sideband),
-            "bits": int(q["bits"]), "bbox_min": [float(x) for x in q["bbox_min"]],
-            "bbox_max": [float(x) for x in q["bbox_max"]]}
+            "bits": int(q.bits), "bbox_min": [float(x) for x in q.bbox_min],
+            "bbox_max": [float(x) for x in q.bbox_max]}
     return Page(html=render(meta, codes), level=level, size=int(codes.shape[1]), frames=decoded.frames)
 
 

@@ -1,48 +1,61 @@
-"""Regenerate the golden files of tests/test_robustness.py (run from the repository root):
+"""Make the golden files of tests/test_robustness.py (run from the repository root):
 
-    .venv/bin/python tests/data/make_golden.py
+    .venv/bin/python tests/data/make_golden.py [NAME ...]
 
-golden-ffv1.mkv (ffv1-lossless) and golden-wavelet.mkv (wavelet: lossy, affine P-frames) pack the
-procedural deforming sphere (162 vertices, 4 frames) at 33 x 33. golden.json records, per file, its
-sha256 and that of its decode: positions (T, M, 3) as float64 little-endian, faces (F, 3) as int64
-little-endian. Regenerate only on purpose (a format change): the test exists to notice when files
-made by an older gvb stop decoding to the same meshes.
+Every golden file packs the procedural deforming sphere (162 vertices, 4 frames) at 33 x 33 with
+ffv1-lossless (lossless) or wavelet (lossy, affine P-frames). golden.json records, per file, its
+preset, format version, sha256 and that of its decode: positions (T, M, 3) as float64
+little-endian, faces (F, 3) as int64 little-endian. The test exists to notice when files made by
+an older gvb stop decoding to the same meshes, so a golden file is never remade:
+
+- golden-ffv1.mkv, golden-wavelet.mkv: format version 1, made by gvb e4bd245 (this gvb writes
+  version 2 and cannot make them again);
+- golden-v2-ffv1.mkv, golden-v2-wavelet.mkv: format version 2, made by this script.
+
+Without names the script makes the files of FILES that golden.json does not list yet; with names,
+those (on purpose: a format change). The other entries of golden.json stay as they are.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from geovideo_bridge.pipeline import pack, unpack
+from geovideo_bridge.container.sideband import FORMAT_VERSION
+from geovideo_bridge.pipeline import pack, read_header, unpack
 from geovideo_bridge.samples import deforming_sphere
 
 HERE = Path(__file__).resolve().parent
-FILES = {"golden-ffv1.mkv": "ffv1-lossless", "golden-wavelet.mkv": "wavelet"}
+FILES = {f"golden-v{FORMAT_VERSION}-ffv1.mkv": "ffv1-lossless", f"golden-v{FORMAT_VERSION}-wavelet.mkv": "wavelet"}
 
 
 def digest(array: np.ndarray, dtype: str) -> str:
     return hashlib.sha256(np.ascontiguousarray(array, dtype=dtype).tobytes()).hexdigest()
 
 
-def main() -> None:
+def main(names: list[str]) -> None:
+    index = HERE / "golden.json"
+    doc = json.loads(index.read_text())
+    unknown = sorted(set(names) - set(FILES))
+    if unknown:
+        raise SystemExit(f"not a golden file this gvb makes: {', '.join(unknown)} (it makes {', '.join(FILES)})")
     anim = deforming_sphere(frames=4, subdivisions=2)
-    files = {}
-    for name, preset in FILES.items():
-        path = HERE / name
+    for name in names or [n for n in FILES if n not in doc["files"]]:
+        path, preset = HERE / name, FILES[name]
         pack(anim, path, preset=preset, size=33)
         d = unpack(path)
-        files[name] = {"preset": preset, "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                       "positions_shape": list(d.positions.shape), "positions_sha256": digest(d.positions, "<f8"),
-                       "faces_shape": list(d.faces.shape), "faces_sha256": digest(d.faces, "<i8")}
+        doc["files"][name] = {"preset": preset, "version": read_header(path).version,
+                              "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                              "positions_shape": list(d.positions.shape), "positions_sha256": digest(d.positions, "<f8"),
+                              "faces_shape": list(d.faces.shape), "faces_sha256": digest(d.faces, "<i8")}
         print(f"{path}: {path.stat().st_size} bytes, {d.positions.shape[0]} frames of {d.positions.shape[1]} vertices")
-    doc = {"made_by": "tests/data/make_golden.py", "sample": "deforming_sphere(frames=4, subdivisions=2), size 33",
-           "files": files}
-    (HERE / "golden.json").write_text(json.dumps(doc, indent=2) + "\n")
+    doc["files"] = dict(sorted(doc["files"].items()))
+    index.write_text(json.dumps(doc, indent=2) + "\n")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
