@@ -515,3 +515,17 @@ def test_golden_files_are_small_and_cover_lossless_lossy_and_every_version():
         # the same input in both versions: the same meshes (version 2 changed only how the sideband is stored)
         assert GOLDEN["files"][old]["positions_sha256"] == GOLDEN["files"][new]["positions_sha256"]
         assert read[old] == read[new] and (DATA / new).stat().st_size < (DATA / old).stat().st_size
+
+
+@pytest.mark.parametrize("name", ["golden-wavelet.mkv", "golden-v2-wavelet.mkv"])
+def test_gvb_info_and_unpack_open_every_version(tmp_path, capsys, name):
+    path = DATA / name
+    version = GOLDEN["files"][name]["version"]
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    header, arrays = open_gvb(path).sideband_parts()
+    assert f"format version {version})" in out
+    assert (f"sideband:    {len(header)} bytes (JSON)" if version == 1 else
+            f"sideband:    {len(header) + len(arrays)} bytes ({len(header)} JSON header + {len(arrays)} arrays)") in out
+    assert main(["unpack", str(path), "-o", str(tmp_path / "out.npz"), "--format", "npz", "-q"]) == 0
+    assert np.load(tmp_path / "out.npz")["positions"].shape == tuple(GOLDEN["files"][name]["positions_shape"])
