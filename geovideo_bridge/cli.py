@@ -1,4 +1,4 @@
-"""The `gvb` command line: pack, unpack, view, chart, info, presets, demo, compare."""
+"""The `gvb` command line: pack, batch, unpack, view, chart, info, presets, demo, compare."""
 
 from __future__ import annotations
 
@@ -67,6 +67,13 @@ def _describe_chart(info: dict, seconds: float | None = None) -> str:
             f"worst face {info['max_l2_stretch']:.3g}" + ("" if seconds is None else f"; {seconds:.2f} s"))
 
 
+def _overrides(args) -> dict:
+    """pack's coding overrides given on the command line (gop, bframes, iframes_only, bpv, quality)."""
+    given = {"gop": args.gop, "bframes": args.bframes, "iframes_only": args.iframes_only, "bpv": args.bpv,
+             "quality": args.quality}
+    return {k: v for k, v in given.items() if v is not None}
+
+
 def cmd_pack(args) -> int:
     from .chart.io import load_chart
     from .pipeline import pack
@@ -81,18 +88,39 @@ def cmd_pack(args) -> int:
     anim = _read_input(args, say)
     chart = load_chart(args.chart, anim) if args.chart else None
     with progress_bar("encoding", args.quiet) as bar:
-        overrides = {"gop": args.gop, "bframes": args.bframes, "iframes_only": args.iframes_only,
-                     "bpv": args.bpv, "quality": args.quality}
         result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
-                      overrides={k: v for k, v in overrides.items() if v is not None},
-                      keep_connectivity=args.keep_connectivity, say=say, progress=bar)
+                      overrides=_overrides(args), keep_connectivity=args.keep_connectivity, say=say, progress=bar)
     say(_describe_chart(result.sideband["chart"], None if chart else result.seconds["chart"]))
     n = result.sideband["image"]["size"]
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
           f"{n}x{n} (chart {result.seconds['chart']:.2f} s, encode "
           f"{anim.n_frames / max(result.seconds['encode'], 1e-9):.1f} frames/s)")
     return 0
+
+
+def cmd_batch(args) -> int:
+    from .extras import require
+
+    require("batch", "gvb batch")
+    from .batch import SUMMARY, BatchOptions, batch
+
+    opts = BatchOptions(preset=args.preset_file or args.preset, size=args.size, levels=args.lod_levels,
+                        chart_options=_chart_options(args), overrides=_overrides(args),
+                        keep_connectivity=args.keep_connectivity, sidecar=args.sidecar, chart=args.chart,
+                        base=args.base, fps=args.fps, animation=args.animation)
+    bar_shown = not args.quiet and sys.stderr.isatty()  # a bar on a terminal, else one line per input
+    say = _say(args.quiet or bar_shown)
+    t0 = time.perf_counter()
+    with progress_bar("packing", args.quiet, unit="input") as bar:
+        rows = batch(args.inputs, args.output, opts, workers=args.workers, scheduler=args.scheduler,
+                     force=args.force, say=say, progress=bar)
+    failed = [r for r in rows if r.status != "ok"]
+    for r in failed if bar_shown else ():
+        print(f"gvb: {r.line()}", file=sys.stderr)
+    print(f"{Path(args.output) / SUMMARY}: {len(rows) - len(failed)} of {len(rows)} inputs packed"
+          + (f", {len(failed)} failed" if failed else "") + f" ({time.perf_counter() - t0:.1f} s)")
+    return 1 if failed else 0
 
 
 def cmd_chart(args) -> int:
@@ -299,9 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
 
-    def input_args(sp_):
-        sp_.add_argument("input", help="folder or glob of OBJ/PLY frames; .obj, .ply, .npz, .gltf, .glb, "
-                                        ".usd/.usda/.usdc/.usdz; or .pc2/.mdd with --base")
+    def input_args(sp_, many: bool = False):
+        what = "folder or glob of OBJ/PLY frames; .obj, .ply, .npz, .gltf, .glb, .usd/.usda/.usdc/.usdz; or .pc2/.mdd with --base"
+        if many:
+            sp_.add_argument("inputs", nargs="+", metavar="INPUT", help=what)
+        else:
+            sp_.add_argument("input", help=what)
         sp_.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
         sp_.add_argument("--base", help="mesh giving the faces of a .pc2 or .mdd point cache")
         sp_.add_argument("--animation", metavar="NAME", help="the glTF animation to sample (default the first)")
@@ -326,22 +357,35 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--max-frames", type=_whole, default=Limits.max_frames, metavar="N",
                          help=f"refuse files of more frames (default {Limits.max_frames})")
 
+    def pack_args(sp_):
+        sp_.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name (see gvb presets)")
+        sp_.add_argument("--preset-file", help="a preset .toml file (instead of -p)")
+        sp_.add_argument("--gop", type=int, help="I-frame every N frames (P/B frames between; overrides the preset)")
+        sp_.add_argument("--bframes", type=int, help="B-frames between two anchors")
+        sp_.add_argument("--iframes-only", action="store_true", help="no prediction: every frame an I-frame")
+        sp_.add_argument("--bpv", type=float, help="target bits per vertex for the whole file (lossy presets)")
+        sp_.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
+        sp_.add_argument("--chart", help="reuse a chart saved by gvb chart")
+        sp_.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
+        sp_.add_argument("--keep-connectivity", action="store_true",
+                         help="store the input's faces and vertex places (for unpack --original-connectivity)")
+        sp_.add_argument("--force", action="store_true", help="overwrite an existing output (and sidecar)")
+
     pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
     input_args(pk)
     pk.add_argument("-o", "--output", required=True, help="output .mkv")
-    pk.add_argument("-p", "--preset", default="ffv1-lossless", help="codec preset name (see gvb presets)")
-    pk.add_argument("--preset-file", help="a preset .toml file (instead of -p)")
-    pk.add_argument("--gop", type=int, help="I-frame every N frames (P/B frames between; overrides the preset)")
-    pk.add_argument("--bframes", type=int, help="B-frames between two anchors")
-    pk.add_argument("--iframes-only", action="store_true", help="no prediction: every frame an I-frame")
-    pk.add_argument("--bpv", type=float, help="target bits per vertex for the whole file (lossy presets)")
-    pk.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
-    pk.add_argument("--chart", help="reuse a chart saved by gvb chart")
-    pk.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
-    pk.add_argument("--keep-connectivity", action="store_true",
-                    help="store the input's faces and vertex places (for unpack --original-connectivity)")
-    pk.add_argument("--force", action="store_true", help="overwrite an existing output (and sidecar)")
+    pack_args(pk)
     pk.set_defaults(run=cmd_pack)
+
+    ba = sub.add_parser("batch", help="many mesh sequences -> DIR/NAME.mkv each and DIR/summary.csv, on Dask; "
+                                      "one chart per connectivity")
+    input_args(ba, many=True)
+    ba.add_argument("-o", "--output", required=True, help="output folder (made if missing)")
+    pack_args(ba)
+    ba.add_argument("--workers", type=_whole, help="processes of the local Dask cluster (default: the cores)")
+    ba.add_argument("--scheduler", metavar="ADDRESS",
+                    help="use the Dask cluster at ADDRESS (tcp://host:8786) instead of a local one")
+    ba.set_defaults(run=cmd_batch)
 
     ch = sub.add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
     input_args(ch)

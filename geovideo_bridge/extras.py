@@ -10,7 +10,8 @@ from importlib import metadata
 
 from .errors import GvbError
 
-EXTRAS = {"compare": ("matplotlib", "pyvista", "DracoPy", "pymeshlab"), "usd": ("pxr",)}
+EXTRAS = {"compare": ("matplotlib", "pyvista", "DracoPy", "pymeshlab"), "usd": ("pxr",),
+          "batch": ("dask", "distributed")}
 # the packages whose versions decide a file's bytes: numpy, the two ffmpeg builds, the entropy and image coders
 PACKAGES = ("geovideo-bridge", "numpy", "imageio-ffmpeg", "av", "constriction", "OpenEXR", "opencv-python-headless")
 

@@ -8,7 +8,7 @@ Stages, low to high; a module may import its own stage and the stages below it:
     3  gim | repair
     4  container | coding   (siblings: neither imports the other; the pipeline joins them)
     5  pipeline
-    6  compare | view
+    6  compare | view | batch
     7  cli
     8  the package itself (geovideo_bridge/__init__.py, which loads names lazily)
 
@@ -27,7 +27,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "geovideo_bridge"
 STAGES = {
     **dict.fromkeys(("errors", "atomic", "animation", "ffmpeg", "presets", "samples", "metrics", "extras"), 0),
     "formats": 1, "chart": 2, "gim": 3, "repair": 3, "container": 4, "coding": 4, "pipeline": 5, "compare": 6,
-    "view": 6, "cli": 7, "": 8,
+    "view": 6, "batch": 6, "cli": 7, "": 8,
 }
 SIBLINGS = {frozenset(("container", "coding")), frozenset(("gim", "repair")), frozenset(("compare", "view"))}
 
