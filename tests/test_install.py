@@ -17,7 +17,7 @@ from geovideo_bridge.compare import results
 
 ROOT = Path(__file__).resolve().parents[1]
 SPHERE = ROOT / "samples" / "sphere.npz"
-EXTRA_MODULES = ("matplotlib", "pyvista", "vtk", "DracoPy", "pymeshlab", "pxr")
+EXTRA_MODULES = ("matplotlib", "pyvista", "vtk", "DracoPy", "pymeshlab", "pxr", "dask", "distributed")
 # runs gvb's main on sys.argv[1:] with the extras' packages unimportable, as in a core install
 WITHOUT_EXTRAS = (f"import sys\nfor m in {EXTRA_MODULES!r}:\n    sys.modules[m] = None\n"
                   "from geovideo_bridge.cli import main\nsys.exit(main(sys.argv[1:]))\n")
@@ -67,6 +67,7 @@ def test_core_commands_run_without_the_extras(core_run, tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["compare", str(SPHERE), "-o", "{tmp}/report", "--quick"], "gvb: error: gvb compare " + hint("compare")),
     (["demo", "-o", "{tmp}/demo"], "gvb: error: gvb demo " + hint("compare")),
+    (["batch", str(SPHERE), "-o", "{tmp}/batch"], "gvb: error: gvb batch " + hint("batch")),
     (["pack", "{tmp}/in.usda", "-o", "{tmp}/x.mkv"], "gvb: error: {tmp}/in.usda: reading USD " + hint("usd")),
     (["unpack", "{mkv}", "-o", "{tmp}/out.usda", "--format", "usd"],
      "gvb: error: {tmp}/out.usda: writing USD " + hint("usd")),
