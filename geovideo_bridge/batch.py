@@ -197,6 +197,7 @@ def default_workers() -> int:
 def dask_client(workers: int, scheduler: str | None = None) -> Iterator:
     """A distributed.Client: of the cluster at `scheduler`, else of a LocalCluster of `workers`
     processes with one thread each (numpy, the codecs and the GIL never share a process)."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -207,8 +208,11 @@ def dask_client(workers: int, scheduler: str | None = None) -> Iterator:
         with client:
             yield client
         return
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    # Dask's workers trim malloc's heap at every free of more than 64 KiB: gvb frees and reallocates
+    # frame-sized arrays all the time, and spent as long in the kernel as in numpy with it
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                         silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
 
