@@ -5,7 +5,9 @@
     python benchmarks/batch.py --repeat 3       # the runs interleaved, the median printed
 
 Each `gvb batch CLIPS -o DIR --size 257 -p wavelet --bpv 4 --workers N` runs in a fresh interpreter
-(imports, cluster start and the charts included); the two runs' outputs are compared byte for byte,
+(imports, cluster start and the charts included), with the CPU seconds of all its processes (the
+same for 1 and 2 workers when parallelism costs nothing: on a busy machine the wall-time ratio
+drops below the CPU ratio, which stays honest); the two runs' outputs are compared byte for byte,
 and one clip is packed alone with `gvb pack --chart` to check it gives the batch's file. Target
 (issue 14): 2 workers >= 1.6x faster than 1. Data: ../shared/data (Briceño et al. 2003, pcow;
 Vlasic et al. 2008, crane).
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -44,15 +47,18 @@ def write_clips(folder: Path, which: str) -> list[str]:
     return paths
 
 
-def gvb(*argv: str) -> float:
-    """Wall seconds of one `gvb ...` command in a fresh interpreter; SystemExit when it fails."""
+def gvb(*argv: str) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of it and its worker processes) of one `gvb ...` command in a fresh
+    interpreter; SystemExit when it fails."""
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
     seconds = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"gvb {' '.join(argv[:2])} ... failed: {proc.stderr.strip().splitlines()[-3:]}")
-    return seconds
+    return seconds, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
 
 
 def main() -> int:
@@ -69,7 +75,7 @@ def main() -> int:
         frames = sum(len(np.load(c)["positions"]) for c in clips)
         print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}; {len(clips)} clips of set {args.set}, "
               f"{frames} frames; gvb batch {' '.join(PACK)}; median of {args.repeat}")
-        times: dict[int, list[float]] = {1: [], 2: []}
+        times: dict[int, list[tuple[float, float]]] = {1: [], 2: []}
         for r in range(args.repeat):
             for workers in times:
                 out = f"{tmp}/out-{workers}-{r}"
@@ -81,9 +87,10 @@ def main() -> int:
             row = next(csv.DictReader(f))
         gvb("pack", clips[0], "-o", f"{tmp}/single.mkv", "--chart", str(outs[1] / row["chart"]), *PACK, "-q")
         single = Path(f"{tmp}/single.mkv").read_bytes() == (outs[1] / f"{names[0]}.mkv").read_bytes()
-        medians = {w: statistics.median(t) for w, t in times.items()}
+        medians = {w: statistics.median(s for s, _ in t) for w, t in times.items()}
+        cpu = {w: statistics.median(c for _, c in t) for w, t in times.items()}
         for w, m in medians.items():
-            print(f"{w} worker{'s' if w > 1 else ' '}  {m:6.2f} s  {frames / m:6.1f} frames/s"
+            print(f"{w} worker{'s' if w > 1 else ' '}  {m:6.2f} s  {frames / m:6.1f} frames/s  CPU {cpu[w]:6.1f} s"
                   + ("" if w == 1 else f"  {medians[1] / m:.2f}x faster than 1 (target 1.6x)"))
         print(f"outputs of 1 and 2 workers {'identical' if same else 'DIFFER'}; {names[0]} alone with gvb pack "
               f"--chart: {'identical' if single else 'DIFFERS'}")
