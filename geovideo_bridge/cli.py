@@ -445,7 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--frames", help="only the input's frames A:B[:STEP] (Python slice rules)")
     cp.add_argument("--gop", type=int, help="I-frame every N frames in every preset (default: each preset's own)")
     cp.add_argument("--eval-frames", type=int, help="measure the error on N evenly spaced frames (default 8)")
-    cp.add_argument("--jobs", type=int, default=1, help="run N encodes side by side in processes (default 1)")
+    cp.add_argument("--jobs", type=int, default=1,
+                    help="run N jobs side by side on a local Dask cluster of N processes (the batch extra; default 1)")
     cp.add_argument("--draco-qbits", help="Draco position bits, comma-separated (default 6,8,10,12,14)")
     cp.add_argument("--no-baselines", action="store_true", help="skip PCA, Draco, raw and uncoded baselines")
     cp.add_argument("--keep-files", action="store_true", help="keep the packed .mkv files in OUTPUT/files")

@@ -1,4 +1,5 @@
-"""The runs of a comparison: pack + unpack + measure one preset at one rate, or one baseline; side by side.
+"""The runs of a comparison: pack + unpack + measure one preset at one rate, or one baseline; side by
+side on a local Dask cluster (the engine of `gvb batch`).
 
 Every job catches its own failure: a codec that errors becomes a Run with status "failed" and
 its message, and the other jobs go on.
@@ -8,9 +9,7 @@ from __future__ import annotations
 
 import re
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
@@ -220,18 +219,6 @@ def failed_run(ctx: Context, job: Job, message: str) -> Run:
                n_frames=ctx.anim.n_frames, hidden=job.hidden)
 
 
-_WORKER_CONTEXT: Context | None = None
-
-
-def _set_worker_context(ctx: Context) -> None:
-    global _WORKER_CONTEXT
-    _WORKER_CONTEXT = ctx
-
-
-def _run_in_worker(job: Job) -> list[Run]:
-    return run_job(_WORKER_CONTEXT, job)
-
-
 def outcome(run: Run) -> str:
     """One line on a finished run: its rate and mean PSNR, or why it failed."""
     name = f"{run.name} (for the uncoded baseline)" if run.hidden else run.name
@@ -242,8 +229,9 @@ def outcome(run: Run) -> str:
 
 def execute(ctx: Context, jobs: list[Job], workers: int = 1, progress: Progress | None = None,
             say: Callable[[str], None] | None = None) -> list[Run]:
-    """Every job's runs, in job order; workers > 1 runs them in that many processes side by side.
-    progress(done, total) after each job; say(line) for each finished run."""
+    """Every job's runs, in job order; workers > 1 runs them side by side on a local Dask cluster of
+    that many processes (the batch extra), ctx sent once to each. progress(done, total) after each
+    job; say(line) for each finished run."""
     tick = progress or (lambda done, total: None)
     say = say or (lambda msg: None)
     results: list[list[Run]] = [[] for _ in jobs]
@@ -258,9 +246,16 @@ def execute(ctx: Context, jobs: list[Job], workers: int = 1, progress: Progress 
             results[k] = run_job(ctx, job)
             finished(k, k + 1)
     else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_set_worker_context,
-                                 initargs=(ctx,)) as pool:
-            futures = {pool.submit(_run_in_worker, job): k for k, job in enumerate(jobs)}
+        from ..extras import require
+
+        require("batch", "gvb compare --jobs")
+        from distributed import as_completed
+
+        from ..batch import dask_client
+
+        with dask_client(workers) as client:
+            shared = client.scatter(ctx, broadcast=True)
+            futures = {client.submit(run_job, shared, job, pure=False): k for k, job in enumerate(jobs)}
             for done, future in enumerate(as_completed(futures), 1):
                 k = futures[future]
                 try:
