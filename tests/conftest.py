@@ -9,8 +9,10 @@ import pytest
 
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart, chart_grid
+from geovideo_bridge.cli import main
 from geovideo_bridge.container.sideband import Sideband
 from geovideo_bridge.container.track import check_track, open_gvb
+from geovideo_bridge.errors import GvbError
 from geovideo_bridge.pipeline import PackResult, pack
 from geovideo_bridge.samples import bending_torus, deforming_sphere, waving_sheet
 
@@ -98,3 +100,35 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip("../shared/data not present")
     return SHARED_DATA
+
+
+TINY_SIZE = 33
+TINY_PRESETS = ("ffv1-lossless", "wavelet", "j2k-lossless", "exr-float")
+DATA = Path(__file__).parent / "data"  # golden files and recorded sidebands
+
+
+@pytest.fixture(scope="session")
+def tiny(tmp_path_factory) -> dict[str, Path]:
+    """preset -> the deforming sphere (162 vertices, 4 frames) packed with it at 33 x 33 (one chart for all)."""
+    folder = tmp_path_factory.mktemp("tiny")
+    anim = deforming_sphere(frames=4, subdivisions=2)
+    chart = build_chart(anim, chart_grid(TINY_SIZE), ChartOptions(), max_grid=TINY_SIZE - 1)
+    return {p: pack(anim, folder / f"{p}.mkv", preset=p, size=TINY_SIZE, chart=chart).path for p in TINY_PRESETS}
+
+
+def error_of(call, *args, **kwargs) -> str:
+    """The message of the GvbError that call(*args, **kwargs) raises (the test fails if none)."""
+    with pytest.raises(GvbError) as e:
+        call(*args, **kwargs)
+    return str(e.value)
+
+
+def one_line_cli_error(capsys, *argv) -> str:
+    """Run gvb in-process; the one stderr line (exit status 2, nothing on stdout, no traceback)."""
+    capsys.readouterr()
+    rc = main(list(argv))
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == "", (rc, out, err)
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gvb: error: "), err
+    return lines[0][len("gvb: error: "):]

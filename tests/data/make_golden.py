@@ -1,4 +1,4 @@
-"""Make the golden files of tests/test_robustness.py (run from the repository root):
+"""Make the golden files of tests/test_determinism.py (run from the repository root):
 
     .venv/bin/python tests/data/make_golden.py [NAME ...]
 

@@ -1,26 +1,17 @@
-"""Robustness (issue 7): untrusted files give one-line errors, size limits, --force, atomic outputs under
-SIGINT/SIGTERM, byte-identical packing, decoding that stays bit-exact, version tolerance (golden files)."""
+"""Untrusted files: damaged or crafted containers, sidebands, frame blocks and input files give one
+line naming the file, never a traceback; what a file may ask for is bounded by the limits."""
 
 from __future__ import annotations
 
 import hashlib
-import json
-import os
-import signal
 import struct
-import subprocess
-import sys
-import time
 import warnings
 from dataclasses import replace
 from pathlib import Path
 
-import av
 import numpy as np
 import pytest
 
-from geovideo_bridge.atomic import AtomicOutput, atomic_dir, refuse_overwrite, signals_deferred
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
 from geovideo_bridge.cli import main
 from geovideo_bridge.coding import exr, get_codec, j2k
 from geovideo_bridge.coding.framing import HEADER, frame_block
@@ -31,26 +22,10 @@ from geovideo_bridge.container.sideband import (ARRAYS_MIME, ARRAYS_NAME, FORMAT
 from geovideo_bridge.container.track import open_gvb, read_sideband
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation, write_pc2
-from geovideo_bridge.pipeline import pack, read_header, unpack
+from geovideo_bridge.pipeline import read_header, unpack
 from geovideo_bridge.samples import deforming_sphere
 
-SIZE = 33
-PRESETS = ("ffv1-lossless", "wavelet", "j2k-lossless", "exr-float")
-DATA = Path(__file__).parent / "data"
-
-
-def tiny_anim():
-    """The deforming sphere (162 vertices) with 4 frames."""
-    return deforming_sphere(frames=4, subdivisions=2)
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> dict[str, Path]:
-    """preset -> the tiny sphere packed with it at 33 x 33 (one chart for all)."""
-    folder = tmp_path_factory.mktemp("tiny")
-    anim = tiny_anim()
-    chart = build_chart(anim, chart_grid(SIZE), ChartOptions(), max_grid=SIZE - 1)
-    return {p: pack(anim, folder / f"{p}.mkv", preset=p, size=SIZE, chart=chart).path for p in PRESETS}
+from conftest import TINY_SIZE as SIZE, error_of, one_line_cli_error
 
 
 def rewrite(src: Path, out: Path, sideband: tuple[bytes, bytes | None], blocks=None) -> Path:
@@ -81,23 +56,6 @@ def with_sideband(src: Path, out: Path, change) -> Path:
 def with_blocks(src: Path, out: Path, change) -> Path:
     """A copy of the block file src whose blocks are change(list of blocks)."""
     return rewrite(src, out, open_gvb(src).sideband_parts(), change([b for _, b in read_blocks(src)]))
-
-
-def error_of(call, *args, **kwargs) -> str:
-    with pytest.raises(GvbError) as e:
-        call(*args, **kwargs)
-    return str(e.value)
-
-
-def one_line_cli_error(capsys, *argv) -> str:
-    """Run gvb in-process; the one stderr line (exit status 2, nothing on stdout, no traceback)."""
-    capsys.readouterr()
-    rc = main(list(argv))
-    out, err = capsys.readouterr()
-    assert rc == 2 and out == "", (rc, out, err)
-    lines = err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("gvb: error: "), err
-    return lines[0][len("gvb: error: "):]
 
 
 def sha256(array: np.ndarray, dtype: str) -> str:
@@ -285,21 +243,21 @@ def test_damaged_exr_pixels_with_a_valid_checksum_print_nothing(capfd, tiny):
 
 
 def test_npz_with_a_text_fps(tmp_path):
-    a = tiny_anim()
+    a = deforming_sphere(frames=4, subdivisions=2)
     p = tmp_path / "a.npz"
     np.savez(p, positions=a.positions, faces=a.faces, fps="fast")
     assert error_of(load_animation, p) == f"{p}: fps must be one positive number, got 'fast'"
 
 
 def test_npz_key_names_stay_on_one_line(tmp_path):
-    a = tiny_anim()
+    a = deforming_sphere(frames=4, subdivisions=2)
     p = tmp_path / "a.npz"
     np.savez(p, **{"positions": a.positions, "face\ns": a.faces})
     assert error_of(load_animation, p) == f"{p}: missing key 'faces' (has: 'face\\ns', positions)"
 
 
 def test_pc2_with_nan_names_the_vertex_without_a_warning(tmp_path):
-    a = tiny_anim()
+    a = deforming_sphere(frames=4, subdivisions=2)
     base = tmp_path / "base.obj"
     base.write_text("".join("v %.17g %.17g %.17g\n" % tuple(v) for v in a.positions[0])
                     + "".join("f %d %d %d\n" % tuple(f + 1) for f in a.faces))
@@ -324,208 +282,3 @@ def test_pc2_header_that_promises_more_than_the_file_holds(tmp_path):
     p.write_bytes(struct.pack("<12siiffi", b"POINTCACHE2\0", 1, 1 << 30, 0.0, 1.0, 1 << 30))
     assert error_of(load_animation, p, base=p) == \
         f"{p}: truncated: header says {1 << 30} samples x {1 << 30} points ({32 + 12 * (1 << 60)} bytes), file has 32 bytes"
-
-
-# ---------------------------------------------------------------- --force
-
-
-def test_refuse_overwrite(tmp_path):
-    f = tmp_path / "x.mkv"
-    refuse_overwrite(f, force=False)  # nothing there
-    f.write_bytes(b"old")
-    assert error_of(refuse_overwrite, f, False) == f"{f}: already exists (use --force to overwrite)"
-    refuse_overwrite(f, force=True)
-    d = tmp_path / "frames"
-    d.mkdir()
-    (d / "notes.txt").write_text("mine")
-    refuse_overwrite(d, False, "frame_*.obj")  # a folder without frames is no output of ours
-    (d / "frame_0001.obj").write_text("v 0 0 0\n")
-    assert error_of(refuse_overwrite, d, False, "frame_*.obj") == f"{d}: already exists (use --force to overwrite)"
-
-
-def test_pack_unpack_chart_keep_an_existing_output_without_force(tmp_path, capsys, tiny):
-    a = tiny_anim()
-    src = tmp_path / "in.npz"
-    np.savez(src, positions=a.positions, faces=a.faces)
-    out = tmp_path / "x.mkv"
-    out.write_bytes(b"previous")
-    side = tmp_path / "y.gvb.json"
-    side.write_text("{}")
-    line = one_line_cli_error(capsys, "pack", str(src), "-o", str(out), "--size", "33", "-q")
-    assert line == f"{out}: already exists (use --force to overwrite)" and out.read_bytes() == b"previous"
-    line = one_line_cli_error(capsys, "pack", str(src), "-o", str(tmp_path / "y.mkv"), "--size", "33", "-q", "--sidecar")
-    assert line == f"{side}: already exists (use --force to overwrite)" and not (tmp_path / "y.mkv").exists()
-    assert main(["pack", str(src), "-o", str(out), "--size", "33", "-q", "--force"]) == 0
-    assert read_header(out).frames == 4
-
-    frames = tmp_path / "frames"
-    assert main(["unpack", str(out), "-o", str(frames), "-q"]) == 0
-    first = (frames / "frame_0001.obj").read_bytes()
-    (frames / "frame_0001.obj").write_bytes(b"edited")
-    line = one_line_cli_error(capsys, "unpack", str(out), "-o", str(frames), "-q")
-    assert line == f"{frames}: already exists (use --force to overwrite)"
-    assert (frames / "frame_0001.obj").read_bytes() == b"edited"
-    assert main(["unpack", str(out), "-o", str(frames), "-q", "--force"]) == 0
-    assert (frames / "frame_0001.obj").read_bytes() == first
-    assert main(["unpack", str(out), "-o", str(tmp_path / "one"), "--format", "npz", "-q"]) == 0
-    line = one_line_cli_error(capsys, "unpack", str(out), "-o", str(tmp_path / "one.npz"), "--format", "npz", "-q")
-    assert line == f"{tmp_path / 'one.npz'}: already exists (use --force to overwrite)"
-
-    chart = tmp_path / "chart.npz"
-    chart.write_bytes(b"old chart")
-    line = one_line_cli_error(capsys, "chart", str(src), "-o", str(chart), "--size", "33", "-q")
-    assert line == f"{chart}: already exists (use --force to overwrite)" and chart.read_bytes() == b"old chart"
-    assert main(["chart", str(src), "-o", str(chart), "--size", "33", "-q", "--force"]) == 0
-    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries
-
-
-def test_outputs_get_the_permissions_open_would_give(tmp_path):
-    umask = os.umask(0o022)
-    os.umask(umask)
-    with AtomicOutput(tmp_path / "a.mkv") as tmp:
-        Path(tmp).write_bytes(b"data")
-    with atomic_dir(tmp_path / "frames", "frame_*.obj") as folder:
-        (folder / "frame_0001.obj").write_text("v 0 0 0\n")
-    assert (tmp_path / "a.mkv").stat().st_mode & 0o777 == 0o666 & ~umask  # not tempfile's 0600
-    assert (tmp_path / "frames").stat().st_mode & 0o777 == 0o777 & ~umask  # not 0700
-
-
-# ---------------------------------------------------------------- signals
-
-
-def test_signals_in_a_commit_wait_for_its_end():
-    done = []
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.01)
-            done.append("the block ran to its end")
-    assert done == ["the block ran to its end"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-
-
-def children_naming(text: str) -> list[str]:
-    """Command lines of running processes that mention text (Linux /proc)."""
-    found = []
-    for proc in Path("/proc").glob("[0-9]*"):
-        try:
-            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace")
-        except OSError:
-            continue
-        if text in cmd:
-            found.append(cmd)
-    return found
-
-
-@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc to look for ffmpeg")
-@pytest.mark.parametrize("sig, rc, last", [(signal.SIGINT, 130, "gvb: interrupted"),
-                                           (signal.SIGTERM, 143, "gvb: terminated")])
-def test_a_signal_during_pack_leaves_nothing_behind(tmp_path, sig, rc, last):
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        pytest.skip("SIGINT is ignored in this process, so it would be in gvb too")
-    a = deforming_sphere(frames=400, subdivisions=2)
-    src = tmp_path / "in.npz"
-    np.savez(src, positions=a.positions, faces=a.faces)
-    out = tmp_path / "out"
-    out.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "geovideo_bridge.cli", "pack", str(src), "-o", str(out / "x.mkv"),
-                             "--size", "129", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not any(out.iterdir()):  # the temporary output appears when encoding starts
-            assert proc.poll() is None, f"pack ended before writing: {proc.communicate()}"
-            assert time.monotonic() < deadline, "no temporary file after 120 s"
-            time.sleep(0.02)
-        time.sleep(0.3)
-        assert [p.name for p in out.iterdir() if p.name.startswith(".gvb-")], "encoding already over"
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == rc, err
-    assert err.splitlines()[-1] == last and "Traceback" not in err
-    assert list(out.iterdir()) == []
-    assert children_naming(str(out)) == []  # ffmpeg was stopped too
-
-
-# ---------------------------------------------------------------- determinism
-
-
-PACK_SCRIPT = """
-import sys
-from dataclasses import replace
-from pathlib import Path
-from geovideo_bridge.pipeline import pack
-from geovideo_bridge.samples import deforming_sphere
-for preset in sys.argv[2:]:
-    pack(deforming_sphere(frames=4, subdivisions=2), Path(sys.argv[1]) / f"{preset}.mkv", preset=preset, size=33)
-"""
-DETERMINISM_PRESETS = ("ffv1-lossless", "wavelet", "j2k-lossy")
-
-
-def test_packing_is_byte_identical_across_processes(tmp_path):
-    digests = []
-    for run, seed in ((1, "1"), (2, "2")):
-        folder = tmp_path / f"run{run}"
-        folder.mkdir()
-        env = {**os.environ, "PYTHONHASHSEED": seed}
-        done = subprocess.run([sys.executable, "-c", PACK_SCRIPT, str(folder), *DETERMINISM_PRESETS], env=env,
-                              capture_output=True, text=True, timeout=300)
-        assert done.returncode == 0, done.stderr
-        digests.append({p: hashlib.sha256((folder / f"{p}.mkv").read_bytes()).hexdigest() for p in DETERMINISM_PRESETS})
-    assert digests[0] == digests[1]
-    assert len(set(digests[0].values())) == len(DETERMINISM_PRESETS)
-
-
-@pytest.mark.parametrize("preset", ["ffv1-lossless", "wavelet", "j2k-lossless"])
-def test_decoding_is_bit_exact_across_runs(tiny, preset):
-    first, second = unpack(tiny[preset]), unpack(tiny[preset])
-    assert sha256(first.positions, "<f8") == sha256(second.positions, "<f8")
-    assert sha256(first.faces, "<i8") == sha256(second.faces, "<i8")
-
-
-# ---------------------------------------------------------------- golden files
-
-
-GOLDEN = json.loads((DATA / "golden.json").read_text())
-
-
-@pytest.mark.parametrize("name", sorted(GOLDEN["files"]))
-def test_golden_file_still_decodes_to_the_same_hash(name):
-    want = GOLDEN["files"][name]
-    path = DATA / name
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == want["file_sha256"], \
-        "the golden file changed: regenerate it and golden.json together (tests/data/make_golden.py)"
-    d = unpack(path)
-    assert list(d.positions.shape) == want["positions_shape"] and list(d.faces.shape) == want["faces_shape"]
-    assert sha256(d.positions, "<f8") == want["positions_sha256"]
-    assert sha256(d.faces, "<i8") == want["faces_sha256"]
-
-
-def test_golden_files_are_small_and_cover_lossless_lossy_and_every_version():
-    read = {name: read_header(DATA / name) for name in GOLDEN["files"]}
-    kinds = {(sb.version, sb.codec.name, sb.codec.lossless) for sb in read.values()}
-    assert kinds == {(v, "ffv1", True) for v in (1, 2)} | {(v, "wavelet", False) for v in (1, 2)}
-    assert all(sb.version == GOLDEN["files"][name]["version"] for name, sb in read.items())
-    assert all((DATA / name).stat().st_size < 100_000 for name in GOLDEN["files"])
-    assert all("P" in sb.frame_types for sb in read.values() if sb.codec.name == "wavelet")  # prediction is covered
-    for old, new in (("golden-ffv1.mkv", "golden-v2-ffv1.mkv"), ("golden-wavelet.mkv", "golden-v2-wavelet.mkv")):
-        # the same input in both versions: the same meshes (version 2 changed only how the sideband is stored)
-        assert GOLDEN["files"][old]["positions_sha256"] == GOLDEN["files"][new]["positions_sha256"]
-        assert read[old] == read[new] and (DATA / new).stat().st_size < (DATA / old).stat().st_size
-
-
-@pytest.mark.parametrize("name", ["golden-wavelet.mkv", "golden-v2-wavelet.mkv"])
-def test_gvb_info_and_unpack_open_every_version(tmp_path, capsys, name):
-    path = DATA / name
-    version = GOLDEN["files"][name]["version"]
-    assert main(["info", str(path)]) == 0
-    out = capsys.readouterr().out
-    header, arrays = open_gvb(path).sideband_parts()
-    assert f"format version {version})" in out
-    assert (f"sideband:    {len(header)} bytes (JSON)" if version == 1 else
-            f"sideband:    {len(header) + len(arrays)} bytes ({len(header)} JSON header + {len(arrays)} arrays)") in out
-    assert main(["unpack", str(path), "-o", str(tmp_path / "out.npz"), "--format", "npz", "-q"]) == 0
-    assert np.load(tmp_path / "out.npz")["positions"].shape == tuple(GOLDEN["files"][name]["positions_shape"])
