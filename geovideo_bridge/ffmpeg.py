@@ -37,6 +37,10 @@ def ffmpeg_exe() -> str:
         raise GvbError(f"no ffmpeg found ({err}); install imageio-ffmpeg or set GVB_FFMPEG") from None
 
 
+# what libsvtav1 prints on stderr itself, whatever ffmpeg's log level: never the cause
+_CHATTER = re.compile(r"Svt\[(info|warn)\]")
+
+
 def _first_error(stderr_file) -> str:
     """The first non-empty stderr line, without ffmpeg's "[name @ 0xADDR] " prefixes.
 
@@ -46,7 +50,7 @@ def _first_error(stderr_file) -> str:
     stderr_file.seek(0)
     for line in stderr_file.read().decode("utf-8", "replace").splitlines():
         line = re.sub(r"\[[^\]]* @ 0x[0-9a-f]+\] ", "", line).strip()
-        if line:
+        if line and not _CHATTER.match(line):
             return line
     return "no message"
 
@@ -124,10 +128,23 @@ def read_ffmpeg(args: Sequence[str], chunk_size: int, path: object | None = None
             raise GvbError(f"ffmpeg failed: {_first_error(err)}", path)
 
 
-def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=None) -> Iterator[bytes]:
-    """Planar little-endian bytes, (3, size, size) order, of each uint16 (size, size, 3) frame, for
-    ffmpeg's yuv444p* rawvideo input (plane k = channel k: no colour conversion). convert maps a
-    frame to the codec's samples first (e.g. to 12 bits); count[0] counts the frames."""
+def subsampled(pix_fmt: str) -> bool:
+    """A 4:2:0 pixel format (chroma at half width and height), whose samples are its luma plane."""
+    return pix_fmt.startswith("yuv420p")
+
+
+def picture_bytes(pix_fmt: str, width: int, height: int) -> int:
+    """Bytes of one planar picture, 2 bytes a sample: three full planes (4:4:4) or a full luma
+    plane and two chroma planes of (height / 2, width / 2) (4:2:0, even sides)."""
+    return 2 * width * height * (3 if not subsampled(pix_fmt) else 1) + \
+        (4 * (width // 2) * (height // 2) if subsampled(pix_fmt) else 0)
+
+
+def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=None, tiled: bool = False) -> Iterator[bytes]:
+    """Planar little-endian bytes of each uint16 (size, size, 3) frame for ffmpeg's rawvideo input:
+    (3, size, size) order for yuv444p* (plane k = channel k: no colour conversion), convert
+    mapping a frame to the codec's samples first (e.g. to 12 bits); tiled: convert gives the
+    whole planar picture itself (a codec's own layout). count[0] counts the frames."""
     for i, frame in enumerate(frames):
         frame = np.asarray(frame)
         if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
@@ -135,7 +152,7 @@ def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=Non
                            out_path)
         count[0] += 1
         samples = frame if convert is None else convert(frame)
-        yield np.ascontiguousarray(samples.transpose(2, 0, 1), dtype="<u2").tobytes()
+        yield np.ascontiguousarray(samples if tiled else samples.transpose(2, 0, 1), dtype="<u2").tobytes()
 
 
 def probe(path) -> dict:
@@ -170,38 +187,49 @@ def probe(path) -> dict:
 
 
 def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size: int, fps: float, out_path,
-                  pix_fmt: str, convert=None, expect: dict | None = None) -> None:
+                  pix_fmt: str, convert=None, expect: dict | None = None,
+                  picture: tuple[int, int] | None = None, muxer: str = "matroska") -> None:
     """Run ffmpeg on the planar frames (uint16 (size, size, 3) each, streamed; ``convert`` maps
     each to the codec's samples) with ``codec_args`` (``-c:v ...`` and its options) into a
-    video-only Matroska at ``out_path`` (atomically). ``expect``: ``{"codec": name, "profiles":
-    (allowed profile names)}`` to check with ``probe`` that the stream is that codec, ``pix_fmt``
-    and size x size."""
+    video-only Matroska at ``out_path`` (atomically). ``picture``: (width, height) of a codec's
+    own layout, whose whole planar picture ``convert`` gives (None: size x size 4:4:4, plane k =
+    channel k). ``expect``: ``{"codec": name, "profiles": (allowed profile names)}`` to check
+    with ``probe`` that the stream is that codec, ``pix_fmt`` and of the picture's size. ``muxer``:
+    the file's format ("mp4" keeps decoding timestamps, which Matroska does not store and a
+    remux cannot guess for a deep B-frame hierarchy)."""
     if isinstance(size, bool) or not isinstance(size, numbers.Integral) or size < 2:
         raise GvbError(f"size = {size!r} must be an integer >= 2", out_path)
     if isinstance(fps, bool) or not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise GvbError(f"fps = {fps!r} must be a finite number > 0", out_path)
+    width, height = picture or (size, size)
     count = [0]
     with AtomicOutput(out_path) as tmp:
-        run_ffmpeg(["-f", "rawvideo", "-pix_fmt", pix_fmt, "-s", f"{size}x{size}",
+        run_ffmpeg(["-f", "rawvideo", "-pix_fmt", pix_fmt, "-s", f"{width}x{height}",
                     "-framerate", repr(float(fps)), "-i", "pipe:0", "-map", "0:v:0",
-                    *codec_args, "-pix_fmt", pix_fmt, *BITEXACT, "-f", "matroska", tmp],
-                   planar_bytes(frames, size, out_path, count, convert), path=out_path)
+                    *codec_args, "-pix_fmt", pix_fmt, *BITEXACT, "-f", muxer, tmp],
+                   planar_bytes(frames, size, out_path, count, convert, picture is not None), path=out_path)
         if count[0] == 0:
             raise GvbError("no frames to encode", out_path)
         if expect is not None:
             info = probe(tmp)
             got = (info["codec_id"], info["pix_fmt"], info["width"], info["height"])
-            if got != (expect["codec"], pix_fmt, size, size) or info["profile"] not in expect["profiles"]:
+            if got != (expect["codec"], pix_fmt, width, height) or info["profile"] not in expect["profiles"]:
                 raise GvbError(f"encoder wrote {info['codec_id']} {info['pix_fmt']} "
                                f"{info['width']}x{info['height']} profile {info['profile']}, "
-                               f"expected {expect['codec']} {pix_fmt} {size}x{size}", out_path)
+                               f"expected {expect['codec']} {pix_fmt} {width}x{height}", out_path)
 
 
-def decode_stream(path, size: int, pix_fmt: str) -> Iterator[np.ndarray]:
-    """The frames of the first video track of ``path``, decoded by ffmpeg to ``pix_fmt`` (planar
-    4:4:4, 2 bytes a sample), one at a time: uint16 (size, size, 3) views of the planes (plane k
-    = channel k), at the codec's depth."""
-    nbytes = 3 * size * size * 2
-    for buf in read_ffmpeg(["-i", os.fspath(path), "-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", pix_fmt,
-                            "pipe:1"], nbytes, path=path):
-        yield np.frombuffer(buf, dtype="<u2").reshape(3, size, size).transpose(1, 2, 0)
+def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> Iterator[np.ndarray]:
+    """The frames of the first video track of ``path``, decoded by ffmpeg to ``pix_fmt`` (planar,
+    2 bytes a sample), one at a time, at the codec's depth: for 4:4:4 uint16 (height, size, 3)
+    views of the planes (plane k = channel k), for 4:2:0 (``subsampled``) the luma plane, uint16
+    (height, size). height None: size."""
+    height = size if height is None else height
+    # passthrough: every decoded frame once, also those ffmpeg would drop for a timestamp before
+    # the first keyframe's (VVC's leading pictures)
+    for buf in read_ffmpeg(["-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough", "-f", "rawvideo",
+                            "-pix_fmt", pix_fmt, "pipe:1"], picture_bytes(pix_fmt, size, height), path=path):
+        if subsampled(pix_fmt):
+            yield np.frombuffer(buf, dtype="<u2", count=size * height).reshape(height, size)
+        else:
+            yield np.frombuffer(buf, dtype="<u2").reshape(3, height, size).transpose(1, 2, 0)

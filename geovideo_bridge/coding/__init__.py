@@ -1,6 +1,6 @@
 """Geometry-video codecs, one module each, each one instance (``CODEC``) of one of the two
 interfaces in coding/codec.py: ``FrameCodec`` (wavelet, j2k, exr: one block per image) or
-``StreamCodec`` (ffv1, x265, av1: ffmpeg codes the sequence). Adding a codec is a module and a
+``StreamCodec`` (ffv1, x265, av1, vp9, svtav1, vvc: ffmpeg codes the sequence). Adding a codec is a module and a
 name here.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import importlib
 from ..errors import GvbError
 from .codec import Codec
 
-CODECS = ("ffv1", "x265", "av1", "j2k", "exr", "wavelet")
+CODECS = ("ffv1", "x265", "av1", "vp9", "svtav1", "vvc", "j2k", "exr", "wavelet")
 
 
 def get_codec(name: str) -> Codec:

@@ -49,6 +49,11 @@ class Codec(ABC):
         """What a lossless encode gives back for 16-bit codes (the codes themselves at 16 bits)."""
         return codes
 
+    def picture(self, size: int) -> tuple[int, int]:
+        """(width, height) of the track's pictures for size x size images (size x size unless a
+        stream codec lays the channels out in its own picture, coding/tiled.py)."""
+        return size, size
+
 
 class FrameCodec(Codec):
     """One self-contained block per image, in a block track."""
@@ -65,8 +70,9 @@ class FrameCodec(Codec):
 
 
 class StreamCodec(Codec):
-    """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples (planar 4:4:4,
-    plane k = channel k) at ``depth`` bits."""
+    """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples at ``depth``
+    bits: planar 4:4:4, plane k = channel k, or (a 4:2:0 ``pix_fmt``) the three channels tiled in
+    the luma plane of a ``picture(size)`` picture (coding/tiled.py)."""
 
     pix_fmt: str
 
@@ -75,6 +81,8 @@ class StreamCodec(Codec):
         """Code ``frames`` (uint16 (size, size, 3) code units, streamed) into a video-only
         Matroska file at ``out_path`` (atomically)."""
 
-    def from_samples(self, samples: np.ndarray) -> np.ndarray:
-        """uint16 (N, N, 3) code units of decoded uint16 samples at the codec's depth."""
+    def from_samples(self, samples: np.ndarray, size: int | None = None) -> np.ndarray:
+        """uint16 (N, N, 3) code units of decoded uint16 samples at the codec's depth: (N, N, 3)
+        planes, or a tiled picture's luma plane (``VideoTrack.samples``); size: N, which a tiled
+        layout needs (None: the picture's own tile side)."""
         return samples

@@ -192,7 +192,8 @@ def decode_track(codec: Codec, track, sideband: dict, path,
     in display order, reading only the stored frames they need (from the I-frame of their GOP).
 
     track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
-    ``samples(first, stop, pix_fmt, size)`` (uint16 at the codec's depth); stop None: to the end.
+    ``samples(first, stop, pix_fmt, width, height)`` (uint16 at the codec's depth, of its
+    ``picture(size)``); stop None: to the end.
     """
     size = sideband["image"]["size"]
     order, types = sideband["coding"]["order"], sideband["frame_types"]
@@ -204,9 +205,10 @@ def decode_track(codec: Codec, track, sideband: dict, path,
                   for f, block in zip(order[first:stop], track.blocks(first, end)))
     else:
         offset = sideband["coding"]["residual_offset"]
-        stored = ((lambda x=x, f=f: codec.from_samples(x).astype(np.float64, order="C") - (0 if types[f] == "I"
-                                                                                          else offset))
-                  for f, x in zip(order[first:stop], track.samples(first, end, codec.pix_fmt, size)))
+        samples = track.samples(first, end, codec.pix_fmt, *codec.picture(size))
+        stored = ((lambda x=x, f=f: codec.from_samples(x, size).astype(np.float64, order="C")
+                   - (0 if types[f] == "I" else offset))
+                  for f, x in zip(order[first:stop], samples))
     yield from decode_sequence(stored, sideband, path, wanted)
 
 

@@ -80,6 +80,7 @@ FILE_UID_VALUE = 0x4756_4202
 FPS_TAG = "GVB_FPS"
 TIMESTAMP_SCALE_NS = 1_000_000     # 1 ms
 MIN_FPS, MAX_FPS = 1e-3, 1000.0
+BLOCK_CODEC_PREFIX = "V_GVB/"       # the CodecIDs of our block tracks
 MAX_SIZE = 1 << 20                 # image side; far above anything sane, far below uint overflow
 KEYFRAME_CLUSTER_MS = 250          # a keyframe starts a new Cluster after >= 0.25 s of blocks: a GOP
                                    # of 16 at 30 fps reads alone, all-intra tracks pay ~0.1 % in headers
@@ -520,9 +521,11 @@ class MatroskaFile:
             raise Bad(f"the track is not a video track (TrackType {track_type})")
         if not codec:
             raise Bad("the track has no CodecID")
-        if not width or width != height or width > MAX_SIZE:
+        # a video track may hold a codec's own non-square layout (coding/tiled.py); blocks are square
+        if not width or not height or max(width, height) > MAX_SIZE or \
+                (codec.startswith(BLOCK_CODEC_PREFIX) and width != height):
             raise Bad(f"the track is not a square image of a supported size ({width} x {height})")
-        self.track_number, self.codec_id, self.image_size = number, codec, width
+        self.track_number, self.codec_id, self.image_size, self.image_height = number, codec, width, height
 
     def _parse_tags(self, data: bytes) -> float | None:
         for cid, p in children(data, "Tags"):

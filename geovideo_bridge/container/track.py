@@ -11,11 +11,9 @@ from pathlib import Path
 from typing import Sequence
 
 from ..errors import GvbError
-from .blocktrack import BlockTrack, MatroskaFile, guard, write_block_mkv
+from .blocktrack import BLOCK_CODEC_PREFIX, BlockTrack, MatroskaFile, guard, write_block_mkv
 from .mkv import SIDEBAND_MIME, SIDEBAND_NAME, parse_sideband, write_mkv
 from .video import VideoTrack
-
-BLOCK_CODEC_PREFIX = "V_GVB/"   # the CodecIDs of our block tracks
 
 
 @dataclass(frozen=True)
@@ -53,7 +51,7 @@ def open_gvb(path) -> GvbFile:
         if name is not None and payload is not None:
             attachments.setdefault(name, payload)
     track = BlockTrack(f) if f.codec_id.startswith(BLOCK_CODEC_PREFIX) else \
-        VideoTrack(path, f.codec_id, f.image_size, f.fps)
+        VideoTrack(path, f.codec_id, f.image_size, f.fps, f.image_height)
     return GvbFile(path=Path(path), track=track, attachments=attachments, sideband_data=data)
 
 
@@ -62,9 +60,11 @@ def read_sideband(path) -> dict:
     return open_gvb(path).sideband
 
 
-def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames: int, path) -> None:
+def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames: int, path,
+                picture: tuple[int, int] | None = None) -> None:
     """GvbError unless the track is the one a (validated) sideband describes: its codec's CodecID,
-    size x size pixels, and for a block track one block per frame."""
+    size x size pixels (a video track: ``picture``, its codec's (width, height) for that size, if
+    given), and for a block track one block per frame."""
     if track.codec_id != codec_id:
         raise GvbError(f"the track is {track.codec_id}, the sideband's codec writes {codec_id} (damaged file)",
                        path)
@@ -73,9 +73,11 @@ def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames
         if (info["width"], info["frames"]) != (size, frames):
             raise GvbError(f"the track holds {info['frames']} {codec_id} blocks of {info['width']}x{info['width']}, "
                            f"the sideband says {frames} {codec_id} frames of {size}x{size} (damaged file)", path)
-    elif track.size != size:
-        raise GvbError(f"the video track is {track.size}x{track.size}, the sideband says {frames} frames of "
-                       f"{size}x{size} (damaged file)", path)
+        return
+    width, height = picture or (size, size)
+    if (track.size, track.height) != (width, height):
+        raise GvbError(f"the video track is {track.size}x{track.height}, the sideband says {frames} frames of "
+                       f"{width}x{height} (damaged file)", path)
 
 
 def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: dict, attachments: tuple = (), *,

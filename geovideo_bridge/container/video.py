@@ -1,4 +1,4 @@
-"""A video track that ffmpeg decodes (FFV1, HEVC, AV1): all of it through the ffmpeg binary's pipe,
+"""A video track that ffmpeg decodes (FFV1, HEVC, AV1, VP9, VVC): all of it through the ffmpeg binary's pipe,
 a range of it with PyAV.
 
 A full decode pipes the whole track through the ffmpeg binary; a short range instead seeks
@@ -15,16 +15,17 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import decode_stream, probe
+from ..ffmpeg import decode_stream, probe, subsampled
 from . import ebml
 
 
 class VideoTrack:
-    """The video track of a parsed file: CodecID, image side and frame rate from the container;
-    what the decoder sees (pixel format...) from ``info``."""
+    """The video track of a parsed file: CodecID, picture width (``size``) and height, frame rate
+    from the container; what the decoder sees (pixel format...) from ``info``."""
 
-    def __init__(self, path, codec_id: str, size: int, fps: float):
+    def __init__(self, path, codec_id: str, size: int, fps: float, height: int | None = None):
         self.path, self.codec_id, self.size, self.fps = path, codec_id, size, fps
+        self.height = size if height is None else height
         self._info: dict | None = None
 
     def info(self) -> dict:
@@ -34,38 +35,43 @@ class VideoTrack:
             self._info = {k: v for k, v in probe(self.path).items() if k not in ("codec_id", "profile")}
         return self._info
 
-    def samples(self, first: int, stop: int | None, pix_fmt: str, size: int) -> Iterator[np.ndarray]:
-        """uint16 (size, size, 3) samples at the codec's depth (``pix_fmt``: planar 4:4:4, plane k =
-        channel k) of stored frames first <= k < stop (None: to the end), in stored order. GvbError
-        before decoding if the track is not size x size or (a full decode) not ``pix_fmt``, which
-        ffmpeg would otherwise convert silently."""
-        if size != self.size:
-            raise GvbError(f"video is {self.size}x{self.size}, expected {size}x{size}", self.path)
+    def samples(self, first: int, stop: int | None, pix_fmt: str, size: int,
+                height: int | None = None) -> Iterator[np.ndarray]:
+        """uint16 samples at the codec's depth of stored frames first <= k < stop (None: to the
+        end), in stored order: (height, size, 3) for planar 4:4:4 ``pix_fmt`` (plane k = channel
+        k), the luma plane (height, size) for 4:2:0; height None: size. GvbError before decoding
+        if the track is not size x height or (a full decode) not ``pix_fmt``, which ffmpeg would
+        otherwise convert silently."""
+        height = size if height is None else height
+        if (size, height) != (self.size, self.height):
+            raise GvbError(f"video is {self.size}x{self.height}, expected {size}x{height}", self.path)
         if first == 0 and stop is None:
             info = self.info()
             if info["pix_fmt"] != pix_fmt:
                 raise GvbError(f"video is {info['codec']} {info['pix_fmt']}, expected {pix_fmt}", self.path)
-            return decode_stream(self.path, size, pix_fmt)
-        return (x for _, x in decode_range(self.path, size, self.fps, first, stop, pix_fmt))
+            return decode_stream(self.path, size, pix_fmt, height)
+        return (x for _, x in decode_range(self.path, size, self.fps, first, stop, pix_fmt, height))
 
 
-def _samples(frame, size: int) -> np.ndarray:
-    """(size, size, 3) uint16 samples of a decoded planar 16/12-bit 4:4:4 frame, plane k = channel k."""
+def _samples(frame, size: int, height: int) -> np.ndarray:
+    """uint16 samples of a decoded planar 16/12/10-bit frame: (height, size, 3) for 4:4:4 (plane
+    k = channel k), the luma plane (height, size) for 4:2:0."""
     planes = []
-    for plane in frame.planes:
+    for plane in frame.planes[:1] if subsampled(frame.format.name) else frame.planes:
         rows = np.frombuffer(plane, dtype="<u2").reshape(frame.height, plane.line_size // 2)
-        planes.append(rows[:size, :size])
-    return np.ascontiguousarray(np.stack(planes, axis=2), dtype=np.uint16)
+        planes.append(rows[:height, :size])
+    return np.ascontiguousarray(planes[0] if len(planes) == 1 else np.stack(planes, axis=2), dtype=np.uint16)
 
 
 def decode_range(path, size: int, fps: float, start: int, stop: int | None,
-                 pix_fmt: str) -> Iterator[tuple[int, np.ndarray]]:
-    """(stored index k, samples (size, size, 3) uint16 at the codec's depth) for start <= k < stop
-    (None: to the end).
+                 pix_fmt: str, height: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """(stored index k, samples uint16 at the codec's depth, as VideoTrack.samples gives them) for
+    start <= k < stop (None: to the end).
 
     Frame k of the track has the timestamp k / fps. Raises GvbError if a frame is not size x
-    size ``pix_fmt`` or a frame is missing.
+    height (None: size) ``pix_fmt`` or a frame is missing.
     """
+    height = size if height is None else height
     import av
 
     with ebml.open_input(path) as f:
@@ -98,10 +104,10 @@ def decode_range(path, size: int, fps: float, start: int, stop: int | None,
                         return
                     if k < start:
                         continue
-                    if (frame.width, frame.height) != (size, size) or frame.format.name != pix_fmt:
+                    if (frame.width, frame.height) != (size, height) or frame.format.name != pix_fmt:
                         raise GvbError(f"video frame is {frame.width}x{frame.height} {frame.format.name}, "
-                                       f"expected {size}x{size} {pix_fmt}", path)
-                    yield k, _samples(frame, size)
+                                       f"expected {size}x{height} {pix_fmt}", path)
+                    yield k, _samples(frame, size, height)
             except av.error.FFmpegError as err:
                 raise GvbError(f"cannot decode the video track ({err})", path) from None
             if expected is None or (stop is not None and expected < stop):

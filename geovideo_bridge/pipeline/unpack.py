@@ -29,8 +29,9 @@ def open_packed(path, limits: sideband_schema.Limits | None = None) -> tuple[Gvb
     effect, see container/sideband.py)."""
     file = open_gvb(path)
     sideband = sideband_schema.validate(file.sideband, path, limits, codecs=CODECS)
-    check_track(file.track, get_codec(sideband["codec"]["name"]).codec_id, sideband["image"]["size"],
-                sideband["frames"], path)
+    codec = get_codec(sideband["codec"]["name"])
+    check_track(file.track, codec.codec_id, sideband["image"]["size"], sideband["frames"], path,
+                codec.picture(sideband["image"]["size"]))
     return file, sideband
 
 

@@ -1,0 +1,83 @@
+"""VP9 (libvpx) geometry-video codec, profile 3: 12 bits per sample 4:4:4, lossy or lossless.
+
+Same scheme as the HEVC codec (``x265.py``, whose 12-bit base class this one shares): each uint16
+(size, size, 3) frame in 16-bit code units is rescaled to 12 bits (``depth.to_12bit``) and its
+three channels are fed as the three planes of ``yuv444p12le`` (no colour conversion). The
+stream is checked to be VP9 Profile 3 (the profile of 10/12-bit 4:4:4), which browsers decode.
+
+``lossless`` means exact after the 12-bit rounding; libvpx's ``-lossless 1`` was exact in inter
+frames too (sizes 65, 129, 257), so lossless keeps libvpx's own inter prediction; the pack
+checks it by decoding anyway. Lossy: ``-crf N -b:v 0`` (constant quality).
+
+Fixed settings: 4 threads with row multithreading and no tile columns (so the bytes depend on
+neither the machine nor its core count), the "good" deadline.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from ..errors import GvbError
+from ..ffmpeg import encode_stream
+from .codec import Quality
+from .depth import PIX_FMT, TwelveBitCodec, to_12bit
+from .options import check_bool, check_int, check_rounded, merge_options
+
+THREADS = 4
+
+# keyint None = libvpx's own choice (a keyframe every 128 frames at most).
+DEFAULT_OPTIONS = {"lossless": False, "crf": 30, "cpu-used": 4, "keyint": None}
+
+
+def _options(options: dict | None, path) -> dict:
+    explicit = set(options or {})
+    opts = merge_options("vp9", DEFAULT_OPTIONS, options, path)
+    opts["lossless"] = check_bool("lossless", opts["lossless"], path)
+    opts["cpu-used"] = check_int("cpu-used", opts["cpu-used"], 0, 8, path)
+    if opts["lossless"]:
+        if "crf" in explicit:
+            raise GvbError("option crf cannot be used with lossless", path)
+        opts["crf"] = None
+    else:
+        opts["crf"] = check_rounded("crf", opts["crf"], 0, 63, path)
+    if opts["keyint"] is not None:
+        opts["keyint"] = check_int("keyint", opts["keyint"], 1, None, path)
+    return opts
+
+
+def _codec_args(opts: dict) -> list[str]:
+    args = ["-c:v", "libvpx-vp9", "-profile:v", "3", "-deadline", "good", "-cpu-used", str(opts["cpu-used"]),
+            "-threads", str(THREADS), "-row-mt", "1", "-tile-columns", "0", "-b:v", "0"]
+    args += ["-lossless", "1"] if opts["lossless"] else ["-crf", str(opts["crf"])]
+    if opts["keyint"] is not None:
+        args += ["-g", str(opts["keyint"])]
+        if opts["keyint"] == 1:
+            args += ["-keyint_min", "1"]
+    return args
+
+
+class Vp9(TwelveBitCodec):
+    """VP9 Profile 3 (12-bit 4:4:4) by libvpx."""
+
+    name = "vp9"
+    codec_id = "V_VP9"
+    # libvpx's crf, 0..63, lower = more bytes; an integer (a real number is rounded)
+    quality = Quality(option="crf", low=0, high=63, better="low", integer=True)
+
+    def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+               options: dict | None = None) -> None:
+        """Encode ``frames`` (uint16 (size, size, 3) code units, streamed one at a time) into a
+        video-only Matroska file at ``out_path``: VP9 Profile 3, 12-bit 4:4:4, planes = channels,
+        samples rounded to 12 bits.
+
+        ``options``: ``lossless`` (false; true = exact after the 12-bit rounding), ``crf`` (0..63,
+        default 30; rounded to an integer), ``cpu-used`` (0..8, default 4; higher = faster),
+        ``keyint`` (libvpx's default if left out).
+        """
+        opts = _options(options, out_path)
+        encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
+                      {"codec": "vp9", "profiles": ("Profile 3",)})
+
+
+CODEC = Vp9()
