@@ -140,7 +140,8 @@ def picture_bytes(pix_fmt: str, width: int, height: int) -> int:
         (4 * (width // 2) * (height // 2) if subsampled(pix_fmt) else 0)
 
 
-def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=None, tiled: bool = False) -> Iterator[bytes]:
+def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=None,
+                 tiled: bool = False) -> Iterator[bytes]:
     """Planar little-endian bytes of each uint16 (size, size, 3) frame for ffmpeg's rawvideo input:
     (3, size, size) order for yuv444p* (plane k = channel k: no colour conversion), convert
     mapping a frame to the codec's samples first (e.g. to 12 bits); tiled: convert gives the

@@ -9,7 +9,8 @@ extra rows and columns repeat its last row and column (cheap to code), and both 
 (side / 2 x 3 side / 2) hold the neutral 512. The decoder keeps the luma plane only.
 
 Samples are 16-bit code units rescaled to 10 bits (``depth.to_10bit``; round trip within 32 code
-units). Neither encoder has a lossless mode here, so these codecs are lossy only.
+units). These codecs are lossy only: exact 10-bit samples would keep less than the 12-bit
+lossless presets do, and a quick try of SVT-AV1's ``lossless=1`` did not decode exactly.
 """
 from __future__ import annotations
 
