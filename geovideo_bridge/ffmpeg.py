@@ -218,6 +218,8 @@ def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size:
                 raise GvbError(f"encoder wrote {info['codec_id']} {info['pix_fmt']} "
                                f"{info['width']}x{info['height']} profile {info['profile']}, "
                                f"expected {expect['codec']} {pix_fmt} {width}x{height}", out_path)
+            if info["frames"] is not None and info["frames"] != count[0]:  # a container that counts them
+                raise GvbError(f"encoder wrote {info['frames']} of {count[0]} frames", out_path)
 
 
 def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> Iterator[np.ndarray]:

@@ -7,7 +7,10 @@ VVC decoder (in the bundled binary and in PyAV) decodes it.
 Fixed settings: closed GOPs whose IDR keyframe comes first in display order too (VVenC's
 ``idr_no_radl``; its default CRA and IDR keyframes have leading pictures shown before them), so
 a range decode can start at any keyframe; no perceptual QP adaptation (geometry is measured by
-its error, not by the eye); 4 threads (so the bytes do not depend on the machine).
+its error, not by the eye); no worker threads (VVenC's ``Threads=0``): with threads, this
+ffmpeg's libvvenc wrapper sometimes ended its flush after the first frame and wrote an empty
+file with exit status 0 (2 of 3 runs of 48 frames at 257); without them the encode is
+synchronous, complete and byte-identical run to run.
 
 The track file is an MP4, remuxed into the packed Matroska file like the others: VVenC's GOP of
 16 reorders frames 4 levels deep, and a Matroska file (which stores presentation times only)
@@ -26,7 +29,6 @@ from .codec import Quality
 from .options import check_int, check_rounded, merge_options
 from .tiled import PIX_FMT, TiledCodec, to_picture
 
-THREADS = 4
 PRESETS = ("faster", "fast", "medium", "slow", "slower")
 
 # keyint None = VVenC's own intra period (about a second)
@@ -44,11 +46,11 @@ def _options(options: dict | None, path) -> dict:
 
 
 def _codec_args(opts: dict) -> list[str]:
-    params = ["DecodingRefreshType=idr_no_radl"]
+    params = ["DecodingRefreshType=idr_no_radl", "Threads=0"]
     if opts["keyint"] is not None:
         params.append(f"IntraPeriod={opts['keyint']}")
     return ["-c:v", "libvvenc", "-preset", opts["preset"], "-qp", str(opts["qp"]), "-qpa", "0",
-            "-threads", str(THREADS), "-vvenc-params", ":".join(params)]
+            "-vvenc-params", ":".join(params)]
 
 
 class Vvc(TiledCodec):
