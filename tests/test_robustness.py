@@ -198,7 +198,7 @@ def _set(side: dict, dotted: str, value) -> None:
 
 
 @pytest.mark.parametrize("key, value, message", [
-    ("codec.name", "h266", "codec.name = 'h266' is not a codec this gvb knows (av1, exr, ffv1, j2k, wavelet, x265)"),
+    ("codec.name", "h266", "codec.name = 'h266' is not a codec this gvb knows (av1, exr, ffv1, j2k, svtav1, vp9, vvc, wavelet, x265)"),
     ("codec.depth", 17, "codec.depth = 17 must be in [1, 16]"),
     ("codec.options", [1], "codec.options must be an object"),
     ("seams.groups", [[0, 1], [SIZE * 5 + 5, 2]], "seams.groups[1][0] = 170 (row 5, column 5) is not on the image border"),

@@ -1,5 +1,5 @@
-"""A video track that ffmpeg decodes (FFV1, HEVC, AV1, VP9, VVC): all of it through the ffmpeg binary's pipe,
-a range of it with PyAV.
+"""A video track that ffmpeg decodes (FFV1, HEVC, AV1, VP9, VVC): all of it through the ffmpeg
+binary's pipe, a range of it with PyAV.
 
 A full decode pipes the whole track through the ffmpeg binary; a short range instead seeks
 with the file's Cues to the codec keyframe at or before the first stored frame wanted and
