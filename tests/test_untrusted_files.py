@@ -14,6 +14,7 @@ import pytest
 
 from geovideo_bridge.cli import main
 from geovideo_bridge.coding import exr, get_codec, j2k
+from geovideo_bridge.coding.codec import StreamCodec
 from geovideo_bridge.coding.framing import HEADER, frame_block
 from geovideo_bridge.container.blocktrack import read_blocks, write_block_mkv
 from geovideo_bridge.container.mkv import write_mkv
@@ -34,7 +35,7 @@ def rewrite(src: Path, out: Path, sideband: tuple[bytes, bytes | None], blocks=N
     sb = read_header(src)
     header, arrays = sideband
     extra = () if arrays is None else ((ARRAYS_NAME, ARRAYS_MIME, arrays),)
-    if sb.codec.name in ("ffv1", "x265", "av1"):
+    if isinstance(get_codec(sb.codec.name), StreamCodec):
         write_mkv(src, header, out, extra)
     else:
         write_block_mkv(out, blocks or [b for _, b in read_blocks(src)], get_codec(sb.codec.name).codec_id,

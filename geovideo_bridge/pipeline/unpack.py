@@ -29,7 +29,8 @@ def open_packed(path, limits: Limits | None = None) -> tuple[GvbFile, Sideband]:
     for (None: those in effect, see container/sideband.py)."""
     file = open_gvb(path)
     sideband = decode_sideband(*file.sideband_parts(), path, CODECS, limits)
-    check_track(file.track, get_codec(sideband.codec.name).codec_id, sideband.image.size, sideband.frames, path)
+    codec = get_codec(sideband.codec.name)
+    check_track(file.track, codec.codec_id, sideband.image.size, sideband.frames, path, codec.picture(sideband.image.size))
     return file, sideband
 
 
