@@ -1,4 +1,4 @@
-"""The `gvb` command line: pack, batch, unpack, view, chart, info, presets, demo, compare."""
+"""The `gvb` command line: pack, batch, unpack, frames, mux, view, chart, info, presets, demo, compare."""
 
 from __future__ import annotations
 
@@ -159,6 +159,26 @@ def cmd_unpack(args) -> int:
                                   progress=bar, texture=r.texture, colors=r.colors, vat_format=args.vat_format)
     print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
           f"and {len(r.faces)} triangles at {stream.fps:g} fps")
+    return 0
+
+
+def cmd_frames(args) -> int:
+    from .pipeline.frames_out import SIDEBAND_FILE, write_frames
+
+    with progress_bar("decoding and writing", args.quiet) as bar:
+        entry = write_frames(args.input, args.output, args.format, level=args.level, frames=args.frames,
+                             residual=args.residual, force=args.force, progress=bar)
+    print(f"{args.output}: {len(entry['files'])} {args.format} {entry['content']} images "
+          f"({entry['files'][0]} ...) and {SIDEBAND_FILE}")
+    return 0
+
+
+def cmd_mux(args) -> int:
+    from .pipeline.mux import mux
+
+    path, sideband = mux(args.input, args.sideband, args.output, force=args.force)
+    print(f"{path}: {sideband.frames} frames of {sideband.image.size}x{sideband.image.size}, codec "
+          f"{sideband.codec.options.get('codec', sideband.codec.name)}")
     return 0
 
 
@@ -421,6 +441,31 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-q", "--quiet", action="store_true")
     limit_args(up)
     up.set_defaults(run=cmd_unpack)
+
+    fr = sub.add_parser("frames", help=".mkv geometry video -> image sequence (16-bit codes or EXR positions) "
+                                       "and sideband.json, for an encoder outside gvb")
+    fr.add_argument("input")
+    fr.add_argument("-o", "--output", required=True, help="output folder: frame_00000.png ... and sideband.json")
+    fr.add_argument("--format", choices=("png16", "tiff16", "exr-half", "exr-float"), default="png16",
+                    help="png16 / tiff16: the X, Y, Z codes; exr-half / exr-float: positions (default png16)")
+    fr.add_argument("--residual", action="store_true",
+                    help="the affine residuals (P/B frames minus their prediction, + 32768 in 16 bits) in coding "
+                         "order, with the frame types and maps in sideband.json")
+    fr.add_argument("--level", type=int, default=0, help="level of detail L: the image decimated by 2^L")
+    fr.add_argument("--frames", help="A:B[:STEP] (B exclusive): only these frames")
+    fr.add_argument("--force", action="store_true", help="overwrite an existing output (its frame files)")
+    fr.add_argument("-q", "--quiet", action="store_true")
+    limit_args(fr)
+    fr.set_defaults(run=cmd_frames)
+
+    mx = sub.add_parser("mux", help="a video coded elsewhere (stream copy) or an image sequence + sideband.json "
+                                    "-> .mkv geometry video")
+    mx.add_argument("input", help="a video file, or a folder or glob of the frames gvb frames wrote")
+    mx.add_argument("--sideband", required=True, help="the sideband.json gvb frames wrote")
+    mx.add_argument("-o", "--output", required=True, help="output .mkv")
+    mx.add_argument("--force", action="store_true", help="overwrite an existing output")
+    limit_args(mx)
+    mx.set_defaults(run=cmd_mux)
 
     vw = sub.add_parser("view", help=".mkv geometry video -> one self-contained HTML page that plays it (WebGL2)")
     vw.add_argument("input")

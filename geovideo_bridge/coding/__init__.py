@@ -1,6 +1,7 @@
 """Geometry-video codecs, one module each, each one instance (``CODEC``) of one of the two
 interfaces in coding/codec.py: ``FrameCodec`` (wavelet, j2k, exr: one block per image) or
-``StreamCodec`` (ffv1, x265, av1: ffmpeg codes the sequence). Adding a codec is a module and a
+``StreamCodec`` (ffv1, x265, av1: ffmpeg codes the sequence; external: a track coded elsewhere,
+only read). Adding a codec is a module and a
 name here.
 """
 from __future__ import annotations
@@ -10,7 +11,7 @@ import importlib
 from ..errors import GvbError
 from .codec import Codec
 
-CODECS = ("ffv1", "x265", "av1", "j2k", "exr", "wavelet")
+CODECS = ("ffv1", "x265", "av1", "j2k", "exr", "wavelet", "external")
 
 
 def get_codec(name: str) -> Codec:
@@ -18,3 +19,8 @@ def get_codec(name: str) -> Codec:
     if name not in CODECS:
         raise GvbError(f"unknown codec {name!r} (known: {', '.join(sorted(CODECS))})")
     return importlib.import_module(f"{__name__}.{name}").CODEC
+
+
+def codec_of(part, path=None) -> Codec:
+    """The codec that reads a file, from its sideband's codec part (name, options)."""
+    return get_codec(part.name).for_file(part.options, path)

@@ -49,6 +49,11 @@ class Codec(ABC):
         """What a lossless encode gives back for 16-bit codes (the codes themselves at 16 bits)."""
         return codes
 
+    def for_file(self, options: dict, path=None) -> "Codec":
+        """The codec that reads a file whose sideband gives these codec options (itself, but for a
+        codec that is bound to each file's track: coding/external.py)."""
+        return self
+
 
 class FrameCodec(Codec):
     """One self-contained block per image, in a block track."""

@@ -19,6 +19,17 @@ from ..ffmpeg import decode_stream, probe
 from . import ebml
 
 
+# pixel formats ffmpeg converts to another without changing a sample: the byte order, RGB packed as GBR planes
+_PACKED_RGB16 = ("rgb48le", "rgb48be", "bgr48le", "bgr48be")
+
+
+def reads_exactly(track_fmt: str | None, read_fmt: str) -> bool:
+    """Whether a track of ``track_fmt`` decodes to ``read_fmt`` samples with every value kept:
+    the same format, its big-endian twin, or 16-bit packed RGB read as gbrp16le."""
+    return track_fmt == read_fmt or (read_fmt.endswith("le") and track_fmt == read_fmt[:-2] + "be") or \
+        (read_fmt == "gbrp16le" and track_fmt in _PACKED_RGB16)
+
+
 class VideoTrack:
     """The video track of a parsed file: CodecID, image side and frame rate from the container;
     what the decoder sees (pixel format...) from ``info``."""
@@ -43,7 +54,7 @@ class VideoTrack:
             raise GvbError(f"video is {self.size}x{self.size}, expected {size}x{size}", self.path)
         if first == 0 and stop is None:
             info = self.info()
-            if info["pix_fmt"] != pix_fmt:
+            if not reads_exactly(info["pix_fmt"], pix_fmt):
                 raise GvbError(f"video is {info['codec']} {info['pix_fmt']}, expected {pix_fmt}", self.path)
             return decode_stream(self.path, size, pix_fmt)
         return (x for _, x in decode_range(self.path, size, self.fps, first, stop, pix_fmt))
@@ -98,10 +109,10 @@ def decode_range(path, size: int, fps: float, start: int, stop: int | None,
                         return
                     if k < start:
                         continue
-                    if (frame.width, frame.height) != (size, size) or frame.format.name != pix_fmt:
+                    if (frame.width, frame.height) != (size, size) or not reads_exactly(frame.format.name, pix_fmt):
                         raise GvbError(f"video frame is {frame.width}x{frame.height} {frame.format.name}, "
                                        f"expected {size}x{size} {pix_fmt}", path)
-                    yield k, _samples(frame, size)
+                    yield k, _samples(frame if frame.format.name == pix_fmt else frame.reformat(format=pix_fmt), size)
             except av.error.FFmpegError as err:
                 raise GvbError(f"cannot decode the video track ({err})", path) from None
             if expected is None or (stop is not None and expected < stop):

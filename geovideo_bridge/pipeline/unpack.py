@@ -9,7 +9,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..coding import CODECS, get_codec
+from ..coding import CODECS, codec_of
 from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
@@ -29,7 +29,7 @@ def open_packed(path, limits: Limits | None = None) -> tuple[GvbFile, Sideband]:
     for (None: those in effect, see container/sideband.py)."""
     file = open_gvb(path)
     sideband = decode_sideband(*file.sideband_parts(), path, CODECS, limits)
-    check_track(file.track, get_codec(sideband.codec.name).codec_id, sideband.image.size, sideband.frames, path)
+    check_track(file.track, codec_of(sideband.codec, path).codec_id, sideband.image.size, sideband.frames, path)
     return file, sideband
 
 
@@ -74,7 +74,7 @@ def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
     all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
     stored frames those need: from the I-frame that starts their GOP."""
     file = source if isinstance(source, GvbFile) else open_gvb(source)
-    yield from decode_track(get_codec(sideband.codec.name), file.track, sideband, file.path, wanted)
+    yield from decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted)
 
 
 def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = None,
