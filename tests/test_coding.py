@@ -84,7 +84,7 @@ def test_get_codec():
     c = ffv1.CODEC
     assert (c.name, c.codec_id, c.pix_fmt, c.depth, c.lossless, c.quality) == \
         ("ffv1", "V_FFV1", "yuv444p16le", 16, True, None)
-    with pytest.raises(GvbError, match=r"unknown codec 'h264' \(known: av1, exr, ffv1, j2k, wavelet, x265\)"):
+    with pytest.raises(GvbError, match=r"unknown codec 'h264' \(known: av1, exr, external, ffv1, j2k, wavelet, x265\)"):
         get_codec("h264")
     for name in CODECS:  # every registered codec is one instance of one interface
         codec = get_codec(name)
