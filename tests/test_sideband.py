@@ -207,7 +207,7 @@ V1_CASES = [
     ("format", KeyError, "format is missing"),
     ("codec", KeyError, "codec is missing"),
     ("codec", [], "codec must be an object"),
-    ("codec.name", "h266", "codec.name = 'h266' is not a codec this gvb knows (av1, exr, ffv1, j2k, wavelet, x265)"),
+    ("codec.name", "h266", "codec.name = 'h266' is not a codec this gvb knows (av1, exr, external, ffv1, j2k, wavelet, x265)"),
     ("codec.name", 5, "codec.name = 5 must be a string"),
     ("codec.pix_fmt", KeyError, "codec.pix_fmt is missing"),
     ("codec.pix_fmt", 1, "codec.pix_fmt = 1 must be a string"),
