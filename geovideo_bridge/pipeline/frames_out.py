@@ -34,7 +34,7 @@ from ..errors import GvbError
 from ..formats.images import IMAGE_FORMATS, frame_name, write_image
 from ..gim.levels import decimate, level_size
 from .frames import select_frames
-from .unpack import _attachment, decode_codes, decode_images, levels_of, open_packed
+from .unpack import decode_codes, decode_images, levels_of, open_packed
 
 SIDEBAND_FILE = "sideband.json"
 EXTERNAL = CodecPart(name="external", lossless=True, preset="external")
@@ -82,6 +82,7 @@ def residual_payloads(file, sb: Sideband):
     P/B frame's codes minus its affine prediction from the reconstructed references (signed).
     Holds only the frames a later one still needs."""
     order, types, coding = sb.coding.order, sb.frame_types, sb.coding
+    position = {f: k for k, f in enumerate(order)}
     last = {}
     for k, f in enumerate(order):
         for r in coding.references[f]:
@@ -98,13 +99,13 @@ def residual_payloads(file, sb: Sideband):
                 maps = [coding.transforms[f][12 * j:12 * (j + 1)] for j in range(len(spec.refs))]
                 payload = have[f] - np.rint(predict(spec, have, maps, coding.affine_bits))
             yield f, payload
-            for old in [i for i in have if last.get(i, -1) <= k and i in order[:k + 1]]:
+            for old in [i for i in have if position[i] <= k and last.get(i, -1) <= k]:
                 del have[old]
             k += 1
 
 
 def _affine_maps(sb: Sideband) -> dict[str, list]:
-    """Display index -> the 3 x 4 affine map from each reference (model of the prediction), as floats."""
+    """Display index -> the 3 x 4 affine map of each reference (on normalized codes, coding/predict.py), as floats."""
     c = sb.coding
     return {str(f): [dequantize_affine(list(c.transforms[f][12 * j:12 * (j + 1)]), c.affine_bits).tolist()
                      for j in range(len(c.references[f]))] for f in range(sb.frames) if c.references[f]}
@@ -166,6 +167,8 @@ def write_frames(path, out_dir, fmt: str = "png16", level: int = 0, frames=None,
         for role, name in out_sb.attachments.items():
             if Path(name).name != name or name.startswith("frame_") or name == SIDEBAND_FILE:
                 raise GvbError(f"attachment name {name!r} cannot be a file beside the frames", path)
-            (tmp / name).write_bytes(_attachment(file, name))
+            if name not in file.attachments:
+                raise GvbError(f"the sideband lists attachment {name!r}, the file has none by that name", path)
+            (tmp / name).write_bytes(file.attachments[name])
         (tmp / SIDEBAND_FILE).write_bytes(json_bytes({**to_json(out_sb), "gvb_frames": entry}, path))
     return entry
