@@ -54,6 +54,11 @@ class Codec(ABC):
         stream codec lays the channels out in its own picture, coding/tiled.py)."""
         return size, size
 
+    def for_file(self, options: dict, path=None) -> "Codec":
+        """The codec that reads a file whose sideband gives these codec options (itself, but for a
+        codec that is bound to each file's track: coding/external.py)."""
+        return self
+
 
 class FrameCodec(Codec):
     """One self-contained block per image, in a block track."""
