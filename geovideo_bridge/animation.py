@@ -23,6 +23,8 @@ class Animation:
     faces_uv:  (F, 3) int64 indices into uv, corner by corner like faces.
     texture:   (H, W, 3 or 4) uint8 image, row 0 at the top (as image files store it).
     colors:    (V, 3 or 4) float64 per-vertex colours in [0, 1].
+    texture_file: the encoded image file (bytes) `texture` was decoded from, when the reader kept it.
+    material:  the name of the input's material, when it has one.
     """
 
     faces: np.ndarray
@@ -34,6 +36,8 @@ class Animation:
     faces_uv: np.ndarray | None = None
     texture: np.ndarray | None = None
     colors: np.ndarray | None = None
+    texture_file: bytes | None = None
+    material: str | None = None
 
     @property
     def n_frames(self) -> int:

@@ -47,7 +47,7 @@ class BatchOptions:
     levels: int | None = None
     chart_options: ChartOptions = field(default_factory=ChartOptions)
     overrides: dict = field(default_factory=dict)
-    keep_connectivity: bool = False
+    keep_connectivity: bool | None = None  # None: pack's default (kept for inputs with UVs)
     sidecar: bool = False
     chart: str | None = None
     base: str | None = None

@@ -156,7 +156,8 @@ def cmd_unpack(args) -> int:
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
     with progress_bar("decoding and writing", args.quiet) as bar:
         written = write_animation(args.output, r.faces, frames, r.uv, r.faces_uv, args.format, stream.fps,
-                                  progress=bar, texture=r.texture, colors=r.colors, vat_format=args.vat_format)
+                                  progress=bar, texture=r.texture if r.texture_file is None else r.texture_file,
+                                  colors=r.colors, vat_format=args.vat_format, material=r.material)
     print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
           f"and {len(r.faces)} triangles at {stream.fps:g} fps")
     return 0
@@ -378,8 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
         sp_.add_argument("--chart", help="reuse a chart saved by gvb chart")
         sp_.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
-        sp_.add_argument("--keep-connectivity", action="store_true",
-                         help="store the input's faces and vertex places (for unpack --original-connectivity)")
+        sp_.add_argument("--keep-connectivity", action=argparse.BooleanOptionalAction, default=None,
+                         help="store the input's own mesh: faces, vertex places, UVs, colours, texture file (for "
+                              "unpack --original-connectivity); default: kept when the input has UVs or a texture")
         sp_.add_argument("--force", action="store_true", help="overwrite an existing output (and sidecar)")
 
     pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")

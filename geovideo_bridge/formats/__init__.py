@@ -126,13 +126,15 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                     uv: np.ndarray | None, faces_uv: np.ndarray | None, fmt: str, fps: float,
                     progress: Callable[[int, int], None] | None = None,
                     texture: np.ndarray | None = None,
-                    colors: np.ndarray | None = None, vat_format: str | None = None) -> list[Path]:
+                    colors: np.ndarray | None = None, vat_format: str | None = None,
+                    material: str | None = None) -> list[Path]:
     """Write an animation; returns the written file paths.
 
     faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply and pc2 then write
     one frame at a time; vat reads it once), uv (U, 2) float in [0, 1] (v up) or None,
-    faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top),
-    used with uv; colors (N, 3|4) float in [0, 1].
+    faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top) or a
+    texture.ImageFile (a PNG or JPEG file written as it is), used with uv; colors (N, 3|4) float
+    in [0, 1]; material: the material's name (obj, glb, usd; default "material" / "surface").
     fmt "obj": folder `out` of frame_0001.obj ... (v, vt, f v/vt; material.mtl + texture.png);
     "ply": folder of binary frame_0001.ply ...; "npz": one file (no texture or colours);
     "glb": one animated GLB (morph target per frame, STEP weights at fps; PNG embedded);
@@ -146,7 +148,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     from .glbwrite import write_glb
     from .npz import write_npz
     from .objply import write_obj_sequence, write_ply_sequence
-    from .texture import check_colors, check_texture
+    from .texture import ImageFile, check_colors, check_texture
 
     out = Path(out)
     if vat_format is not None and fmt != "vat":
@@ -170,13 +172,13 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                              f"{faces_uv.shape}")
     if texture is not None and uv is None:
         raise ValueError("a texture needs uv (and faces_uv) to map it")
-    texture = check_texture(texture) if texture is not None else None
+    texture = check_texture(texture) if texture is not None and not isinstance(texture, ImageFile) else texture
     colors = check_colors(colors, positions.shape[1]) if colors is not None else None
     target = output_target(out, fmt)
     try:
         if fmt == "obj":
             return write_obj_sequence(out, faces, positions, uv, faces_uv, fps, progress,
-                                      texture, colors)
+                                      texture, colors, material)
         if fmt == "ply":
             return write_ply_sequence(out, faces, positions, uv, faces_uv, progress, texture,
                                       colors)
@@ -184,12 +186,12 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
             written = [write_npz(target, faces, positions, uv, faces_uv, fps)]
         elif fmt == "glb":
             return [write_glb(target, faces, positions, uv, faces_uv, fps, texture, colors,
-                              progress)]
+                              progress, material)]
         elif fmt == "usd":
             from .usd import write_usd  # usd-core: the usd extra
 
             return write_usd(target, faces, positions, uv, faces_uv, fps, texture, colors,
-                             progress)
+                             progress, material)
         elif fmt == "vat":
             from .vat import write_vat
 

@@ -1,8 +1,10 @@
 """Animated GLB output: frame 0 is the mesh, every later frame a morph target (its offsets from
 frame 0), played by a weights animation with one STEP key per frame at the source fps.
 
-Vertices are split where a vertex has several uvs (glTF attributes are per vertex), so the GLB
-may have more vertices than the input mesh.
+Vertices are split where a vertex has several uvs (glTF attributes are per vertex): the mesh's
+vertices come first, in their order, and one more vertex follows for each further uv a vertex
+has, so the GLB may have more vertices than the input mesh (an OBJ whose vertices have several
+`vt`; a glTF input already has one uv per vertex and keeps its count).
 """
 
 from __future__ import annotations
@@ -14,8 +16,7 @@ import numpy as np
 
 from ..atomic import AtomicOutput
 from .gltfdoc import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, BufferBuilder, glb_bytes
-from .objply import vertex_uv
-from .texture import png_bytes
+from .texture import ImageFile, image_file
 
 DENSE_WEIGHTS_MAX_FRAMES = 1024  # above this the T x (T-1) weight table is stored sparse
 LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
@@ -24,19 +25,35 @@ LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
 def split_corners(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
                   n_vertices: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Per-vertex layout for glTF: (vertex (M,) original index of each new vertex, uv (M, 2) or
-    None, faces (F, 3) into the new vertices). No split when every vertex has one uv."""
+    None, faces (F, 3) into the new vertices). Vertex v stays vertex v, with the uv of its first
+    corner (a vertex in no face: uv (0, 0)); each further (vertex, uv) pair is one more vertex,
+    appended in order of first use."""
     if uv is None:
         return np.arange(n_vertices), None, faces
-    per_vertex = vertex_uv(faces, uv, faces_uv, n_vertices)
-    if per_vertex is not None:
-        return np.arange(n_vertices), per_vertex, faces
-    pairs = np.stack([faces.ravel(), faces_uv.ravel()], axis=1)
-    unique, first, inverse = np.unique(pairs, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)  # new vertices in order of first use
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    new = unique[order]
-    return new[:, 0], uv[new[:, 1]], rank[inverse.ravel()].reshape(faces.shape)
+    pairs = faces.ravel() * len(uv) + faces_uv.ravel()
+    unique, first, inverse = np.unique(pairs, return_index=True, return_inverse=True)
+    vert, uvi = unique // len(uv), unique % len(uv)
+    order = np.argsort(first, kind="stable")  # pairs in order of first use
+    primary = np.zeros(len(unique), bool)
+    primary[order[np.unique(vert[order], return_index=True)[1]]] = True  # each vertex's first pair
+    extras = order[~primary[order]]
+    index = np.empty(len(unique), np.int64)
+    index[primary] = vert[primary]
+    index[extras] = n_vertices + np.arange(len(extras))
+    vuv = np.zeros((n_vertices + len(extras), 2))
+    vuv[index] = uv[uvi]
+    return np.concatenate([np.arange(n_vertices), vert[extras]]), vuv, index[inverse.ravel()].reshape(faces.shape)
+
+
+def exact_colors(colors: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(COLOR_0 values, normalized) for colours (N, C) in [0, 1]: uint8 or uint16 when every
+    colour is k / 255 or k / 65535 exactly (as 8- and 16-bit inputs give), else float32."""
+    for dtype in (np.uint8, np.uint16):
+        top = float(np.iinfo(dtype).max)
+        k = np.rint(colors * top)
+        if np.array_equal(k / top, colors):
+            return k.astype(dtype), True
+    return colors.astype(np.float32), False
 
 
 def key_times(n_frames: int, fps: float) -> np.ndarray:
@@ -57,28 +74,32 @@ def weights_accessor(b: BufferBuilder, n_frames: int) -> int:
     return b.sparse_scalars(n_frames * k, t * k + t - 1, np.ones(k))
 
 
-def material(doc: dict, b: BufferBuilder, texture: np.ndarray | None) -> None:
-    """Add one matte material (baseColorTexture from the PNG-encoded texture, if given)."""
+def material(doc: dict, b: BufferBuilder, texture: np.ndarray | ImageFile | None, name: str | None = None) -> None:
+    """Add one matte material named `name` (default "surface"), with a baseColorTexture if given:
+    an image encoded as PNG, an ImageFile (PNG or JPEG) embedded as it is."""
     pbr: dict = {"metallicFactor": 0.0, "roughnessFactor": 1.0}
     if texture is not None:
-        doc["images"] = [{"bufferView": b.view(png_bytes(texture)), "mimeType": "image/png"}]
+        image = image_file(texture)
+        doc["images"] = [{"bufferView": b.view(image.data), "mimeType": image.mime}]
         doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR,
                             "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]
         doc["textures"] = [{"sampler": 0, "source": 0}]
         pbr["baseColorTexture"] = {"index": 0, "texCoord": 0}
-    doc["materials"] = [{"name": "surface", "pbrMetallicRoughness": pbr, "doubleSided": True}]
+    doc["materials"] = [{"name": name or "surface", "pbrMetallicRoughness": pbr, "doubleSided": True}]
 
 
 def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
-              faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | None = None,
+              faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | ImageFile | None = None,
               colors: np.ndarray | None = None,
-              progress: Callable[[int, int], None] | None = None) -> Path:
+              progress: Callable[[int, int], None] | None = None, material_name: str | None = None) -> Path:
     """Write one .glb file `out`; returns it.
 
     faces (F, 3), positions (T, N, 3), uv (U, 2) in OBJ convention (written with v flipped) and
-    faces_uv (F, 3), or None; texture (H, W, 3|4) uint8 embedded as PNG baseColorTexture;
-    colors (N, 3|4) in [0, 1] as COLOR_0. Positions and offsets are float32; every POSITION
-    accessor has min/max; the animation's extras.fps records fps for gvb's reader.
+    faces_uv (F, 3), or None; texture (H, W, 3|4) uint8 embedded as PNG baseColorTexture, or an
+    ImageFile embedded as it is; colors (N, 3|4) in [0, 1] as COLOR_0 (normalized uint8 or
+    uint16 when that holds them exactly, else float32); material_name: the material's name.
+    Positions and offsets are float32; every POSITION accessor has min/max; the animation's
+    extras.fps records fps for gvb's reader.
     """
     n_frames = positions.shape[0]
     vertex, vuv, tri = split_corners(faces, uv, faces_uv, positions.shape[1])
@@ -90,8 +111,8 @@ def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarra
         flipped = (vuv * [1.0, -1.0] + [0.0, 1.0]).astype(np.float32)
         attributes["TEXCOORD_0"] = b.accessor(flipped, "VEC2", ARRAY_BUFFER)
     if colors is not None:
-        rgba = np.asarray(colors[vertex], np.float32)
-        attributes["COLOR_0"] = b.accessor(rgba, f"VEC{rgba.shape[1]}", ARRAY_BUFFER)
+        rgba, normalized = exact_colors(np.asarray(colors[vertex], np.float64))
+        attributes["COLOR_0"] = b.accessor(rgba, f"VEC{rgba.shape[1]}", ARRAY_BUFFER, normalized=normalized)
     prim = {"attributes": attributes, "mode": 4, "material": 0,
             "indices": b.accessor(tri.ravel().astype(index_type), "SCALAR", ELEMENT_ARRAY_BUFFER)}
     targets = []
@@ -114,7 +135,7 @@ def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarra
             "samplers": [{"input": times, "output": weights_accessor(b, n_frames),
                           "interpolation": "STEP"}],
             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}]
-    material(doc, b, texture)
+    material(doc, b, texture, material_name)
     doc.update(accessors=b.accessors, bufferViews=b.views, buffers=[{"byteLength": b.size}])
     data = glb_bytes(doc, b.blob())
     with AtomicOutput(out, suffix=".glb") as tmp, open(tmp, "wb") as f:

@@ -72,12 +72,21 @@ def read_gltf(path: str | Path, fps: float | None = None, animation: str | None 
         raise g.fail("has no triangle meshes in its scene")
     mesh = merge_parts(parts)
     check_positions(mesh.positions, g.path)
-    texture = read_image(image_bytes(g, mesh.texture), g.path) if mesh.texture is not None else None
+    encoded = image_bytes(g, mesh.texture) if mesh.texture is not None else None
+    texture = read_image(encoded, g.path) if encoded is not None else None
     if progress is not None:
         progress(len(times), len(times))
     return Animation(faces=check_faces(mesh.faces, mesh.positions.shape[1], g.path),
                      positions=mesh.positions, fps=rate, source=str(g.path), uv=mesh.uv,
-                     faces_uv=mesh.faces_uv, texture=texture, colors=mesh.colors)
+                     faces_uv=mesh.faces_uv, texture=texture, colors=mesh.colors,
+                     texture_file=encoded, material=material_name(g))
+
+
+def material_name(g: Gltf) -> str | None:
+    """The name of the file's material when it has exactly one, with a name."""
+    materials = g.items("materials")
+    name = materials[0].get("name") if len(materials) == 1 and isinstance(materials[0], dict) else None
+    return name if isinstance(name, str) and name else None
 
 
 def animation_fps(g: Gltf, index: int | None) -> float:

@@ -269,11 +269,13 @@ class BufferBuilder:
         self.views: list[dict] = []
         self.accessors: list[dict] = []
 
-    def view(self, data: bytes, target: int | None = None) -> int:
-        """Append a bufferView holding `data`; returns its index."""
+    def view(self, data: bytes, target: int | None = None, stride: int | None = None) -> int:
+        """Append a bufferView holding `data` (elements `stride` bytes apart, if given); returns its index."""
         view = {"buffer": 0, "byteOffset": self.size, "byteLength": len(data)}
         if target is not None:
             view["target"] = target
+        if stride is not None:
+            view["byteStride"] = stride
         pad = -len(data) % 4
         self.chunks.append(data + b"\0" * pad)
         self.size += len(data) + pad
@@ -281,14 +283,25 @@ class BufferBuilder:
         return len(self.views) - 1
 
     def accessor(self, array: np.ndarray, kind: str, target: int | None = None,
-                 bounds: bool = False) -> int:
-        """Append a tightly packed accessor of `array` ((count, width) or (count,), float32 or
-        uint16/uint32) with min/max when `bounds`; returns its index."""
-        ctype = {np.dtype("float32"): 5126, np.dtype("uint16"): 5123,
+                 bounds: bool = False, normalized: bool = False) -> int:
+        """Append an accessor of `array` ((count, width) or (count,), float32 or uint8/uint16/
+        uint32; normalized: integers read as k / max) with min/max when `bounds`; returns its
+        index. Tightly packed, except vertex attributes whose elements are not a multiple of 4
+        bytes (uint8 / uint16 VEC3): those are padded to one, with byteStride, as glTF requires."""
+        ctype = {np.dtype("float32"): 5126, np.dtype("uint8"): 5121, np.dtype("uint16"): 5123,
                  np.dtype("uint32"): 5125}[array.dtype]
         data = np.ascontiguousarray(array, array.dtype.newbyteorder("<"))
-        acc = {"bufferView": self.view(data.tobytes(), target), "componentType": ctype,
+        raw, stride = data.tobytes(), None
+        row = data.itemsize * (data.shape[1] if data.ndim == 2 else 1)
+        if target == ARRAY_BUFFER and row % 4:
+            stride = row + (-row % 4)
+            padded = np.zeros((len(data), stride), np.uint8)
+            padded[:, :row] = data.view(np.uint8).reshape(len(data), row)
+            raw = padded.tobytes()
+        acc = {"bufferView": self.view(raw, target, stride), "componentType": ctype,
                "count": int(len(array)), "type": kind}
+        if normalized:
+            acc["normalized"] = True
         if bounds:
             flat = data.reshape(len(array), -1)
             acc["min"] = [v.item() for v in flat.min(axis=0)]

@@ -113,13 +113,17 @@ def obj_texture_file(data: bytes, obj_path: Path) -> Path | None:
 
 
 def obj_attributes(path: Path) -> dict:
-    """uv, faces_uv, texture and colors (each None when absent) of one OBJ file."""
+    """uv, faces_uv, texture (and texture_file, its bytes), colors and material (the one
+    `usemtl` name) of one OBJ file, each None when absent."""
     data = path.read_bytes()
     found = parse_obj_uv(data, path)
     uv, faces_uv = found if found is not None else (None, None)
     image = obj_texture_file(data, path) if uv is not None else None
+    encoded = image.read_bytes() if image is not None else None
+    used = set(_statement_values(data, b"usemtl"))
     return {"uv": uv, "faces_uv": faces_uv, "colors": parse_obj_colors(data),
-            "texture": read_image(image, image) if image is not None else None}
+            "texture": read_image(encoded, image) if encoded is not None else None,
+            "texture_file": encoded, "material": used.pop() if len(used) == 1 else None}
 
 
 def ply_attributes(path: Path, faces: np.ndarray) -> dict:
@@ -128,7 +132,7 @@ def ply_attributes(path: Path, faces: np.ndarray) -> dict:
     with open(path, "rb") as f:
         head = f.read(65536).split(b"end_header", 1)[0]
     props = set(_PLY_PROPERTY.findall(head))
-    out: dict = {"uv": None, "faces_uv": None, "texture": None, "colors": None}
+    out: dict = {"uv": None, "faces_uv": None, "texture": None, "colors": None, "texture_file": None}
     if not ({b"red", b"green", b"blue"} <= props or ({b"s", b"t"} <= props)
             or {b"u", b"v"} <= props or {b"texture_u", b"texture_v"} <= props):
         return out
@@ -146,12 +150,14 @@ def ply_attributes(path: Path, faces: np.ndarray) -> dict:
         out["uv"], out["faces_uv"] = np.asarray(uv, np.float64), faces
         match = _PLY_TEXTURE.search(head)
         image = _existing_file(path.parent, match.group(1).decode("utf-8", "replace")) if match else None
-        out["texture"] = read_image(image, image) if image is not None else None
+        out["texture_file"] = image.read_bytes() if image is not None else None
+        out["texture"] = read_image(out["texture_file"], image) if image is not None else None
     return out
 
 
 def mesh_attributes(path: Path, faces: np.ndarray) -> dict:
-    """uv, faces_uv, texture and colors of an OBJ or PLY mesh whose faces are `faces` (F, 3)."""
+    """uv, faces_uv, texture, texture_file, colors (and material for OBJ) of an OBJ or PLY mesh
+    whose faces are `faces` (F, 3)."""
     if path.suffix.lower() == ".obj":
         attrs = obj_attributes(path)
         if attrs["faces_uv"] is not None and len(attrs["faces_uv"]) != len(faces):

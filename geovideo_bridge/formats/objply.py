@@ -17,7 +17,7 @@ from ..animation import Animation
 from ..errors import GvbError
 from ..atomic import atomic_dir
 from .objattr import VT_LINE, mesh_attributes, mtl_text
-from .texture import colors_u8, png_bytes
+from .texture import ImageFile, colors_u8, image_file
 from .validate import check_faces, check_finite, check_same_as_first
 
 Progress = Callable[[int, int], None]
@@ -225,7 +225,7 @@ def _frame_names(n_frames: int, ext: str) -> list[str]:
     return [f"frame_{t + 1:0{width}d}.{ext}" for t in range(n_frames)]
 
 
-MATERIAL, MTL_NAME, TEXTURE_NAME = "material", "material.mtl", "texture.png"
+MATERIAL, MTL_NAME, TEXTURE_STEM = "material", "material.mtl", "texture"  # texture.png (or .jpg)
 
 
 def obj_faces_text(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
@@ -233,7 +233,9 @@ def obj_faces_text(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarra
     """The `usemtl` (when material is given), `vt` and `f v/vt` (or `f v`) lines of an OBJ."""
     head = f"usemtl {material}\n" if material else ""
     if uv is not None:
-        tail = ("vt %.9g %.9g\n" * len(uv)) % tuple(np.asarray(uv, np.float64).ravel().tolist())
+        uv = np.asarray(uv, np.float64)
+        exact = "%.9g" if np.array_equal(uv.astype(np.float32), uv) else "%.17g"  # round-trips float32, else float64
+        tail = (f"vt {exact} {exact}\n" * len(uv)) % tuple(uv.ravel().tolist())
         corners = np.stack([faces + 1, faces_uv + 1], axis=-1)  # (F, 3, 2): v/vt per corner
         tail += ("f %d/%d %d/%d %d/%d\n" * len(faces)) % tuple(corners.ravel().tolist())
     else:
@@ -260,30 +262,35 @@ def obj_mesh_files(stem: str, faces: np.ndarray, vertices: np.ndarray, uv: np.nd
     files = {f"{stem}.obj": head + obj_vertices_text(vertices, colors)
              + obj_faces_text(faces, uv, faces_uv, material)}
     if material:
-        files[f"{stem}.mtl"] = mtl_text(material, f"{stem}.png")
-        files[f"{stem}.png"] = png_bytes(texture)
+        image = image_file(texture)
+        files[f"{stem}.mtl"] = mtl_text(material, f"{stem}{image.suffix}")
+        files[f"{stem}{image.suffix}"] = image.data
     return files
 
 
 def write_obj_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
                        uv: np.ndarray | None, faces_uv: np.ndarray | None, fps: float,
-                       progress: Progress | None = None, texture: np.ndarray | None = None,
-                       colors: np.ndarray | None = None) -> list[Path]:
+                       progress: Progress | None = None, texture: np.ndarray | ImageFile | None = None,
+                       colors: np.ndarray | None = None, material: str | None = None) -> list[Path]:
     """Write folder `out` with frame_0001.obj ...: `v`, `vt` and `f v/vt` lines (1-based).
 
     faces (F, 3), positions (T, N, 3), uv (U, 2) or None, faces_uv (F, 3) into uv or None.
-    texture (H, W, 3|4) uint8 (with uv): material.mtl and texture.png once in the folder, and
-    `mtllib`/`usemtl` in every frame; colors (N, 3|4) in [0, 1]: `v x y z r g b` lines.
-    Coordinates use %.9g (round-trips float32). Returns the written frame paths.
+    texture (H, W, 3|4) uint8 or an ImageFile (with uv): material.mtl and texture.png (an
+    ImageFile as it is: texture.jpg for a JPEG) once in the folder, and `mtllib`/`usemtl` in
+    every frame (material: its name, default "material"); colors (N, 3|4) in [0, 1]:
+    `v x y z r g b` lines. Coordinates use %.9g (round-trips float32; vt of float64 values %.17g).
+    Returns the written frame paths.
     """
     n_frames = positions.shape[0]
     textured = texture is not None and uv is not None
-    tail = obj_faces_text(faces, uv, faces_uv, MATERIAL if textured else None)
+    name = _mtl_name(material) if textured else None
+    tail = obj_faces_text(faces, uv, faces_uv, name)
     names = _frame_names(n_frames, "obj")
     with atomic_dir(out, "frame_*.obj") as tmp:
         if textured:
-            (tmp / MTL_NAME).write_bytes(mtl_text(MATERIAL, TEXTURE_NAME))
-            (tmp / TEXTURE_NAME).write_bytes(png_bytes(texture))
+            image = image_file(texture)
+            (tmp / MTL_NAME).write_bytes(mtl_text(name, TEXTURE_STEM + image.suffix))
+            (tmp / (TEXTURE_STEM + image.suffix)).write_bytes(image.data)
         for t, name in enumerate(names):
             head = f"# geovideo_bridge frame {t + 1} of {n_frames}, {fps:g} fps\n"
             head += f"mtllib {MTL_NAME}\n" if textured else ""
@@ -291,6 +298,11 @@ def write_obj_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
             if progress is not None:
                 progress(t + 1, n_frames)
     return [out / n for n in names]
+
+
+def _mtl_name(material: str | None) -> str:
+    """An MTL material name (one word: whitespace becomes _), default "material"."""
+    return "_".join(material.split()) if material and material.strip() else MATERIAL
 
 
 def vertex_uv(faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
@@ -318,7 +330,8 @@ def write_ply_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
     names = _frame_names(n_frames, "ply")
     with atomic_dir(out, "frame_*.ply") as tmp:
         if textured:
-            (tmp / TEXTURE_NAME).write_bytes(png_bytes(texture))
+            image = image_file(texture)
+            (tmp / (TEXTURE_STEM + image.suffix)).write_bytes(image.data)
         for t, name in enumerate(names):
             visual = trimesh.visual.TextureVisuals(uv=vuv) if vuv is not None else None
             mesh = trimesh.Trimesh(positions[t], faces, visual=visual, process=False)
@@ -327,7 +340,7 @@ def write_ply_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
                     mesh.vertex_attributes[key] = column
             data = mesh.export(file_type="ply", encoding="binary")
             if textured:
-                comment = f"\ncomment TextureFile {TEXTURE_NAME}\nelement".encode()
+                comment = f"\ncomment TextureFile {TEXTURE_STEM + image.suffix}\nelement".encode()
                 data = data.replace(b"\nelement", comment, 1)
             (tmp / name).write_bytes(data)
             if progress is not None:

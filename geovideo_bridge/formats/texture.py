@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,30 @@ def png_bytes(texture: np.ndarray) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(check_texture(texture)).save(buf, format="PNG")
     return buf.getvalue()
+
+
+@dataclass(frozen=True)
+class ImageFile:
+    """An encoded image file as it was read (a texture kept byte for byte)."""
+
+    data: bytes
+
+    @property
+    def mime(self) -> str | None:
+        """image/png or image/jpeg (the formats glTF carries), None for another format."""
+        if self.data.startswith(b"\x89PNG\r\n\x1a\n"):
+            return "image/png"
+        return "image/jpeg" if self.data.startswith(b"\xff\xd8\xff") else None
+
+    @property
+    def suffix(self) -> str:
+        return ".jpg" if self.mime == "image/jpeg" else ".png"
+
+
+def image_file(texture: np.ndarray | ImageFile) -> ImageFile:
+    """The file a writer stores for a texture: an ImageFile as it is, an image (H, W, 3 or 4)
+    uint8 encoded as PNG."""
+    return texture if isinstance(texture, ImageFile) else ImageFile(png_bytes(texture))
 
 
 def colors_u8(colors: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..errors import GvbError
 from .parts import Part, merge_parts
-from .texture import png_bytes, read_image
+from .texture import ImageFile, image_file, read_image
 from .validate import check_faces, check_positions
 
 MAX_FRAMES = 1_000_000
@@ -203,25 +203,28 @@ def read_usd(path: str | Path, fps: float | None = None,
             progress(i + 1, len(meshes))
     merged = merge_parts(parts)
     check_positions(merged.positions, path)
-    texture = (read_image(_read_asset(merged.texture, path), merged.texture)
-               if merged.texture is not None else None)
+    encoded = _read_asset(merged.texture, path) if merged.texture is not None else None
+    texture = read_image(encoded, merged.texture) if encoded is not None else None
     return Animation(faces=merged.faces, positions=merged.positions, fps=rate, source=str(path),
-                     uv=merged.uv, faces_uv=merged.faces_uv, texture=texture, colors=merged.colors)
+                     uv=merged.uv, faces_uv=merged.faces_uv, texture=texture, colors=merged.colors,
+                     texture_file=encoded)
 
 
 # ---------------------------------------------------------------- writing
 
-def _preview_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_file: str) -> None:
-    """Bind a UsdPreviewSurface whose diffuseColor reads `texture_file` through the st primvar."""
-    material = UsdShade.Material.Define(stage, "/Root/Material")
-    surface = UsdShade.Shader.Define(stage, "/Root/Material/Surface")
+def _preview_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_file: str, name: str | None = None) -> None:
+    """Bind a UsdPreviewSurface whose diffuseColor reads `texture_file` through the st primvar;
+    the material prim is /Root/NAME (made a valid identifier; default Material)."""
+    path = f"/Root/{Tf.MakeValidIdentifier(name) if name else 'Material'}"
+    material = UsdShade.Material.Define(stage, path)
+    surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
     surface.CreateIdAttr("UsdPreviewSurface")
     surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
     surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-    reader = UsdShade.Shader.Define(stage, "/Root/Material/stReader")
+    reader = UsdShade.Shader.Define(stage, f"{path}/stReader")
     reader.CreateIdAttr("UsdPrimvarReader_float2")
     reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
-    image = UsdShade.Shader.Define(stage, "/Root/Material/Texture")
+    image = UsdShade.Shader.Define(stage, f"{path}/Texture")
     image.CreateIdAttr("UsdUVTexture")
     image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{texture_file}")
     image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
@@ -237,10 +240,10 @@ def _preview_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_file: str) -
 def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
                 faces_uv: np.ndarray | None, fps: float, texture_file: str | None = None,
                 colors: np.ndarray | None = None,
-                progress: Callable[[int, int], None] | None = None) -> Usd.Stage:
+                progress: Callable[[int, int], None] | None = None, material: str | None = None) -> Usd.Stage:
     """An in-memory stage with /Root/Mesh: points and extent at time codes 0 .. T-1 (float32),
     triangles, `st` (faceVarying, indexed; v up) when uv is given, displayColor when colors
-    are, and a UsdPreviewSurface reading texture_file (beside the USD file) when given."""
+    are, and a UsdPreviewSurface (named `material`) reading texture_file (beside the USD file) when given."""
     n_frames = positions.shape[0]
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -273,26 +276,26 @@ def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
             mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(
                 Vt.FloatArray.FromNumpy(np.ascontiguousarray(colors[:, 3], np.float32)))
     if texture_file is not None:
-        _preview_material(stage, mesh, texture_file)
+        _preview_material(stage, mesh, texture_file, material)
     return stage
 
 
 def write_usd(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
-              faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | None = None,
+              faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | ImageFile | None = None,
               colors: np.ndarray | None = None,
-              progress: Callable[[int, int], None] | None = None) -> list[Path]:
+              progress: Callable[[int, int], None] | None = None, material: str | None = None) -> list[Path]:
     """Write `out` (.usd binary crate, .usdc, or .usda text) and, with a texture, OUT_STEM.png
-    beside it. Returns the written paths (the USD file first)."""
+    (or .jpg: an ImageFile is written as it is) beside it. Returns the written paths (the USD file first)."""
     suffix = out.suffix.lower()
     if suffix not in (".usd", ".usda", ".usdc"):
         raise GvbError("USD output must end in .usd, .usda or .usdc", out)
-    png = out.with_name(f"{out.stem}.png") if texture is not None else None
+    image = image_file(texture) if texture is not None else None
+    png = out.with_name(f"{out.stem}{image.suffix}") if image is not None else None
     stage = build_stage(faces, positions, uv, faces_uv, fps, png.name if png else None, colors,
-                        progress)
-    with ExitStack() as outputs:  # the USD file is renamed into place first, then the PNG
+                        progress, material)
+    with ExitStack() as outputs:  # the USD file is renamed into place first, then the image
         if png is not None:
-            Path(outputs.enter_context(AtomicOutput(png, suffix=".png"))).write_bytes(
-                png_bytes(texture))
+            Path(outputs.enter_context(AtomicOutput(png, suffix=png.suffix))).write_bytes(image.data)
         if not stage.GetRootLayer().Export(outputs.enter_context(AtomicOutput(out, suffix))):
             raise GvbError("cannot write USD file", out)
     return [out] + ([png] if png else [])

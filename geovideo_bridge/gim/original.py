@@ -1,26 +1,68 @@
-"""The input's own connectivity, read back from geometry images.
+"""The input's own mesh, read back from geometry images.
 
-Every original vertex has a place in the image (its chart coordinates; a vertex on the cut has
-several, all sampling the same point once the seams are closed). Packing stores the faces and
-those places compactly; unpacking reads each vertex from the decoded image by interpolating on
-the grid's own triangles, so the result has the input's vertices and faces, in its order.
+Every input vertex has a place in the image (its chart coordinates; a vertex on the cut has
+several, all sampling the same point once the seams are closed). Packing stores the input's
+layout: the faces, each vertex's place, the per-corner texture coordinates, the vertex colours
+and the material's name, exactly as they came; the input's texture image goes beside it as its
+own attachment, the file it was read from byte for byte. Unpacking reads each vertex from the
+decoded image by interpolating on the grid's own triangles, so the result has the input's
+vertices (same count, same order), faces, UVs, texture and colours.
+
+Attachment format (little-endian), version 2: a header (magic, version, vertices V, faces F,
+image side N), then sections of (tag, dtype, flags, rows, columns, deflated length) and their
+zlib stream: PLAC (V, 2) uint16 places on a 16-bit grid over the image (1/255 pixel at 257);
+FACE (3F,) int32 deltas of the flattened faces; optional UV (U, 2) float32 when that is exact
+(flag 1: v stored as 1 - v, glTF's convention) else float64, FUV (3F,) int32 deltas of faces_uv;
+COLR (V, C) uint8 or uint16 (k / 255, k / 65535), float32 or float64, whichever holds the colours
+exactly; MATL the material's name in UTF-8. Version 1 (places and faces only) still reads.
 """
 
 from __future__ import annotations
 
 import struct
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..animation import Animation
 from ..chart.chart import Chart, side_scale
 from ..errors import GvbError
+from ..formats.texture import ImageFile, image_file
 
 ATTACHMENT = "gvb-connectivity.bin"
+SOURCE_TEXTURE = "gvb-source-texture"  # + .png or .jpg: the input's own texture file
 MIME = "application/octet-stream"
 MAGIC = b"GVBC"
-VERSION = 1
+VERSION = 2
 _HEADER = struct.Struct("<4sBxxxIIH")  # magic, version, vertices, faces, image side
+_SECTION = struct.Struct("<4scBxIII")  # tag, dtype (struct code), flags, rows, columns, deflated bytes
+_DTYPES = {b"B": "<u1", b"H": "<u2", b"i": "<i4", b"f": "<f4", b"d": "<f8"}
+_CODES = {np.dtype(v): k for k, v in _DTYPES.items()}
+FLIP_V = 1
+
+
+@dataclass(frozen=True)
+class Original:
+    """The input's layout. faces (F, 3) int64; places (V, 2) float64 (column, row) pixels;
+    uv (U, 2) float64 (OBJ convention) with faces_uv (F, 3) int64, or None; colors (V, C)
+    float64 in [0, 1] or None; material: its name or None."""
+
+    faces: np.ndarray
+    places: np.ndarray
+    uv: np.ndarray | None = None
+    faces_uv: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    material: str | None = None
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The input as it was read, when the animation packed is its weld (repair.prepare):
+    anim, and vertex_map (V_in,) the packed vertex of each input vertex (-1: in no face)."""
+
+    anim: Animation
+    vertex_map: np.ndarray
 
 
 def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
@@ -39,37 +81,178 @@ def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
     return chart.uv[first] * side_scale(chart, size)
 
 
-def encode(faces: np.ndarray, places: np.ndarray, size: int) -> bytes:
-    """Faces (F, 3) and places (V, 2) in pixels as bytes: places on a 16-bit grid over the image
-    (1/255 pixel at 257), faces as int32 vertex deltas; both zlib-compressed."""
-    q = np.rint(places / (size - 1) * 65535).clip(0, 65535).astype("<u2")
-    f = np.asarray(faces, dtype=np.int64)
-    deltas = np.diff(np.concatenate([[0], f.ravel()])).astype("<i4")
-    body = zlib.compress(q.tobytes(), 9), zlib.compress(deltas.tobytes(), 9)
-    head = _HEADER.pack(MAGIC, VERSION, len(places), len(f), size)
-    return head + struct.pack("<II", *map(len, body)) + body[0] + body[1]
+def input_places(places: np.ndarray, vertex_map: np.ndarray) -> np.ndarray:
+    """(V_in, 2) the place of every input vertex from the places (V, 2) of the vertices it was
+    welded into (vertex_map (V_in,), -1 for a vertex in no face: it has no surface point and is
+    placed at pixel (0, 0))."""
+    vertex_map = np.asarray(vertex_map, dtype=np.int64)
+    out = np.zeros((len(vertex_map), 2))
+    used = vertex_map >= 0
+    out[used] = places[vertex_map[used]]
+    return out
 
 
-def decode(data: bytes, size: int, path) -> tuple[np.ndarray, np.ndarray]:
-    """(faces (F, 3) int64, places (V, 2) float64 pixels) from encode's bytes; GvbError if damaged."""
+def attachments(source: Animation, places: np.ndarray, size: int) -> tuple[list[tuple[str, str, bytes]], dict]:
+    """([(name, MIME, bytes)], role -> name) storing `source`'s layout with its vertices at
+    places (V, 2): role "connectivity", and "source_texture" (the file the texture was read
+    from when it is PNG or JPEG, else the decoded image as PNG) when it has a texture."""
+    orig = Original(faces=source.faces, places=places, uv=source.uv,
+                    faces_uv=source.faces_uv if source.uv is not None else None,
+                    colors=source.colors, material=source.material)
+    files, listed = [(ATTACHMENT, MIME, encode(orig, size))], {"connectivity": ATTACHMENT}
+    if source.texture is not None:
+        image = image_file(source.texture if source.texture_file is None else ImageFile(source.texture_file))
+        if image.mime is None:
+            image = image_file(source.texture)
+        name = SOURCE_TEXTURE + image.suffix
+        files.append((name, image.mime, image.data))
+        listed["source_texture"] = name
+    return files, listed
+
+
+def encode(orig: Original, size: int) -> bytes:
+    """The attachment's bytes (format in the module docstring)."""
+    q = np.rint(orig.places / (size - 1) * 65535).clip(0, 65535).astype("<u2")
+    sections = [_section(b"PLAC", q), _section(b"FACE", _deltas(orig.faces))]
+    if orig.uv is not None:
+        uv, flags = _exact_uv(np.asarray(orig.uv, dtype=np.float64))
+        sections += [_section(b"UV  ", uv, flags), _section(b"FUV ", _deltas(orig.faces_uv))]
+    if orig.colors is not None:
+        sections.append(_section(b"COLR", _exact_colors(np.asarray(orig.colors, dtype=np.float64))))
+    if orig.material is not None:
+        sections.append(_section(b"MATL", np.frombuffer(orig.material.encode(), dtype="<u1")))
+    head = _HEADER.pack(MAGIC, VERSION, len(orig.places), len(orig.faces), size)
+    return head + b"".join(sections)
+
+
+def decode(data: bytes, size: int, path) -> Original:
+    """The layout from encode's bytes (version 1 or 2); GvbError if damaged."""
     try:
         magic, version, nv, nf, side = _HEADER.unpack_from(data)
         if magic != MAGIC:
             raise ValueError("bad magic")
-        if version > VERSION:
-            raise GvbError(f"{ATTACHMENT} is version {version}; this gvb reads version {VERSION}", path)
+        if not 1 <= version <= VERSION:
+            raise GvbError(f"{ATTACHMENT} is version {version}; this gvb reads versions 1 to {VERSION}", path)
         if side != size:
             raise ValueError(f"made for {side}x{side} images, the track is {size}x{size}")
-        n_q, n_f = struct.unpack_from("<II", data, _HEADER.size)
-        at = _HEADER.size + 8
-        q = np.frombuffer(_inflate(data[at:at + n_q], 4 * nv), dtype="<u2").reshape(nv, 2)
-        deltas = np.frombuffer(_inflate(data[at + n_q:at + n_q + n_f], 12 * nf), dtype="<i4")
-    except (struct.error, ValueError, zlib.error) as err:
+        found = _read_v1(data, nv, nf) if version == 1 else _read_sections(data, _HEADER.size)
+        orig = _layout(found, nv, nf, size)
+    except (struct.error, ValueError, zlib.error, UnicodeDecodeError) as err:
         raise GvbError(f"damaged {ATTACHMENT} attachment ({err})", path) from None
-    faces = np.cumsum(deltas.astype(np.int64)).reshape(nf, 3)
-    if nf and (faces.min() < 0 or faces.max() >= nv):
-        raise GvbError(f"damaged {ATTACHMENT} attachment (a face index is out of range)", path)
-    return faces, q.astype(np.float64) / 65535 * (size - 1)
+    return orig
+
+
+def _layout(found: dict, nv: int, nf: int, size: int) -> Original:
+    """Original from the decoded sections {tag: (array, flags)}; ValueError where they disagree."""
+    def get(tag, shape=None):
+        if tag not in found:
+            return None, 0
+        array, flags = found[tag]
+        if shape is not None and array.shape != shape:
+            raise ValueError(f"{tag.decode().strip()} is {array.shape}, expected {shape}")
+        return array, flags
+
+    q, _ = get(b"PLAC", (nv, 2))
+    deltas, _ = get(b"FACE", (3 * nf,))
+    if q is None or deltas is None or q.dtype != np.dtype("<u2"):
+        raise ValueError("no places or faces")
+    faces = _undelta(deltas, nf, nv, "face")
+    uv, flags = get(b"UV  ")
+    faces_uv = None
+    if uv is not None:
+        if uv.ndim != 2 or uv.shape[1] != 2 or uv.dtype.kind != "f":
+            raise ValueError("texture coordinates must be U x 2 floats")
+        uv = uv.astype(np.float64)
+        if flags & FLIP_V:
+            uv[:, 1] = 1.0 - uv[:, 1]
+        fuv, _ = get(b"FUV ", (3 * nf,))
+        if fuv is None:
+            raise ValueError("texture coordinates without their faces")
+        faces_uv = _undelta(fuv, nf, len(uv), "texture coordinate")
+    colors, _ = get(b"COLR")
+    if colors is not None:
+        if colors.ndim != 2 or colors.shape[0] != nv or colors.shape[1] not in (3, 4):
+            raise ValueError(f"colours are {colors.shape}, expected {nv} x 3 or 4")
+        scale = {"u1": 255.0, "u2": 65535.0}.get(colors.dtype.str[1:], 1.0)
+        colors = colors.astype(np.float64) / scale
+        if not (np.isfinite(colors).all() and 0 <= colors.min() and colors.max() <= 1):
+            raise ValueError("colours are not in [0, 1]")
+    name, _ = get(b"MATL")
+    if name is not None and name.dtype != np.dtype("<u1"):
+        raise ValueError("the material name must be bytes")
+    material = None if name is None else name.tobytes().decode("utf-8")
+    return Original(faces=faces, places=q.astype(np.float64) / 65535 * (size - 1), uv=uv, faces_uv=faces_uv,
+                    colors=colors, material=material)
+
+
+def _section(tag: bytes, array: np.ndarray, flags: int = 0) -> bytes:
+    array = np.ascontiguousarray(array)
+    body = zlib.compress(array.tobytes(), 9)
+    rows, cols = (array.shape[0], array.shape[1] if array.ndim == 2 else 0)
+    return _SECTION.pack(tag, _CODES[array.dtype], flags, rows, cols, len(body)) + body
+
+
+def _read_sections(data: bytes, at: int) -> dict:
+    """{tag: (array, flags)} of the sections from byte `at` to the end."""
+    found = {}
+    while at < len(data):
+        tag, code, flags, rows, cols, n = _SECTION.unpack_from(data, at)
+        at += _SECTION.size
+        if code not in _DTYPES or tag in found or at + n > len(data):
+            raise ValueError(f"bad section {tag!r}")
+        dtype = np.dtype(_DTYPES[code])
+        shape = (rows, cols) if cols else (rows,)
+        raw = _inflate(data[at:at + n], rows * max(cols, 1) * dtype.itemsize)
+        found[tag] = np.frombuffer(raw, dtype=dtype).reshape(shape), flags
+        at += n
+    return found
+
+
+def _read_v1(data: bytes, nv: int, nf: int) -> dict:
+    """Version 1's two streams (places, face deltas) as sections."""
+    n_q, n_f = struct.unpack_from("<II", data, _HEADER.size)
+    at = _HEADER.size + 8
+    q = np.frombuffer(_inflate(data[at:at + n_q], 4 * nv), dtype="<u2").reshape(nv, 2)
+    deltas = np.frombuffer(_inflate(data[at + n_q:at + n_q + n_f], 12 * nf), dtype="<i4")
+    return {b"PLAC": (q, 0), b"FACE": (deltas, 0)}
+
+
+def _deltas(indices: np.ndarray) -> np.ndarray:
+    """(F, 3) indices -> (3F,) int32 differences of the flattened list (small numbers deflate well)."""
+    f = np.asarray(indices, dtype=np.int64).ravel()
+    return np.diff(np.concatenate([[0], f])).astype("<i4")
+
+
+def _undelta(deltas: np.ndarray, nf: int, n: int, what: str) -> np.ndarray:
+    if deltas.dtype != np.dtype("<i4"):
+        raise ValueError(f"{what} indices must be int32")
+    out = np.cumsum(deltas.astype(np.int64)).reshape(nf, 3)
+    if nf and (out.min() < 0 or out.max() >= n):
+        raise ValueError(f"a {what} index is out of range")
+    return out
+
+
+def _exact_uv(uv: np.ndarray) -> tuple[np.ndarray, int]:
+    """(uv as float32 in the v convention that holds it exactly, or float64; flags)."""
+    for flags in (0, FLIP_V):
+        stored = np.stack([uv[:, 0], 1.0 - uv[:, 1] if flags else uv[:, 1]], axis=1).astype("<f4")
+        back = stored.astype(np.float64)
+        if flags:
+            back[:, 1] = 1.0 - back[:, 1]
+        if np.array_equal(back, uv):
+            return stored, flags
+    return uv.astype("<f8"), 0
+
+
+def _exact_colors(colors: np.ndarray) -> np.ndarray:
+    """colors (V, C) in [0, 1] in the smallest type that holds them exactly: k / 255 as uint8,
+    k / 65535 as uint16, else float32 or float64."""
+    for dtype, scale in (("<u1", 255.0), ("<u2", 65535.0)):
+        k = np.rint(colors * scale)
+        if np.array_equal(k / scale, colors):
+            return k.astype(dtype)
+    as32 = colors.astype("<f4")
+    return as32 if np.array_equal(as32.astype(np.float64), colors) else colors.astype("<f8")
 
 
 def _inflate(data: bytes, expected: int) -> bytes:

@@ -21,6 +21,7 @@ from ..container.sideband import (Codec as CodecPart, Coding, CutNode, Image, Me
                                   check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
+from ..gim import original
 from ..gim.quantize import quantize, sequence_bbox
 from ..gim.sampling import sampling_matrix
 from ..gim.seams import cut_nodes, seam_groups
@@ -94,15 +95,19 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
 
 def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 257, chart: Chart | None = None,
          chart_options: ChartOptions = ChartOptions(), levels: int | None = None, sidecar: bool = False,
-         overrides: dict | None = None, keep_connectivity: bool = False, say: Callable[[str], None] | None = None,
-         progress: Progress | None = None) -> PackResult:
+         overrides: dict | None = None, keep_connectivity: bool | None = None,
+         say: Callable[[str], None] | None = None, progress: Progress | None = None,
+         layout: original.Layout | None = None) -> PackResult:
     """Pack anim into out_path (.mkv): chart, sample, quantize, code (with prediction), attach the sideband.
 
     chart: a chart computed before (build_chart / load_chart); else one is built with
     chart_options on a boundary grid that leaves `levels` levels of detail (default: 65 coarsest).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
-    the knob is searched for). keep_connectivity stores the input's faces and each vertex's place
-    in the image (for unpack's original connectivity). A texture (anim.uv, faces_uv, texture) and
+    the knob is searched for). keep_connectivity stores the input's own layout (for unpack's
+    original connectivity: its faces, each vertex's place in the image, corner UVs, colours,
+    material name and texture file); None (the default) keeps it when the input has UVs or a
+    texture, and says what it costs. layout: the input when anim is its weld (original.Layout);
+    default anim itself. A texture (anim.uv, faces_uv, texture) and
     vertex colours go in once, resampled into the chart's parametrization. Lossless presets are
     verified by decoding. Nothing is written at out_path unless every step succeeds.
     """
@@ -125,7 +130,14 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     t1 = time.perf_counter()
     sampling = sampling_matrix(chart, anim.n_vertices, size)
     lo, hi = sequence_bbox(anim.positions)
-    attachments, listed = static_attachments(anim, chart, sampling, size, keep_connectivity)
+    source = anim if layout is None else layout.anim
+    keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(source)
+    attachments, listed = static_attachments(anim, chart, sampling, size, keep, layout)
+    if keep and keep_connectivity is None:
+        kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
+                                                                          listed.get("source_texture")))
+        say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
+            f"{8 * kept / (anim.n_vertices * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
     base = make_sideband(anim, chart, size, settings, codec, lo, hi, bits, listed)
 
     def codes_of(t: int) -> np.ndarray:
@@ -158,17 +170,25 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
                                "encode": t_encode})
 
 
+def has_texture_layout(anim: Animation) -> bool:
+    """Whether pack keeps the input's own layout by default: it has UVs or a texture (a game or
+    VFX asset, whose own mesh and material the grid mesh cannot give back)."""
+    return anim.uv is not None or anim.texture is not None
+
+
 def texture_resolution(texture: np.ndarray, size: int) -> int:
     """Side of the resampled texture: the input's larger side, at least N - 1, at most 2048."""
     return int(min(2048, max(size - 1, *texture.shape[:2])))
 
 
-def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
-                       keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict[str, str]]:
+def static_attachments(anim: Animation, chart: Chart, sampling, size: int, keep_connectivity: bool,
+                       layout=None) -> tuple[list[tuple[str, str, bytes]], dict[str, str]]:
     """(attachments [(name, MIME, bytes)], the sideband's attachments: role -> file name) for what
-    does not change over time: texture, vertex colours, the original connectivity."""
+    does not change over time: texture, vertex colours, the input's own layout (gim/original.py:
+    faces, vertex places, corner UVs, colours, material, its texture file). layout
+    (original.Layout): the input anim was welded from, with its vertex map; default anim itself."""
     from ..formats.texture import png_bytes
-    from ..gim import original, texture
+    from ..gim import texture
 
     files, listed = [], {}
     if anim.texture is not None and anim.uv is not None and anim.faces_uv is not None:
@@ -181,9 +201,10 @@ def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
         files.append((texture.COLORS_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["colors"] = texture.COLORS_ATTACHMENT
     if keep_connectivity:
-        places = original.vertex_places(chart, anim.n_vertices, size)
-        files.append((original.ATTACHMENT, original.MIME, original.encode(anim.faces, places, size)))
-        listed["connectivity"] = original.ATTACHMENT
+        layout = layout or original.Layout(anim, np.arange(anim.n_vertices))
+        places = original.input_places(original.vertex_places(chart, anim.n_vertices, size), layout.vertex_map)
+        more, roles = original.attachments(layout.anim, places, size)
+        files, listed = files + more, {**listed, **roles}
     return files, listed
 
 

@@ -52,7 +52,9 @@ class Decoded:
     own faces with original connectivity; uv (U, 2) in [0, 1] with faces_uv (F, 3), or None;
     fps: the decoded frames' rate (the file's, divided by a frame step); texture (H, W, C) uint8
     and colors (M, C) float64 in [0, 1] when the file has them; grid: the grid mesh (None with
-    original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept.
+    original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept;
+    with original connectivity, texture_file (formats.texture.ImageFile): the input's texture file
+    byte for byte, and material: its material's name (None when absent).
     """
 
     positions: np.ndarray
@@ -66,6 +68,8 @@ class Decoded:
     texture: np.ndarray | None = None
     colors: np.ndarray | None = None
     images: np.ndarray | None = None
+    texture_file: object = None
+    material: str | None = None
 
 
 def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
@@ -103,11 +107,13 @@ class MeshReader:
     grid: GridMesh | None
     texture: np.ndarray | None
     colors: np.ndarray | None
+    texture_file: object = None  # formats.texture.ImageFile: the input's texture as it came
+    material: str | None = None
 
 
 def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False) -> MeshReader:
     """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
-    from ..formats.texture import read_image
+    from ..formats.texture import ImageFile, read_image
     from ..gim import original
 
     path = file.path
@@ -124,11 +130,17 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     if original_connectivity:
         if "connectivity" not in attached:
             raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
-        faces, places = original.decode(_attachment(file, attached["connectivity"]), size, path)
-        places = places / (1 << level)
+        orig = original.decode(_attachment(file, attached["connectivity"]), size, path)
+        places = orig.places / (1 << level)
+        colors = orig.colors  # version 1 files: sampled from the colour image
+        if colors is None and colors_img is not None:
+            colors = original.sample(decimate(colors_img, level), places)
+        source = ImageFile(_attachment(file, attached["source_texture"])) if "source_texture" in attached else None
         return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
-                      faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
-                      colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
+                          faces=orig.faces, uv=orig.uv, faces_uv=orig.faces_uv, grid=None,
+                          texture=None if source is None or orig.uv is None else read_image(source.data, path),
+                          colors=colors, texture_file=source if orig.uv is not None else None,
+                          material=orig.material)  # the resampled texture needs grid UVs: not this one
     grid = grid_mesh(size, sideband.seams.groups, step=1 << level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
@@ -182,4 +194,5 @@ def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_con
     r = stream.reader
     return Decoded(positions=np.stack(positions), faces=r.faces, uv=r.uv, faces_uv=r.faces_uv, fps=stream.fps,
                    frames=stream.frames, sideband=stream.sideband, grid=r.grid, texture=r.texture, colors=r.colors,
-                   images=np.stack(images) if keep_images else None)
+                   images=np.stack(images) if keep_images else None, texture_file=r.texture_file,
+                   material=r.material)
