@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 from .atomic import AtomicOutput, refuse_overwrite
 from .chart.chart import ChartOptions
 from .errors import GvbError
+from .repair import DEFAULT_TOLERANCE
 
 SUMMARY = "summary.csv"
 CHARTS = ".charts"
@@ -39,11 +40,12 @@ class BatchOptions:
 
     base / fps / animation: the reader's (formats.load_animation); preset, size, levels,
     chart_options, overrides (gop, bframes, iframes_only, bpv, quality), keep_connectivity and
-    sidecar: pack's. chart: one saved chart for every input (None: one per connectivity).
+    sidecar, weld_tolerance: pack's. chart: one saved chart for every input (None: one per
+    connectivity; an input of several parts gets its own atlas instead).
     """
 
     preset: str = "ffv1-lossless"
-    size: int = 257
+    size: int | None = None
     levels: int | None = None
     chart_options: ChartOptions = field(default_factory=ChartOptions)
     overrides: dict = field(default_factory=dict)
@@ -53,6 +55,7 @@ class BatchOptions:
     base: str | None = None
     fps: float | None = None
     animation: str | None = None
+    weld_tolerance: float | None = DEFAULT_TOLERANCE
 
 
 @dataclass
@@ -148,7 +151,7 @@ def chart_key(anim, opts: BatchOptions) -> str:
 
     mesh = fingerprint(anim)
     doc = {"vertices": mesh["vertices"], "faces_sha256": mesh["faces_sha256"], "size": opts.size,
-           "levels": opts.levels, "chart": asdict(opts.chart_options)}
+           "levels": opts.levels, "chart": asdict(opts.chart_options), "weld": opts.weld_tolerance}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -158,30 +161,35 @@ def survey(path: str, opts: BatchOptions) -> str:
 
 
 def make_chart(path: str, opts: BatchOptions, chart_path: str) -> str:
-    """Build the chart from the input's frames as `gvb pack` does and save it; returns chart_path."""
+    """Build the chart from the input's welded frames as `gvb pack` does and save it; returns
+    chart_path, or "" for an input of several parts (each of its kind is charted by pack itself)."""
     from .chart.chart import build_chart, chart_grid
     from .chart.io import save_chart
+    from .pipeline import image_size, prepare_input
 
-    anim = read(path, opts)
+    prep = prepare_input(read(path, opts), opts.weld_tolerance, lambda msg: None)
+    if prep.parts.count > 1:
+        return ""
+    size = image_size(prep, opts.size, lambda msg: None)
     # as pack: default levels may give way to fewer when the cut has many segments; explicit ones may not
-    chart = build_chart(anim, chart_grid(opts.size, opts.levels), opts.chart_options,
-                        max_grid=opts.size - 1 if opts.levels is None else None)
-    save_chart(chart, anim, chart_path)
+    chart = build_chart(prep.anim, chart_grid(size, opts.levels), opts.chart_options,
+                        max_grid=size - 1 if opts.levels is None else None)
+    save_chart(chart, prep.anim, chart_path, weld=opts.weld_tolerance)
     return chart_path
 
 
 def pack_input(path: str, opts: BatchOptions, chart: Outcome, out: str) -> Row:
-    """Read one input and pack it on the saved chart (chart.value: its path) into out."""
-    from .chart.io import load_chart
+    """Read one input and pack it on the saved chart (chart.value: its path; "": its own atlas) into out."""
     from .pipeline import pack
 
     if chart.message is not None:
         raise GvbError(f"the chart failed: {chart.message}")
     t0 = time.perf_counter()
     anim = read(path, opts)
-    result = pack(anim, out, preset=opts.preset, size=opts.size, chart=load_chart(chart.value, anim),
+    result = pack(anim, out, preset=opts.preset, size=opts.size, chart=chart.value or None,
                   chart_options=opts.chart_options, levels=opts.levels, sidecar=opts.sidecar,
-                  overrides=opts.overrides, keep_connectivity=opts.keep_connectivity)
+                  overrides=opts.overrides, keep_connectivity=opts.keep_connectivity,
+                  weld_tolerance=opts.weld_tolerance)
     return Row(name=Path(out).stem, frames=anim.n_frames, bytes=result.bytes, bpv=result.bpv,
                seconds=time.perf_counter() - t0)
 

@@ -43,7 +43,8 @@ def _read_input(args, say):
     from .chart.chart import chart_grid
     from .formats import load_animation
 
-    chart_grid(args.size, args.lod_levels)  # bad --size / --lod-levels fail before a long read
+    if args.size is not None:
+        chart_grid(args.size, args.lod_levels)  # bad --size / --lod-levels fail before a long read
 
     with progress_bar("reading", args.quiet) as bar:
         anim = load_animation(args.input, base=args.base, fps=args.fps, progress=bar, animation=args.animation)
@@ -74,8 +75,22 @@ def _overrides(args) -> dict:
     return {k: v for k, v in given.items() if v is not None}
 
 
+def _weld(args) -> float | None:
+    """The relative weld tolerance of --weld-tolerance / --no-weld (None: no weld)."""
+    return None if args.no_weld else args.weld_tolerance
+
+
+def _describe_atlas(info: dict, seconds: float | None = None) -> str:
+    """The chart line of pack: one chart's, or for several their count, packing and stretch."""
+    if "parts" not in info:
+        return _describe_chart(info, seconds)
+    return (f"{info['parts']} charts, {100 * info['packing_efficiency']:.1f} % of the image, "
+            f"{info['lod_levels']} levels of detail; param {info['param']}: mean L2 stretch "
+            f"{info['mean_l2_stretch']:.3f}, worst face {info['max_l2_stretch']:.3g}"
+            + ("" if seconds is None else f"; {seconds:.2f} s"))
+
+
 def cmd_pack(args) -> int:
-    from .chart.io import load_chart
     from .pipeline import pack
 
     from .atomic import refuse_overwrite
@@ -86,12 +101,12 @@ def cmd_pack(args) -> int:
         refuse_overwrite(sidecar_path(Path(args.output)), args.force)
     say = _say(args.quiet)
     anim = _read_input(args, say)
-    chart = load_chart(args.chart, anim) if args.chart else None
     with progress_bar("encoding", args.quiet) as bar:
-        result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=chart,
+        result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=args.chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
-                      overrides=_overrides(args), keep_connectivity=args.keep_connectivity, say=say, progress=bar)
-    say(_describe_chart(result.sideband.chart, None if chart else result.seconds["chart"]))
+                      overrides=_overrides(args), keep_connectivity=args.keep_connectivity,
+                      weld_tolerance=_weld(args), say=say, progress=bar)
+    say(_describe_atlas(result.sideband.chart, None if args.chart else result.seconds["chart"]))
     n = result.sideband.image.size
     print(f"{result.path}: {result.bytes} bytes, {result.bpv:.3f} bits per vertex, {anim.n_frames} frames at "
           f"{n}x{n} (chart {result.seconds['chart']:.2f} s, encode "
@@ -108,7 +123,7 @@ def cmd_batch(args) -> int:
     opts = BatchOptions(preset=args.preset_file or args.preset, size=args.size, levels=args.lod_levels,
                         chart_options=_chart_options(args), overrides=_overrides(args),
                         keep_connectivity=args.keep_connectivity, sidecar=args.sidecar, chart=args.chart,
-                        base=args.base, fps=args.fps, animation=args.animation)
+                        weld_tolerance=_weld(args), base=args.base, fps=args.fps, animation=args.animation)
     bar_shown = not args.quiet and sys.stderr.isatty()  # a bar on a terminal, else one line per input
     say = _say(args.quiet or bar_shown)
     t0 = time.perf_counter()
@@ -127,6 +142,7 @@ def cmd_chart(args) -> int:
     from .chart.chart import build_chart, chart_grid
     from .atomic import refuse_overwrite
     from .chart.io import save_chart
+    from .pipeline import image_size, one_part, prepare_input
 
     refuse_overwrite(args.output, args.force)
     say = _say(args.quiet)
@@ -134,9 +150,12 @@ def cmd_chart(args) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise GvbError("the output folder does not exist", out.parent)
-    chart = build_chart(anim, chart_grid(args.size, args.lod_levels), _chart_options(args),
-                        max_grid=args.size - 1, progress=say)
-    save_chart(chart, anim, out)
+    prep = prepare_input(anim, _weld(args), say)  # welded as pack welds, so pack --chart finds the same mesh
+    one_part(prep)
+    size = image_size(prep, args.size, say)
+    chart = build_chart(prep.anim, chart_grid(size, args.lod_levels), _chart_options(args),
+                        max_grid=size - 1, progress=say)
+    save_chart(chart, prep.anim, out, weld=_weld(args))
     print(f"{out}: {_describe_chart(chart.info, sum(chart.seconds.values()))}; boundary grid {chart.grid} "
           f"(serves sizes {chart.grid + 1}, {2 * chart.grid + 1}, {4 * chart.grid + 1}, ...)")
     return 0
@@ -335,6 +354,8 @@ def _whole(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from .formats import OUTPUT_FORMATS, VAT_FORMATS
 
+    from .repair import DEFAULT_TOLERANCE
+
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -347,7 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--fps", type=float, default=None, help="frames per second (default 30, or the file's)")
         sp_.add_argument("--base", help="mesh giving the faces of a .pc2 or .mdd point cache")
         sp_.add_argument("--animation", metavar="NAME", help="the glTF animation to sample (default the first)")
-        sp_.add_argument("--size", type=int, default=257, help="image side, 2^k + 1 (default 257)")
+        sp_.add_argument("--size", type=int, default=None,
+                         help="image side, 2^k + 1 (default: chosen from the welded vertices and parts)")
+        sp_.add_argument("--weld-tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="REL",
+                         help="weld vertices this close in every frame, relative to the bounding-box diagonal "
+                              f"(default {DEFAULT_TOLERANCE:g})")
+        sp_.add_argument("--no-weld", action="store_true", help="keep split vertices apart (no weld)")
         sp_.add_argument("--lod-levels", type=int, default=None,
                          help="levels of detail L: cut-nodes on multiples of 2^L (default: 65 is the coarsest)")
         sp_.add_argument("--cut", choices=["global", "frame", "minimal"], default=None,

@@ -77,9 +77,11 @@ def test_closed_loop_decoder_matches_encoder_reconstruction(sphere):
     recon: dict = {}
     coded = encode_sequence(lambda t: frames[t], anim.n_frames, SIZE, 30.0, codec, plan, recon_out=recon)
     from geovideo_bridge.coding.sequence import decode_sequence
+    from geovideo_bridge.gim.atlas import single_atlas
     from geovideo_bridge.pipeline.pack import coded_sideband, make_sideband
+    from geovideo_bridge.repair import prepare
 
-    base = make_sideband(anim, chart, SIZE, load_preset("wavelet"), codec, lo, hi, 16)
+    base = make_sideband(prepare(anim), single_atlas(chart, SIZE), load_preset("wavelet"), codec, lo, hi, 16)
     sideband = coded_sideband(base, coded, plan)
     types = sideband.frame_types
     loads = ((lambda b=b, f=f: codec.decode(b, SIZE, types[f] != "I")) for f, b in zip(sideband.coding.order, coded.track))

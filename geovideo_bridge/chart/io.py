@@ -30,13 +30,15 @@ def fingerprint(anim: Animation) -> dict:
     }
 
 
-def save_chart(chart: Chart, anim: Animation, path) -> None:
-    """Write chart (computed for anim) to path as an .npz (no pickles)."""
+def save_chart(chart: Chart, anim: Animation, path, weld: float | None = None) -> None:
+    """Write chart (computed for anim) to path as an .npz (no pickles). weld: the relative weld
+    tolerance anim was welded with before charting (None: not welded), recorded in the header."""
     segs = chart.segments
     lift = chart.lift.tocsr()
     arrays = {
         "header": np.array(json.dumps({"format": CHART_FORMAT, "version": CHART_VERSION, "grid": chart.grid,
-                                       "info": chart.info, "animation": fingerprint(anim)})),
+                                       "info": chart.info, "animation": fingerprint(anim),
+                                       "weld": weld})),
         "faces": chart.faces, "uv": chart.uv, "loop": chart.loop,
         "lift_data": lift.data, "lift_indices": lift.indices, "lift_indptr": lift.indptr,
         "lift_shape": np.array(lift.shape),
@@ -83,7 +85,9 @@ def load_chart(path, anim: Animation | None = None) -> Chart:
             if mine[key] != theirs.get(key):
                 raise GvbError(f"chart was computed for another mesh ({theirs.get('source')}: "
                                f"{theirs.get('vertices')} vertices, {theirs.get('faces')} faces, different "
-                               f"{'connectivity' if key == 'faces_sha256' else key}); recompute it with gvb chart",
+                               f"{'connectivity' if key == 'faces_sha256' else key}"
+                               + (f", welded at {header['weld']:g}" if header.get("weld") is not None else ", not welded")
+                               + "); recompute it with gvb chart (same --weld-tolerance / --no-weld as pack)",
                                path)
         if lift.shape[1] != anim.n_vertices or chart.faces.max() >= lift.shape[0]:
             raise GvbError("chart arrays do not agree with each other", path)

@@ -15,11 +15,14 @@ from pathlib import Path
 from typing import Callable
 
 from ..animation import Animation
-from ..chart.chart import ChartOptions, build_chart, chart_grid
+from ..chart.chart import ChartOptions, chart_grid
 from ..coding import get_codec
 from ..errors import GvbError
-from ..pipeline import parse_frames, selected_rate
+from ..gim.atlas import Atlas, build_atlas
+from ..pipeline import parse_frames, prepare_input, selected_rate
+from ..pipeline.pack import chart_summary
 from ..presets import load_preset, preset_names
+from ..repair import DEFAULT_TOLERANCE
 from . import pictures, plots
 from .claims import all_claims
 from .measure import eval_frames
@@ -143,8 +146,8 @@ def keep_files(runs: list[Run], out_dir: Path) -> None:
             r.file = f"files/{Path(r.file).name}"
 
 
-def document(anim: Animation, opts: CompareOptions, presets: list[str], frames: list[int], chart, chart_s: float,
-             runs: list[Run], pictured: dict, command: str) -> dict:
+def document(anim: Animation, opts: CompareOptions, presets: list[str], frames: list[int], atlas: Atlas,
+             chart_info: dict, chart_s: float, runs: list[Run], pictured: dict, command: str) -> dict:
     """results.json: the input, settings, chart, every run, the claims, the machine and the command line."""
     return {
         "tool": "gvb compare",
@@ -155,8 +158,8 @@ def document(anim: Animation, opts: CompareOptions, presets: list[str], frames: 
         "input": {"source": anim.source, "frames": anim.n_frames, "vertices": anim.n_vertices,
                   "faces": anim.n_faces, "fps": anim.fps, "frame_range": opts.frames},
         "settings": {**asdict(opts), "presets": presets, "eval_frames": frames},
-        "chart": {"seconds": chart_s, "cut_s": chart.seconds.get("cut"), "param_s": chart.seconds.get("param"),
-                  "info": chart.info},
+        "chart": {"seconds": chart_s, "info": chart_info,
+                  **{f"{k}_s": sum(c.chart.seconds.get(k, 0.0) for c in atlas.charts) for k in ("cut", "param")}},
         "runs": [r.to_dict() for r in runs],
         "claims": all_claims(runs),
         "pictures": pictured,
@@ -186,11 +189,13 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
     presets = resolve_presets(opts.presets)
     anim = animation_frames(anim, opts.frames)
     frames = eval_frames(anim.n_frames, opts.eval_frames)
-    grid = chart_grid(opts.size, opts.levels)
-    say(f"charting {anim.n_vertices} vertices, {anim.n_frames} frames onto {opts.size}x{opts.size}")
+    chart_grid(opts.size, opts.levels)
+    prep = prepare_input(anim, DEFAULT_TOLERANCE, say)  # welded as pack welds
+    say(f"charting {prep.anim.n_vertices} vertices, {anim.n_frames} frames onto {opts.size}x{opts.size}")
     t0 = time.perf_counter()
-    chart = build_chart(anim, grid, opts.chart, max_grid=opts.size - 1 if opts.levels is None else None, progress=say)
+    atlas = build_atlas(prep.anim, prep.parts.labels, opts.size, opts.chart, opts.levels, progress=say)
     chart_s = time.perf_counter() - t0
+    chart_info = chart_summary(atlas, prep.anim)
     jobs = plan_jobs(presets, opts)
     say(f"{len(jobs)} jobs: {len(presets)} presets at {len(opts.bpvs)} rates"
         + (", baselines" if opts.baselines else "") + f"; error measured on frames {frames}")
@@ -198,7 +203,8 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
     out_dir.mkdir(exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".gvb-compare-", dir=out_dir))
     try:
-        ctx = Context(anim, chart, opts.size, frames, work, opts.gop, tuple(opts.bpvs), tuple(opts.draco_qbits))
+        ctx = Context(anim, atlas, opts.size, frames, work, opts.gop, tuple(opts.bpvs), tuple(opts.draco_qbits),
+                      prep.vertex_map)
         runs = execute(ctx, jobs, opts.jobs, progress, say)
         if opts.baselines:
             runs.append(uncoded_run(next(r for r in runs if r.family == REFERENCE), opts.size, anim.n_vertices))
@@ -209,7 +215,7 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
         else:
             for r in runs:
                 r.file = None  # the work folder goes
-        doc = document(anim, opts, presets, frames, chart, chart_s, runs, pictured, command)
+        doc = document(anim, opts, presets, frames, atlas, chart_info, chart_s, runs, pictured, command)
         page = html(doc, runs, pngs)
         write_json(out_dir / "results.json", doc)
         write_csv(out_dir / "results.csv", runs)

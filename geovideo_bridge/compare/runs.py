@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from ..animation import Animation
-from ..chart.chart import Chart
+from ..gim.atlas import Atlas
 from ..container.sideband import encoded_size
 from ..metrics import kg_error
 from ..presets import load_preset
@@ -97,13 +97,14 @@ class Context:
     """What every job needs; sent once to each worker process."""
 
     anim: Animation
-    chart: Chart
+    chart: Atlas
     size: int
     frames: list[int]
     workdir: Path
     gop: int | None = None
     bpvs: tuple[float, ...] = ()
     draco_qbits: tuple[int, ...] = ()
+    vertex_map: np.ndarray | None = None  # welded vertex of each input vertex (repair.prepare); None: identity
 
 
 def job_name(job: Job) -> str:
@@ -141,10 +142,14 @@ def original_connectivity_kg(ctx: Context, path: Path) -> tuple[float, float]:
     back on the input's own connectivity: each vertex sampled at its place in the decoded image,
     as `gvb unpack --original-connectivity` does (the places come from the chart here, so the
     file need not store them)."""
-    from ..gim.original import sample, vertex_places
+    from ..gim.atlas import atlas_vertex_places
+    from ..gim.original import sample
     from ..pipeline import iter_unpack
 
-    places = vertex_places(ctx.chart, ctx.anim.n_vertices, ctx.size)
+    n = sum(len(c.vertices) for c in ctx.chart.charts)
+    places = atlas_vertex_places(ctx.chart, n)
+    if ctx.vertex_map is not None:
+        places = places[np.maximum(ctx.vertex_map, 0)]
     want = set(ctx.frames)
     t0 = time.perf_counter()
     read = {t: sample(image, places) for t, _, image in iter_unpack(path).items if t in want}

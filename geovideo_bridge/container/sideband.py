@@ -186,43 +186,73 @@ def _packed(codec: _Packed, **kw):
     return field(metadata={"packed": codec}, **kw)
 
 
-def _border_position(pixels: np.ndarray, size: int) -> np.ndarray:
-    """Flat pixel ids on the border of an N x N image -> their place on it, 0 .. 4 (N - 1) - 1,
-    clockwise from pixel (0, 0) along the top row."""
-    m = size - 1
+def _full_image(size: int) -> np.ndarray:
+    """The one chart [row 0, column 0, side N] of a file without an atlas, as (1, 3) int64."""
+    return np.array([[0, 0, size]], dtype=np.int64)
+
+
+def _chart_of(pixels: np.ndarray, size: int, rects: np.ndarray) -> np.ndarray:
+    """(P,) int64 chart (row of rects (K, 3)) holding each flat pixel id, -1 for none (gutter)."""
     r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
-    return np.select([r == 0, c == m, r == m], [c, m + r, 3 * m - c], 4 * m - r)
+    out = np.full(len(r), -1, dtype=np.int64)
+    for k, (r0, c0, s) in enumerate(rects.tolist()):
+        out[(r >= r0) & (r < r0 + s) & (c >= c0) & (c < c0 + s)] = k
+    return out
 
 
-def _border_pixel(places: np.ndarray, size: int) -> np.ndarray:
-    """The inverse of _border_position (places within 0 .. 4 (N - 1) - 1)."""
-    m = size - 1
-    i = np.asarray(places, dtype=np.int64)
+def _border_offsets(rects: np.ndarray) -> np.ndarray:
+    """(K + 1,) int64 first border place of each chart and the total: chart k's 4 (s_k - 1) border
+    pixels are places offsets[k] .. offsets[k + 1] - 1."""
+    return np.concatenate([[0], np.cumsum(4 * (rects[:, 2] - 1))]).astype(np.int64)
+
+
+def _border_position(pixels: np.ndarray, size: int, rects: np.ndarray | None = None) -> np.ndarray:
+    """Flat pixel ids on the borders of the charts rects (K, 3) (default: the whole N x N image)
+    -> their place, 0 .. (total border) - 1: chart by chart, each clockwise from its corner (0, 0)
+    along its top row."""
+    rects = _full_image(size) if rects is None else rects
+    pixels = np.asarray(pixels, dtype=np.int64)
+    k = _chart_of(pixels, size, rects) if len(rects) > 1 else np.zeros(len(pixels), dtype=np.int64)
+    r0, c0, m = rects[k, 0], rects[k, 1], rects[k, 2] - 1
+    r, c = np.divmod(pixels, size)
+    r, c = r - r0, c - c0
+    return _border_offsets(rects)[k] + np.select([r == 0, c == m, r == m], [c, m + r, 3 * m - c], 4 * m - r)
+
+
+def _border_pixel(places: np.ndarray, size: int, rects: np.ndarray | None = None) -> np.ndarray:
+    """The inverse of _border_position (places within 0 .. total border - 1)."""
+    rects = _full_image(size) if rects is None else rects
+    offsets = _border_offsets(rects)
+    places = np.asarray(places, dtype=np.int64)
+    k = np.searchsorted(offsets, places, side="right") - 1
+    m, i = rects[k, 2] - 1, places - offsets[k]
     r = np.select([i <= m, i <= 2 * m, i <= 3 * m], [0, i - m, m], 4 * m - i)
     c = np.select([i <= m, i <= 2 * m, i <= 3 * m], [i, m, 3 * m - i], 0)
-    return r * size + c
+    return (r + rects[k, 0]) * size + c + rects[k, 1]
 
 
-def _encode_groups(groups, size: int) -> np.ndarray:
+def _encode_groups(groups, size: int, rects: np.ndarray | None = None) -> np.ndarray:
     """[count, lengths..., then for j = 0, 1, ...: the j-th border places of the groups that long, as
     differences]."""
     lengths = np.array([len(g) for g in groups], dtype=np.int64)
     out = [np.array([len(groups)]), lengths]
     for j in range(int(lengths.max(initial=0))):
-        places = _border_position([g[j] for g in groups if len(g) > j], size)
+        places = _border_position([g[j] for g in groups if len(g) > j], size, rects)
         out.append(np.diff(places, prepend=0))
     return np.concatenate(out)
 
 
-def _decode_groups(cursor: _Cursor, name: str, size: int) -> list[tuple[int, ...]]:
-    border = 4 * (size - 1)
+def _decode_groups(cursor: _Cursor, name: str, size: int, rects: np.ndarray | None = None) -> list[tuple[int, ...]]:
+    rects = _full_image(size) if rects is None else rects
+    border = int(_border_offsets(rects)[-1])
+    where = f"the {size}x{size} image's border" if len(rects) == 1 else f"the {len(rects)} charts' borders"
     count = int(cursor.take(1, name)[0])
     if not 0 <= count <= border:
-        raise _Bad(f"{name} has {count} entries, the {size}x{size} image's border only {border} pixels")
+        raise _Bad(f"{name} has {count} entries, {where} only {border} pixels")
     lengths = cursor.take(count, name)
     if len(lengths) and (lengths.min() < 0 or lengths.sum() > border):
         raise _Bad(f"{name} hold {int(lengths.sum())} pixels (lengths {int(lengths.min())} .. "
-                   f"{int(lengths.max())}), the {size}x{size} image's border only {border}")
+                   f"{int(lengths.max())}), {where} only {border}")
     groups: list[list[int]] = [[] for _ in range(count)]
     for j in range(int(lengths.max(initial=0))):
         members = np.flatnonzero(lengths > j)
@@ -231,7 +261,7 @@ def _decode_groups(cursor: _Cursor, name: str, size: int) -> list[tuple[int, ...
         if len(bad):
             g = int(members[bad[0]])
             raise _Bad(f"{name}[{g}][{j}] is at border place {int(places[bad[0]])}, outside 0..{border - 1}")
-        for g, p in zip(members.tolist(), _border_pixel(places, size).tolist()):
+        for g, p in zip(members.tolist(), _border_pixel(places, size, rects).tolist()):
             groups[g].append(p)
     return [tuple(g) for g in groups]
 
@@ -316,12 +346,20 @@ _ORDER = _Packed(encode=lambda order, sb: np.subtract(order, np.arange(len(order
 _REFERENCES = _Packed(encode=lambda refs, sb: [f - r for f, rs in enumerate(refs) for r in rs], decode=_decode_references,
                      v1=lambda v, name, ctx: _v1_lists(v, name))
 _TRANSFORMS = _Packed(encode=_encode_transforms, decode=_decode_transforms, v1=lambda v, name, ctx: _v1_lists(v, name))
-_SEAM_GROUPS = _Packed(encode=lambda groups, sb: _encode_groups(groups, sb.image.size),
-                      decode=lambda cur, name, ctx: tuple(_decode_groups(cur, name, ctx.values["image.size"])),
+def _rects_read(ctx: _Context) -> np.ndarray | None:
+    """The chart rectangles (K, 3) of the atlas read so far, None without one."""
+    atlas = ctx.values.get("atlas")
+    return None if atlas is None else atlas.rects
+
+
+_SEAM_GROUPS = _Packed(encode=lambda groups, sb: _encode_groups(groups, sb.image.size, chart_rects(sb)),
+                      decode=lambda cur, name, ctx: tuple(_decode_groups(cur, name, ctx.values["image.size"],
+                                                                         _rects_read(ctx))),
                       v1=lambda v, name, ctx: _v1_lists(v, name))
-_CUT_NODES = _Packed(encode=lambda nodes, sb: _encode_groups([n.pixels for n in nodes], sb.image.size),
+_CUT_NODES = _Packed(encode=lambda nodes, sb: _encode_groups([n.pixels for n in nodes], sb.image.size, chart_rects(sb)),
                     decode=lambda cur, name, ctx: tuple(CutNode(pixels=p) for p in
-                                                        _decode_groups(cur, name, ctx.values["image.size"])),
+                                                        _decode_groups(cur, name, ctx.values["image.size"],
+                                                                       _rects_read(ctx))),
                     v1=_v1_cut_nodes)
 
 
@@ -446,6 +484,75 @@ class Mesh:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ChartRect:
+    """One chart of an atlas: its square, pixels [row, row + side) x [col, col + side) of the image;
+    grid: its boundary grid (side - 1 = grid x 2^levels); vertices: the mesh vertices it holds (gvb info)."""
+
+    row: int
+    col: int
+    side: int
+    grid: int
+    vertices: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class AtlasLayout:
+    """Several charts packed into one image (gim/atlas.py), with `levels` levels of detail: every
+    chart's offset and side - 1 are multiples of 2^levels, charts do not overlap, every seam group
+    and cut-node lies on one chart's border. A file without one (version 1, or one chart filling
+    the image) reads as the one chart [0, 0, N]."""
+
+    levels: int
+    charts: tuple[ChartRect, ...]
+
+    @property
+    def rects(self) -> np.ndarray:
+        """(K, 3) int64 (row, col, side) of every chart."""
+        return np.array([[c.row, c.col, c.side] for c in self.charts], dtype=np.int64).reshape(-1, 3)
+
+
+_CHART_KEYS = ("row", "col", "side", "grid", "vertices")
+
+
+def _atlas(v, name: str, ctx: _Context) -> AtlasLayout:
+    """An atlas: levels L within the image's, >= 1 charts, each aligned to 2^L, inside the image,
+    none overlapping another."""
+    _object(v, name, ctx)
+    size = ctx.values["image.size"]
+    top = (size - 1).bit_length() - 1
+    levels = _int(_get(v, "levels", name), f"{name}.levels", 0, top)
+    unit = 1 << levels
+    raw = _list(_get(v, "charts", name), f"{name}.charts", 1)
+    if len(raw) > ((size - 1) // unit + 1) ** 2:
+        raise _Bad(f"{name}.charts has {len(raw)} charts, more than a {size}x{size} image holds")
+    charts = []
+    for i, c in enumerate(raw):
+        where = f"{name}.charts[{i}]"
+        _object(c, where, ctx)
+        row, col, side, grid, verts = (_int(_get(c, key, where), f"{where}.{key}", 0) for key in _CHART_KEYS)
+        if row % unit or col % unit or (side - 1) % unit or side <= unit:
+            raise _Bad(f"{where} (row {row}, column {col}, side {side}) is not aligned to the {unit}-pixel grid "
+                       f"of {levels} levels of detail")
+        if row + side > size or col + side > size:
+            raise _Bad(f"{where} (row {row}, column {col}, side {side}) is outside the {size}x{size} image")
+        if grid * unit != side - 1:
+            raise _Bad(f"{where}.grid = {grid} does not give side {side} at {levels} levels ({grid} x {unit} + 1)")
+        charts.append(ChartRect(row=row, col=col, side=side, grid=grid, vertices=verts))
+    cells = np.zeros(((size - 1) // unit + 1,) * 2, dtype=np.uint8)  # the pixels on the 2^L grid
+    for i, c in enumerate(charts):
+        r, c, s = c.row // unit, c.col // unit, (c.side - 1) // unit + 1
+        cells[r:r + s, c:c + s] += 1
+        if cells[r:r + s, c:c + s].max() > 1:
+            raise _Bad(f"{name}.charts[{i}] overlaps an earlier chart")
+    return AtlasLayout(levels=levels, charts=tuple(charts))
+
+
+def chart_rects(sb: "Sideband") -> np.ndarray:
+    """(K, 3) int64 (row, col, side) of every chart of a sideband: its atlas, or [[0, 0, N]]."""
+    return _full_image(sb.image.size) if sb.atlas is None else sb.atlas.rects
+
+
+@dataclass(frozen=True, kw_only=True)
 class Seams:
     """groups: flat pixel ids on the image border that hold one surface point (seam mates)."""
 
@@ -477,6 +584,7 @@ def _frames(v, name: str, ctx: _Context) -> int:
 @dataclass(frozen=True, kw_only=True)
 class Sideband:
     """A geometry video's sideband. frame_types: one letter (I, P, B) per display frame.
+    atlas: the charts' places (several charts in one image; None: one chart filling the image).
     chart: the chart summary (informative: gvb info); attachments: role -> attachment file name.
     version: the format version it was read from (not compared, not written: files get FORMAT_VERSION)."""
 
@@ -487,6 +595,7 @@ class Sideband:
     frames: int = _json(_frames)
     frame_types: str = _packed(_TYPES)
     mesh: Mesh = _nested(Mesh)
+    atlas: AtlasLayout | None = _json(_atlas, default=None, v2=True)
     seams: Seams = _nested(Seams)
     cut_nodes: tuple[CutNode, ...] = _packed(_CUT_NODES)
     chart: dict = _json(_chart, default_factory=dict)
@@ -584,18 +693,27 @@ def _from_v1(obj: dict, ctx: _Context) -> Sideband:
     return dataclasses.replace(sb, version=1)
 
 
-def _border_pixels(v, name: str, size: int, min_len: int, seen: set, other: str) -> None:
-    """A list of distinct flat pixel ids on the image's border, none of them in ``seen`` (the
-    pixels of the ``other`` lists before it; updated)."""
+def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, seen: set, other: str) -> None:
+    """A list of distinct flat pixel ids on the border of one chart of rects (K, 3) (one chart: the
+    image's border), none of them in ``seen`` (the pixels of the ``other`` lists before it; updated)."""
     mine: set = set()
+    home = None
     for i, p in enumerate(_list(v, name, min_len)):
         if not _is_int(p):
             raise _Bad(f"{name}[{i}] = {p!r} must be an integer pixel index")
         if not 0 <= p < size * size:
             raise _Bad(f"{name}[{i}] = {p} is outside the {size}x{size} image")
         r, c = divmod(p, size)
-        if r not in (0, size - 1) and c not in (0, size - 1):
-            raise _Bad(f"{name}[{i}] = {p} (row {r}, column {c}) is not on the image border")
+        k = 0 if len(rects) == 1 else int(_chart_of(np.array([p]), size, rects)[0])
+        if k < 0:
+            raise _Bad(f"{name}[{i}] = {p} (row {r}, column {c}) is in no chart")
+        if home is not None and k != home:
+            raise _Bad(f"{name}[{i}] = {p} is in chart {k}, the {other}'s first pixel in chart {home}")
+        home = k
+        r0, c0, s = rects[k].tolist()
+        if r not in (r0, r0 + s - 1) and c not in (c0, c0 + s - 1):
+            where = "the image border" if len(rects) == 1 else f"the border of chart {k}"
+            raise _Bad(f"{name}[{i}] = {p} (row {r}, column {c}) is not on {where}")
         if p in mine:
             raise _Bad(f"{name} repeats a pixel ({p})")
         if p in seen:
@@ -605,21 +723,26 @@ def _border_pixels(v, name: str, size: int, min_len: int, seen: set, other: str)
 
 
 def _relations(sb: Sideband) -> None:
-    """The checks that involve several fields: the box, seams and cut-nodes on the border and
-    disjoint, the coding order and references."""
+    """The checks that involve several fields: the box, seams and cut-nodes on one chart's border
+    and disjoint (cut-nodes of an atlas on its 2^L grid), the coding order and references."""
     lo, hi = sb.quantization.bbox_min, sb.quantization.bbox_max
     for i in range(3):
         if lo[i] > hi[i]:
             raise _Bad(f"quantization.bbox_min[{i}] = {lo[i]} > bbox_max[{i}] = {hi[i]}")
         if not math.isfinite(hi[i] - lo[i]):
             raise _Bad(f"quantization box side {i} ({lo[i]} .. {hi[i]}) is too large for float64")
-    size = sb.image.size
+    size, rects = sb.image.size, chart_rects(sb)
     seen: set = set()
     for g, group in enumerate(sb.seams.groups):
-        _border_pixels(group, f"seams.groups[{g}]", size, 2, seen, "seam group")
+        _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group")
     seen = set()
+    unit = 1 if sb.atlas is None else 1 << sb.atlas.levels
     for c, node in enumerate(sb.cut_nodes):
-        _border_pixels(node.pixels, f"cut_nodes[{c}].pixels", size, 1, seen, "cut-node")
+        _border_pixels(node.pixels, f"cut_nodes[{c}].pixels", size, rects, 1, seen, "cut-node")
+        off = [p for p in node.pixels if (p // size) % unit or (p % size) % unit]
+        if off:
+            raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
+                       f"{sb.atlas.levels}")
     _check_coding(sb.coding, sb.frame_types)
 
 
@@ -673,17 +796,16 @@ def parse_header(data: bytes, path) -> dict:
     return side
 
 
-def _max_values(frames: int, size: int) -> int:
+def _max_values(frames: int, border: int) -> int:
     """The most int32 values the arrays of a valid sideband with this header hold: per frame a type,
     a place in the order, up to 2 references with 12 coefficients each; seams and cut-nodes (counts,
-    lengths, pixels) cover the 4 (N - 1) border pixels at most once each."""
-    border = 4 * (size - 1)
+    lengths, pixels) cover the charts' `border` pixels (4 (N - 1) for one chart) at most once each."""
     return 28 * frames + 2 + 4 * border
 
 
-def _inflate(data: bytes, frames: int, size: int) -> _Cursor:
+def _inflate(data: bytes, frames: int, size: int, rects: np.ndarray) -> _Cursor:
     """The arrays' int32 values, inflated no further than a valid sideband of this header needs."""
-    most = 4 * _max_values(frames, size)
+    most = 4 * _max_values(frames, int(_border_offsets(rects)[-1]))
     inflate = zlib.decompressobj()
     try:
         raw = inflate.decompress(data, most + 1)
@@ -707,7 +829,9 @@ def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
     # the header's image side and frame count bound the arrays: read (and check) them first
     size = _image_size(_get(_obj(obj, "image"), "size", "image"), "image.size", ctx)
     frames = _frames(_get(obj, "frames", ""), "frames", ctx)
-    ctx.arrays = _inflate(arrays, frames, size)
+    ctx.values["image.size"] = size
+    rects = _full_image(size) if "atlas" not in obj else _atlas(obj["atlas"], "atlas", ctx).rects
+    ctx.arrays = _inflate(arrays, frames, size, rects)
     sb = _read(Sideband, obj, "", ctx)
     left = len(ctx.arrays.values) - ctx.arrays.at
     if left:
@@ -795,6 +919,8 @@ def json_bytes(obj: dict, path=None) -> bytes:
 
 
 def _plain(v):
+    if dataclasses.is_dataclass(v):
+        return _plain(dataclasses.asdict(v))
     if isinstance(v, dict):
         return {k: _plain(x) for k, x in v.items()}
     return [_plain(x) for x in v] if isinstance(v, (tuple, list)) else v

@@ -206,9 +206,7 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
     if n_parts <= 1:
         chart = build_chart(anim, chart_grid(size, levels), options, max_grid=size - 1 if levels is None else None,
                             progress=say)
-        scale = pixel_scale(chart, size)
-        return Atlas(size=size, levels=int(np.log2(scale)),
-                     charts=(AtlasChart(chart, np.arange(anim.n_vertices, dtype=np.int64), 0, 0, size),))
+        return single_atlas(chart, size)
     parts = [part_animation(anim, anim.faces[labels == i]) for i in range(n_parts)]
     say(f"cutting {n_parts} parts")
     cuts = [cut_chart(sub, options) for sub, _ in parts]
@@ -229,6 +227,13 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
         charts.append(AtlasChart(chart, vertices, int(offsets[i, 0]) * unit, int(offsets[i, 1]) * unit,
                                  int(g) * unit + 1))
     return Atlas(size=size, levels=lv, charts=tuple(charts))
+
+
+def single_atlas(chart: Chart, size: int) -> Atlas:
+    """The atlas of one chart (over all lift.shape[1] vertices) filling the N x N image."""
+    n_vertices = chart.lift.shape[1]
+    return Atlas(size=size, levels=int(np.log2(pixel_scale(chart, size))),
+                 charts=(AtlasChart(chart, np.arange(n_vertices, dtype=np.int64), 0, 0, size),))
 
 
 def atlas_levels(min_grids: np.ndarray, size: int, levels: int | None, source) -> int:

@@ -12,6 +12,7 @@ from typing import Iterable
 
 import numpy as np
 
+from .atlas import atlas_grid_mesh
 from .gridmesh import grid_mesh
 
 
@@ -39,15 +40,17 @@ def decimate(image: np.ndarray, level: int) -> np.ndarray:
     return image[::step, ::step]
 
 
-def level_cost(size: int, seam_groups, level: int) -> dict:
+def level_cost(size: int, seam_groups, level: int, rects: np.ndarray | None = None) -> dict:
     """What decoding one frame at `level` gives and costs, from the header alone.
 
     {"level", "size", "vertices", "triangles", "mesh_bytes", "image_bytes"}: the welded output
     mesh; the memory of one decoded frame's float64 positions (M, 3); and of the float64 geometry
     image (N, N, 3) the decoder holds while reading it (always at full size: the codecs decode
-    every level). seam_groups: the sideband's (flat pixel ids).
+    every level). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
+    side), None for one chart filling the image.
     """
-    mesh = grid_mesh(size, seam_groups, step=1 << level)
+    mesh = (grid_mesh(size, seam_groups, step=1 << level) if rects is None
+            else atlas_grid_mesh(size, rects, seam_groups, step=1 << level))
     n = level_size(size, level)
     return {"level": level, "size": n, "vertices": int(len(mesh.vertex_pixels)), "triangles": int(len(mesh.faces)),
             "mesh_bytes": int(len(mesh.vertex_pixels) * 3 * 8), "image_bytes": int(size * size * 3 * 8)}

@@ -69,19 +69,58 @@ def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: 
     """The input texture (H, W, C) uint8, addressed by uv (U, 2) through faces_uv (F, 3), as an
     (R, R, C) uint8 image over the chart's square (bilinear; clamped at the image's edges, and
     repeating for coordinates outside [0, 1], as tiled textures expect)."""
-    import cv2
-
     parent, weights = parent_faces(chart, faces)
     tri, bary = texel_grid(chart, resolution)
     w = np.einsum("rci,rcij->rcj", bary, weights[tri])  # (R, R, 3) over the parent's corners
     corner_uv = uv[faces_uv[parent[tri]]]  # (R, R, 3, 2)
-    st = np.einsum("rcj,rcjk->rck", w, corner_uv)
+    return remap_texture(texture, np.einsum("rcj,rcjk->rck", w, corner_uv))
+
+
+def remap_texture(texture: np.ndarray, st: np.ndarray) -> np.ndarray:
+    """The input texture (H, W, C) uint8 read at st (R, R, 2), its (s, t) coordinates of every
+    texel (row 0 at the top): (R, R, C) uint8, bilinear, repeating outside [0, 1]."""
+    import cv2
+
+    resolution = st.shape[0]
     st = np.where((st < 0) | (st > 1), np.mod(st, 1.0), st)
     h, wid = texture.shape[:2]
     map_x = (st[..., 0] * wid - 0.5).astype(np.float32)
     map_y = ((1 - st[..., 1]) * h - 0.5).astype(np.float32)
     out = cv2.remap(np.ascontiguousarray(texture), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(resolution, resolution, -1).squeeze(-1) if texture.ndim == 2 else out
+
+
+def resample_atlas_texture(atlas, labels: np.ndarray, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
+                           texture: np.ndarray, resolution: int) -> np.ndarray:
+    """resample_texture for an atlas (gim/atlas.py): each chart's part (faces labelled k, labels
+    (F,)) into the chart's rectangle of the R x R texel space, so that the grid mesh's UVs
+    (column, row) / (N - 1) of the whole image address it; texels between charts copy the nearest
+    chart texel. One chart filling the image gives resample_texture's image."""
+    from scipy import ndimage
+
+    if len(atlas.charts) == 1:
+        return resample_texture(atlas.charts[0].chart, faces, uv, faces_uv, texture, resolution)
+    r, n = resolution, atlas.size
+    st = np.full((r, r, 2), np.nan)  # row 0 at v = 0 here; flipped at the end
+    for k, c in enumerate(atlas.charts):
+        mine = np.flatnonzero(labels == k)
+        parent, weights = parent_faces(c.chart, np.searchsorted(c.vertices, faces[mine]))
+        x0, y0 = (int(np.ceil(o / (n - 1) * r - 0.5)) for o in (c.col, c.row))
+        x1, y1 = (int(np.floor((o + c.side - 1) / (n - 1) * r - 0.5)) for o in (c.col, c.row))
+        m = min(x1 - x0, y1 - y0, r - 1 - x0, r - 1 - y0) + 1
+        if m < 1:
+            continue
+        scale = (c.side - 1) / c.chart.grid
+        texel_uv = (c.chart.uv * scale + [c.col, c.row]) / (n - 1) * r - 0.5 - [x0, y0]
+        tri, bary = rasterize(texel_uv, c.chart.faces, m)
+        w = np.einsum("pi,pij->pj", bary, weights[tri])
+        corner_uv = uv[faces_uv[mine[parent[tri]]]]  # (m*m, 3, 2)
+        st[y0:y0 + m, x0:x0 + m] = np.einsum("pj,pjk->pk", w, corner_uv).reshape(m, m, 2)
+    empty = np.isnan(st[..., 0])
+    if empty.any():
+        _, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+        st = st[ri, ci]
+    return remap_texture(texture, st[::-1])
 
 
 def colors_image(sampling: sp.csr_matrix, colors: np.ndarray, size: int) -> np.ndarray:

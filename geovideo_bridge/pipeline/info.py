@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import os
 
-from ..container.sideband import Sideband, to_json
+from ..container.sideband import Sideband, chart_rects, to_json
+from ..gim.atlas import packing_efficiency
 from ..gim.levels import level_cost
 from .frames import non_b_frames
 from .unpack import levels_of, open_packed
@@ -37,9 +38,20 @@ def file_info(path) -> dict:
         "chart": sideband.chart,
         "version": sideband.version,
         "attachments": sorted(sideband.attachments),
-        "levels": [level_cost(sideband.image.size, sideband.seams.groups, k) for k in range(levels_of(sideband) + 1)],
+        "atlas": atlas_info(sideband),
+        "levels": [level_cost(sideband.image.size, sideband.seams.groups, k,
+                              None if sideband.atlas is None else sideband.atlas.rects)
+                   for k in range(levels_of(sideband) + 1)],
         "rates": frame_rates(sideband),
     }
+
+
+def atlas_info(sideband: Sideband) -> dict:
+    """The charts of a file: {"charts": K, "sides": [pixels a side of each], "packing_efficiency":
+    chart pixels / N^2, "levels": L} (one chart filling the image for a file without an atlas)."""
+    rects = chart_rects(sideband)
+    return {"charts": len(rects), "sides": rects[:, 2].tolist(),
+            "packing_efficiency": packing_efficiency(sideband.image.size, rects), "levels": levels_of(sideband)}
 
 
 def frame_rates(sideband: Sideband) -> list[dict]:

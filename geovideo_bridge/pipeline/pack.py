@@ -13,40 +13,81 @@ import numpy as np
 
 from ..animation import Animation
 from ..atomic import AtomicOutput
-from ..chart.chart import Chart, ChartOptions, build_chart, chart_grid, pixel_scale, stretch_summary
+from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
+from ..chart.io import load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.sequence import Coded, Plan, encode_sequence
-from ..container.sideband import (Codec as CodecPart, Coding, CutNode, Image, Mesh, Quantization, Seams, Sideband,
-                                  check, encode_sideband, json_bytes, to_json)
+from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
+                                  Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
+from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
+                         atlas_vertex_places, build_atlas, packing_efficiency, single_atlas, surface_area)
 from ..gim.quantize import quantize, sequence_bbox
-from ..gim.sampling import sampling_matrix
-from ..gim.seams import cut_nodes, seam_groups
+from ..repair import DEFAULT_TOLERANCE, Prepared, choose_size, prepare
 from ..presets import load_preset
 from .info import bits_per_vertex
 from .rate import quality_knob, search_rate
 from .unpack import Progress, decode_codes
 
 
-def make_sideband(anim: Animation, chart: Chart, size: int, preset: dict, codec: Codec, lo, hi, bits: int,
-                  attachments: dict | None = None) -> Sideband:
-    """The sideband (schema in container/sideband.py) of a packed animation before coding: every
-    frame an I-frame, in display order. attachments: role -> attachment file name."""
-    n = anim.n_frames
+def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, hi, bits: int,
+                  attachments: dict | None = None, n_input_vertices: int | None = None,
+                  n_input_faces: int | None = None) -> Sideband:
+    """The sideband (schema in container/sideband.py) of a packed, prepared animation before coding:
+    every frame an I-frame, in display order. attachments: role -> attachment file name;
+    n_input_vertices / n_input_faces: the input's (default: the prepared animation's)."""
+    anim, size, n = prep.anim, atlas.size, prep.anim.n_frames
+    stored = anim.n_vertices if n_input_vertices is None else n_input_vertices
     return Sideband(
         codec=CodecPart(name=codec.name, lossless=bool(preset.get("lossless", codec.lossless)), preset=preset["name"]),
         image=Image(size=size),
         quantization=Quantization(bits=bits, bbox_min=tuple(float(x) for x in lo), bbox_max=tuple(float(x) for x in hi)),
         fps=float(anim.fps), frames=n, frame_types="I" * n,
-        mesh=Mesh(vertices=anim.n_vertices, faces=anim.n_faces),
-        seams=Seams(groups=tuple(tuple(g) for g in seam_groups(chart, size))),
-        cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in cut_nodes(chart, size)),
-        chart={**chart.info, "lod_levels": int(np.log2(pixel_scale(chart, size))),
-               "stretch_all_frames": frames_stretch(chart, anim)},
+        mesh=Mesh(vertices=prep.n_welded, faces=anim.n_faces if n_input_faces is None else n_input_faces,
+                  stored_vertices=None if stored == prep.n_welded else stored),
+        atlas=atlas_layout(atlas),
+        seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
+        cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
+        chart=chart_summary(atlas, anim),
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
+
+
+def atlas_layout(atlas: Atlas) -> AtlasLayout | None:
+    """The sideband's atlas part; None for one chart filling the image (the single-chart file)."""
+    if len(atlas.charts) == 1 and tuple(atlas.rects[0]) == (0, 0, atlas.size):
+        return None
+    return AtlasLayout(levels=atlas.levels, charts=tuple(ChartRect(**c) for c in atlas_sideband(atlas)["charts"]))
+
+
+def chart_summary(atlas: Atlas, anim: Animation) -> dict:
+    """The sideband's chart summary: one chart's info, lod_levels and stretch_all_frames; for
+    several, the same keys over all charts (stretch area-weighted, worst face the worst of any) and
+    per chart its stretch in "charts"."""
+    if len(atlas.charts) == 1:
+        chart = atlas.charts[0].chart
+        return {**chart.info, "lod_levels": atlas.levels, "stretch_all_frames": frames_stretch(chart, anim.positions)}
+    per = [frames_stretch(c.chart, anim.positions[:, c.vertices], every=True) for c in atlas.charts]
+    area = np.array([max(surface_area(c.chart.lift @ anim.positions[0, c.vertices], c.chart.faces), 1e-300)
+                     for c in atlas.charts])
+    weights = area / area.sum()
+    every = weights @ np.array([p["per_frame"] for p in per])
+    first = atlas.charts[0].chart.info
+    return {"cut": first.get("cut"), "param": first.get("param"), "param_frame": first.get("param_frame", 0),
+            "parts": len(atlas.charts), "lod_levels": atlas.levels,
+            "cut_steps": int(sum(c.chart.info.get("cut_steps", 0) for c in atlas.charts)),
+            "cut_edges": int(sum(c.chart.info.get("cut_edges", 0) for c in atlas.charts)),
+            "segments": int(sum(c.chart.info.get("segments", 0) for c in atlas.charts)),
+            "mean_l2_stretch": float(weights @ [c.chart.info["mean_l2_stretch"] for c in atlas.charts]),
+            "max_l2_stretch": float(max(c.chart.info["max_l2_stretch"] for c in atlas.charts)),
+            "packing_efficiency": packing_efficiency(atlas.size, atlas.rects),
+            "stretch_all_frames": {"mean": float(every.mean()), "worst": float(every.max()),
+                                   "worst_frame": int(every.argmax())},
+            "charts": [{"mean_l2_stretch": float(c.chart.info["mean_l2_stretch"]),
+                        "max_l2_stretch": float(c.chart.info["max_l2_stretch"]),
+                        "worst_frame_stretch": p["worst"]} for c, p in zip(atlas.charts, per)]}
 
 
 def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
@@ -61,22 +102,27 @@ def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
     return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options))
 
 
-def frames_stretch(chart: Chart, anim: Animation) -> dict:
-    """Mean L2 stretch of the chart in every frame, summarized: mean, worst and the worst frame."""
-    per_frame = np.array([x["mean_l2_stretch"] for x in stretch_summary(chart, anim.positions)])
-    return {"mean": float(per_frame.mean()), "worst": float(per_frame.max()), "worst_frame": int(per_frame.argmax())}
+def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> dict:
+    """Mean L2 stretch of the chart in every frame of positions (T, V, 3), summarized: mean, worst
+    and the worst frame (and with every, "per_frame": the T values)."""
+    per_frame = np.array([x["mean_l2_stretch"] for x in stretch_summary(chart, positions)])
+    out = {"mean": float(per_frame.mean()), "worst": float(per_frame.max()), "worst_frame": int(per_frame.argmax())}
+    return {**out, "per_frame": per_frame} if every else out
 
 
 @dataclass
 class PackResult:
-    """What pack made. seconds: chart, setup (sampling, seams), rate_search (the extra passes of
-    --bpv), encode (the final coding pass with the container)."""
+    """What pack made. seconds: repair (weld, repair, parts), chart, setup (sampling, seams),
+    rate_search (the extra passes of --bpv), encode (the final coding pass with the container);
+    atlas: the charts it coded on; prepared: the welded, repaired input (repair.prepare)."""
 
     path: Path
     bytes: int
     bpv: float
     sideband: Sideband
     seconds: dict
+    atlas: Atlas | None = None
+    prepared: Prepared | None = None
 
 
 def coding_plan(settings: dict, overrides: dict) -> Plan:
@@ -92,19 +138,77 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
                 options=options)
 
 
-def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 257, chart: Chart | None = None,
-         chart_options: ChartOptions = ChartOptions(), levels: int | None = None, sidecar: bool = False,
-         overrides: dict | None = None, keep_connectivity: bool = False, say: Callable[[str], None] | None = None,
-         progress: Progress | None = None) -> PackResult:
-    """Pack anim into out_path (.mkv): chart, sample, quantize, code (with prediction), attach the sideband.
+def prepare_input(anim: Animation, weld_tolerance: float | None, say: Callable[[str], None]) -> Prepared:
+    """repair.prepare, with the weld tolerance used (relative and absolute) and each repair in the log."""
+    prep = prepare(anim, weld_tolerance)
+    if weld_tolerance is None:
+        say("not welded (--no-weld)")
+    else:
+        say(f"weld tolerance {weld_tolerance:g} of the bounding-box diagonal = {prep.tolerance:.3g} model units")
+    for line in prep.log:
+        say(line)
+    return prep
 
-    chart: a chart computed before (build_chart / load_chart); else one is built with
-    chart_options on a boundary grid that leaves `levels` levels of detail (default: 65 coarsest).
+
+def one_part(prep: Prepared) -> None:
+    """GvbError unless the prepared input is one part (what a saved chart, gvb chart, holds)."""
+    if prep.parts.count > 1:
+        raise GvbError(f"the welded input has {prep.parts.describe()}; a saved chart holds one part: pack it "
+                       "without --chart (pack charts every part into one image)", prep.anim.source)
+
+
+def image_size(prep: Prepared, size: int | None, say: Callable[[str], None]) -> int:
+    """The given size, or repair.choose_size's for the prepared input (said, with why)."""
+    if size is not None:
+        return size
+    size, why = choose_size(prep.n_welded, prep.parts.count)
+    say(f"image size {why}; --size changes it")
+    return size
+
+
+def input_atlas(prep: Prepared, chart: Chart | Atlas | str | os.PathLike | None, size: int,
+                chart_options: ChartOptions, levels: int | None, say: Callable[[str], None]) -> Atlas:
+    """The atlas pack codes on: a given one, one chart (a Chart, or a chart file from gvb chart,
+    checked against the prepared mesh), or one chart per part built now (gim/atlas.py)."""
+    anim = prep.anim
+    if isinstance(chart, Atlas):
+        if chart.size != size or sum(len(c.vertices) for c in chart.charts) != anim.n_vertices:
+            raise GvbError(f"the atlas given is for another mesh or size ({chart.size}x{chart.size}); the prepared "
+                           f"input has {anim.n_vertices} vertices at {size}x{size}", anim.source)
+        return chart
+    if isinstance(chart, (str, os.PathLike)):
+        chart = load_chart(chart, anim)
+    if chart is not None:
+        if chart.lift.shape[1] != anim.n_vertices:
+            raise GvbError(f"the chart is for a mesh of {chart.lift.shape[1]} vertices, the welded input has "
+                           f"{anim.n_vertices}; make the chart with gvb chart (which welds alike) or pack with "
+                           "--no-weld", anim.source)
+        return single_atlas(chart, size)
+    say(f"cutting and parametrizing {anim.n_vertices} vertices"
+        + (f" in {prep.parts.count} parts" if prep.parts.count > 1 else "") + f" onto {size}x{size}")
+    # default levels may give way to fewer when the cut has many segments; explicit ones may not
+    return build_atlas(anim, prep.parts.labels, size, chart_options, levels, progress=say)
+
+
+def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | None = None,
+         chart: Chart | Atlas | str | os.PathLike | None = None, chart_options: ChartOptions = ChartOptions(),
+         levels: int | None = None, sidecar: bool = False, overrides: dict | None = None,
+         keep_connectivity: bool = False, weld_tolerance: float | None = DEFAULT_TOLERANCE,
+         say: Callable[[str], None] | None = None, progress: Progress | None = None) -> PackResult:
+    """Pack anim into out_path (.mkv): weld and repair, chart every part, pack the charts into one
+    image, sample, quantize, code (with prediction), attach the sideband.
+
+    weld_tolerance: vertices that coincide within it (relative to the bounding-box diagonal) in
+    every frame are one surface point (None: no weld); bits per vertex count welded vertices.
+    size: the image side (None: repair.choose_size's for the welded input). chart: a chart of the
+    prepared (welded) mesh (build_chart / load_chart, or a gvb chart file), or an atlas
+    (gim/atlas.py build_atlas); else one is built with chart_options on a grid that leaves `levels`
+    levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
-    the knob is searched for). keep_connectivity stores the input's faces and each vertex's place
-    in the image (for unpack's original connectivity). A texture (anim.uv, faces_uv, texture) and
-    vertex colours go in once, resampled into the chart's parametrization. Lossless presets are
-    verified by decoding. Nothing is written at out_path unless every step succeeds.
+    the knob is searched for). keep_connectivity stores the input's faces and each input vertex's
+    place in the image (for unpack's original connectivity). A texture (anim.uv, faces_uv, texture)
+    and vertex colours go in once, resampled into the charts' parametrization. Lossless presets
+    are verified by decoding. Nothing is written at out_path unless every step succeeds.
     """
     say = say or (lambda msg: None)
     overrides = overrides or {}
@@ -116,20 +220,24 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
     if not out_path.parent.is_dir():
         raise GvbError("the output folder does not exist", out_path.parent)
     t0 = time.perf_counter()
-    if chart is None:
-        say(f"cutting and parametrizing {anim.n_vertices} vertices onto {size}x{size}")
-        # default levels may give way to fewer when the cut has many segments; explicit ones may not
-        chart = build_chart(anim, chart_grid(size, levels), chart_options,
-                            max_grid=size - 1 if levels is None else None, progress=say)
-    t_chart = time.perf_counter() - t0
+    prep = prepare_input(anim, weld_tolerance, say)
+    size = image_size(prep, size, say)
+    chart_grid(size, levels)  # GvbError for a bad size or levels
+    t_repair = time.perf_counter() - t0
+    atlas = input_atlas(prep, chart, size, chart_options, levels, say)
+    if len(atlas.charts) > 1:
+        say(f"packed {len(atlas.charts)} charts into {size}x{size}: {100 * packing_efficiency(size, atlas.rects):.1f} % "
+            f"of the pixels, {atlas.levels} levels of detail")
+    t_chart = time.perf_counter() - t0 - t_repair
     t1 = time.perf_counter()
-    sampling = sampling_matrix(chart, anim.n_vertices, size)
-    lo, hi = sequence_bbox(anim.positions)
-    attachments, listed = static_attachments(anim, chart, sampling, size, keep_connectivity)
-    base = make_sideband(anim, chart, size, settings, codec, lo, hi, bits, listed)
+    positions = prep.anim.positions
+    sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
+    lo, hi = sequence_bbox(positions)
+    attachments, listed = static_attachments(anim, prep, atlas, sampling, keep_connectivity, say)
+    base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
 
     def codes_of(t: int) -> np.ndarray:
-        return quantize((sampling @ anim.positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
+        return quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
 
     atomic = AtomicOutput(out_path)
     with atomic:
@@ -144,7 +252,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
         if overrides.get("bpv") is not None:
-            target = overrides["bpv"] * anim.n_vertices * anim.n_frames / 8
+            target = overrides["bpv"] * prep.n_welded * anim.n_frames / 8
             plan = search_rate(write, plan, quality_knob(settings["codec"]), target, settings, say)
         t2 = time.perf_counter()
         nbytes, sideband, coded = write(plan, progress)
@@ -154,8 +262,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int = 2
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
-                      seconds={"chart": t_chart, "setup": t_setup, "rate_search": t2 - t1 - t_setup,
-                               "encode": t_encode})
+                      seconds={"repair": t_repair, "chart": t_chart, "setup": t_setup,
+                               "rate_search": t2 - t1 - t_setup, "encode": t_encode}, atlas=atlas, prepared=prep)
 
 
 def texture_resolution(texture: np.ndarray, size: int) -> int:
@@ -163,25 +271,27 @@ def texture_resolution(texture: np.ndarray, size: int) -> int:
     return int(min(2048, max(size - 1, *texture.shape[:2])))
 
 
-def static_attachments(anim: Animation, chart: Chart, sampling, size: int,
-                       keep_connectivity: bool) -> tuple[list[tuple[str, str, bytes]], dict[str, str]]:
+def static_attachments(anim: Animation, prep: Prepared, atlas: Atlas, sampling, keep_connectivity: bool,
+                       say: Callable[[str], None]) -> tuple[list[tuple[str, str, bytes]], dict[str, str]]:
     """(attachments [(name, MIME, bytes)], the sideband's attachments: role -> file name) for what
-    does not change over time: texture, vertex colours, the original connectivity."""
+    does not change over time: texture, vertex colours, the original connectivity (of the input
+    anim, each vertex placed through the weld map)."""
     from ..formats.texture import png_bytes
     from ..gim import original, texture
 
     files, listed = [], {}
-    if anim.texture is not None and anim.uv is not None and anim.faces_uv is not None:
-        r = texture_resolution(anim.texture, size)
-        image = texture.resample_texture(chart, anim.faces, anim.uv, anim.faces_uv, anim.texture, r)
+    size, welded = atlas.size, prep.anim
+    if welded.texture is not None and welded.uv is not None and welded.faces_uv is not None:
+        r = texture_resolution(welded.texture, size)
+        image = texture.resample_atlas_texture(atlas, prep.parts.labels, welded.faces, welded.uv, welded.faces_uv, welded.texture, r)
         files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["texture"] = texture.TEXTURE_ATTACHMENT
-    if anim.colors is not None:
-        image = texture.colors_image(sampling, anim.colors, size)
+    if welded.colors is not None:
+        image = texture.colors_image(sampling, welded.colors, size)
         files.append((texture.COLORS_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["colors"] = texture.COLORS_ATTACHMENT
     if keep_connectivity:
-        places = original.vertex_places(chart, anim.n_vertices, size)
+        places = atlas_vertex_places(atlas, welded.n_vertices)[np.maximum(prep.vertex_map, 0)]
         files.append((original.ATTACHMENT, original.MIME, original.encode(anim.faces, places, size)))
         listed["connectivity"] = original.ATTACHMENT
     return files, listed

@@ -14,6 +14,7 @@ from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
 from ..errors import GvbError
+from ..gim.atlas import atlas_grid_mesh
 from ..gim.gridmesh import GridMesh, grid_mesh
 from ..gim.levels import decimate, level_size, max_level
 from ..gim.quantize import dequantize
@@ -39,8 +40,19 @@ def read_header(path, limits: Limits | None = None) -> Sideband:
 
 
 def levels_of(sideband: Sideband) -> int:
-    """The coarsest level of detail a file offers (gim/levels.py max_level)."""
+    """The coarsest level of detail a file offers: its atlas's levels, or for one chart filling the
+    image gim/levels.py max_level."""
+    if sideband.atlas is not None:
+        return sideband.atlas.levels
     return max_level(sideband.image.size, (p for node in sideband.cut_nodes for p in node.pixels))
+
+
+def file_grid_mesh(sideband: Sideband, level: int = 0) -> GridMesh:
+    """The grid mesh of a file's charts at a level of detail, from the sideband alone."""
+    step = 1 << level
+    if sideband.atlas is None:
+        return grid_mesh(sideband.image.size, sideband.seams.groups, step)
+    return atlas_grid_mesh(sideband.image.size, sideband.atlas.rects, sideband.seams.groups, step)
 
 
 @dataclass
@@ -129,7 +141,7 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
         return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
                       faces=faces, uv=None, faces_uv=None, grid=None, texture=None,  # the texture needs grid UVs
                       colors=None if colors_img is None else original.sample(decimate(colors_img, level), places))
-    grid = grid_mesh(size, sideband.seams.groups, step=1 << level)
+    grid = file_grid_mesh(sideband, level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
