@@ -232,6 +232,9 @@ def cmd_info(args) -> int:
         + f" ({info['bytes'] * 8 / info['frames'] / 1000:.1f} kbit/frame)",
         f"sideband:    {_sideband_bytes(info['sideband_bytes'], info['bytes'])}",
         f"seams:       {info['seam_groups']} seam-mate groups, {info['cut_nodes']} cut-nodes",
+        *([f"parts:       {info['atlas']['charts']} charts, {100 * info['atlas']['packing_efficiency']:.1f} % of the "
+           f"image packed; sides {', '.join(map(str, info['atlas']['sides'][:12]))}"
+           f"{' ...' if info['atlas']['charts'] > 12 else ''}"] if info["atlas"]["charts"] > 1 else []),
         f"bounding box: {info['quantization']['bbox_min']} .. {info['quantization']['bbox_max']}",
     ]
     if c:

@@ -195,9 +195,7 @@ BAD_INPUTS = {
     "frame-faces-differ": case_frame_faces_differ,
     "nan-npz": case_nan_npz,
     "nan-obj": case_nan_obj,
-    "non-manifold-edge": case_non_manifold,
     "zero-frames": case_zero_frames,
-    "two-pieces": case_two_pieces,
     "moebius": case_moebius,
     "pc2-without-base": case_pc2_without_base,
 }
@@ -222,6 +220,21 @@ def test_bad_input_is_one_line_error_and_no_output(tmp_path, capsys, case):
     assert [ln for ln in lines if ln.startswith("gvb: error: ")] == lines[-1:]
     assert all(ln.startswith("gvb: ") for ln in lines)
     assert list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize("case, logged", [(case_non_manifold, r"non-manifold edge|sheet|split"),
+                                           (case_two_pieces, r"2 parts: 2 closed")])
+def test_inputs_once_refused_are_repaired_or_packed_as_parts(tmp_path, capsys, case, logged):
+    """A non-manifold edge is repaired, two pieces become two charts of one image (issue 12)."""
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    args, _, _ = case(inputs)
+    rc, stdout, err = run_gvb(capsys, "pack", *args, "-o", str(tmp_path / "x.mkv"))
+    assert rc == 0, err
+    assert re.search(logged, err), err
+    assert "image size 129x129" in err  # chosen, and said why
+    rc, stdout, err = run_gvb(capsys, "unpack", str(tmp_path / "x.mkv"), "-o", str(tmp_path / "x.npz"))
+    assert rc == 0, err
 
 
 @pytest.mark.parametrize("size", ["100", "64", "5"])

@@ -84,6 +84,7 @@ def test_golden_files_are_small_and_cover_lossless_lossy_and_every_version():
     assert all(sb.version == GOLDEN["files"][name]["version"] for name, sb in read.items())
     assert all((DATA / name).stat().st_size < 100_000 for name in GOLDEN["files"])
     assert all("P" in sb.frame_types for sb in read.values() if sb.codec.name == "wavelet")  # prediction is covered
+    assert [name for name, sb in read.items() if sb.atlas is not None] == ["golden-v2-multipart.mkv"]  # several charts
     for old, new in (("golden-ffv1.mkv", "golden-v2-ffv1.mkv"), ("golden-wavelet.mkv", "golden-v2-wavelet.mkv")):
         # the same input in both versions: the same meshes (version 2 changed only how the sideband is stored)
         assert GOLDEN["files"][old]["positions_sha256"] == GOLDEN["files"][new]["positions_sha256"]

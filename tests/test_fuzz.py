@@ -293,7 +293,8 @@ def write_with_sideband(src: Path, header: bytes, arrays: bytes, out: Path) -> N
         write_mkv(src, header, out, extra)
     else:
         keys = [sb.frame_types[f] == "I" for f in sb.coding.order]
-        write_block_mkv(out, [b for _, b in read_blocks(src)], "V_GVB/WAVELET", SIZE, sb.fps, header, keys, extra)
+        write_block_mkv(out, [b for _, b in read_blocks(src)], "V_GVB/WAVELET", sb.image.size, sb.fps, header, keys,
+                        extra)
 
 
 def cli_info(path: Path) -> None:
@@ -304,18 +305,19 @@ def cli_info(path: Path) -> None:
         assert rc in (0, 2) and len(err.getvalue().splitlines()) <= 1, err.getvalue()
 
 
-@pytest.mark.parametrize("preset", ["wavelet", "ffv1-lossless"])
+@pytest.mark.parametrize("preset", ["wavelet", "ffv1-lossless", "multipart"])
 def test_mutated_sidebands(tmp_path, mkv, preset):
     """Version-2 sidebands with edited JSON headers and int32 arrays, written into real files: every
-    way of opening them reads or fails in one line."""
+    way of opening them reads or fails in one line (multipart: the golden file of two charts, whose
+    atlas and chart-border seams are mutated too)."""
     src = tmp_path / "src.mkv"
-    src.write_bytes(mkv[preset])
+    src.write_bytes(mkv[preset] if preset in mkv else (Path(__file__).parent / "data/golden-v2-multipart.mkv").read_bytes())
     header, arrays = open_gvb(src).sideband_parts()
     side, values = parse_header(header, src), array_values(arrays)
     out = tmp_path / "case.mkv"
     passed = []
 
-    @fuzz(200 if preset == "wavelet" else 40)
+    @fuzz({"wavelet": 200, "multipart": 100}.get(preset, 40))
     @given(edits=EDITS, array_edits=ARRAY_EDITS)
     def case(edits, array_edits):
         # allow_nan: a file may hold what gvb never writes

@@ -10,7 +10,9 @@ an older gvb stop decoding to the same meshes, so a golden file is never remade:
 
 - golden-ffv1.mkv, golden-wavelet.mkv: format version 1, made by gvb e4bd245 (this gvb writes
   version 2 and cannot make them again);
-- golden-v2-ffv1.mkv, golden-v2-wavelet.mkv: format version 2, made by this script.
+- golden-v2-ffv1.mkv, golden-v2-wavelet.mkv: format version 2, made by this script;
+- golden-v2-multipart.mkv: format version 2 with an atlas (two parts, a sphere and a torus, 4
+  frames, in one 65 x 65 image, wavelet-pb), made by this script.
 
 Without names the script makes the files of FILES that golden.json does not list yet; with names,
 those (on purpose: a format change). The other entries of golden.json stay as they are.
@@ -25,12 +27,25 @@ from pathlib import Path
 
 import numpy as np
 
+from geovideo_bridge.animation import Animation
 from geovideo_bridge.container.sideband import FORMAT_VERSION
 from geovideo_bridge.pipeline import pack, read_header, unpack
-from geovideo_bridge.samples import deforming_sphere
+from geovideo_bridge.samples import bending_torus, deforming_sphere
 
 HERE = Path(__file__).resolve().parent
-FILES = {f"golden-v{FORMAT_VERSION}-ffv1.mkv": "ffv1-lossless", f"golden-v{FORMAT_VERSION}-wavelet.mkv": "wavelet"}
+FILES = {f"golden-v{FORMAT_VERSION}-ffv1.mkv": ("ffv1-lossless", "sphere", 33),
+         f"golden-v{FORMAT_VERSION}-wavelet.mkv": ("wavelet", "sphere", 33),
+         f"golden-v{FORMAT_VERSION}-multipart.mkv": ("wavelet-pb", "two parts", 65)}
+
+
+def sample(name: str) -> Animation:
+    """The golden files' inputs: the sphere, or the sphere and a torus beside it (two parts)."""
+    sphere = deforming_sphere(frames=4, subdivisions=2)
+    if name == "sphere":
+        return sphere
+    torus = bending_torus(frames=4, major=16, minor=8)
+    return Animation(faces=np.concatenate([sphere.faces, torus.faces + sphere.n_vertices]),
+                     positions=np.concatenate([sphere.positions, torus.positions + [3.0, 0, 0]], axis=1))
 
 
 def digest(array: np.ndarray, dtype: str) -> str:
@@ -43,10 +58,9 @@ def main(names: list[str]) -> None:
     unknown = sorted(set(names) - set(FILES))
     if unknown:
         raise SystemExit(f"not a golden file this gvb makes: {', '.join(unknown)} (it makes {', '.join(FILES)})")
-    anim = deforming_sphere(frames=4, subdivisions=2)
     for name in names or [n for n in FILES if n not in doc["files"]]:
-        path, preset = HERE / name, FILES[name]
-        pack(anim, path, preset=preset, size=33)
+        path, (preset, what, size) = HERE / name, FILES[name]
+        pack(sample(what), path, preset=preset, size=size)
         d = unpack(path)
         doc["files"][name] = {"preset": preset, "version": read_header(path).version,
                               "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
