@@ -191,7 +191,7 @@ def pack_input(path: str, opts: BatchOptions, chart: Outcome, out: str) -> Row:
                   overrides=opts.overrides, keep_connectivity=opts.keep_connectivity,
                   weld_tolerance=opts.weld_tolerance)
     return Row(name=Path(out).stem, frames=anim.n_frames, bytes=result.bytes, bpv=result.bpv,
-               seconds=time.perf_counter() - t0)
+               seconds=time.perf_counter() - t0, chart="" if chart.value else "(own atlas)")
 
 
 # ----- the client side -----
@@ -293,7 +293,7 @@ def run_batch(client, inputs: list[str], outs: list[Path], opts: BatchOptions,
         elif found.message is not None:
             done(k, Row(name=outs[k].stem, status="failed", message=found.message, chart=chart_name))
         else:
-            found.value.chart = chart_name
+            found.value.chart = found.value.chart or chart_name  # an input of several parts: "(own atlas)"
             done(k, found.value)
     return rows
 

@@ -192,3 +192,18 @@ def test_sideband_atlas_is_checked(tmp_path):
     mixed = tuple(x for x in g if x not in (first_a, first_b)) + (tuple(first_a) + (first_b[0],),)
     with pytest.raises(GvbError, match="is in chart"):
         check(dataclasses.replace(sb, seams=dataclasses.replace(sb.seams, groups=mixed)), path, CODECS)
+
+
+def test_batch_packs_a_multi_part_input_on_its_own_atlas(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    import csv
+
+    anim = combine(PARTS["two closed"]())
+    np.savez(tmp_path / "pair.npz", positions=anim.positions, faces=anim.faces)
+    args = ["--size", "65", "-q"]
+    assert main(["batch", str(tmp_path / "pair.npz"), "-o", str(tmp_path / "out"), "--workers", "1", *args]) == 0
+    with open(tmp_path / "out" / "summary.csv", newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["status"] == "ok" and row["chart"] == "(own atlas)"
+    assert main(["pack", str(tmp_path / "pair.npz"), "-o", str(tmp_path / "single.mkv"), *args]) == 0
+    assert (tmp_path / "out" / "pair.mkv").read_bytes() == (tmp_path / "single.mkv").read_bytes()
