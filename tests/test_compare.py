@@ -22,6 +22,7 @@ from geovideo_bridge.compare.measure import eval_frames, frame_errors, vertex_er
 from geovideo_bridge.compare.render import opengl_works, render, view_of
 from geovideo_bridge.compare.runs import Context, Job, execute
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.gim.atlas import single_atlas
 from geovideo_bridge.samples import deforming_sphere, waving_sheet
 
 SIZE = 33
@@ -247,7 +248,7 @@ def test_jobs_in_processes_give_the_same_files(tmp_path):
     for workers in (1, 2):
         folder = tmp_path / f"w{workers}"
         folder.mkdir()
-        ctx = Context(anim, chart, SIZE, [0, 3], folder)
+        ctx = Context(anim, single_atlas(chart, SIZE), SIZE, [0, 3], folder)
         done = []
         runs[workers] = execute(ctx, jobs, workers, progress=lambda k, n: done.append((k, n)))
         assert done[-1] == (2, 2)
