@@ -9,7 +9,6 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from geovideo_bridge.cli import main
 from geovideo_bridge.coding import get_codec
 from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.formats import load_animation
@@ -57,7 +56,8 @@ def real(shared_data, tmp_path_factory, make_chart):
                 anim = replace(anim, positions=anim.positions[:n])
             assert anim.n_frames == n
             chart = make_chart(anim, SIZE)
-            result = pack(anim, folder / f"{name}.mkv", size=SIZE, chart=chart)
+            # the chart is of the input's own vertices: no weld (pcow's one duplicate pair would merge)
+            result = pack(anim, folder / f"{name}.mkv", size=SIZE, chart=chart, weld_tolerance=None)
             cache[name] = (anim, chart, result.path, unpack(result.path))
         return cache[name]
 
@@ -104,16 +104,13 @@ def test_real_boundary_loops_kept(real, name):
         boundary_loop_count(anim.faces, anim.n_vertices)
 
 
-def test_chicken_crossing_is_refused(shared_data, tmp_path, capsys):
-    src = shared_data / "chickenCrossing.npz"
-    out = tmp_path / "out"
-    out.mkdir()
-    rc = main(["pack", str(src), "-o", str(out / "chicken.mkv"), "--size", str(SIZE), "-q"])
-    stdout, err = capsys.readouterr()
-    assert rc == 2 and stdout == ""
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("gvb: error: ")
-    assert str(src) in lines[0]
-    assert "41 separate connected pieces" in lines[0]
-    assert "Traceback" not in err
-    assert list(out.iterdir()) == []
+def test_chicken_crossing_packs_its_41_parts_into_one_image(shared_data, tmp_path):
+    """Refused until issue 12; now 41 charts in one 257 x 257 image, lossless, every closed part watertight."""
+    anim = load_animation(shared_data / "chickenCrossing.npz")
+    anim = replace(anim, positions=anim.positions[::100])
+    r = pack(anim, tmp_path / "chicken.mkv", size=257)
+    assert r.sideband.atlas is not None and len(r.sideband.atlas.charts) == 41
+    d = unpack(r.path)
+    for t in (0, anim.n_frames - 1):
+        e = surface_distance(anim.positions[t], anim.faces, d.positions[t], d.faces, samples=DIST_SAMPLES)
+        assert e["rms_rel"] < 1e-3

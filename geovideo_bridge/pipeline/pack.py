@@ -176,13 +176,15 @@ def input_atlas(prep: Prepared, chart: Chart | Atlas | str | os.PathLike | None,
             raise GvbError(f"the atlas given is for another mesh or size ({chart.size}x{chart.size}); the prepared "
                            f"input has {anim.n_vertices} vertices at {size}x{size}", anim.source)
         return chart
-    if isinstance(chart, (str, os.PathLike)):
+    if isinstance(chart, (str, os.PathLike)):  # from gvb chart: made on the prepared mesh (fingerprint checked)
         chart = load_chart(chart, anim)
-    if chart is not None:
-        if chart.lift.shape[1] != anim.n_vertices:
-            raise GvbError(f"the chart is for a mesh of {chart.lift.shape[1]} vertices, the welded input has "
-                           f"{anim.n_vertices}; make the chart with gvb chart (which welds alike) or pack with "
-                           "--no-weld", anim.source)
+        return single_atlas(chart, size)
+    if chart is not None:  # made for the input's own vertices: only where the weld and repair kept them
+        same = (len(prep.vertex_map) == anim.n_vertices and np.array_equal(prep.vertex_map, np.arange(anim.n_vertices)))
+        if not same or chart.lift.shape[1] != anim.n_vertices:
+            raise GvbError(f"the chart is for a mesh of {chart.lift.shape[1]} vertices in the input's order; welding "
+                           f"and repairing gave {anim.n_vertices} vertices in another: chart the prepared input "
+                           "(gvb chart welds alike) and pass it as a chart file or an atlas, or do not weld", anim.source)
         return single_atlas(chart, size)
     say(f"cutting and parametrizing {anim.n_vertices} vertices"
         + (f" in {prep.parts.count} parts" if prep.parts.count > 1 else "") + f" onto {size}x{size}")
@@ -200,9 +202,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
 
     weld_tolerance: vertices that coincide within it (relative to the bounding-box diagonal) in
     every frame are one surface point (None: no weld); bits per vertex count welded vertices.
-    size: the image side (None: repair.choose_size's for the welded input). chart: a chart of the
-    prepared (welded) mesh (build_chart / load_chart, or a gvb chart file), or an atlas
-    (gim/atlas.py build_atlas); else one is built with chart_options on a grid that leaves `levels`
+    size: the image side (None: repair.choose_size's for the welded input). chart: a gvb chart file
+    (made on the prepared mesh), a Chart of anim's own vertices (refused where the weld or repair
+    changed them), or an atlas of the prepared mesh (gim/atlas.py build_atlas / single_atlas); else one is built with chart_options on a grid that leaves `levels`
     levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
     the knob is searched for). keep_connectivity stores the input's faces and each input vertex's
