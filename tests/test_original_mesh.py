@@ -126,8 +126,7 @@ def test_a_split_mesh_comes_back_with_its_own_vertices(tmp_path):
     split = dataclasses.replace(anim, faces=np.arange(len(corners)).reshape(-1, 3), positions=anim.positions[:, corners])
     prep = prepare(split)
     assert prep.anim.n_vertices == anim.n_vertices
-    pack(prep.anim, tmp_path / "split.mkv", size=65, keep_connectivity=True,
-         layout=original.Layout(split, prep.vertex_map))
+    pack(split, tmp_path / "split.mkv", size=65, keep_connectivity=True)  # pack welds it as prepare does
     d = unpack(tmp_path / "split.mkv", original_connectivity=True)
     assert d.positions.shape == split.positions.shape and np.array_equal(d.faces, split.faces)
     assert kg_error(split.positions, d.positions) < 1.0

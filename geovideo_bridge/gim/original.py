@@ -56,15 +56,6 @@ class Original:
     material: str | None = None
 
 
-@dataclass(frozen=True)
-class Layout:
-    """The input as it was read, when the animation packed is its weld (repair.prepare):
-    anim, and vertex_map (V_in,) the packed vertex of each input vertex (-1: in no face)."""
-
-    anim: Animation
-    vertex_map: np.ndarray
-
-
 def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
     """(V, 2) float64 (column, row) pixel coordinates of each original vertex in an N x N image.
 
