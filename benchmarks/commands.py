@@ -6,8 +6,8 @@
 Every command runs in a fresh interpreter (imports included), `--repeat` times per tree, the trees
 interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
 for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
-per input (with the first tree) and passed to every pack with --chart, as a user coding one
-sequence many ways does. Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
+per input and tree and passed to every pack with --chart, as a user coding one
+sequence many ways does (one chart per tree: chart files need not be readable across versions). Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
 and the bundled sphere sample. The files each tree writes are compared byte for byte.
 """
 
@@ -58,8 +58,10 @@ def run(tree: Path, command: str) -> float:
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", code, *argv[1:], "-q"] if argv[1] in ("pack", "unpack")
-                          else [sys.executable, "-c", code, *argv[1:]], env=env, capture_output=True, text=True)
+    quiet = ["-q"] if argv[1] in ("pack", "unpack") else []
+    # -P: the working folder does not go before PYTHONPATH, so the tree's package is the one imported
+    proc = subprocess.run([sys.executable, "-P", "-c", code, *argv[1:], *quiet], env=env, capture_output=True,
+                          text=True)
     seconds = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{tree}: {command} failed: {proc.stderr.strip().splitlines()[-1:]}")
@@ -84,12 +86,12 @@ def main() -> int:
         for name, path in inputs():
             if args.only and name not in args.only:
                 continue
-            import numpy as np  # noqa: F401  (frame count below)
             from geovideo_bridge.formats import load_animation
 
             frames = load_animation(path).n_frames
-            chart = f"{tmp}/{name}-chart.npz"
-            run(trees[0], f"gvb chart {path} --size {args.size} -o {chart}")
+            charts = [f"{tmp}/{name}-chart-{k}.npz" for k in range(len(trees))]
+            for tree, chart in zip(trees, charts):
+                run(tree, f"gvb chart {path} --size {args.size} -o {chart}")
             written: dict[tuple[int, str], str] = {}
             jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
             for label, cmd, src in jobs:
@@ -98,7 +100,7 @@ def main() -> int:
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
-                        times[k].append(run(tree, cmd.format(**{"in": path, "chart": chart, "out": out,
+                        times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out,
                                                                 "file": file})))
                         if src is None:
                             written[(k, label)] = out + ".mkv"
