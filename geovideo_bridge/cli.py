@@ -171,7 +171,7 @@ def cmd_unpack(args) -> int:
     stream = iter_unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
                          original_connectivity=args.original_connectivity)
     r = stream.reader
-    # frames go from the decoder to the writer one at a time (obj, ply, pc2): bounded memory
+    # frames go from the decoder to the writer one at a time (obj, ply, pc2, mdd): bounded memory
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
     with progress_bar("decoding and writing", args.quiet) as bar:
         written = write_animation(args.output, r.faces, frames, r.uv, r.faces_uv, args.format, stream.fps,
@@ -458,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
     up.add_argument("input")
     up.add_argument("-o", "--output", required=True,
-                    help="output folder (obj, ply) or file (npz, glb, usd, pc2; vat: OUT.glb with its texture and JSON)")
+                    help="output folder (obj, ply) or file (npz, glb, usd, pc2, mdd; vat: OUT.glb with its texture and JSON)")
     up.add_argument("--format", choices=OUTPUT_FORMATS, default="obj")
     up.add_argument("--vat-format", choices=VAT_FORMATS,
                     help="--format vat: the position texture as png16 (default), exr-half or exr-float")

@@ -16,7 +16,7 @@ from PIL import Image
 
 from geovideo_bridge import cli
 from geovideo_bridge.errors import GvbError
-from geovideo_bridge.formats import (OUTPUT_FORMATS, load_animation, output_target, write_animation,
+from geovideo_bridge.formats import (OUTPUT_FORMATS, FrameStream, load_animation, output_target, write_animation,
                                      write_mdd)
 from geovideo_bridge.formats import glbwrite
 
@@ -91,7 +91,7 @@ def rot_z(deg):
 # ---------------------------------------------------------------- round trips
 
 def test_output_formats_and_targets(tmp_path):
-    assert OUTPUT_FORMATS == ("obj", "ply", "npz", "glb", "usd", "pc2", "vat")
+    assert OUTPUT_FORMATS == ("obj", "ply", "npz", "glb", "usd", "pc2", "mdd", "vat")
     assert output_target(tmp_path / "v", "vat") == tmp_path / "v.glb"
     assert output_target(tmp_path / "a", "glb") == tmp_path / "a.glb"
     assert output_target(tmp_path / "a.usda", "usd") == tmp_path / "a.usda"
@@ -397,12 +397,12 @@ def test_point_cache_round_trip_with_textured_base(tmp_path, cache):
         anim = load_animation(written[0], base=written[1], fps=24.0)
         assert anim.fps == 24.0
     else:
-        mdd = write_mdd(tmp_path / "c.mdd", pos, fps=25.0)
-        raw = mdd.read_bytes()
+        written = write_animation(tmp_path / "c", faces, FrameStream(iter(pos), *pos.shape[:2]), uv, faces_uv,
+                                  "mdd", 25.0, texture=tex)  # streamed, as unpack hands it over
+        assert [p.name for p in written] == ["c.mdd", "c.obj", "c.mtl", "c.png"]
+        raw = written[0].read_bytes()
         assert struct.unpack(">ii", raw[:8]) == (5, 42) and len(raw) == 8 + 4 * 5 + pos.size * 4
-        written = write_animation(tmp_path / "base", faces, pos[:1], uv, faces_uv, "pc2", 30.0,
-                                  texture=tex)
-        anim = load_animation(mdd, base=written[1])
+        anim = load_animation(written[0], base=written[1])
         assert anim.fps == pytest.approx(25.0)  # from the evenly spaced times
     np.testing.assert_array_equal(anim.faces, faces)
     np.testing.assert_array_equal(anim.positions, pos.astype(np.float32))

@@ -203,7 +203,7 @@ def test_the_python_api_round_trips(tmp_path):
         gvb.no_such_name  # noqa: B018
 
 
-@pytest.mark.parametrize("fmt", ["pc2", "obj", "glb"])
+@pytest.mark.parametrize("fmt", ["pc2", "mdd", "obj", "glb"])
 def test_cli_unpack_streams_frames_into_the_writer(packed, tmp_path, fmt):
     from geovideo_bridge.formats import load_animation
 
@@ -211,8 +211,9 @@ def test_cli_unpack_streams_frames_into_the_writer(packed, tmp_path, fmt):
     full = unpack(path, frames="0:5")
     out = tmp_path / "stream"
     assert cli.main(["unpack", str(path), "-o", str(out), "--frames", "0:5", "--format", fmt, "-q"]) == 0
-    target = {"pc2": tmp_path / "stream.pc2", "obj": out, "glb": tmp_path / "stream.glb"}[fmt]
-    back = load_animation(target, base=tmp_path / "stream.obj" if fmt == "pc2" else None)
+    target = {"pc2": tmp_path / "stream.pc2", "mdd": tmp_path / "stream.mdd", "obj": out,
+              "glb": tmp_path / "stream.glb"}[fmt]
+    back = load_animation(target, base=tmp_path / "stream.obj" if fmt in ("pc2", "mdd") else None)
     assert back.positions.shape[0] == full.positions.shape[0]
     from scipy.spatial import cKDTree
 

@@ -22,7 +22,7 @@ from ..errors import GvbError
 from ..extras import require
 from .frames import FrameStream
 
-OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2", "vat")
+OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2", "mdd", "vat")
 VAT_FORMATS = ("png16", "exr-half", "exr-float")  # --format vat: the position texture
 GLTF_SUFFIXES = (".gltf", ".glb")
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
@@ -88,12 +88,12 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
 def output_target(out: str | Path, fmt: str) -> Path:
     """What write_animation(out, ..., fmt) writes: the folder for obj / ply; for the one-file
     formats the file (out/animation.EXT for a folder `out`, EXT appended to a name without it;
-    for pc2 the .pc2 file, with its base mesh .obj beside it; for vat the .glb mesh, with its
+    for pc2 / mdd the point cache, with its base mesh .obj beside it; for vat the .glb mesh, with its
     texture and remap JSON beside it)."""
     out = Path(out)
     if fmt in ("obj", "ply"):
         return out
-    ext = {"npz": ".npz", "glb": ".glb", "usd": ".usd", "pc2": ".pc2", "vat": ".glb"}.get(fmt)
+    ext = {"npz": ".npz", "glb": ".glb", "usd": ".usd", "pc2": ".pc2", "mdd": ".mdd", "vat": ".glb"}.get(fmt)
     if ext is None:
         raise GvbError(f"unknown output format {fmt!r} (expected one of: "
                        f"{', '.join(OUTPUT_FORMATS)})", out)
@@ -104,12 +104,14 @@ def output_target(out: str | Path, fmt: str) -> Path:
     return target if target.suffix.lower() in keep else target.with_name(target.name + ext)
 
 
-def write_pc2_with_base(target: Path, faces: np.ndarray, positions: np.ndarray,
-                        uv: np.ndarray | None, faces_uv: np.ndarray | None,
-                        texture: np.ndarray | None, colors: np.ndarray | None) -> list[Path]:
-    """TARGET.pc2 (all frames, sample rate 1 frame) and its base mesh STEM.obj (frame 0, with
-    uv; STEM.mtl and STEM.png with a texture). Returns the written paths, the .pc2 first."""
+def write_cache_with_base(target: Path, fmt: str, faces: np.ndarray, positions: np.ndarray, fps: float,
+                          uv: np.ndarray | None, faces_uv: np.ndarray | None,
+                          texture: np.ndarray | None, colors: np.ndarray | None) -> list[Path]:
+    """A point cache TARGET (fmt "pc2": sample rate 1 frame; "mdd": times t / fps), frames streamed,
+    and its base mesh STEM.obj (frame 0, with uv; STEM.mtl and STEM.png with a texture). Returns
+    the written paths, the cache first."""
     from ..atomic import AtomicOutput
+    from .mdd import write_mdd
     from .objply import obj_mesh_files
     from .pc2 import write_pc2
 
@@ -118,7 +120,10 @@ def write_pc2_with_base(target: Path, faces: np.ndarray, positions: np.ndarray,
     with ExitStack() as outputs:
         for path, data in zip(paths, files.values()):
             Path(outputs.enter_context(AtomicOutput(path, suffix=path.suffix))).write_bytes(data)
-        write_pc2(target, positions)
+        if fmt == "mdd":
+            write_mdd(target, positions, fps)
+        else:
+            write_pc2(target, positions)
     return [target] + paths
 
 
@@ -130,7 +135,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                     material: str | None = None) -> list[Path]:
     """Write an animation; returns the written file paths.
 
-    faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply and pc2 then write
+    faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply, pc2 and mdd then write
     one frame at a time; vat reads it once), uv (U, 2) float in [0, 1] (v up) or None,
     faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top) or a
     texture.ImageFile (a PNG or JPEG file written as it is), used with uv; colors (N, 3|4) float
@@ -139,7 +144,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     "ply": folder of binary frame_0001.ply ...; "npz": one file (no texture or colours);
     "glb": one animated GLB (morph target per frame, STEP weights at fps; PNG embedded);
     "usd": one USD file (.usd, .usda or .usdc; points time-sampled at timeCodesPerSecond = fps;
-    OUT_STEM.png beside it); "pc2": OUT.pc2 with its base mesh OUT.obj; "vat": vertex animation
+    OUT_STEM.png beside it); "pc2" / "mdd": OUT.pc2 / OUT.mdd with its base mesh OUT.obj; "vat": vertex animation
     textures in OpenVAT's layout (formats/vat.py), OUT.glb, OUT_vat.png (vat_format "png16", the
     default) or OUT_vat.exr ("exr-half", "exr-float") and OUT-remap_info.json.
     The file names of the one-file formats follow output_target(out, fmt). Output is written
@@ -198,7 +203,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
             return write_vat(target, faces, positions, uv, faces_uv, fps, texture, colors, progress,
                              vat_format or "png16")
         else:
-            written = write_pc2_with_base(target, faces, positions, uv, faces_uv, texture, colors)
+            written = write_cache_with_base(target, fmt, faces, positions, fps, uv, faces_uv, texture, colors)
         if progress is not None:
             progress(positions.shape[0], positions.shape[0])
         return written

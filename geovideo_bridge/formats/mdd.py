@@ -76,14 +76,15 @@ def read_mdd(path: str | Path, base: str | Path | None, fps: float | None = None
 
 
 def write_mdd(path: str | Path, positions: np.ndarray, fps: float) -> Path:
-    """Write positions (T, P, 3) as an MDD file (float32 big-endian), times t / fps."""
-    pos = np.ascontiguousarray(positions, dtype=">f4")
-    if pos.ndim != 3 or pos.shape[2] != 3:
-        raise ValueError(f"positions must be T x P x 3, got shape {pos.shape}")
+    """Write positions (T, P, 3) as an MDD file (float32 big-endian), times t / fps, one frame at
+    a time (a FrameStream stays streamed). Returns the path."""
+    if positions.ndim != 3 or positions.shape[2] != 3:
+        raise ValueError(f"positions must be T x P x 3, got shape {positions.shape}")
+    n_frames, n_points = positions.shape[:2]
     path = Path(path)
-    times = (np.arange(pos.shape[0]) / fps).astype(">f4")
     with AtomicOutput(path, suffix=".mdd") as tmp, open(tmp, "wb") as f:
-        f.write(HEADER.pack(pos.shape[0], pos.shape[1]))
-        f.write(times.tobytes())
-        f.write(pos.tobytes())
+        f.write(HEADER.pack(n_frames, n_points))
+        f.write((np.arange(n_frames) / fps).astype(">f4").tobytes())
+        for t in range(n_frames):
+            f.write(np.ascontiguousarray(positions[t], dtype=">f4").tobytes())
     return path
