@@ -236,3 +236,11 @@ def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> I
             yield np.frombuffer(buf, dtype="<u2", count=size * height).reshape(height, size)
         else:
             yield np.frombuffer(buf, dtype="<u2").reshape(3, height, size).transpose(1, 2, 0)
+
+
+def keyframe_args(keyint: int | None) -> list[str]:
+    """ffmpeg's GOP options for a keyframe every ``keyint`` frames (all-intra for 1); none for None
+    (the encoder's own choice)."""
+    if keyint is None:
+        return []
+    return ["-g", str(keyint)] + (["-keyint_min", "1"] if keyint == 1 else [])

@@ -20,7 +20,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import encode_stream
+from ..ffmpeg import encode_stream, keyframe_args
 from .codec import Quality
 from .depth import PIX_FMT, TwelveBitCodec, to_12bit
 from .options import check_bool, check_int, check_rounded, merge_options
@@ -58,11 +58,7 @@ def _codec_args(opts: dict) -> list[str]:
         args += ["-crf", "0", "-aom-params", "lossless=1", "-lag-in-frames", "0"]
     else:
         args += ["-crf", str(opts["crf"])]
-    if opts["keyint"] is not None:
-        args += ["-g", str(opts["keyint"])]
-        if opts["keyint"] == 1:
-            args += ["-keyint_min", "1"]
-    return args
+    return args + keyframe_args(opts["keyint"])
 
 
 class Av1(TwelveBitCodec):

@@ -19,7 +19,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import encode_stream
+from ..ffmpeg import encode_stream, keyframe_args
 from .codec import Quality
 from .depth import PIX_FMT, TwelveBitCodec, to_12bit
 from .options import check_bool, check_int, check_rounded, merge_options
@@ -50,11 +50,7 @@ def _codec_args(opts: dict) -> list[str]:
     args = ["-c:v", "libvpx-vp9", "-profile:v", "3", "-deadline", "good", "-cpu-used", str(opts["cpu-used"]),
             "-threads", str(THREADS), "-row-mt", "1", "-tile-columns", "0", "-b:v", "0"]
     args += ["-lossless", "1"] if opts["lossless"] else ["-crf", str(opts["crf"])]
-    if opts["keyint"] is not None:
-        args += ["-g", str(opts["keyint"])]
-        if opts["keyint"] == 1:
-            args += ["-keyint_min", "1"]
-    return args
+    return args + keyframe_args(opts["keyint"])
 
 
 class Vp9(TwelveBitCodec):
