@@ -7,7 +7,7 @@ Every command runs in a fresh interpreter (imports included), `--repeat` times p
 interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
 for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
 per input and tree and passed to every pack with --chart, as a user coding one
-sequence many ways does (one chart per tree: chart files need not be readable across versions). Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
+sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
 and the bundled sphere sample. The files each tree writes are compared byte for byte.
 """
 
@@ -28,10 +28,10 @@ SHARED = ROOT.parent / "shared" / "data"
 
 # (label, input name, command template); {in} input, {chart} its chart, {out} an output path
 PACKS = [
-    ("pack ffv1-lossless", "gvb pack {in} --chart {chart} -p ffv1-lossless -o {out}.mkv"),
-    ("pack wavelet --bpv 4", "gvb pack {in} --chart {chart} -p wavelet --bpv 4 -o {out}.mkv"),
-    ("pack wavelet-pb --bpv 2", "gvb pack {in} --chart {chart} -p wavelet-pb --bpv 2 -o {out}.mkv"),
-    ("pack x265-crf --bpv 2", "gvb pack {in} --chart {chart} -p x265-crf --bpv 2 -o {out}.mkv"),
+    ("pack ffv1-lossless", "gvb pack {in} --chart {chart} --size {size} -p ffv1-lossless -o {out}.mkv"),
+    ("pack wavelet --bpv 4", "gvb pack {in} --chart {chart} --size {size} -p wavelet --bpv 4 -o {out}.mkv"),
+    ("pack wavelet-pb --bpv 2", "gvb pack {in} --chart {chart} --size {size} -p wavelet-pb --bpv 2 -o {out}.mkv"),
+    ("pack x265-crf --bpv 2", "gvb pack {in} --chart {chart} --size {size} -p x265-crf --bpv 2 -o {out}.mkv"),
 ]
 # run on the file the pack of the same preset wrote
 UNPACKS = [
@@ -100,7 +100,7 @@ def main() -> int:
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
-                        times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out,
+                        times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out, "size": args.size,
                                                                 "file": file})))
                         if src is None:
                             written[(k, label)] = out + ".mkv"
