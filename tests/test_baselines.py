@@ -7,8 +7,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.compare.baselines import (draco_connectivity_bytes, draco_runs, pca_decode, pca_encode,
-                                               pca_runs, raw_decode, raw_encode, raw_run)
+from geovideo_bridge.compare import pca
+from geovideo_bridge.compare.baselines import (NAIVE_PCA, careful_pca_runs, draco_connectivity_bytes, draco_runs,
+                                               pca_decode, pca_encode, pca_runs, raw_decode, raw_encode, raw_run)
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.samples import bending_torus, deforming_sphere
@@ -64,7 +65,7 @@ def test_pca_all_components_far_better_than_one(anim):
 def test_pca_run_decodes_from_its_bytes_alone(anim):
     eval_frames = [0, 5]
     (run,) = pca_runs(anim, [1e9], eval_frames)
-    assert run.name == "pca" and run.params["k"] == T
+    assert run.name == NAIVE_PCA and run.params["k"] == T
     data = pca_encode(anim.positions, anim.faces, run.params["k"])
     assert len(data) == run.bytes
     assert run.bpv == pytest.approx(bpv_of(run.bytes, anim), rel=1e-12)
@@ -100,6 +101,93 @@ def test_pca_k_grows_with_bpv(anim):
     runs = pca_runs(anim, [40, 60, 80, 120], [0])
     ks = [r.params["k"] for r in runs]
     assert ks == sorted(ks) and ks[0] < ks[-1]
+
+
+# ---------------------------------------------------------------- the careful PCA
+
+@pytest.fixture(scope="module")
+def torus() -> Animation:
+    return bending_torus(frames=24, major=32, minor=12)
+
+
+def rms(anim: Animation, meshes) -> float:
+    """RMS vertex error of a run's decoded evaluation meshes (all frames evaluated)."""
+    return float(np.sqrt(np.mean([((v - anim.positions[t]) ** 2).sum(1).mean() for t, (v, _) in enumerate(meshes)])))
+
+
+def test_symbol_streams_round_trip():
+    rng = np.random.default_rng(3)
+    for x in (np.zeros(50, np.int64), rng.laplace(0, 3, 4000).round().astype(np.int64),
+              np.r_[rng.integers(-3, 4, 100), 5_000_000, -5]):
+        data = pca.encode_symbols(x)
+        back = pca.decode_symbols(pca._Reader(data), len(x))
+        assert np.array_equal(back, x)
+    assert len(pca.encode_symbols(np.zeros(1000, np.int64))) == 1
+    small = rng.laplace(0, 2, 10000).round()
+    assert len(pca.encode_symbols(small)) < len(pca.encode_symbols(small * 8))  # the model fits the spread
+
+
+def test_faces_round_trip(torus):
+    data = pca.encode_faces(torus.faces)
+    assert np.array_equal(pca.decode_faces(pca._Reader(data), torus.n_faces), torus.faces)
+    assert len(data) < torus.faces.astype(np.int32).nbytes / 2
+
+
+def test_mesh_prediction_is_exact_and_predicts(torus):
+    pred = pca.mesh_predictor(torus.faces, torus.n_vertices)
+    assert len(pred.roots) == 1 and sum(map(len, pred.layers)) == torus.n_vertices
+    codes = np.rint(torus.positions[0] / 1e-4).astype(np.int64)  # a smooth field over the mesh
+    res = pred.residuals(codes)
+    assert np.array_equal(pred.codes(res), codes)
+    assert np.abs(res).mean() < np.abs(codes - codes.mean(0).round()).mean() / 10
+    noise = np.random.default_rng(0).integers(-9, 10, (torus.n_vertices, 4))
+    assert np.array_equal(pred.codes(pred.residuals(noise)), noise)
+
+
+def test_prediction_with_separate_parts_and_a_loose_vertex():
+    a, b = bending_torus(frames=1, major=12, minor=6), deforming_sphere(frames=1, subdivisions=1)
+    faces = np.concatenate([a.faces, b.faces + a.n_vertices])
+    n = a.n_vertices + b.n_vertices + 1  # the last vertex is in no face
+    pred = pca.mesh_predictor(faces, n)
+    assert len(pred.roots) == 3 and n - 1 in pred.roots
+    codes = np.random.default_rng(2).integers(-100, 100, (n, 3))
+    assert np.array_equal(pred.codes(pred.residuals(codes)), codes)
+
+
+@pytest.mark.parametrize("layout", [0, 1])
+def test_careful_pca_decodes_from_its_bytes_and_estimates_its_error(torus, layout):
+    (choice, data), = pca.search(torus.positions, torus.faces, [3.0], layouts=(layout,))
+    assert choice.layout == layout and choice.k >= 1 and len(data) == choice.bytes
+    code = pca.decode(bytes(data))
+    assert code.k == choice.k and np.array_equal(code.faces, torus.faces)
+    decoded = np.stack([code.frame(t) for t in range(torus.n_frames)])
+    mse = np.mean((decoded - torus.positions) ** 2)
+    assert mse == pytest.approx(choice.mse, rel=0.05)  # independent component errors: a close estimate
+    with pytest.raises(ValueError):
+        pca.decode(data[:-3])
+
+
+def test_careful_pca_lands_within_the_target_and_gains_with_rate(torus):
+    targets = [0.5, 1.0, 2.0, 4.0]
+    runs = careful_pca_runs(torus, targets, list(range(torus.n_frames)))
+    for run, target in zip(runs, targets):
+        assert run.name == "pca" and run.bpv <= target and run.bpv > 0.7 * target
+        assert run.bpv == pytest.approx(bpv_of(run.bytes, torus), rel=1e-12)
+        assert run.params["layout"] in pca.LAYOUTS and run.params["connectivity_bytes"] > 0
+        assert all(np.array_equal(f, torus.faces) for _, f in run.meshes)
+    errors = [rms(torus, r.meshes) for r in runs]
+    assert errors == sorted(errors, reverse=True) and errors[-1] < errors[0] / 8
+    (choice, data), = pca.search(torus.positions, torus.faces, [2.0])  # the run's bytes are the search's
+    assert len(data) == runs[2].bytes
+    assert np.array_equal(pca.decode(data).frame(5), runs[2].meshes[5][0])
+
+
+def test_careful_pca_beats_the_naive_one_at_equal_rate(torus):
+    frames = list(range(torus.n_frames))
+    naive_runs = pca_runs(torus, [4.0, 8.0, 16.0], frames)
+    for naive, careful in zip(naive_runs, careful_pca_runs(torus, [r.bpv for r in naive_runs], frames)):
+        assert careful.bpv <= naive.bpv
+        assert rms(torus, careful.meshes) < rms(torus, naive.meshes) / 4  # at least 12 dB better
 
 
 def nearest(a: np.ndarray, b: np.ndarray) -> float:
@@ -157,7 +245,8 @@ def test_raw_is_exact(anim):
 
 
 def test_bad_eval_frame_names_the_source(anim):
-    for call in (lambda: pca_runs(anim, [4], [T]), lambda: draco_runs(anim, [11], [-1]),
+    for call in (lambda: pca_runs(anim, [4], [T]), lambda: careful_pca_runs(anim, [4], [T]),
+                 lambda: draco_runs(anim, [11], [-1]),
                  lambda: raw_run(anim, [T + 3])):
         with pytest.raises(GvbError, match="sample:sphere"):
             call()

@@ -159,7 +159,8 @@ def test_every_run_is_measured_on_the_same_frames(report):
     frames = doc["settings"]["eval_frames"]
     assert frames == eval_frames(anim.n_frames, 3)
     ok = [r for r in doc["runs"] if r["status"] == "ok"]
-    assert {r["family"] for r in ok} >= {"wavelet", "pca", "draco", "draco (connectivity once)", "raw float32",
+    assert {r["family"] for r in ok} >= {"wavelet", "pca", "pca 16-bit, no entropy coding", "draco",
+                                         "draco (connectivity once)", "raw float32",
                                          "uncoded 16-bit geometry video"}
     for r in ok:
         assert r["frames"] == frames and len(r["errors"]["psnr"]) == len(frames)
@@ -173,6 +174,9 @@ def test_the_kg_error_is_reported_where_the_connectivity_is_kept(report):
     ok = {r["name"]: r for r in doc["runs"] if r["status"] == "ok"}
     assert all(r["kg"] is None for r in ok.values() if r["family"].startswith("draco"))  # it reorders
     assert next(r for r in ok.values() if r["family"] == "raw float32")["kg"] < 1e-4  # float32 rounding
+    for family in ("pca", "pca 16-bit, no entropy coding"):
+        pca = sorted((r for r in ok.values() if r["family"] == family), key=lambda r: r["bpv"])
+        assert pca and pca[0]["kg"] >= pca[-1]["kg"] > 0
     wavelet = sorted((r for r in ok.values() if r["family"] == "wavelet"), key=lambda r: r["bpv"])
     assert wavelet[0]["kg"] > wavelet[1]["kg"] > 0  # more bits, less error
 
@@ -214,7 +218,8 @@ def test_claims_speak_in_words(report):
     out, _ = report
     doc = json.loads((out / "results.json").read_text())
     titles = [c["title"] for c in doc["claims"]]
-    assert titles[:2] == ["P-frames at 4 bpv vs I-frames only at 8 bpv", "Best geometry video at 2 bpv vs PCA at 8 bpv"]
+    assert titles[:3] == ["P-frames at 4 bpv vs I-frames only at 8 bpv", "Best geometry video at 2 bpv vs careful PCA at 8 bpv",
+                          "Best geometry video vs careful PCA at equal rate"]
     assert any(t.startswith("Bits vs draco") for t in titles)
     # no wavelet-i in this run: the P vs I claim cannot be checked, and says so
     assert doc["claims"][0]["holds"] is None and doc["claims"][0]["text"].startswith("not measured")
@@ -294,17 +299,33 @@ def test_pictures_show_a_codec_at_a_low_and_a_high_rate():
     assert [r.name for r in shown] == ["wavelet 1.0", "wavelet 8.0"]
 
 
-def test_pca_within_its_8_bpv_budget_stands_for_pca_at_8_bpv():
-    from geovideo_bridge.compare.claims import video_vs_pca
+def claim_runs(family, kind, points):
     from geovideo_bridge.compare.runs import Run
 
-    def run(family, kind, bpv, psnr):
-        return Run(name=f"{family} {bpv}", family=family, kind=kind, codec=family, bpv=bpv, bytes=1, n_frames=1,
-                   frames=[0], errors={"psnr": [psnr], "rms_pct": [0.1], "hausdorff_pct": [0.2]})
+    return [Run(name=f"{family} {bpv}", family=family, kind=kind, codec=family, bpv=bpv, bytes=1, n_frames=1,
+                frames=[0], errors={"psnr": [psnr], "rms_pct": [0.1], "hausdorff_pct": [0.2]}) for bpv, psnr in points]
 
-    videos = [run("wavelet", "video", 1.0, 58.0), run("wavelet", "video", 3.0, 66.0)]
-    pca = [run("pca", "baseline", 2.9, 34.5), run("pca", "baseline", 7.45, 50.7)]  # k + 1 would pass 8 bpv
-    found = video_vs_pca(videos + pca)
-    assert found["holds"] is True and "within 8 bpv (7.45 bpv" in found["text"] and "50.7 dB" in found["text"]
-    worse = [run("wavelet", "video", 1.0, 40.0), run("wavelet", "video", 3.0, 45.0)]
-    assert video_vs_pca(worse + pca)["holds"] is False
+
+def test_pca_below_8_bpv_bounds_pca_at_8_bpv_from_above():
+    from geovideo_bridge.compare.claims import video_vs_pca
+
+    pca = claim_runs("pca", "baseline", [(2.9, 34.5), (4.0, 50.7)])  # not measured at 8 bpv
+    found = video_vs_pca(claim_runs("wavelet", "video", [(1.0, 40.0), (3.0, 45.0)]) + pca)
+    assert found["holds"] is False and "at 4.00 bpv, its highest rate" in found["text"] and "50.7 dB" in found["text"]
+    better = video_vs_pca(claim_runs("wavelet", "video", [(1.0, 58.0), (3.0, 66.0)]) + pca)
+    assert better["holds"] is None and "says nothing" in better["text"]
+
+
+def test_equal_rate_claim_says_who_wins_and_by_how_much():
+    from geovideo_bridge.compare.claims import video_vs_pca_equal_rate
+
+    videos = claim_runs("wavelet", "video", [(0.5, 50.0), (1.0, 56.0), (2.0, 62.0)])
+    pca = claim_runs("pca", "baseline", [(0.5, 52.0), (1.0, 55.0), (2.0, 66.0)])
+    naive = claim_runs("pca 16-bit, no entropy coding", "baseline", [(0.5, 20.0), (2.0, 30.0)])
+    found = video_vs_pca_equal_rate(videos + pca + naive)
+    text = found["text"]
+    assert found["holds"] is False and "wins at 1 of 3 rates" in text
+    assert "at 0.50 bpv careful PCA 52.0 dB, wavelet 50.0 dB (PCA wins by 2.0 dB" in text
+    assert "at 1.00 bpv careful PCA 55.0 dB, wavelet 56.0 dB (wavelet wins by 1.0 dB" in text
+    assert "without entropy coding 25.0 dB" in text  # interpolated in log bpv
+    assert video_vs_pca_equal_rate(videos)["holds"] is None

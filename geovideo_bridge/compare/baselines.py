@@ -1,7 +1,9 @@
 """Baseline codecs that `gvb compare` measures geometry videos against, on the original connectivity.
 
-- PCA (Alexa & Mueller 2000, as in the paper's section 5.4): k principal components of the frames
-  (of the frames as given: Alexa & Mueller's affine pre-alignment to a reference frame is left out).
+- PCA coded with care (compare/pca.py: trajectory or shape PCA, one step for all scaled bases,
+  mesh prediction, delta coding over time, ANS; layout, step and k searched per target rate).
+- PCA as in the paper's section 5.4 (Alexa & Mueller 2000), "pca 16-bit, no entropy coding": k
+  principal components of the frames as given, every array at 16 bits and deflated, no prediction.
 - Draco per frame (DracoPy), counting every frame's file, or the connectivity only once.
 - Raw float32 positions.
 
@@ -20,7 +22,9 @@ import numpy as np
 
 from ..animation import Animation
 from ..errors import GvbError
+from . import pca
 
+NAIVE_PCA = "pca 16-bit, no entropy coding"
 QMAX = 65535  # 16-bit uniform quantization: code = round((x - lo) / step), step = (hi - lo) / QMAX
 DRACO_LEVEL = 7  # draco_encoder's default level (DracoPy's own default, 1, gave 16-37 % larger files on pcow)
 PCA_HEADER = struct.Struct("<4sIIII")  # magic, T, V, F, k
@@ -32,7 +36,7 @@ U32 = struct.Struct("<I")
 class BaselineRun:
     """One baseline at one setting: its size, its decoded evaluation frames and its speed."""
 
-    name: str  # "pca", "draco", "draco (connectivity once)", "raw float32"
+    name: str  # "pca", NAIVE_PCA, "draco", "draco (connectivity once)", "raw float32"
     params: dict  # e.g. {"k": 12} or {"qbits": 11}
     bytes: int  # everything its decoder needs for all T frames
     bpv: float  # bytes * 8 / (V * T)
@@ -270,26 +274,49 @@ def _bpv(n_bytes: int, anim: Animation) -> float:
     return n_bytes * 8 / (anim.n_vertices * anim.n_frames)
 
 
-def pca_runs(anim: Animation, bpvs: list[float], eval_frames: list[int]) -> list[BaselineRun]:
-    """One PCA run per target bpv, with the most components that fit the target (at least one)."""
-    _check_frames(anim, eval_frames)
-    wanted = set(eval_frames)
-    runs = []
-    for target in bpvs:
+def _decoded_runs(anim: Animation, name: str, streams, decode, eval_frames: list[int]) -> list[BaselineRun]:
+    """One run per (params, bytes, encode seconds) of streams, each decoded from its bytes alone
+    (every frame, timed; the evaluation frames kept)."""
+    wanted, runs = set(eval_frames), []
+    for params, data, encode_s in streams:
         start = time.perf_counter()
-        data = pca_encode_bpv(anim.positions, anim.faces, target)
-        encode_s = time.perf_counter() - start
-        start = time.perf_counter()
-        code = pca_decode(data)
+        code = decode(bytes(data))
         frames = {}
         for t in range(anim.n_frames):
             frame = code.frame(t)
             if t in wanted:
                 frames[t] = frame
         decode_s = time.perf_counter() - start
-        runs.append(BaselineRun("pca", {"k": code.k, "target_bpv": target}, len(data), _bpv(len(data), anim),
+        runs.append(BaselineRun(name, {"k": code.k, **params}, len(data), _bpv(len(data), anim),
                                 [(frames[t], code.faces) for t in eval_frames], encode_s, decode_s))
     return runs
+
+
+def pca_runs(anim: Animation, bpvs: list[float], eval_frames: list[int]) -> list[BaselineRun]:
+    """The naive PCA (NAIVE_PCA), one run per target bpv, with the most components that fit it (at least one)."""
+    _check_frames(anim, eval_frames)
+
+    def streams():
+        for target in bpvs:
+            start = time.perf_counter()
+            data = pca_encode_bpv(anim.positions, anim.faces, target)
+            yield {"target_bpv": target}, data, time.perf_counter() - start
+
+    return _decoded_runs(anim, NAIVE_PCA, streams(), pca_decode, eval_frames)
+
+
+def careful_pca_runs(anim: Animation, bpvs: list[float], eval_frames: list[int]) -> list[BaselineRun]:
+    """The careful PCA ("pca"), one run per target bpv: the best (layout, step, k) within the target
+    (compare/pca.search). One search serves every target; its time is each run's encode time."""
+    _check_frames(anim, eval_frames)
+    start = time.perf_counter()
+    found = pca.search(anim.positions, anim.faces, list(bpvs))
+    encode_s = time.perf_counter() - start
+    diag = float(np.linalg.norm(np.ptp(anim.positions.reshape(-1, 3), axis=0))) or 1.0
+    conn = len(pca.encode_faces(anim.faces))
+    streams = [({"layout": pca.LAYOUTS[c.layout], "step_pct": 100 * c.q / diag, "connectivity_bytes": conn,
+                 "target_bpv": target}, data, encode_s) for target, (c, data) in zip(bpvs, found)]
+    return _decoded_runs(anim, "pca", streams, pca.decode, eval_frames)
 
 
 def draco_runs(anim: Animation, qbits: list[int], eval_frames: list[int]) -> list[BaselineRun]:

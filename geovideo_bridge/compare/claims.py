@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from .baselines import NAIVE_PCA
 from .runs import UNCODED, Run
 
 Curve = tuple[np.ndarray, np.ndarray]  # (bpv ascending, mean PSNR dB)
@@ -89,30 +90,53 @@ def best_video_at(runs: list[Run], bpv: float) -> tuple[str, float] | None:
     return max(found, key=lambda fp: fp[1]) if found else None
 
 
+def video_vs_pca_equal_rate(runs: list[Run]) -> dict:
+    """Who wins at each rate the careful PCA was measured at: its PSNR against the best geometry
+    video's at the same bpv (interpolated), and the naive PCA's there for reference."""
+    title = "Best geometry video vs careful PCA at equal rate"
+    points = sorted((r.bpv, r.summary()["psnr_mean"]) for r in runs if r.family == "pca" and r.ok)
+    naive, words, wins = curve(runs, NAIVE_PCA), [], []
+    for bpv, pca in points:
+        best = best_video_at(runs, bpv)
+        if best is None:
+            continue
+        fam, video = best
+        who = f"PCA wins by {pca - video:.1f} dB" if pca > video else f"{fam} wins by {video - pca:.1f} dB"
+        old = psnr_at(naive, bpv)
+        words.append(f"at {bpv:.2f} bpv careful PCA {pca:.1f} dB, {fam} {video:.1f} dB ({who}"
+                     + (f"; the 16-bit PCA without entropy coding {old:.1f} dB)" if old is not None else ")"))
+        wins.append(video >= pca)
+    if not words:
+        return claim(title, "not measured: needs the careful PCA and a lossy geometry video at a common rate "
+                            f"(PCA {span(curve(runs, 'pca'))})", None)
+    summary = ("the geometry video wins at every rate" if all(wins) else
+               "the careful PCA wins at every rate" if not any(wins) else
+               f"the geometry video wins at {sum(wins)} of {len(wins)} rates")
+    return claim(title, "; ".join(words) + f". So {summary}.", all(wins))
+
+
 def video_vs_pca(runs: list[Run]) -> dict:
-    """The paper's claim: the geometry video at 2 bpv beats PCA at 8 bpv. Where PCA's smallest stream
-    is larger than 8 bpv, that stream stands in for it (PCA at 8 bpv could only be worse)."""
-    title = "Best geometry video at 2 bpv vs PCA at 8 bpv"
+    """The paper's claim: the geometry video at 2 bpv beats PCA at 8 bpv, checked against the careful
+    PCA. Where PCA was not measured around 8 bpv, its nearest stream bounds it: the smallest one
+    (above 8) from below, the largest one (below 8) from above."""
+    title = "Best geometry video at 2 bpv vs careful PCA at 8 bpv"
     best, c = best_video_at(runs, 2), curve(runs, "pca")
-    pca, where = psnr_at(c, 8), "at 8 bpv"
+    pca, where, side = psnr_at(c, 8), "at 8 bpv", 0
     if pca is None and len(c[0]) and c[0][0] > 8:
-        pca, where = float(c[1][0]), f"with its smallest stream, {c[0][0]:.2f} bpv (it cannot reach 8)"
-    elif pca is None and len(c[0]) and c[0][-1] < 8:  # k components fit 8 bpv, k + 1 would not
-        pca, where = float(c[1][-1]), f"within 8 bpv ({c[0][-1]:.2f} bpv: one more component passes 8)"
+        pca, where, side = float(c[1][0]), f"with its smallest stream, {c[0][0]:.2f} bpv (at 8 bpv only worse)", 1
+    elif pca is None and len(c[0]) and c[0][-1] < 8:
+        pca, where, side = float(c[1][-1]), f"at {c[0][-1]:.2f} bpv, its highest rate (at 8 bpv only better)", -1
     if best is None or pca is None:
         return claim(title, "not measured: needs a lossy geometry video at 2 bpv and PCA at 8 bpv "
                             f"(PCA {span(c)})", None)
     fam, a = best
-    at_8 = not where.startswith("with its smallest")  # PCA measured at (or within) 8 bpv
-    if a >= pca:
-        share = "a quarter of the bits" if at_8 else "less than a quarter of PCA's bits"
-        verdict = f"the claim holds: the geometry video is {a - pca:.1f} dB better with {share}"
-    elif at_8:
-        verdict = f"the claim does not hold here: PCA is {pca - a:.1f} dB better, with four times the bits"
+    if a >= pca and side >= 0:
+        verdict, holds = f"the claim holds: the geometry video is {a - pca:.1f} dB better with a quarter of the bits", True
+    elif a < pca and side <= 0:
+        verdict, holds = f"the claim does not hold: careful PCA is {pca - a:.1f} dB better", False
     else:
-        verdict = "this says nothing about PCA at 8 bpv"
-    return claim(title, f"{fam} at 2 bpv: {a:.1f} dB; PCA {where}: {pca:.1f} dB; {verdict}.",
-                 True if a >= pca else (False if at_8 else None))
+        verdict, holds = "this says nothing about PCA at 8 bpv", None
+    return claim(title, f"{fam} at 2 bpv: {a:.1f} dB; careful PCA {where}: {pca:.1f} dB; {verdict}.", holds)
 
 
 def video_vs_draco(runs: list[Run], draco: str) -> dict:
@@ -126,8 +150,9 @@ def video_vs_draco(runs: list[Run], draco: str) -> dict:
         if found:
             v_bpv, fam = min(found)
             ratios.append(v_bpv / d_bpv)
+            who = "Draco wins" if v_bpv > d_bpv else "the geometry video wins"
             words.append(f"at {psnr:.1f} dB {draco} takes {d_bpv:.2f} bpv, {fam} {v_bpv:.2f} bpv "
-                         f"({100 * v_bpv / d_bpv:.0f}%)")
+                         f"({100 * v_bpv / d_bpv:.0f}%: {who})")
     if not ratios:
         return claim(title, f"not measured: no {draco} run reaches a PSNR inside a geometry video's measured range",
                      None)
@@ -152,7 +177,7 @@ def lossless_floor(runs: list[Run]) -> dict | None:
 
 def all_claims(runs: list[Run]) -> list[dict]:
     """Every claim the runs allow a statement about, missing data said in words."""
-    out = [p_vs_i(runs), video_vs_pca(runs)]
+    out = [p_vs_i(runs), video_vs_pca(runs), video_vs_pca_equal_rate(runs)]
     out += [video_vs_draco(runs, d) for d in families(runs, "baseline", "all") if d.startswith("draco")]
     floor = lossless_floor(runs)
     return out + ([floor] if floor else [])

@@ -79,7 +79,7 @@ def plan_jobs(presets: list[str], opts: CompareOptions) -> list[Job]:
     if opts.baselines:
         if REFERENCE not in presets:
             jobs.append(Job("video", REFERENCE, hidden=True))
-        jobs += [Job("pca"), Job("draco"), Job("raw")]
+        jobs += [Job("pca"), Job("pca-naive"), Job("draco"), Job("raw")]
     return jobs
 
 
@@ -168,8 +168,8 @@ def document(anim: Animation, opts: CompareOptions, presets: list[str], frames: 
                             "the frame's bounding-box diagonal; PSNR = 20 log10(diagonal / RMS)",
                   "kg": "Karni & Gotsman: 100 ||A - A'|| / ||A - E(A)|| (Frobenius, E(A): each frame's centroid) "
                         "over the evaluated frames, on the input's own vertices: geometry videos read back at "
-                        "each vertex's place in the image (as unpack --original-connectivity), PCA and raw "
-                        "as decoded; none for Draco, which reorders vertices"},
+                        "each vertex's place in the image (as unpack --original-connectivity), both PCAs and raw "
+                        "as decoded; none for Draco, which reorders vertices and faces"},
     }
 
 

@@ -84,7 +84,8 @@ class Run:
 
 @dataclass(frozen=True)
 class Job:
-    """kind "video" (preset at target_bpv, None = once at the preset's own setting), "pca", "draco" or "raw"."""
+    """kind "video" (preset at target_bpv, None = once at the preset's own setting), "pca" (careful),
+    "pca-naive", "draco" or "raw"."""
 
     kind: str
     preset: str = ""
@@ -157,6 +158,8 @@ def baseline_runs(ctx: Context, job: Job) -> list[Run]:
     from . import baselines
 
     if job.kind == "pca":
+        found = baselines.careful_pca_runs(ctx.anim, list(ctx.bpvs), ctx.frames)
+    elif job.kind == "pca-naive":
         found = baselines.pca_runs(ctx.anim, list(ctx.bpvs), ctx.frames)
     elif job.kind == "draco":
         found = baselines.draco_runs(ctx.anim, list(ctx.draco_qbits), ctx.frames)
