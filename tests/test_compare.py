@@ -321,11 +321,13 @@ def test_equal_rate_claim_says_who_wins_and_by_how_much():
 
     videos = claim_runs("wavelet", "video", [(0.5, 50.0), (1.0, 56.0), (2.0, 62.0)])
     pca = claim_runs("pca", "baseline", [(0.5, 52.0), (1.0, 55.0), (2.0, 66.0)])
+    for r in pca:
+        r.bytes, r.params = 1000, {"connectivity_bytes": 100}  # a tenth of the stream
     naive = claim_runs("pca 16-bit, no entropy coding", "baseline", [(0.5, 20.0), (2.0, 30.0)])
     found = video_vs_pca_equal_rate(videos + pca + naive)
     text = found["text"]
     assert found["holds"] is False and "wins at 1 of 3 rates" in text
-    assert "at 0.50 bpv careful PCA 52.0 dB, wavelet 50.0 dB (PCA wins by 2.0 dB" in text
-    assert "at 1.00 bpv careful PCA 55.0 dB, wavelet 56.0 dB (wavelet wins by 1.0 dB" in text
+    assert "at 0.50 bpv careful PCA 52.0 dB (0.05 bpv of it the faces), wavelet 50.0 dB (PCA wins by 2.0 dB" in text
+    assert "at 1.00 bpv careful PCA 55.0 dB (0.10 bpv of it the faces), wavelet 56.0 dB (wavelet wins by 1.0" in text
     assert "without entropy coding 25.0 dB" in text  # interpolated in log bpv
     assert video_vs_pca_equal_rate(videos)["holds"] is None

@@ -91,19 +91,22 @@ def best_video_at(runs: list[Run], bpv: float) -> tuple[str, float] | None:
 
 
 def video_vs_pca_equal_rate(runs: list[Run]) -> dict:
-    """Who wins at each rate the careful PCA was measured at: its PSNR against the best geometry
-    video's at the same bpv (interpolated), and the naive PCA's there for reference."""
+    """Who wins at each rate the careful PCA was measured at: its PSNR (and the share of its rate the
+    faces take) against the best geometry video's at the same bpv (interpolated), and the naive
+    PCA's there for reference."""
     title = "Best geometry video vs careful PCA at equal rate"
-    points = sorted((r.bpv, r.summary()["psnr_mean"]) for r in runs if r.family == "pca" and r.ok)
+    points = sorted((r.bpv, r.summary()["psnr_mean"], r.params.get("connectivity_bytes", 0) / r.bytes * r.bpv)
+                    for r in runs if r.family == "pca" and r.ok)
     naive, words, wins = curve(runs, NAIVE_PCA), [], []
-    for bpv, pca in points:
+    for bpv, pca, faces in points:
         best = best_video_at(runs, bpv)
         if best is None:
             continue
         fam, video = best
         who = f"PCA wins by {pca - video:.1f} dB" if pca > video else f"{fam} wins by {video - pca:.1f} dB"
         old = psnr_at(naive, bpv)
-        words.append(f"at {bpv:.2f} bpv careful PCA {pca:.1f} dB, {fam} {video:.1f} dB ({who}"
+        words.append(f"at {bpv:.2f} bpv careful PCA {pca:.1f} dB ({faces:.2f} bpv of it the faces), "
+                     f"{fam} {video:.1f} dB ({who}"
                      + (f"; the 16-bit PCA without entropy coding {old:.1f} dB)" if old is not None else ")"))
         wins.append(video >= pca)
     if not words:
