@@ -31,7 +31,7 @@ def test_a_power_law_in_the_step_is_hit_in_a_few_passes(exponent):
     target = 3e5
     step, tried = searched(knob, size_of, target)
     assert abs(size_of(step) / target - 1) <= 0.02
-    assert len(tried) <= 6  # halving the bracket needed 8 to 12 here
+    assert len(tried) <= 4  # halving the bracket took 5, 6 and 9 passes here
 
 
 def test_an_exponential_in_an_integer_knob_stops_when_values_repeat():
