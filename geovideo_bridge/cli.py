@@ -76,8 +76,16 @@ def _overrides(args) -> dict:
 
 
 def _weld(args) -> float | None:
-    """The relative weld tolerance of --weld-tolerance / --no-weld (None: no weld)."""
-    return None if args.no_weld else args.weld_tolerance
+    """The relative weld tolerance of --weld-tolerance / --no-weld (None: no weld). The repair
+    stage is imported here, not when the parser is built: it costs 0.3 s that gvb info and
+    unpack do not need."""
+    if args.no_weld:
+        return None
+    if args.weld_tolerance is not None:
+        return args.weld_tolerance
+    from .repair import DEFAULT_TOLERANCE
+
+    return DEFAULT_TOLERANCE
 
 
 def _describe_atlas(info: dict, seconds: float | None = None) -> str:
@@ -378,8 +386,6 @@ def _whole(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from .formats import OUTPUT_FORMATS, VAT_FORMATS
 
-    from .repair import DEFAULT_TOLERANCE
-
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -394,9 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--animation", metavar="NAME", help="the glTF animation to sample (default the first)")
         sp_.add_argument("--size", type=int, default=None,
                          help="image side, 2^k + 1 (default: chosen from the welded vertices and parts)")
-        sp_.add_argument("--weld-tolerance", type=float, default=DEFAULT_TOLERANCE, metavar="REL",
+        sp_.add_argument("--weld-tolerance", type=float, default=None, metavar="REL",
                          help="weld vertices this close in every frame, relative to the bounding-box diagonal "
-                              f"(default {DEFAULT_TOLERANCE:g})")
+                              "(default: repair.DEFAULT_TOLERANCE; pack prints the tolerance it used)")
         sp_.add_argument("--no-weld", action="store_true", help="keep split vertices apart (no weld)")
         sp_.add_argument("--lod-levels", type=int, default=None,
                          help="levels of detail L: cut-nodes on multiples of 2^L (default: 65 is the coarsest)")

@@ -26,7 +26,6 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
-from scipy import ndimage
 
 from ..animation import Animation
 from ..chart.boundary import lay_out
@@ -291,6 +290,8 @@ def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
     mask = chart_mask(size, rects)
     if mask.all():
         return np.arange(size * size, dtype=np.int64)
+    from scipy import ndimage  # here: gvb info and unpack need the atlas layout, not this
+
     _, (ri, ci) = ndimage.distance_transform_edt(~mask, return_indices=True)
     return (ri * size + ci).ravel().astype(np.int64)
 
