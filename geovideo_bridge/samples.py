@@ -64,6 +64,23 @@ def textured_sheet(frames: int = 16, n: int = 24, texture_side: int = 128) -> An
                      texture=texture, colors=colors)
 
 
+def moving_parts(meshes: list[trimesh.Trimesh], frames: int = 4) -> Animation:
+    """One animation of several separate parts (a multi-chart test input): part k is turned,
+    scaled and moved its own way each frame, the parts laid out on a grid 7 wide, 3 units apart."""
+    faces, positions, base = [], [], 0
+    for k, m in enumerate(meshes):
+        vertices = np.asarray(m.vertices, dtype=np.float64)
+        frame = []
+        for t in range(frames):
+            a = 0.2 * t * (1 + k % 3)
+            rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            frame.append(vertices @ rot.T * (1 + 0.05 * t) + [3.0 * (k % 7) + 0.1 * t, 3.0 * (k // 7), 0])
+        faces.append(np.asarray(m.faces) + base)
+        positions.append(np.stack(frame))
+        base += len(vertices)
+    return Animation(faces=np.concatenate(faces).astype(np.int64), positions=np.concatenate(positions, axis=1))
+
+
 def torus_geometry_image(n: int, phase: float = 0.0) -> np.ndarray:
     """A smooth geometry image without a mesh behind it: a bumpy torus sampled on an n x n grid, as
     16-bit codes (n, n, 3) float64 (for the image codecs' tests and benchmarks)."""

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, pixel_scale
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
@@ -18,34 +17,15 @@ from geovideo_bridge.gim.original import sample, vertex_places
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import cut_nodes, seam_groups
 from geovideo_bridge.repair import mesh_parts
+from geovideo_bridge.samples import moving_parts
 
 SIZE = 129
-
-
-def moving(vertices: np.ndarray, k: int, frames: int = 4) -> np.ndarray:
-    """(T, V, 3): vertices turned, scaled and moved a little more each frame, differently for part k."""
-    out = []
-    for t in range(frames):
-        a = 0.2 * t * (1 + k % 3)
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        out.append(vertices @ rot.T * (1 + 0.05 * t) + [3.0 * (k % 7) + 0.1 * t, 3.0 * (k // 7), 0])
-    return np.stack(out)
 
 
 def cap(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """mesh without the faces above z = 0.5 of its radius: an open surface with one boundary loop."""
     keep = mesh.vertices[mesh.faces].mean(axis=1)[:, 2] < 0.5 * np.abs(mesh.vertices).max()
     return trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=True)
-
-
-def combine(meshes: list[trimesh.Trimesh]) -> Animation:
-    """One animation of several parts, each animated by its own transform."""
-    faces, positions, base = [], [], 0
-    for k, m in enumerate(meshes):
-        faces.append(np.asarray(m.faces) + base)
-        positions.append(moving(np.asarray(m.vertices, dtype=np.float64), k))
-        base += len(m.vertices)
-    return Animation(faces=np.concatenate(faces).astype(np.int64), positions=np.concatenate(positions, axis=1))
 
 
 def forty_parts() -> list[trimesh.Trimesh]:
@@ -70,7 +50,7 @@ def built():
              "forty": forty_parts()}
     out = {}
     for name, meshes in cases.items():
-        anim = combine(meshes)
+        anim = moving_parts(meshes)
         parts = mesh_parts(anim.faces, anim.positions[0])
         assert parts.count == len(meshes)
         out[name] = anim, parts, at.build_atlas(anim, parts.labels, SIZE)

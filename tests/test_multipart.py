@@ -18,28 +18,9 @@ from geovideo_bridge.errors import GvbError
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, levels_of, pack, read_header, unpack
 from geovideo_bridge.repair import mesh_parts
-from geovideo_bridge.samples import textured_sheet
+from geovideo_bridge.samples import moving_parts, textured_sheet
 
 FRAMES = 4
-
-
-def moving(vertices: np.ndarray, k: int) -> np.ndarray:
-    """(T, V, 3): part k turned, scaled and moved its own way each frame."""
-    out = []
-    for t in range(FRAMES):
-        a = 0.25 * t * (1 + k % 3)
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        out.append(vertices @ rot.T * (1 + 0.05 * t) + [3.0 * k, 0.1 * t, 0])
-    return np.stack(out)
-
-
-def combine(meshes: list[trimesh.Trimesh]) -> Animation:
-    faces, positions, base = [], [], 0
-    for k, m in enumerate(meshes):
-        faces.append(np.asarray(m.faces) + base)
-        positions.append(moving(np.asarray(m.vertices, dtype=np.float64), k))
-        base += len(m.vertices)
-    return Animation(faces=np.concatenate(faces).astype(np.int64), positions=np.concatenate(positions, axis=1))
 
 
 def open_cap(subdivisions: int = 2) -> trimesh.Trimesh:
@@ -80,7 +61,7 @@ def test_every_closed_part_is_watertight_at_every_level_after_lossy_coding(tmp_p
     meshes = PARTS[what]()
     n_closed = sum(m.is_watertight for m in meshes)
     path = tmp_path / "x.mkv"
-    r = pack(combine(meshes), path, preset="wavelet-pb", size=129, levels=2, overrides={"bpv": 2})
+    r = pack(moving_parts(meshes), path, preset="wavelet-pb", size=129, levels=2, overrides={"bpv": 2})
     sb = read_header(path)
     assert sb.atlas is not None and len(sb.atlas.charts) == len(meshes) and levels_of(sb) == 2
     assert r.sideband.chart["parts"] == len(meshes)
@@ -95,7 +76,7 @@ def test_every_closed_part_is_watertight_at_every_level_after_lossy_coding(tmp_p
 
 
 def test_lossless_multi_part_decodes_exactly_and_keeps_the_input_connectivity(tmp_path):
-    anim = combine(PARTS["five mixed"]())
+    anim = moving_parts(PARTS["five mixed"]())
     path = tmp_path / "x.mkv"
     r = pack(anim, path, preset="ffv1-lossless", size=129, keep_connectivity=True)  # verified lossless in pack
     d = unpack(path, original_connectivity=True)
@@ -107,7 +88,7 @@ def test_lossless_multi_part_decodes_exactly_and_keeps_the_input_connectivity(tm
 
 
 def test_a_split_mesh_is_welded_and_comes_back_in_its_own_layout(tmp_path):
-    welded = combine([trimesh.creation.icosphere(subdivisions=2)])
+    welded = moving_parts([trimesh.creation.icosphere(subdivisions=2)])
     anim = split_faces(welded)
     path = tmp_path / "x.mkv"
     said: list[str] = []
@@ -125,7 +106,7 @@ def test_a_split_mesh_is_welded_and_comes_back_in_its_own_layout(tmp_path):
 
 
 def test_size_is_chosen_from_the_welded_input_and_the_given_size_rules(tmp_path, capsys):
-    anim = combine(PARTS["two closed"]())
+    anim = moving_parts(PARTS["two closed"]())
     np.savez(tmp_path / "in.npz", positions=anim.positions, faces=anim.faces)
     assert main(["pack", str(tmp_path / "in.npz"), "-o", str(tmp_path / "a.mkv")]) == 0
     err = capsys.readouterr().err
@@ -140,7 +121,7 @@ def test_size_is_chosen_from_the_welded_input_and_the_given_size_rules(tmp_path,
 
 def test_frames_and_skip_b_on_a_multi_part_file(tmp_path):
     path = tmp_path / "x.mkv"
-    pack(combine(PARTS["two closed"]()), path, preset="wavelet-pb", size=65)
+    pack(moving_parts(PARTS["two closed"]()), path, preset="wavelet-pb", size=65)
     full = unpack(path)
     part = unpack(path, frames="1:3")
     assert np.array_equal(part.positions, full.positions[1:3])
@@ -175,7 +156,7 @@ def test_a_texture_over_several_charts_is_resampled_into_each_chart(tmp_path):
 
 def test_sideband_atlas_is_checked(tmp_path):
     path = tmp_path / "x.mkv"
-    sb = pack(combine(PARTS["two closed"]()), path, size=65).sideband
+    sb = pack(moving_parts(PARTS["two closed"]()), path, size=65).sideband
     a, b = sb.atlas.charts
     assert check(sb, path, CODECS) is sb
     overlapping = dataclasses.replace(sb, atlas=dataclasses.replace(sb.atlas, charts=(b, a, a)))
@@ -198,7 +179,7 @@ def test_batch_packs_a_multi_part_input_on_its_own_atlas(tmp_path, capsys):
     pytest.importorskip("distributed")
     import csv
 
-    anim = combine(PARTS["two closed"]())
+    anim = moving_parts(PARTS["two closed"]())
     np.savez(tmp_path / "pair.npz", positions=anim.positions, faces=anim.faces)
     args = ["--size", "65", "-q"]
     assert main(["batch", str(tmp_path / "pair.npz"), "-o", str(tmp_path / "out"), "--workers", "1", *args]) == 0
