@@ -120,7 +120,7 @@ def test_symbol_streams_round_trip():
     for x in (np.zeros(50, np.int64), rng.laplace(0, 3, 4000).round().astype(np.int64),
               np.r_[rng.integers(-3, 4, 100), 5_000_000, -5]):
         data = pca.encode_symbols(x)
-        back = pca.decode_symbols(pca._Reader(data), len(x))
+        back = pca.decode_symbols(pca.ByteReader(data), len(x))
         assert np.array_equal(back, x)
     assert len(pca.encode_symbols(np.zeros(1000, np.int64))) == 1
     small = rng.laplace(0, 2, 10000).round()
@@ -129,7 +129,7 @@ def test_symbol_streams_round_trip():
 
 def test_faces_round_trip(torus):
     data = pca.encode_faces(torus.faces)
-    assert np.array_equal(pca.decode_faces(pca._Reader(data), torus.n_faces), torus.faces)
+    assert np.array_equal(pca.decode_faces(pca.ByteReader(data), torus.n_faces), torus.faces)
     assert len(data) < torus.faces.astype(np.int32).nbytes / 2
 
 

@@ -52,29 +52,12 @@ def _chunk(payload: bytes) -> bytes:
     return U32.pack(len(payload)) + payload
 
 
-class _Reader:
-    """Reads a byte string front to back."""
-
-    def __init__(self, data: bytes):
-        self.data, self.pos = data, 0
-
-    def take(self, n: int) -> bytes:
-        if self.pos + n > len(self.data):
-            raise ValueError("truncated baseline stream")
-        out = self.data[self.pos:self.pos + n]
-        self.pos += n
-        return out
-
-    def chunk(self) -> bytes:
-        return self.take(U32.unpack(self.take(U32.size))[0])
-
-
 def _faces_chunk(faces: np.ndarray) -> bytes:
     """(F, 3) faces as little-endian int32, zlib level 9, length-prefixed."""
     return _chunk(zlib.compress(np.asarray(faces, "<i4").tobytes(), 9))
 
 
-def _read_faces(reader: _Reader, n_faces: int) -> np.ndarray:
+def _read_faces(reader: pca.ByteReader, n_faces: int) -> np.ndarray:
     """(F, 3) int64 faces from a _faces_chunk."""
     return np.frombuffer(zlib.decompress(reader.chunk()), "<i4").reshape(n_faces, 3).astype(np.int64)
 
@@ -104,7 +87,7 @@ def _quantize(values: np.ndarray) -> bytes:
     return np.array([lo, hi], "<f4").tobytes() + _chunk(zlib.compress(planes.tobytes(), 9))
 
 
-def _dequantize(reader: _Reader, n: int) -> tuple[np.ndarray, float]:
+def _dequantize(reader: pca.ByteReader, n: int) -> tuple[np.ndarray, float]:
     """(values (n,) float64, step) from a _quantize block of n values."""
     lo, hi = np.frombuffer(reader.take(8), "<f4")
     planes = np.frombuffer(zlib.decompress(reader.chunk()), np.uint8).reshape(2, n).astype(np.uint16)
@@ -189,7 +172,7 @@ def pca_encode_bpv(positions: np.ndarray, faces: np.ndarray, bpv: float) -> byte
 
 def pca_decode(data: bytes) -> PcaCode:
     """Parse and dequantize a pca_encode stream."""
-    reader = _Reader(data)
+    reader = pca.ByteReader(data)
     magic, t, v, f, k = PCA_HEADER.unpack(reader.take(PCA_HEADER.size))
     if magic != b"PCA1":
         raise ValueError("not a PCA baseline stream")
@@ -214,7 +197,7 @@ def raw_encode(positions: np.ndarray, faces: np.ndarray) -> bytes:
 
 def raw_decode(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     """(positions (T, V, 3) float64 holding float32 values, faces (F, 3) int64) from a raw_encode stream."""
-    reader = _Reader(data)
+    reader = pca.ByteReader(data)
     magic, t, v, f = RAW_HEADER.unpack(reader.take(RAW_HEADER.size))
     if magic != b"RAW1":
         raise ValueError("not a raw baseline stream")

@@ -77,7 +77,7 @@ def encode_symbols(x: np.ndarray) -> bytes:
     return b"\1" + STREAM.pack(lo, hi, p0, mu, len(words)) + words.tobytes()
 
 
-def decode_symbols(reader: "_Reader", n: int) -> np.ndarray:
+def decode_symbols(reader: "ByteReader", n: int) -> np.ndarray:
     """(n,) int64 from an encode_symbols stream."""
     import constriction
 
@@ -94,16 +94,22 @@ def decode_symbols(reader: "_Reader", n: int) -> np.ndarray:
     return coder.decode(_model(lo, hi, p0, mu), n).astype(np.int64) + lo
 
 
-class _Reader:
+class ByteReader:
+    """Reads a byte string front to back (the baselines' streams); ValueError when it runs out."""
+
     def __init__(self, data: bytes):
         self.data, self.pos = data, 0
 
     def take(self, n: int) -> bytes:
         if self.pos + n > len(self.data):
-            raise ValueError("truncated PCA stream")
+            raise ValueError("truncated baseline stream")
         out = self.data[self.pos:self.pos + n]
         self.pos += n
         return out
+
+    def chunk(self) -> bytes:
+        """A block written as a u32 length, then the bytes."""
+        return self.take(struct.unpack("<I", self.take(4))[0])
 
 
 # ---------------------------------------------------------------- connectivity
@@ -117,7 +123,7 @@ def encode_faces(faces: np.ndarray) -> bytes:
     return U32.pack(len(data)) + data
 
 
-def decode_faces(reader: _Reader, n_faces: int) -> np.ndarray:
+def decode_faces(reader: ByteReader, n_faces: int) -> np.ndarray:
     planes = np.frombuffer(lzma.decompress(reader.take(U32.unpack(reader.take(4))[0])), np.uint8)
     z = planes.reshape(4, 3 * n_faces).astype(np.int64)
     z = (z[0] << 24) | (z[1] << 16) | (z[2] << 8) | z[3]
@@ -384,7 +390,7 @@ class PcaStream:
 
 
 def decode(data: bytes) -> PcaStream:
-    reader = _Reader(data)
+    reader = ByteReader(data)
     magic, layout, t, v, n_faces, k, n_roots, q = HEADER.unpack(reader.take(HEADER.size))
     if magic != b"PCA2" or layout > 1:
         raise ValueError("not a careful-PCA stream")
