@@ -19,11 +19,10 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ..errors import GvbError
 from ..ffmpeg import encode_stream, keyframe_args
 from .codec import Quality
 from .depth import PIX_FMT, TwelveBitCodec, to_12bit
-from .options import check_bool, check_int, check_rounded, merge_options
+from .options import crf_options
 
 # libaom's output depends on its thread count (1 thread gave other bytes than 2, 4 or 8), which
 # ffmpeg would otherwise pick from the machine's core count: a fixed count keeps files identical.
@@ -31,24 +30,6 @@ THREADS = 4
 
 # keyint None = libaom's own choice.
 DEFAULT_OPTIONS = {"lossless": False, "crf": 30, "cpu-used": 6, "keyint": None}
-
-
-def _options(options: dict | None, path) -> dict:
-    explicit = set(options or {})
-    opts = merge_options("av1", DEFAULT_OPTIONS, options, path)
-    opts["lossless"] = check_bool("lossless", opts["lossless"], path)
-    opts["cpu-used"] = check_int("cpu-used", opts["cpu-used"], 0, 8, path)
-    if opts["lossless"]:
-        if "crf" in explicit:
-            raise GvbError("option crf cannot be used with lossless", path)
-        if opts["keyint"] not in (None, 1):
-            raise GvbError("lossless av1 is all-intra: keyint must be 1 (or left out)", path)
-        opts["keyint"], opts["crf"] = 1, None
-    else:
-        opts["crf"] = check_rounded("crf", opts["crf"], 0, 63, path)
-    if opts["keyint"] is not None:
-        opts["keyint"] = check_int("keyint", opts["keyint"], 1, None, path)
-    return opts
 
 
 def _codec_args(opts: dict) -> list[str]:
@@ -79,7 +60,7 @@ class Av1(TwelveBitCodec):
         ``crf`` (0..63, default 30; rounded to an integer), ``cpu-used`` (0..8, default 6; higher =
         faster), ``keyint`` (libaom's default if left out).
         """
-        opts = _options(options, out_path)
+        opts = crf_options("av1", DEFAULT_OPTIONS, options, out_path, all_intra_lossless=True)
         encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
                       {"codec": "av1", "profiles": ("Professional",)})
 

@@ -50,3 +50,26 @@ def merge_options(codec: str, defaults: dict, options: dict | None, path) -> dic
             raise GvbError(f"unknown {codec} option {key!r} (known: {', '.join(defaults)})", path)
         opts[key] = value
     return opts
+
+
+def crf_options(codec: str, defaults: dict, options: dict | None, path, all_intra_lossless: bool) -> dict:
+    """The options of a libaom/libvpx-style encoder: ``lossless``, ``crf`` (0..63, rounded; none
+    when lossless), ``cpu-used`` (0..8), ``keyint`` (>= 1 or None: the encoder's own). With
+    all_intra_lossless, lossless also means keyint 1 (a larger keyint is refused)."""
+    explicit = set(options or {})
+    opts = merge_options(codec, defaults, options, path)
+    opts["lossless"] = check_bool("lossless", opts["lossless"], path)
+    opts["cpu-used"] = check_int("cpu-used", opts["cpu-used"], 0, 8, path)
+    if opts["lossless"]:
+        if "crf" in explicit:
+            raise GvbError("option crf cannot be used with lossless", path)
+        if all_intra_lossless:
+            if opts["keyint"] not in (None, 1):
+                raise GvbError(f"lossless {codec} is all-intra: keyint must be 1 (or left out)", path)
+            opts["keyint"] = 1
+        opts["crf"] = None
+    else:
+        opts["crf"] = check_rounded("crf", opts["crf"], 0, 63, path)
+    if opts["keyint"] is not None:
+        opts["keyint"] = check_int("keyint", opts["keyint"], 1, None, path)
+    return opts

@@ -18,32 +18,15 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ..errors import GvbError
 from ..ffmpeg import encode_stream, keyframe_args
 from .codec import Quality
 from .depth import PIX_FMT, TwelveBitCodec, to_12bit
-from .options import check_bool, check_int, check_rounded, merge_options
+from .options import crf_options
 
 THREADS = 4
 
 # keyint None = libvpx's own choice (a keyframe every 128 frames at most).
 DEFAULT_OPTIONS = {"lossless": False, "crf": 30, "cpu-used": 4, "keyint": None}
-
-
-def _options(options: dict | None, path) -> dict:
-    explicit = set(options or {})
-    opts = merge_options("vp9", DEFAULT_OPTIONS, options, path)
-    opts["lossless"] = check_bool("lossless", opts["lossless"], path)
-    opts["cpu-used"] = check_int("cpu-used", opts["cpu-used"], 0, 8, path)
-    if opts["lossless"]:
-        if "crf" in explicit:
-            raise GvbError("option crf cannot be used with lossless", path)
-        opts["crf"] = None
-    else:
-        opts["crf"] = check_rounded("crf", opts["crf"], 0, 63, path)
-    if opts["keyint"] is not None:
-        opts["keyint"] = check_int("keyint", opts["keyint"], 1, None, path)
-    return opts
 
 
 def _codec_args(opts: dict) -> list[str]:
@@ -71,7 +54,7 @@ class Vp9(TwelveBitCodec):
         default 30; rounded to an integer), ``cpu-used`` (0..8, default 4; higher = faster),
         ``keyint`` (libvpx's default if left out).
         """
-        opts = _options(options, out_path)
+        opts = crf_options("vp9", DEFAULT_OPTIONS, options, out_path, all_intra_lossless=False)
         encode_stream(_codec_args(opts), frames, size, fps, out_path, PIX_FMT, to_12bit,
                       {"codec": "vp9", "profiles": ("Profile 3",)})
 

@@ -56,6 +56,7 @@ import numpy as np
 
 from ..errors import GvbError
 from .codec import FrameCodec, Quality
+from .options import merge_options
 from .wavelet_entropy import N_CLASSES, Reader, Writer, ZeroTrees, any_child, block_error, context_classes, traverse
 from .wavelet_transform import LIFTING, Plan, default_levels, max_levels
 
@@ -119,13 +120,7 @@ def _plan(wname: str, size: int, levels: int) -> _Plan:
 # ---------------------------------------------------------------------------------------------
 
 def _options(options: dict | None, path=None) -> dict:
-    if options is not None and not isinstance(options, dict):
-        raise GvbError(f"wavelet options must be a table, not {type(options).__name__}", path)
-    opts = dict(DEFAULT_OPTIONS)
-    for key, value in (options or {}).items():
-        if key not in DEFAULT_OPTIONS:
-            raise GvbError(f"unknown wavelet option {key!r} (known: {', '.join(DEFAULT_OPTIONS)})", path)
-        opts[key] = value
+    opts = merge_options("wavelet", DEFAULT_OPTIONS, options, path)
     if not isinstance(opts["wavelet"], str):
         raise GvbError(f"wavelet option wavelet = {opts['wavelet']!r} must be a name", path)
     if opts["wavelet"] not in WAVELETS:
