@@ -930,7 +930,8 @@ def to_json(sb: Sideband) -> dict:
     """The whole sideband as one plain JSON object, the arrays as lists (OUT.gvb.json, gvb info
     --json): "format", "version" (the one it was read from) and every field of the dataclasses by
     name, e.g. {"frame_types": "IPPB...", "seams": {"groups": [[...], ...]}, "cut_nodes":
-    [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. Not a file gvb reads back."""
+    [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. `gvb mux` reads it back
+    (container/sideband_json.py from_json)."""
     return {"format": FORMAT_NAME, **_plain(dataclasses.asdict(sb))}
 
 
