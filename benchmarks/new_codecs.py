@@ -48,12 +48,13 @@ def main() -> int:
         for name, anim in animations(args.inputs):
             if args.frames:
                 anim = replace(anim, positions=anim.positions[:args.frames])
+            # one chart of the input's own vertices for every run, so pack does not weld (weld_tolerance=None)
             chart = build_chart(anim, chart_grid(args.size), ChartOptions(), max_grid=args.size - 1)
             out = Path(tmp) / "x.mkv"
             jobs = [(p, None) for p in args.lossless] + [(LOSSY[c], b) for c in args.configs for b in args.bpv]
             for preset, target in jobs:
                 t0 = time.perf_counter()
-                r = pack(anim, out, preset=preset, size=args.size, chart=chart,
+                r = pack(anim, out, preset=preset, size=args.size, chart=chart, weld_tolerance=None,
                          overrides={"bpv": target} if target else {})
                 seconds = time.perf_counter() - t0
                 m = measure(anim, out, args.eval_frames)

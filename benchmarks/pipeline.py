@@ -29,10 +29,11 @@ from common import SHARED, animations, frame_errors_of
 
 def run_one(anim, size: int, n_eval: int, workdir: Path) -> dict:
     t0 = time.perf_counter()
+    # one chart of the input's own vertices for every run, so pack does not weld (weld_tolerance=None)
     chart = build_chart(anim, chart_grid(size), ChartOptions(), max_grid=size - 1)
     t_chart = time.perf_counter() - t0
     out = workdir / f"bench-{size}.mkv"
-    result = pack(anim, out, size=size, chart=chart)
+    result = pack(anim, out, size=size, chart=chart, weld_tolerance=None)
     t_pack = result.seconds["setup"] + result.seconds["encode"]
     t0 = time.perf_counter()
     decoded = unpack(out)

@@ -64,6 +64,7 @@ def main() -> int:
         for name, anim in animations(args.inputs):
             if args.frames:
                 anim = replace(anim, positions=anim.positions[:args.frames])
+            # one chart of the input's own vertices for every run, so pack does not weld (weld_tolerance=None)
             chart = build_chart(anim, chart_grid(args.size), ChartOptions(), max_grid=args.size - 1)
             out = Path(tmp) / "x.mkv"
             jobs = [(p, p, {}, None) for p in args.lossless] + [
@@ -71,7 +72,7 @@ def main() -> int:
             for label, preset, overrides, target in jobs:
                 ov = dict(overrides, **({"bpv": target} if target else {}))
                 t0 = time.perf_counter()
-                r = pack(anim, out, preset=preset, size=args.size, chart=chart, overrides=ov)
+                r = pack(anim, out, preset=preset, size=args.size, chart=chart, weld_tolerance=None, overrides=ov)
                 m = measure(anim, out, args.eval_frames)
                 row = {"sequence": name, "config": label, "preset": preset, "target_bpv": target, "bpv": r.bpv,
                        "bytes": r.bytes, "encode_fps": anim.n_frames / r.seconds["encode"],  # the final pass
