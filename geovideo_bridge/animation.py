@@ -8,6 +8,16 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class Material:
+    """One material of a mesh with several: its name (or None), its base colour texture
+    (H, W, 3 or 4) uint8, row 0 at the top, or None, and the encoded file it was read from."""
+
+    name: str | None = None
+    texture: np.ndarray | None = None
+    texture_file: bytes | None = None
+
+
+@dataclass(frozen=True)
 class Animation:
     """T frames of V vertex positions sharing one triangle list.
 
@@ -25,6 +35,9 @@ class Animation:
     colors:    (V, 3 or 4) float64 per-vertex colours in [0, 1].
     texture_file: the encoded image file (bytes) `texture` was decoded from, when the reader kept it.
     material:  the name of the input's material, when it has one.
+    materials: when the input's faces use several materials (glTF primitives, OBJ usemtl groups):
+               each one (name and texture); then texture, texture_file and material are None.
+    face_materials: (F,) int64 index into materials of each face, with materials; else None.
     """
 
     faces: np.ndarray
@@ -38,6 +51,8 @@ class Animation:
     colors: np.ndarray | None = None
     texture_file: bytes | None = None
     material: str | None = None
+    materials: tuple[Material, ...] = ()
+    face_materials: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:

@@ -184,7 +184,8 @@ def cmd_unpack(args) -> int:
     with progress_bar("decoding and writing", args.quiet) as bar:
         written = write_animation(args.output, r.faces, frames, r.uv, r.faces_uv, args.format, stream.fps,
                                   progress=bar, texture=r.texture if r.texture_file is None else r.texture_file,
-                                  colors=r.colors, vat_format=args.vat_format, material=r.material)
+                                  colors=r.colors, vat_format=args.vat_format, material=r.material,
+                                  materials=r.materials, face_materials=r.face_materials)
     print(f"{args.output}: {len(written)} file(s), {len(stream.frames)} frames of {r.n_vertices} vertices "
           f"and {len(r.faces)} triangles at {stream.fps:g} fps")
     return 0

@@ -3,7 +3,7 @@ caches, glTF 2.0 / GLB (morph targets and skins) and USD (time-sampled points).
 
 load_animation(path, base=None, fps=None, progress=None, animation=None) -> Animation
 write_animation(out, faces, positions, uv, faces_uv, fmt, fps, progress=None, texture=None,
-                colors=None, vat_format=None) -> list[Path]
+                colors=None, vat_format=None, material=None, materials=(), face_materials=None) -> list[Path]
 """
 
 from __future__ import annotations
@@ -132,7 +132,8 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                     progress: Callable[[int, int], None] | None = None,
                     texture: np.ndarray | None = None,
                     colors: np.ndarray | None = None, vat_format: str | None = None,
-                    material: str | None = None) -> list[Path]:
+                    material: str | None = None, materials: tuple = (),
+                    face_materials: np.ndarray | None = None) -> list[Path]:
     """Write an animation; returns the written file paths.
 
     faces (F, 3) int, positions (T, N, 3) float (or a FrameStream: obj, ply, pc2 and mdd then write
@@ -140,6 +141,9 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     faces_uv (F, 3) indices into uv or None; texture (H, W, 3|4) uint8 (row 0 at the top) or a
     texture.ImageFile (a PNG or JPEG file written as it is), used with uv; colors (N, 3|4) float
     in [0, 1]; material: the material's name (obj, glb, usd; default "material" / "surface").
+    materials (animation.Material each) with face_materials (F,) int, each face's index into them:
+    several materials, each with its name and texture, instead of texture and material (obj, glb
+    and usd keep them; npz has no materials; ply, vat, pc2 and mdd refuse them).
     fmt "obj": folder `out` of frame_0001.obj ... (v, vt, f v/vt; material.mtl + texture.png);
     "ply": folder of binary frame_0001.ply ...; "npz": one file (no texture or colours);
     "glb": one animated GLB (morph target per frame, STEP weights at fps; PNG embedded);
@@ -153,7 +157,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     from .glbwrite import write_glb
     from .npz import write_npz
     from .objply import write_obj_sequence, write_ply_sequence
-    from .texture import ImageFile, check_colors, check_texture
+    from .texture import ImageFile, check_colors, check_texture, material_image
 
     out = Path(out)
     if vat_format is not None and fmt != "vat":
@@ -179,11 +183,19 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
         raise ValueError("a texture needs uv (and faces_uv) to map it")
     texture = check_texture(texture) if texture is not None and not isinstance(texture, ImageFile) else texture
     colors = check_colors(colors, positions.shape[1]) if colors is not None else None
+    surfaces = [(m.name, material_image(m)) for m in materials] if materials and uv is not None else None
+    if surfaces is not None:
+        face_materials = np.asarray(face_materials, dtype=np.int64)
+        if face_materials.shape != (len(faces),) or face_materials.min() < 0 or face_materials.max() >= len(surfaces):
+            raise ValueError(f"face_materials must be {len(faces)} indices into {len(surfaces)} materials")
+        if fmt in ("ply", "vat", "pc2", "mdd"):
+            raise GvbError(f"--format {fmt} holds one texture and this mesh has {len(surfaces)} materials: "
+                           "write glb, obj or usd", out)
     target = output_target(out, fmt)
     try:
         if fmt == "obj":
             return write_obj_sequence(out, faces, positions, uv, faces_uv, fps, progress,
-                                      texture, colors, material)
+                                      texture, colors, material, surfaces, face_materials)
         if fmt == "ply":
             return write_ply_sequence(out, faces, positions, uv, faces_uv, progress, texture,
                                       colors)
@@ -191,12 +203,12 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
             written = [write_npz(target, faces, positions, uv, faces_uv, fps)]
         elif fmt == "glb":
             return [write_glb(target, faces, positions, uv, faces_uv, fps, texture, colors,
-                              progress, material)]
+                              progress, material, surfaces, face_materials)]
         elif fmt == "usd":
             from .usd import write_usd  # usd-core: the usd extra
 
             return write_usd(target, faces, positions, uv, faces_uv, fps, texture, colors,
-                             progress, material)
+                             progress, material, surfaces, face_materials)
         elif fmt == "vat":
             from .vat import write_vat
 

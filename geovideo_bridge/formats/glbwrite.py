@@ -45,6 +45,18 @@ def split_corners(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray
     return np.concatenate([np.arange(n_vertices), vert[extras]]), vuv, index[inverse.ravel()].reshape(faces.shape)
 
 
+def primitive_vertices(tri: np.ndarray, face_materials: np.ndarray, k: int, n_vertices: int) -> np.ndarray:
+    """(M,) ascending: the vertices that faces of material k use in tri (F, 3) and, for the first
+    material that faces use, the vertices no face uses (so that every vertex is written)."""
+    mine = np.zeros(n_vertices, bool)
+    mine[tri[face_materials == k]] = True
+    if k == face_materials.min():
+        unused = np.ones(n_vertices, bool)
+        unused[tri] = False
+        mine |= unused
+    return np.flatnonzero(mine)
+
+
 def exact_colors(colors: np.ndarray) -> tuple[np.ndarray, bool]:
     """(COLOR_0 values, normalized) for colours (N, C) in [0, 1]: uint8 or uint16 when every
     colour is k / 255 or k / 65535 exactly (as 8- and 16-bit inputs give), else float32."""
@@ -74,60 +86,81 @@ def weights_accessor(b: BufferBuilder, n_frames: int) -> int:
     return b.sparse_scalars(n_frames * k, t * k + t - 1, np.ones(k))
 
 
-def material(doc: dict, b: BufferBuilder, texture: np.ndarray | ImageFile | None, name: str | None = None) -> None:
-    """Add one matte material named `name` (default "surface"), with a baseColorTexture if given:
-    an image encoded as PNG, an ImageFile (PNG or JPEG) embedded as it is."""
-    pbr: dict = {"metallicFactor": 0.0, "roughnessFactor": 1.0}
-    if texture is not None:
-        image = image_file(texture)
-        doc["images"] = [{"bufferView": b.view(image.data), "mimeType": image.mime}]
+def materials(doc: dict, b: BufferBuilder, surfaces: list[tuple[str | None, np.ndarray | ImageFile | None]]) -> None:
+    """Add one matte material per (name, texture) of `surfaces`, named `name` (default "surface"),
+    with a baseColorTexture if given: an image encoded as PNG, an ImageFile (PNG or JPEG)
+    embedded as it is."""
+    images, out = [], []
+    for name, texture in surfaces:
+        pbr: dict = {"metallicFactor": 0.0, "roughnessFactor": 1.0}
+        if texture is not None:
+            image = image_file(texture)
+            images.append({"bufferView": b.view(image.data), "mimeType": image.mime})
+            pbr["baseColorTexture"] = {"index": len(images) - 1, "texCoord": 0}
+        out.append({"name": name or "surface", "pbrMetallicRoughness": pbr, "doubleSided": True})
+    if images:
+        doc["images"] = images
         doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR,
                             "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]
-        doc["textures"] = [{"sampler": 0, "source": 0}]
-        pbr["baseColorTexture"] = {"index": 0, "texCoord": 0}
-    doc["materials"] = [{"name": name or "surface", "pbrMetallicRoughness": pbr, "doubleSided": True}]
+        doc["textures"] = [{"sampler": 0, "source": k} for k in range(len(images))]
+    doc["materials"] = out
 
 
 def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
               faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | ImageFile | None = None,
               colors: np.ndarray | None = None,
-              progress: Callable[[int, int], None] | None = None, material_name: str | None = None) -> Path:
+              progress: Callable[[int, int], None] | None = None, material_name: str | None = None,
+              surfaces: list | None = None, face_materials: np.ndarray | None = None) -> Path:
     """Write one .glb file `out`; returns it.
 
     faces (F, 3), positions (T, N, 3), uv (U, 2) in OBJ convention (written with v flipped) and
     faces_uv (F, 3), or None; texture (H, W, 3|4) uint8 embedded as PNG baseColorTexture, or an
     ImageFile embedded as it is; colors (N, 3|4) in [0, 1] as COLOR_0 (normalized uint8 or
     uint16 when that holds them exactly, else float32); material_name: the material's name.
+    surfaces: several materials, (name, texture) each, instead of texture and material_name,
+    with face_materials (F,) each face's index into them: one primitive per material that faces
+    use, holding the vertices its faces use (primitive_vertices), so that a mesh whose materials
+    have their own vertices, in order (as glTF primitives do), keeps its vertex count and order.
     Positions and offsets are float32; every POSITION accessor has min/max; the animation's
     extras.fps records fps for gvb's reader.
     """
     n_frames = positions.shape[0]
     vertex, vuv, tri = split_corners(faces, uv, faces_uv, positions.shape[1])
-    pos = np.asarray(positions[:, vertex], np.float32)
+    if surfaces is None:
+        surfaces, face_materials = [(material_name, texture)], np.zeros(len(tri), np.int64)
     b = BufferBuilder()
-    index_type = np.uint16 if len(vertex) <= 65535 else np.uint32
-    attributes = {"POSITION": b.accessor(pos[0], "VEC3", ARRAY_BUFFER, bounds=True)}
-    if vuv is not None:
-        flipped = (vuv * [1.0, -1.0] + [0.0, 1.0]).astype(np.float32)
-        attributes["TEXCOORD_0"] = b.accessor(flipped, "VEC2", ARRAY_BUFFER)
-    if colors is not None:
-        rgba, normalized = exact_colors(np.asarray(colors[vertex], np.float64))
-        attributes["COLOR_0"] = b.accessor(rgba, f"VEC{rgba.shape[1]}", ARRAY_BUFFER, normalized=normalized)
-    prim = {"attributes": attributes, "mode": 4, "material": 0,
-            "indices": b.accessor(tri.ravel().astype(index_type), "SCALAR", ELEMENT_ARRAY_BUFFER)}
-    targets = []
+    groups = [(k, primitive_vertices(tri, face_materials, k, len(vertex))) for k in range(len(surfaces))
+              if (face_materials == k).any()]
+    prims, frames = [], []
+    for k, own in groups:  # each primitive: the vertices its faces use, and its triangles on them
+        pos = np.asarray(positions[:, vertex[own]], np.float32)
+        local = np.searchsorted(own, tri[face_materials == k])
+        index_type = np.uint16 if len(own) <= 65535 else np.uint32
+        attributes = {"POSITION": b.accessor(pos[0], "VEC3", ARRAY_BUFFER, bounds=True)}
+        if vuv is not None:
+            flipped = (vuv[own] * [1.0, -1.0] + [0.0, 1.0]).astype(np.float32)
+            attributes["TEXCOORD_0"] = b.accessor(flipped, "VEC2", ARRAY_BUFFER)
+        if colors is not None:
+            rgba, normalized = exact_colors(np.asarray(colors[vertex[own]], np.float64))
+            attributes["COLOR_0"] = b.accessor(rgba, f"VEC{rgba.shape[1]}", ARRAY_BUFFER, normalized=normalized)
+        prims.append({"attributes": attributes, "mode": 4, "material": k,
+                      "indices": b.accessor(local.ravel().astype(index_type), "SCALAR", ELEMENT_ARRAY_BUFFER)})
+        frames.append(pos)
+    targets: list[list[dict]] = [[] for _ in prims]
     for t in range(1, n_frames):
-        delta = (pos[t].astype(np.float64) - pos[0]).astype(np.float32)
-        targets.append({"POSITION": b.accessor(delta, "VEC3", ARRAY_BUFFER, bounds=True)})
+        for own_targets, pos in zip(targets, frames):
+            delta = (pos[t].astype(np.float64) - pos[0]).astype(np.float32)
+            own_targets.append({"POSITION": b.accessor(delta, "VEC3", ARRAY_BUFFER, bounds=True)})
         if progress is not None:
             progress(t, n_frames)
-    mesh: dict = {"name": "animation", "primitives": [prim]}
+    mesh: dict = {"name": "animation", "primitives": prims}
     doc: dict = {"asset": {"version": "2.0", "generator": "geovideo_bridge"}, "scene": 0,
                  "scenes": [{"nodes": [0]}], "nodes": [{"name": "animation", "mesh": 0}],
                  "meshes": [mesh]}
-    if targets:
-        prim["targets"] = targets
-        mesh["weights"] = [0.0] * len(targets)
+    if n_frames > 1:
+        for prim, own_targets in zip(prims, targets):
+            prim["targets"] = own_targets
+        mesh["weights"] = [0.0] * (n_frames - 1)
         mesh["extras"] = {"targetNames": [f"frame_{t + 1}" for t in range(1, n_frames)]}
         times = b.accessor(key_times(n_frames, fps), "SCALAR", bounds=True)
         doc["animations"] = [{
@@ -135,7 +168,7 @@ def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarra
             "samplers": [{"input": times, "output": weights_accessor(b, n_frames),
                           "interpolation": "STEP"}],
             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}]
-    material(doc, b, texture, material_name)
+    materials(doc, b, surfaces)
     doc.update(accessors=b.accessors, bufferViews=b.views, buffers=[{"byteLength": b.size}])
     data = glb_bytes(doc, b.blob())
     with AtomicOutput(out, suffix=".glb") as tmp, open(tmp, "wb") as f:

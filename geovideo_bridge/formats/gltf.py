@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 from scipy import sparse
 
-from ..animation import Animation
+from ..animation import Animation, Material
 from .gltfanim import channel_at, pick_animation, read_channels, timeline, trs_matrices
 from .gltfdoc import Gltf, is_int, load_gltf, read_accessor, read_uri, view_bytes
 from .parts import Part, merge_parts
@@ -28,7 +28,8 @@ DEFAULT_FPS = 30.0
 class Primitive:
     """One triangle primitive at rest: faces (F, 3) int64, positions (V, 3), deltas (K, V, 3)
     morph target POSITION offsets, joints (V, J) int64 and weights (V, J) (J = 0 unskinned),
-    uv (V, 2) in OBJ convention or None, colors (V, 3 or 4) or None, image index or None."""
+    uv (V, 2) in OBJ convention or None, colors (V, 3 or 4) or None, image index or None,
+    material index or None."""
 
     faces: np.ndarray
     positions: np.ndarray
@@ -38,6 +39,7 @@ class Primitive:
     uv: np.ndarray | None
     colors: np.ndarray | None
     image: int | None
+    material: int | None = None
 
 
 def read_gltf(path: str | Path, fps: float | None = None, animation: str | None = None,
@@ -48,7 +50,9 @@ def read_gltf(path: str | Path, fps: float | None = None, animation: str | None 
     without animations gives one frame (the rest pose).
     fps: None means the animation's extras.fps when it has one (files gvb wrote), else 30.
     Frames are at k / fps for k = 0 .. floor(duration * fps). uv and texture come from the
-    baseColorTexture (v flipped to OBJ convention), colors from COLOR_0.
+    baseColorTexture (v flipped to OBJ convention), colors from COLOR_0. Primitives with
+    different materials (or base colour textures) give the Animation's materials and
+    face_materials, each with its name and texture.
     """
     g = load_gltf(path)
     parent = node_parents(g)
@@ -72,21 +76,29 @@ def read_gltf(path: str | Path, fps: float | None = None, animation: str | None 
         raise g.fail("has no triangle meshes in its scene")
     mesh = merge_parts(parts)
     check_positions(mesh.positions, g.path)
-    encoded = image_bytes(g, mesh.texture) if mesh.texture is not None else None
-    texture = read_image(encoded, g.path) if encoded is not None else None
+    one = read_material(g, mesh.material if mesh.material is not None else only_material(g), mesh.texture)
     if progress is not None:
         progress(len(times), len(times))
     return Animation(faces=check_faces(mesh.faces, mesh.positions.shape[1], g.path),
                      positions=mesh.positions, fps=rate, source=str(g.path), uv=mesh.uv,
-                     faces_uv=mesh.faces_uv, texture=texture, colors=mesh.colors,
-                     texture_file=encoded, material=material_name(g))
+                     faces_uv=mesh.faces_uv, texture=one.texture, colors=mesh.colors,
+                     texture_file=one.texture_file, material=one.name,
+                     materials=tuple(read_material(g, m, image) for m, image in mesh.groups),
+                     face_materials=mesh.face_groups)
 
 
-def material_name(g: Gltf) -> str | None:
-    """The name of the file's material when it has exactly one, with a name."""
-    materials = g.items("materials")
-    name = materials[0].get("name") if len(materials) == 1 and isinstance(materials[0], dict) else None
-    return name if isinstance(name, str) and name else None
+def only_material(g: Gltf) -> int | None:
+    """0 when the file has exactly one material, else None."""
+    return 0 if len(g.items("materials")) == 1 else None
+
+
+def read_material(g: Gltf, index: int | None, image: int | None) -> Material:
+    """Material `index` (its name, when it has one) with image `image` decoded as its texture."""
+    entry = g.items("materials")[index] if index is not None else None
+    name = entry.get("name") if isinstance(entry, dict) else None
+    encoded = image_bytes(g, image) if image is not None else None
+    return Material(name=name if isinstance(name, str) and name else None,
+                    texture=read_image(encoded, g.path) if encoded is not None else None, texture_file=encoded)
 
 
 def animation_fps(g: Gltf, index: int | None) -> float:
@@ -271,8 +283,9 @@ def read_primitive(g: Gltf, m: int, p: int, prim: object) -> Primitive | None:
     colors = None
     if "COLOR_0" in attrs:
         colors = np.clip(_attribute(g, attrs, "COLOR_0", (3, 4), n, where).astype(float), 0, 1)
+    material = prim.get("material")  # checked by base_color_image
     return Primitive(faces.astype(np.int64), pos, deltas, joints, weights, uv, colors,
-                     image if uv is not None else None)
+                     image if uv is not None else None, material)
 
 
 def _skin_attributes(g: Gltf, attrs: dict, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +363,7 @@ def pose(g: Gltf, n: int, meshes: dict[int, list[Primitive]], world: np.ndarray,
             m = world[:, n]
             pos = np.einsum("tij,tvj->tvi", m[:, :3, :3], pos) + m[:, None, :3, 3]
         parts.append(Part(prim.faces, pos, prim.uv, prim.faces if prim.uv is not None else None,
-                          prim.colors, prim.image))
+                          prim.colors, prim.image, prim.material))
     return parts
 
 

@@ -167,7 +167,7 @@ def mesh_attributes(path: Path, faces: np.ndarray) -> dict:
     return ply_attributes(path, faces)
 
 
-def mtl_text(material: str, texture_name: str) -> bytes:
-    """An MTL file with one matte material whose diffuse map is texture_name."""
+def mtl_text(material: str, texture_name: str | None) -> bytes:
+    """An MTL file with one matte material whose diffuse map is texture_name (None: none)."""
     return (f"newmtl {material}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\n"
-            f"map_Kd {texture_name}\n").encode()
+            + (f"map_Kd {texture_name}\n" if texture_name is not None else "")).encode()

@@ -229,18 +229,26 @@ MATERIAL, MTL_NAME, TEXTURE_STEM = "material", "material.mtl", "texture"  # text
 
 
 def obj_faces_text(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
-                   material: str | None = None) -> bytes:
-    """The `usemtl` (when material is given), `vt` and `f v/vt` (or `f v`) lines of an OBJ."""
+                   material: str | None = None, names: list[str] | None = None,
+                   face_materials: np.ndarray | None = None) -> bytes:
+    """The `usemtl` (when material is given), `vt` and `f v/vt` (or `f v`) lines of an OBJ; with
+    names (one per material) and face_materials (F,), a `usemtl` line wherever the faces' material
+    changes, faces in their order."""
     head = f"usemtl {material}\n" if material else ""
     if uv is not None:
         uv = np.asarray(uv, np.float64)
         exact = "%.9g" if np.array_equal(uv.astype(np.float32), uv) else "%.17g"  # round-trips float32, else float64
-        tail = (f"vt {exact} {exact}\n" * len(uv)) % tuple(uv.ravel().tolist())
-        corners = np.stack([faces + 1, faces_uv + 1], axis=-1)  # (F, 3, 2): v/vt per corner
-        tail += ("f %d/%d %d/%d %d/%d\n" * len(faces)) % tuple(corners.ravel().tolist())
+        head += (f"vt {exact} {exact}\n" * len(uv)) % tuple(uv.ravel().tolist())
+        corners = np.stack([faces + 1, faces_uv + 1], axis=-1).reshape(-1, 6)  # (F, 6): v/vt per corner
+        line = "f %d/%d %d/%d %d/%d\n"
     else:
-        tail = ("f %d %d %d\n" * len(faces)) % tuple((faces + 1).ravel().tolist())
-    return (head + tail).encode()
+        corners, line = faces + 1, "f %d %d %d\n"
+    if names is None:
+        return (head + (line * len(faces)) % tuple(corners.ravel().tolist())).encode()
+    starts = np.flatnonzero(np.diff(face_materials, prepend=-1))
+    runs = [f"usemtl {names[face_materials[a]]}\n" + (line * (b - a)) % tuple(corners[a:b].ravel().tolist())
+            for a, b in zip(starts, [*starts[1:], len(faces)])]
+    return (head + "".join(runs)).encode()
 
 
 def obj_vertices_text(vertices: np.ndarray, colors: np.ndarray | None = None) -> bytes:
@@ -271,33 +279,60 @@ def obj_mesh_files(stem: str, faces: np.ndarray, vertices: np.ndarray, uv: np.nd
 def write_obj_sequence(out: Path, faces: np.ndarray, positions: np.ndarray,
                        uv: np.ndarray | None, faces_uv: np.ndarray | None, fps: float,
                        progress: Progress | None = None, texture: np.ndarray | ImageFile | None = None,
-                       colors: np.ndarray | None = None, material: str | None = None) -> list[Path]:
+                       colors: np.ndarray | None = None, material: str | None = None,
+                       surfaces: list | None = None, face_materials: np.ndarray | None = None) -> list[Path]:
     """Write folder `out` with frame_0001.obj ...: `v`, `vt` and `f v/vt` lines (1-based).
 
     faces (F, 3), positions (T, N, 3), uv (U, 2) or None, faces_uv (F, 3) into uv or None.
     texture (H, W, 3|4) uint8 or an ImageFile (with uv): material.mtl and texture.png (an
     ImageFile as it is: texture.jpg for a JPEG) once in the folder, and `mtllib`/`usemtl` in
-    every frame (material: its name, default "material"); colors (N, 3|4) in [0, 1]:
-    `v x y z r g b` lines. Coordinates use %.9g (round-trips float32; vt of float64 values %.17g).
-    Returns the written frame paths.
+    every frame (material: its name, default "material"); surfaces: several materials,
+    (name, texture or None) each, with face_materials (F,) each face's, instead (with uv):
+    material.mtl names them all, texture_K.png is material K's, `usemtl` switches between them);
+    colors (N, 3|4) in [0, 1]: `v x y z r g b` lines. Coordinates use %.9g (round-trips float32;
+    vt of float64 values %.17g). Returns the written frame paths.
     """
     n_frames = positions.shape[0]
-    textured = texture is not None and uv is not None
-    name = _mtl_name(material) if textured else None
-    tail = obj_faces_text(faces, uv, faces_uv, name)
-    names = _frame_names(n_frames, "obj")
+    if surfaces is None or uv is None:
+        surfaces = [(material, texture)] if texture is not None and uv is not None else []
+        face_materials = None
+    names = unique_mtl_names([name for name, _ in surfaces])
+    files, mtl = {}, b""
+    for k, (name, (_, tex)) in enumerate(zip(names, surfaces)):
+        image = image_file(tex) if tex is not None else None
+        file_name = None if image is None else TEXTURE_STEM + (f"_{k}" if face_materials is not None else "") + image.suffix
+        if image is not None:
+            files[file_name] = image.data
+        mtl += mtl_text(name, file_name)
+    if face_materials is None:
+        tail = obj_faces_text(faces, uv, faces_uv, names[0] if names else None)
+    else:
+        tail = obj_faces_text(faces, uv, faces_uv, None, names, np.asarray(face_materials))
+    frame_names = _frame_names(n_frames, "obj")
     with atomic_dir(out, "frame_*.obj") as tmp:
-        if textured:
-            image = image_file(texture)
-            (tmp / MTL_NAME).write_bytes(mtl_text(name, TEXTURE_STEM + image.suffix))
-            (tmp / (TEXTURE_STEM + image.suffix)).write_bytes(image.data)
-        for t, name in enumerate(names):
+        if surfaces:
+            (tmp / MTL_NAME).write_bytes(mtl)
+            for file_name, data in files.items():
+                (tmp / file_name).write_bytes(data)
+        for t, name in enumerate(frame_names):
             head = f"# geovideo_bridge frame {t + 1} of {n_frames}, {fps:g} fps\n"
-            head += f"mtllib {MTL_NAME}\n" if textured else ""
+            head += f"mtllib {MTL_NAME}\n" if surfaces else ""
             (tmp / name).write_bytes(head.encode() + obj_vertices_text(positions[t], colors) + tail)
             if progress is not None:
                 progress(t + 1, n_frames)
-    return [out / n for n in names]
+    return [out / n for n in frame_names]
+
+
+def unique_mtl_names(names: list[str | None]) -> list[str]:
+    """MTL material names for materials named `names`: _mtl_name each, made unique by _K suffixes."""
+    out: list[str] = []
+    for name in names:
+        base = candidate = _mtl_name(name)
+        k = 1
+        while candidate in out:
+            candidate, k = f"{base}_{k}", k + 1
+        out.append(candidate)
+    return out
 
 
 def _mtl_name(material: str | None) -> str:

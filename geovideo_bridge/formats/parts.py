@@ -14,7 +14,10 @@ class Part:
     faces (F, 3) int64 into its own vertices; positions (T, V, 3) float64;
     uv (U, 2) float64 (OBJ convention, v up) with faces_uv (F, 3) int64, or None;
     colors (V, 3 or 4) float64 in [0, 1], or None;
-    texture: a hashable key naming the part's texture image (None when untextured).
+    texture: a hashable key naming the part's texture image (None when untextured);
+    material: a hashable key naming the part's material (None when it has none).
+    A merged Part whose faces use several (material, texture) pairs has them in `groups` and each
+    face's index into them in face_groups (F,) int64; its texture and material are then None.
     """
 
     faces: np.ndarray
@@ -23,13 +26,17 @@ class Part:
     faces_uv: np.ndarray | None = None
     colors: np.ndarray | None = None
     texture: object = None
+    material: object = None
+    groups: tuple = ()
+    face_groups: np.ndarray | None = None
 
 
 def merge_parts(parts: list[Part]) -> Part:
     """One Part from several: vertices concatenated in order, face indices offset.
 
-    uv is kept when every part has it and all parts use one texture (or none); the merged
-    texture key is that texture's. colors are kept when every part has them (RGB parts get
+    uv is kept when every part has it. The merged texture and material keys are the parts' when
+    they all have the same; parts with uv and different (material, texture) pairs give groups and
+    face_groups (the pairs in order of first use). colors are kept when every part has them (RGB parts get
     alpha 1 when others are RGBA).
     """
     if len(parts) == 1:
@@ -37,17 +44,22 @@ def merge_parts(parts: list[Part]) -> Part:
     offsets = np.cumsum([0] + [p.positions.shape[1] for p in parts])
     faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
     positions = np.concatenate([p.positions for p in parts], axis=1)
-    keys = {p.texture for p in parts}
-    uv = faces_uv = None
-    texture = None
-    if all(p.uv is not None for p in parts) and len(keys) == 1:
+    pairs = list(dict.fromkeys((p.material, p.texture) for p in parts))
+    uv = faces_uv = texture = material = face_groups = None
+    groups: tuple = ()
+    if all(p.uv is not None for p in parts):
         uv_offsets = np.cumsum([0] + [len(p.uv) for p in parts])
         uv = np.concatenate([p.uv for p in parts])
         faces_uv = np.concatenate([p.faces_uv + o for p, o in zip(parts, uv_offsets)])
-        texture = keys.pop()
+        if len(pairs) == 1:
+            material, texture = pairs[0]
+        else:
+            groups = tuple(pairs)
+            face_groups = np.concatenate([np.full(len(p.faces), pairs.index((p.material, p.texture)), np.int64)
+                                          for p in parts])
     colors = None
     if all(p.colors is not None for p in parts):
         width = max(p.colors.shape[1] for p in parts)
         colors = np.concatenate([np.pad(p.colors, ((0, 0), (0, width - p.colors.shape[1])),
                                         constant_values=1.0) for p in parts])
-    return Part(faces, positions, uv, faces_uv, colors, texture)
+    return Part(faces, positions, uv, faces_uv, colors, texture, material, groups, face_groups)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..animation import Material
 from ..errors import GvbError
 
 
@@ -76,6 +77,15 @@ def image_file(texture: np.ndarray | ImageFile) -> ImageFile:
     """The file a writer stores for a texture: an ImageFile as it is, an image (H, W, 3 or 4)
     uint8 encoded as PNG."""
     return texture if isinstance(texture, ImageFile) else ImageFile(png_bytes(texture))
+
+
+def material_image(material: Material) -> ImageFile | None:
+    """The file a writer stores for a material's texture: the file it was read from when it is
+    PNG or JPEG, else the decoded image as PNG; None without a texture."""
+    if material.texture is None:
+        return None
+    image = ImageFile(material.texture_file) if material.texture_file is not None else None
+    return image if image is not None and image.mime is not None else image_file(material.texture)
 
 
 def colors_u8(colors: np.ndarray) -> np.ndarray:

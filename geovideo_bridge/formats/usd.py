@@ -212,38 +212,56 @@ def read_usd(path: str | Path, fps: float | None = None,
 
 # ---------------------------------------------------------------- writing
 
-def _preview_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_file: str, name: str | None = None) -> None:
-    """Bind a UsdPreviewSurface whose diffuseColor reads `texture_file` through the st primvar;
-    the material prim is /Root/NAME (made a valid identifier; default Material)."""
+def _preview_material(stage: Usd.Stage, prim: Usd.Prim, texture_file: str | None, name: str | None = None) -> None:
+    """Bind to prim a UsdPreviewSurface whose diffuseColor reads `texture_file` through the st
+    primvar (None: no texture); the material prim is /Root/NAME (made a valid identifier;
+    default Material)."""
     path = f"/Root/{Tf.MakeValidIdentifier(name) if name else 'Material'}"
     material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
     surface.CreateIdAttr("UsdPreviewSurface")
     surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
     surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
-    reader = UsdShade.Shader.Define(stage, f"{path}/stReader")
-    reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
-    image = UsdShade.Shader.Define(stage, f"{path}/Texture")
-    image.CreateIdAttr("UsdUVTexture")
-    image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{texture_file}")
-    image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
-        reader.ConnectableAPI(), "result")
-    for wrap in ("wrapS", "wrapT"):
-        image.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
-    rgb = image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    if texture_file is not None:
+        reader = UsdShade.Shader.Define(stage, f"{path}/stReader")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        image = UsdShade.Shader.Define(stage, f"{path}/Texture")
+        image.CreateIdAttr("UsdUVTexture")
+        image.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{texture_file}")
+        image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+            reader.ConnectableAPI(), "result")
+        for wrap in ("wrapS", "wrapT"):
+            image.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
+        rgb = image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
-    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
+
+
+def _subset_materials(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_files: list[str | None],
+                      names: list[str], face_materials: np.ndarray) -> None:
+    """One GeomSubset (family materialBind) per material that faces use, bound to its own
+    UsdPreviewSurface (named names[k], unique identifiers) reading texture_files[k]."""
+    for k, (name, texture_file) in enumerate(zip(names, texture_files)):
+        faces = np.flatnonzero(face_materials == k)
+        if len(faces):
+            subset = UsdGeom.Subset.CreateGeomSubset(mesh, f"material_{k}", UsdGeom.Tokens.face,
+                                                     Vt.IntArray.FromNumpy(faces.astype(np.int32)),
+                                                     "materialBind", UsdGeom.Tokens.partition)
+            _preview_material(stage, subset.GetPrim(), texture_file, name)
 
 
 def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
                 faces_uv: np.ndarray | None, fps: float, texture_file: str | None = None,
                 colors: np.ndarray | None = None,
-                progress: Callable[[int, int], None] | None = None, material: str | None = None) -> Usd.Stage:
+                progress: Callable[[int, int], None] | None = None, material: str | None = None,
+                surfaces: list | None = None, face_materials: np.ndarray | None = None) -> Usd.Stage:
     """An in-memory stage with /Root/Mesh: points and extent at time codes 0 .. T-1 (float32),
     triangles, `st` (faceVarying, indexed; v up) when uv is given, displayColor when colors
-    are, and a UsdPreviewSurface (named `material`) reading texture_file (beside the USD file) when given."""
+    are, and a UsdPreviewSurface (named `material`) reading texture_file (beside the USD file) when given;
+    surfaces: several materials, (name, texture file or None) each, with face_materials (F,):
+    one GeomSubset each, bound to its own UsdPreviewSurface, instead."""
     n_frames = positions.shape[0]
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -275,27 +293,39 @@ def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
         if colors.shape[1] == 4:
             mesh.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.vertex).Set(
                 Vt.FloatArray.FromNumpy(np.ascontiguousarray(colors[:, 3], np.float32)))
-    if texture_file is not None:
-        _preview_material(stage, mesh, texture_file, material)
+    if surfaces is not None:
+        names = [name or f"Material_{k}" for k, (name, _) in enumerate(surfaces)]
+        names = [n if names.index(n) == k else f"{n}_{k}" for k, n in enumerate(names)]
+        _subset_materials(stage, mesh, [f for _, f in surfaces], names, face_materials)
+    elif texture_file is not None:
+        _preview_material(stage, mesh.GetPrim(), texture_file, material)
     return stage
 
 
 def write_usd(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
               faces_uv: np.ndarray | None, fps: float, texture: np.ndarray | ImageFile | None = None,
               colors: np.ndarray | None = None,
-              progress: Callable[[int, int], None] | None = None, material: str | None = None) -> list[Path]:
+              progress: Callable[[int, int], None] | None = None, material: str | None = None,
+              surfaces: list | None = None, face_materials: np.ndarray | None = None) -> list[Path]:
     """Write `out` (.usd binary crate, .usdc, or .usda text) and, with a texture, OUT_STEM.png
-    (or .jpg: an ImageFile is written as it is) beside it. Returns the written paths (the USD file first)."""
+    (or .jpg: an ImageFile is written as it is) beside it; surfaces: several materials,
+    (name, texture or None) each, with face_materials (F,), instead: OUT_STEM_K.png is material
+    K's texture. Returns the written paths (the USD file first)."""
     suffix = out.suffix.lower()
     if suffix not in (".usd", ".usda", ".usdc"):
         raise GvbError("USD output must end in .usd, .usda or .usdc", out)
-    image = image_file(texture) if texture is not None else None
-    png = out.with_name(f"{out.stem}{image.suffix}") if image is not None else None
-    stage = build_stage(faces, positions, uv, faces_uv, fps, png.name if png else None, colors,
-                        progress, material)
-    with ExitStack() as outputs:  # the USD file is renamed into place first, then the image
-        if png is not None:
-            Path(outputs.enter_context(AtomicOutput(png, suffix=png.suffix))).write_bytes(image.data)
+    several = surfaces is not None
+    images = [image_file(tex) if tex is not None else None
+              for _, tex in (surfaces if several else [(material, texture)])]
+    files = [None if image is None else out.with_name(f"{out.stem}{f'_{k}' if several else ''}{image.suffix}")
+             for k, image in enumerate(images)]
+    named = [(name, None if f is None else f.name) for (name, _), f in zip(surfaces, files)] if several else None
+    stage = build_stage(faces, positions, uv, faces_uv, fps, None if several or files[0] is None else files[0].name,
+                        colors, progress, material, named, face_materials)
+    written = [(f, image) for f, image in zip(files, images) if f is not None]
+    with ExitStack() as outputs:  # the USD file is renamed into place first, then the images
+        for f, image in written:
+            Path(outputs.enter_context(AtomicOutput(f, suffix=f.suffix))).write_bytes(image.data)
         if not stage.GetRootLayer().Export(outputs.enter_context(AtomicOutput(out, suffix))):
             raise GvbError("cannot write USD file", out)
-    return [out] + ([png] if png else [])
+    return [out] + [f for f, _ in written]

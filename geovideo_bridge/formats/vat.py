@@ -36,7 +36,7 @@ import numpy as np
 from ..atomic import AtomicOutput
 from ..errors import GvbError
 from . import VAT_FORMATS
-from .glbwrite import material, split_corners
+from .glbwrite import materials, split_corners
 from .gltfdoc import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, BufferBuilder, glb_bytes
 
 MAX_WIDTH = 8192   # OpenVAT's widest texture: more vertices wrap
@@ -170,7 +170,7 @@ def vat_glb_bytes(faces: np.ndarray, rest: np.ndarray, uv: np.ndarray | None,
     doc: dict = {"asset": {"version": "2.0", "generator": "geovideo_bridge"}, "scene": 0,
                  "scenes": [{"nodes": [0]}], "nodes": [{"name": "animation", "mesh": 0}],
                  "meshes": [{"name": "animation", "primitives": [prim]}]}
-    material(doc, b, texture)
+    materials(doc, b, [(None, texture)])
     doc.update(accessors=b.accessors, bufferViews=b.views, buffers=[{"byteLength": b.size}])
     return glb_bytes(doc, b.blob())
 

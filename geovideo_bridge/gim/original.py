@@ -3,8 +3,9 @@
 Every input vertex has a place in the image (its chart coordinates; a vertex on the cut has
 several, all sampling the same point once the seams are closed). Packing stores the input's
 layout: the faces, each vertex's place, the per-corner texture coordinates, the vertex colours
-and the material's name, exactly as they came; the input's texture image goes beside it as its
-own attachment, the file it was read from byte for byte. Unpacking reads each vertex from the
+and the material's name (or, for an input with several materials, their names and each face's
+material), exactly as they came; the input's texture image (each material's) goes beside it as
+its own attachment, the file it was read from byte for byte. Unpacking reads each vertex from the
 decoded image by interpolating on the grid's own triangles, so the result has the input's
 vertices (same count, same order), faces, UVs, texture and colours.
 
@@ -14,7 +15,9 @@ zlib stream: PLAC (V, 2) uint16 places on a 16-bit grid over the image (1/255 pi
 FACE (3F,) int32 deltas of the flattened faces; optional UV (U, 2) float32 when that is exact
 (flag 1: v stored as 1 - v, glTF's convention) else float64, FUV (3F,) int32 deltas of faces_uv;
 COLR (V, C) uint8 or uint16 (k / 255, k / 65535), float32 or float64, whichever holds the colours
-exactly; MATL the material's name in UTF-8. Version 1 (places and faces only) still reads.
+exactly; MATL the material's name in UTF-8. Version 3 (written only for several materials) adds
+MATS, the materials' names in UTF-8, each ended by a NUL (an empty name: none), and FMAT (F,)
+uint8 or uint16, each face's material. Versions 1 (places and faces only) and 2 still read.
 """
 
 from __future__ import annotations
@@ -25,16 +28,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..animation import Animation
+from ..animation import Animation, Material
 from ..chart.chart import Chart, side_scale
 from ..errors import GvbError
-from ..formats.texture import ImageFile, image_file
+from ..formats.texture import material_image
 
 ATTACHMENT = "gvb-connectivity.bin"
-SOURCE_TEXTURE = "gvb-source-texture"  # + .png or .jpg: the input's own texture file
+SOURCE_TEXTURE = "gvb-source-texture"  # + .png or .jpg: the input's own texture file (-K: material K's)
+TEXTURE_ROLE = "source_texture"  # the sideband's role of that file (_K: material K's)
 MIME = "application/octet-stream"
 MAGIC = b"GVBC"
-VERSION = 2
+VERSION = 3
 _HEADER = struct.Struct("<4sBxxxIIH")  # magic, version, vertices, faces, image side
 _SECTION = struct.Struct("<4scBxIII")  # tag, dtype (struct code), flags, rows, columns, deflated bytes
 _DTYPES = {b"B": "<u1", b"H": "<u2", b"i": "<i4", b"f": "<f4", b"d": "<f8"}
@@ -46,7 +50,8 @@ FLIP_V = 1
 class Original:
     """The input's layout. faces (F, 3) int64; places (V, 2) float64 (column, row) pixels;
     uv (U, 2) float64 (OBJ convention) with faces_uv (F, 3) int64, or None; colors (V, C)
-    float64 in [0, 1] or None; material: its name or None."""
+    float64 in [0, 1] or None; material: its name or None; with several materials, their
+    names (each str or None) in materials and face_materials (F,) int64 into them."""
 
     faces: np.ndarray
     places: np.ndarray
@@ -54,6 +59,8 @@ class Original:
     faces_uv: np.ndarray | None = None
     colors: np.ndarray | None = None
     material: str | None = None
+    materials: tuple[str | None, ...] = ()
+    face_materials: np.ndarray | None = None
 
 
 def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
@@ -83,21 +90,29 @@ def input_places(places: np.ndarray, vertex_map: np.ndarray) -> np.ndarray:
     return out
 
 
+def texture_role(k: int | None) -> str:
+    """The sideband role of the input's texture file: of its one material (k None), of material k."""
+    return TEXTURE_ROLE if k is None else f"{TEXTURE_ROLE}_{k}"
+
+
 def attachments(source: Animation, places: np.ndarray, size: int) -> tuple[list[tuple[str, str, bytes]], dict]:
     """([(name, MIME, bytes)], role -> name) storing `source`'s layout with its vertices at
-    places (V, 2): role "connectivity", and "source_texture" (the file the texture was read
-    from when it is PNG or JPEG, else the decoded image as PNG) when it has a texture."""
+    places (V, 2): role "connectivity", and "source_texture" (formats.texture.material_image's file) when it has a
+    texture; with several materials, "source_texture_K" for each material K with a texture."""
+    several = bool(source.materials)
     orig = Original(faces=source.faces, places=places, uv=source.uv,
                     faces_uv=source.faces_uv if source.uv is not None else None,
-                    colors=source.colors, material=source.material)
+                    colors=source.colors, material=source.material,
+                    materials=tuple(m.name for m in source.materials),
+                    face_materials=source.face_materials if several else None)
     files, listed = [(ATTACHMENT, MIME, encode(orig, size))], {"connectivity": ATTACHMENT}
-    if source.texture is not None:
-        image = image_file(source.texture if source.texture_file is None else ImageFile(source.texture_file))
-        if image.mime is None:
-            image = image_file(source.texture)
-        name = SOURCE_TEXTURE + image.suffix
-        files.append((name, image.mime, image.data))
-        listed["source_texture"] = name
+    own = source.materials if several else (Material(source.material, source.texture, source.texture_file),)
+    for k, material in enumerate(own):
+        image = material_image(material)
+        if image is not None:
+            name = SOURCE_TEXTURE + (f"-{k}" if several else "") + image.suffix
+            files.append((name, image.mime, image.data))
+            listed[texture_role(k if several else None)] = name
     return files, listed
 
 
@@ -112,7 +127,12 @@ def encode(orig: Original, size: int) -> bytes:
         sections.append(_section(b"COLR", _exact_colors(np.asarray(orig.colors, dtype=np.float64))))
     if orig.material is not None:
         sections.append(_section(b"MATL", np.frombuffer(orig.material.encode(), dtype="<u1")))
-    head = _HEADER.pack(MAGIC, VERSION, len(orig.places), len(orig.faces), size)
+    if orig.materials:
+        names = "".join((name or "") + "\0" for name in orig.materials).encode()
+        dtype = "<u1" if len(orig.materials) <= 256 else "<u2"
+        sections += [_section(b"MATS", np.frombuffer(names, dtype="<u1")),
+                     _section(b"FMAT", np.asarray(orig.face_materials).astype(dtype))]
+    head = _HEADER.pack(MAGIC, VERSION if orig.materials else 2, len(orig.places), len(orig.faces), size)
     return head + b"".join(sections)
 
 
@@ -172,8 +192,24 @@ def _layout(found: dict, nv: int, nf: int, size: int) -> Original:
     if name is not None and name.dtype != np.dtype("<u1"):
         raise ValueError("the material name must be bytes")
     material = None if name is None else name.tobytes().decode("utf-8")
+    materials, face_materials = _materials(get(b"MATS")[0], get(b"FMAT", (nf,))[0])
     return Original(faces=faces, places=q.astype(np.float64) / 65535 * (size - 1), uv=uv, faces_uv=faces_uv,
-                    colors=colors, material=material)
+                    colors=colors, material=material, materials=materials, face_materials=face_materials)
+
+
+def _materials(names: np.ndarray | None, faces: np.ndarray | None) -> tuple[tuple[str | None, ...], np.ndarray | None]:
+    """The MATS and FMAT sections as (names, face_materials (F,) int64); ValueError where they disagree."""
+    if names is None and faces is None:
+        return (), None
+    if names is None or faces is None or names.dtype != np.dtype("<u1") or faces.dtype.kind != "u":
+        raise ValueError("material names without their faces' materials, or the reverse")
+    text = names.tobytes().decode("utf-8")
+    if not text.endswith("\0"):
+        raise ValueError("material names must each end in NUL")
+    materials = tuple(name or None for name in text[:-1].split("\0"))
+    if len(faces) and faces.max() >= len(materials):
+        raise ValueError(f"a face's material is out of range ({len(materials)} materials)")
+    return materials, faces.astype(np.int64)
 
 
 def _section(tag: bytes, array: np.ndarray, flags: int = 0) -> bytes:

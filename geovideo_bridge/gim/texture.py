@@ -65,15 +65,32 @@ def texel_grid(chart: Chart, resolution: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def resample_texture(chart: Chart, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
-                     texture: np.ndarray, resolution: int) -> np.ndarray:
-    """The input texture (H, W, C) uint8, addressed by uv (U, 2) through faces_uv (F, 3), as an
-    (R, R, C) uint8 image over the chart's square (bilinear; clamped at the image's edges, and
-    repeating for coordinates outside [0, 1], as tiled textures expect)."""
+                     textures: list, resolution: int, face_texture: np.ndarray | None = None) -> np.ndarray:
+    """The input textures (H, W, C) uint8 each, addressed by uv (U, 2) through faces_uv (F, 3), as
+    an (R, R, C) uint8 image over the chart's square (bilinear; clamped at the image's edges, and
+    repeating for coordinates outside [0, 1], as tiled textures expect); see paint for several."""
     parent, weights = parent_faces(chart, faces)
     tri, bary = texel_grid(chart, resolution)
     w = np.einsum("rci,rcij->rcj", bary, weights[tri])  # (R, R, 3) over the parent's corners
     corner_uv = uv[faces_uv[parent[tri]]]  # (R, R, 3, 2)
-    return remap_texture(texture, np.einsum("rcj,rcjk->rck", w, corner_uv))
+    return paint(textures, face_texture, np.einsum("rcj,rcjk->rck", w, corner_uv), parent[tri])
+
+
+def paint(textures: list, face_texture: np.ndarray | None, st: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Texels (R, R, C) uint8 at st (R, R, 2), each texel read from its face's texture: textures[0]
+    for every face when face_texture is None, else textures[face_texture[face]] (face (R, R) the
+    input face of each texel). With several, C is the most channels any has (RGB gets alpha 255)
+    and a material without a texture (None) paints white."""
+    if face_texture is None:
+        return remap_texture(textures[0], st)
+    channels = max((t.shape[2] for t in textures if t is not None), default=3)
+    out = np.full(st.shape[:2] + (channels,), 255, np.uint8)
+    which = face_texture[face]
+    for k, tex in enumerate(textures):
+        mine = which == k
+        if tex is not None and mine.any():
+            out[mine, :tex.shape[2]] = remap_texture(tex, st)[mine]
+    return out
 
 
 def remap_texture(texture: np.ndarray, st: np.ndarray) -> np.ndarray:
@@ -91,17 +108,19 @@ def remap_texture(texture: np.ndarray, st: np.ndarray) -> np.ndarray:
 
 
 def resample_atlas_texture(atlas, labels: np.ndarray, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
-                           texture: np.ndarray, resolution: int) -> np.ndarray:
+                           textures: list, resolution: int, face_texture: np.ndarray | None = None) -> np.ndarray:
     """resample_texture for an atlas (gim/atlas.py): each chart's part (faces labelled k, labels
     (F,)) into the chart's rectangle of the R x R texel space, so that the grid mesh's UVs
     (column, row) / (N - 1) of the whole image address it; texels between charts copy the nearest
-    chart texel. One chart filling the image gives resample_texture's image."""
+    chart texel. One chart filling the image gives resample_texture's image. Several textures
+    (face_texture (F,) each face's): each texel is read from its own face's (paint)."""
     from scipy import ndimage
 
     if len(atlas.charts) == 1:
-        return resample_texture(atlas.charts[0].chart, faces, uv, faces_uv, texture, resolution)
+        return resample_texture(atlas.charts[0].chart, faces, uv, faces_uv, textures, resolution, face_texture)
     r, n = resolution, atlas.size
     st = np.full((r, r, 2), np.nan)  # row 0 at v = 0 here; flipped at the end
+    face = np.zeros((r, r), np.int64)
     for k, c in enumerate(atlas.charts):
         mine = np.flatnonzero(labels == k)
         parent, weights = parent_faces(c.chart, np.searchsorted(c.vertices, faces[mine]))
@@ -116,11 +135,12 @@ def resample_atlas_texture(atlas, labels: np.ndarray, faces: np.ndarray, uv: np.
         w = np.einsum("pi,pij->pj", bary, weights[tri])
         corner_uv = uv[faces_uv[mine[parent[tri]]]]  # (m*m, 3, 2)
         st[y0:y0 + m, x0:x0 + m] = np.einsum("pj,pjk->pk", w, corner_uv).reshape(m, m, 2)
+        face[y0:y0 + m, x0:x0 + m] = mine[parent[tri]].reshape(m, m)
     empty = np.isnan(st[..., 0])
     if empty.any():
         _, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
-        st = st[ri, ci]
-    return remap_texture(texture, st[::-1])
+        st, face = st[ri, ci], face[ri, ci]
+    return paint(textures, face_texture, st[::-1], face[::-1])
 
 
 def colors_image(sampling: sp.csr_matrix, colors: np.ndarray, size: int) -> np.ndarray:

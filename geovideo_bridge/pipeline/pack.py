@@ -283,9 +283,17 @@ def has_texture_layout(anim: Animation) -> bool:
     return anim.uv is not None or anim.texture is not None
 
 
-def texture_resolution(texture: np.ndarray, size: int) -> int:
-    """Side of the resampled texture: the input's larger side, at least N - 1, at most 2048."""
-    return int(min(2048, max(size - 1, *texture.shape[:2])))
+def texture_resolution(textures: list[np.ndarray], size: int) -> int:
+    """Side of the resampled texture: the inputs' largest side, at least N - 1, at most 2048."""
+    return int(min(2048, max(size - 1, *(side for t in textures for side in t.shape[:2]))))
+
+
+def input_textures(anim: Animation) -> tuple[list, np.ndarray | None]:
+    """(textures, face_texture) for gim.texture: [anim.texture] and None, or with several materials
+    each one's texture (None without) and each face's material."""
+    if anim.materials:
+        return [m.texture for m in anim.materials], anim.face_materials
+    return [anim.texture], None
 
 
 def static_attachments(anim: Animation, prep: Prepared, atlas: Atlas, sampling, keep_connectivity: bool,
@@ -299,9 +307,11 @@ def static_attachments(anim: Animation, prep: Prepared, atlas: Atlas, sampling, 
 
     files, listed = [], {}
     size, welded = atlas.size, prep.anim
-    if welded.texture is not None and welded.uv is not None and welded.faces_uv is not None:
-        r = texture_resolution(welded.texture, size)
-        image = texture.resample_atlas_texture(atlas, prep.parts.labels, welded.faces, welded.uv, welded.faces_uv, welded.texture, r)
+    textures, face_texture = input_textures(welded)
+    if any(t is not None for t in textures) and welded.uv is not None and welded.faces_uv is not None:
+        r = texture_resolution([t for t in textures if t is not None], size)
+        image = texture.resample_atlas_texture(atlas, prep.parts.labels, welded.faces, welded.uv, welded.faces_uv,
+                                               textures, r, face_texture)
         files.append((texture.TEXTURE_ATTACHMENT, texture.MIME, png_bytes(image)))
         listed["texture"] = texture.TEXTURE_ATTACHMENT
     if welded.colors is not None:

@@ -9,6 +9,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from ..animation import Material
 from ..coding import CODECS, codec_of
 from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
@@ -67,7 +68,8 @@ class Decoded:
     and colors (M, C) float64 in [0, 1] when the file has them; grid: the grid mesh (None with
     original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept;
     with original connectivity, texture_file (formats.texture.ImageFile): the input's texture file
-    byte for byte, and material: its material's name (None when absent).
+    byte for byte, and material: its material's name (None when absent); for an input with
+    several materials, materials (animation.Material each) and face_materials (F,) instead.
     """
 
     positions: np.ndarray
@@ -83,6 +85,8 @@ class Decoded:
     images: np.ndarray | None = None
     texture_file: object = None
     material: str | None = None
+    materials: tuple = ()
+    face_materials: np.ndarray | None = None
 
 
 def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
@@ -122,6 +126,8 @@ class MeshReader:
     colors: np.ndarray | None
     texture_file: object = None  # formats.texture.ImageFile: the input's texture as it came
     material: str | None = None
+    materials: tuple = ()  # animation.Material of each of the input's materials, when several
+    face_materials: np.ndarray | None = None
 
 
 def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False) -> MeshReader:
@@ -148,17 +154,29 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
         colors = orig.colors  # version 1 files: sampled from the colour image
         if colors is None and colors_img is not None:
             colors = original.sample(decimate(colors_img, level), places)
-        source = ImageFile(_attachment(file, attached["source_texture"])) if "source_texture" in attached else None
+        role = original.texture_role(None)
+        source = ImageFile(_attachment(file, attached[role])) if role in attached else None
+        materials = tuple(source_material(file, name, attached.get(original.texture_role(k)))
+                          for k, name in enumerate(orig.materials)) if orig.uv is not None else ()
         return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
                           faces=orig.faces, uv=orig.uv, faces_uv=orig.faces_uv, grid=None,
                           texture=None if source is None or orig.uv is None else read_image(source.data, path),
                           colors=colors, texture_file=source if orig.uv is not None else None,
-                          material=orig.material)  # the resampled texture needs grid UVs: not this one
+                          material=orig.material, materials=materials,
+                          face_materials=orig.face_materials if materials else None)  # the resampled texture needs grid UVs: not this one
     grid = file_grid_mesh(sideband, level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
+
+
+def source_material(file: GvbFile, name: str | None, attachment: str | None) -> Material:
+    """One of the input's materials: its name, and its texture from the attachment named (if any)."""
+    from ..formats.texture import read_image
+
+    data = _attachment(file, attachment) if attachment is not None else None
+    return Material(name=name, texture=None if data is None else read_image(data, file.path), texture_file=data)
 
 
 def _attachment(file: GvbFile, name: str) -> bytes:
@@ -208,4 +226,4 @@ def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_con
     return Decoded(positions=np.stack(positions), faces=r.faces, uv=r.uv, faces_uv=r.faces_uv, fps=stream.fps,
                    frames=stream.frames, sideband=stream.sideband, grid=r.grid, texture=r.texture, colors=r.colors,
                    images=np.stack(images) if keep_images else None, texture_file=r.texture_file,
-                   material=r.material)
+                   material=r.material, materials=r.materials, face_materials=r.face_materials)

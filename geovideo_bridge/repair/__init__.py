@@ -72,6 +72,7 @@ def prepare(anim: Animation, weld_tolerance: float | None = DEFAULT_TOLERANCE) -
     repaired = dataclasses.replace(
         welded, faces=r.faces, positions=welded.positions[:, r.source_vertex],
         faces_uv=None if welded.faces_uv is None else welded.faces_uv[r.kept_faces],
+        face_materials=None if welded.face_materials is None else welded.face_materials[r.kept_faces],
         colors=None if welded.colors is None else welded.colors[r.source_vertex])
     parts = mesh_parts(repaired.faces, repaired.positions[0])
     log.append(parts.describe())

@@ -130,6 +130,7 @@ def weld(anim: Animation, relative: float = DEFAULT_TOLERANCE) -> Weld:
     welded = dataclasses.replace(
         anim, faces=faces[keep], positions=anim.positions[:, rep],
         faces_uv=None if anim.faces_uv is None else anim.faces_uv[keep],
+        face_materials=None if anim.face_materials is None else anim.face_materials[keep],
         colors=None if anim.colors is None else anim.colors[rep])
     return Weld(anim=welded, source_to_welded=labels.astype(np.int32), kept_faces=keep,
                 representative=rep, tolerance=tol, n_collapsed=len(anim.faces) - len(keep))
