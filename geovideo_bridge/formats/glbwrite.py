@@ -19,7 +19,7 @@ from .gltfdoc import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, BufferBuilder, glb_byte
 from .texture import ImageFile, image_file
 
 DENSE_WEIGHTS_MAX_FRAMES = 1024  # above this the T x (T-1) weight table is stored sparse
-LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
+LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE, REPEAT = 9729, 9987, 33071, 10497
 
 
 def split_corners(faces: np.ndarray, uv: np.ndarray | None, faces_uv: np.ndarray | None,
@@ -86,10 +86,16 @@ def weights_accessor(b: BufferBuilder, n_frames: int) -> int:
     return b.sparse_scalars(n_frames * k, t * k + t - 1, np.ones(k))
 
 
-def materials(doc: dict, b: BufferBuilder, surfaces: list[tuple[str | None, np.ndarray | ImageFile | None]]) -> None:
+def tiled(uv: np.ndarray | None) -> bool:
+    """Whether texture coordinates uv (U, 2) leave [0, 1] (a tiled texture: it repeats)."""
+    return uv is not None and len(uv) > 0 and bool((uv.min() < 0) | (uv.max() > 1))
+
+
+def materials(doc: dict, b: BufferBuilder, surfaces: list[tuple[str | None, np.ndarray | ImageFile | None]],
+              repeat: bool = False) -> None:
     """Add one matte material per (name, texture) of `surfaces`, named `name` (default "surface"),
     with a baseColorTexture if given: an image encoded as PNG, an ImageFile (PNG or JPEG)
-    embedded as it is."""
+    embedded as it is; sampled clamped to the edge, or repeating (tiled UVs)."""
     images, out = [], []
     for name, texture in surfaces:
         pbr: dict = {"metallicFactor": 0.0, "roughnessFactor": 1.0}
@@ -101,7 +107,7 @@ def materials(doc: dict, b: BufferBuilder, surfaces: list[tuple[str | None, np.n
     if images:
         doc["images"] = images
         doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR,
-                            "wrapS": CLAMP_TO_EDGE, "wrapT": CLAMP_TO_EDGE}]
+                            "wrapS": REPEAT if repeat else CLAMP_TO_EDGE, "wrapT": REPEAT if repeat else CLAMP_TO_EDGE}]
         doc["textures"] = [{"sampler": 0, "source": k} for k in range(len(images))]
     doc["materials"] = out
 
@@ -168,7 +174,7 @@ def write_glb(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarra
             "samplers": [{"input": times, "output": weights_accessor(b, n_frames),
                           "interpolation": "STEP"}],
             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}]
-    materials(doc, b, surfaces)
+    materials(doc, b, surfaces, tiled(uv))
     doc.update(accessors=b.accessors, bufferViews=b.views, buffers=[{"byteLength": b.size}])
     data = glb_bytes(doc, b.blob())
     with AtomicOutput(out, suffix=".glb") as tmp, open(tmp, "wb") as f:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from trimesh.exchange.ply import load_ply
 
+from ..animation import Material
 from ..errors import GvbError
 from .texture import read_image
 
@@ -94,8 +95,9 @@ def _existing_file(folder: Path, value: str) -> Path | None:
     return None
 
 
-def obj_texture_file(data: bytes, obj_path: Path) -> Path | None:
-    """The map_Kd image used by the OBJ's faces (mtllib + usemtl), when they use exactly one."""
+def obj_material_maps(data: bytes, obj_path: Path) -> dict[str, Path | None]:
+    """Material name -> its map_Kd image (None when it has none, or the file is missing) of
+    every MTL file the OBJ's `mtllib` lines name."""
     maps: dict[str, Path | None] = {}
     for lib in _statement_values(data, b"mtllib"):
         mtl = _existing_file(obj_path.parent, lib)
@@ -106,24 +108,51 @@ def obj_texture_file(data: bytes, obj_path: Path) -> Path | None:
             parts = line.strip().split(None, 1)
             if len(parts) == 2 and parts[0] == b"newmtl":
                 current = parts[1].decode("utf-8", "replace").strip()
+                maps.setdefault(current, None)
             elif len(parts) == 2 and parts[0] == b"map_Kd" and current is not None:
                 maps[current] = _existing_file(mtl.parent, parts[1].decode("utf-8", "replace"))
-    images = {maps[m] for m in _statement_values(data, b"usemtl") if maps.get(m) is not None}
-    return images.pop() if len(images) == 1 else None
+    return maps
+
+
+def obj_face_materials(data: bytes) -> list[str | None]:
+    """The `usemtl` name in force at each triangle (polygons split into fans as parse_obj
+    splits them; None before the first `usemtl`)."""
+    out: list[str | None] = []
+    current = None
+    for line in data.splitlines():
+        parts = line.split(None, 1)
+        if parts and parts[0] == b"usemtl":
+            current = parts[1].decode("utf-8", "replace").strip() if len(parts) > 1 else None
+        elif parts and parts[0] == b"f":
+            out.extend([current] * max(len(parts[1].split()) - 2, 0) if len(parts) > 1 else [])
+    return out
+
+
+def _material(name: str | None, image: Path | None) -> Material:
+    encoded = image.read_bytes() if image is not None else None
+    return Material(name=name, texture=read_image(encoded, image) if encoded is not None else None,
+                    texture_file=encoded)
 
 
 def obj_attributes(path: Path) -> dict:
     """uv, faces_uv, texture (and texture_file, its bytes), colors and material (the one
-    `usemtl` name) of one OBJ file, each None when absent."""
+    `usemtl` name) of one OBJ file, each None when absent; faces under several `usemtl` names
+    (with uv) give materials (each with its map_Kd texture) and face_materials instead."""
     data = path.read_bytes()
     found = parse_obj_uv(data, path)
     uv, faces_uv = found if found is not None else (None, None)
-    image = obj_texture_file(data, path) if uv is not None else None
-    encoded = image.read_bytes() if image is not None else None
-    used = set(_statement_values(data, b"usemtl"))
-    return {"uv": uv, "faces_uv": faces_uv, "colors": parse_obj_colors(data),
-            "texture": read_image(encoded, image) if encoded is not None else None,
-            "texture_file": encoded, "material": used.pop() if len(used) == 1 else None}
+    out = {"uv": uv, "faces_uv": faces_uv, "colors": parse_obj_colors(data), "texture": None,
+           "texture_file": None, "material": None, "materials": (), "face_materials": None}
+    per_face = obj_face_materials(data)
+    names = list(dict.fromkeys(per_face))
+    maps = obj_material_maps(data, path) if uv is not None or len(names) == 1 else {}
+    if uv is not None and len(names) > 1:
+        out["materials"] = tuple(_material(name, maps.get(name)) for name in names)
+        out["face_materials"] = np.array([names.index(n) for n in per_face], dtype=np.int64)
+        return out
+    images = {maps[m] for m in names if maps.get(m) is not None}
+    one = _material(names[0] if len(names) == 1 else None, images.pop() if len(images) == 1 and uv is not None else None)
+    return {**out, "texture": one.texture, "texture_file": one.texture_file, "material": one.name}
 
 
 def ply_attributes(path: Path, faces: np.ndarray) -> dict:
@@ -156,13 +185,15 @@ def ply_attributes(path: Path, faces: np.ndarray) -> dict:
 
 
 def mesh_attributes(path: Path, faces: np.ndarray) -> dict:
-    """uv, faces_uv, texture, texture_file, colors (and material for OBJ) of an OBJ or PLY mesh
-    whose faces are `faces` (F, 3)."""
+    """uv, faces_uv, texture, texture_file, colors (and material, or materials and
+    face_materials, for OBJ) of an OBJ or PLY mesh whose faces are `faces` (F, 3)."""
     if path.suffix.lower() == ".obj":
         attrs = obj_attributes(path)
         if attrs["faces_uv"] is not None and len(attrs["faces_uv"]) != len(faces):
             raise GvbError(f"{len(attrs['faces_uv'])} faces with texture coordinates, "
                            f"{len(faces)} triangles", path)
+        if attrs["face_materials"] is not None and len(attrs["face_materials"]) != len(faces):
+            raise GvbError(f"{len(attrs['face_materials'])} faces after usemtl lines, {len(faces)} triangles", path)
         return attrs
     return ply_attributes(path, faces)
 

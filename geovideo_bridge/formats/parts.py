@@ -31,12 +31,19 @@ class Part:
     face_groups: np.ndarray | None = None
 
 
+def _face_pairs(part: Part) -> tuple[tuple, np.ndarray]:
+    """(the part's (material, texture) pairs, each face's index into them (F,))."""
+    if part.face_groups is not None:
+        return part.groups, part.face_groups
+    return ((part.material, part.texture),), np.zeros(len(part.faces), np.int64)
+
+
 def merge_parts(parts: list[Part]) -> Part:
     """One Part from several: vertices concatenated in order, face indices offset.
 
     uv is kept when every part has it. The merged texture and material keys are the parts' when
-    they all have the same; parts with uv and different (material, texture) pairs give groups and
-    face_groups (the pairs in order of first use). colors are kept when every part has them (RGB parts get
+    they all have the same; parts with uv and different (material, texture) pairs (their own, or
+    their faces' groups) give groups and face_groups (the pairs in order of first use). colors are kept when every part has them (RGB parts get
     alpha 1 when others are RGBA).
     """
     if len(parts) == 1:
@@ -44,7 +51,8 @@ def merge_parts(parts: list[Part]) -> Part:
     offsets = np.cumsum([0] + [p.positions.shape[1] for p in parts])
     faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
     positions = np.concatenate([p.positions for p in parts], axis=1)
-    pairs = list(dict.fromkeys((p.material, p.texture) for p in parts))
+    local = [_face_pairs(p) for p in parts]
+    pairs = list(dict.fromkeys(pair for own, _ in local for pair in own))
     uv = faces_uv = texture = material = face_groups = None
     groups: tuple = ()
     if all(p.uv is not None for p in parts):
@@ -55,8 +63,8 @@ def merge_parts(parts: list[Part]) -> Part:
             material, texture = pairs[0]
         else:
             groups = tuple(pairs)
-            face_groups = np.concatenate([np.full(len(p.faces), pairs.index((p.material, p.texture)), np.int64)
-                                          for p in parts])
+            face_groups = np.concatenate([np.array([pairs.index(pair) for pair in own], np.int64)[index]
+                                          for own, index in local])
     colors = None
     if all(p.colors is not None for p in parts):
         width = max(p.colors.shape[1] for p in parts)

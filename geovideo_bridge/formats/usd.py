@@ -15,9 +15,10 @@ from typing import Callable
 import numpy as np
 from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from ..animation import Animation
+from ..animation import Animation, Material
 from ..atomic import AtomicOutput
 from ..errors import GvbError
+from .glbwrite import tiled
 from .parts import Part, merge_parts
 from .texture import ImageFile, image_file, read_image
 from .validate import check_faces, check_positions
@@ -93,9 +94,8 @@ def _colors(mesh: UsdGeom.Mesh, n_points: int, time: Usd.TimeCode) -> np.ndarray
     return np.clip(rgb if alpha is None else np.hstack([rgb, alpha]), 0.0, 1.0)
 
 
-def _texture_asset(prim: Usd.Prim) -> str | None:
-    """Resolved path of the UsdUVTexture feeding the bound UsdPreviewSurface's diffuseColor."""
-    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+def _texture_asset(material: UsdShade.Material) -> str | None:
+    """Resolved path of the UsdUVTexture feeding the material's UsdPreviewSurface diffuseColor."""
     if not material:
         return None
     shader = material.ComputeSurfaceSource()[0]
@@ -109,6 +109,31 @@ def _texture_asset(prim: Usd.Prim) -> str | None:
         if asset is not None and asset.resolvedPath:
             return asset.resolvedPath
     return None
+
+
+def _bound(prim: Usd.Prim) -> tuple[str | None, str | None]:
+    """(name, texture path) of the material bound to prim; (None, None) without one."""
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    return (material.GetPrim().GetName(), _texture_asset(material)) if material else (None, None)
+
+
+def _face_materials(mesh: UsdGeom.Mesh, counts: np.ndarray) -> tuple[tuple, np.ndarray | None]:
+    """The (name, texture path) pairs of the mesh's materialBind GeomSubsets (and the mesh's own
+    binding, for faces in none) and each triangle's index into them; ((), None) without subsets."""
+    subsets = UsdShade.MaterialBindingAPI(mesh.GetPrim()).GetMaterialBindSubsets()
+    if not subsets:
+        return (), None
+    polygon = np.full(len(counts), -1, np.int64)
+    pairs = []
+    for subset in subsets:
+        indices = np.asarray(subset.GetIndicesAttr().Get() or [], np.int64)
+        indices = indices[(indices >= 0) & (indices < len(counts))]
+        pairs.append(_bound(subset.GetPrim()))
+        polygon[indices] = len(pairs) - 1
+    if (polygon < 0).any():
+        pairs.append(_bound(mesh.GetPrim()))
+        polygon[polygon < 0] = len(pairs) - 1
+    return tuple(pairs), np.repeat(polygon, counts - 2)
 
 
 def _read_asset(resolved: str, path: object) -> bytes:
@@ -161,8 +186,10 @@ def _mesh_part(mesh: UsdGeom.Mesh, codes: np.ndarray, path: object) -> Part:
     positions = np.stack(frames)
     faces = check_faces(faces, positions.shape[1], f"{path}: {where}")
     uv, faces_uv = _texcoords(mesh, faces, corners, t0, path)
-    texture = _texture_asset(mesh.GetPrim()) if uv is not None else None
-    return Part(faces, positions, uv, faces_uv, _colors(mesh, positions.shape[1], t0), texture)
+    groups, face_groups = _face_materials(mesh, counts) if uv is not None else ((), None)
+    name, texture = _bound(mesh.GetPrim()) if uv is not None and face_groups is None else (None, None)
+    return Part(faces, positions, uv, faces_uv, _colors(mesh, positions.shape[1], t0), texture, name,
+                groups, face_groups)
 
 
 def read_usd(path: str | Path, fps: float | None = None,
@@ -172,7 +199,8 @@ def read_usd(path: str | Path, fps: float | None = None,
     Frames run from the first to the last time sample of the meshes' points, one per smallest
     sample step (fps = timeCodesPerSecond / step) or at `fps` when given (interpolated by USD).
     uv from the `st` primvar (v up, as USD stores it), texture from the UsdPreviewSurface's
-    UsdUVTexture file, colors from per-vertex displayColor.
+    UsdUVTexture file (each materialBind GeomSubset's: materials and face_materials), colors
+    from per-vertex displayColor.
     """
     path = Path(path)
     if not path.exists():
@@ -203,19 +231,28 @@ def read_usd(path: str | Path, fps: float | None = None,
             progress(i + 1, len(meshes))
     merged = merge_parts(parts)
     check_positions(merged.positions, path)
-    encoded = _read_asset(merged.texture, path) if merged.texture is not None else None
-    texture = read_image(encoded, merged.texture) if encoded is not None else None
+    one = _material(None, merged.texture, path)
     return Animation(faces=merged.faces, positions=merged.positions, fps=rate, source=str(path),
-                     uv=merged.uv, faces_uv=merged.faces_uv, texture=texture, colors=merged.colors,
-                     texture_file=encoded)
+                     uv=merged.uv, faces_uv=merged.faces_uv, texture=one.texture, colors=merged.colors,
+                     texture_file=one.texture_file,
+                     materials=tuple(_material(name, asset, path) for name, asset in merged.groups),
+                     face_materials=merged.face_groups)
+
+
+def _material(name: str | None, asset: str | None, path: object) -> Material:
+    """A Material named `name` with the texture file at the resolved path `asset` (if any)."""
+    encoded = _read_asset(asset, path) if asset is not None else None
+    return Material(name=name, texture=read_image(encoded, asset) if encoded is not None else None,
+                    texture_file=encoded)
 
 
 # ---------------------------------------------------------------- writing
 
-def _preview_material(stage: Usd.Stage, prim: Usd.Prim, texture_file: str | None, name: str | None = None) -> None:
+def _preview_material(stage: Usd.Stage, prim: Usd.Prim, texture_file: str | None, name: str | None = None,
+                      wrap_mode: str = "clamp") -> None:
     """Bind to prim a UsdPreviewSurface whose diffuseColor reads `texture_file` through the st
-    primvar (None: no texture); the material prim is /Root/NAME (made a valid identifier;
-    default Material)."""
+    primvar (None: no texture; wrap_mode "clamp" or "repeat"); the material prim is /Root/NAME
+    (made a valid identifier; default Material)."""
     path = f"/Root/{Tf.MakeValidIdentifier(name) if name else 'Material'}"
     material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, f"{path}/Surface")
@@ -232,7 +269,7 @@ def _preview_material(stage: Usd.Stage, prim: Usd.Prim, texture_file: str | None
         image.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
             reader.ConnectableAPI(), "result")
         for wrap in ("wrapS", "wrapT"):
-            image.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
+            image.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set(wrap_mode)
         rgb = image.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
         surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
@@ -240,7 +277,7 @@ def _preview_material(stage: Usd.Stage, prim: Usd.Prim, texture_file: str | None
 
 
 def _subset_materials(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_files: list[str | None],
-                      names: list[str], face_materials: np.ndarray) -> None:
+                      names: list[str], face_materials: np.ndarray, wrap_mode: str) -> None:
     """One GeomSubset (family materialBind) per material that faces use, bound to its own
     UsdPreviewSurface (named names[k], unique identifiers) reading texture_files[k]."""
     for k, (name, texture_file) in enumerate(zip(names, texture_files)):
@@ -249,7 +286,7 @@ def _subset_materials(stage: Usd.Stage, mesh: UsdGeom.Mesh, texture_files: list[
             subset = UsdGeom.Subset.CreateGeomSubset(mesh, f"material_{k}", UsdGeom.Tokens.face,
                                                      Vt.IntArray.FromNumpy(faces.astype(np.int32)),
                                                      "materialBind", UsdGeom.Tokens.partition)
-            _preview_material(stage, subset.GetPrim(), texture_file, name)
+            _preview_material(stage, subset.GetPrim(), texture_file, name, wrap_mode)
 
 
 def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
@@ -261,8 +298,10 @@ def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
     triangles, `st` (faceVarying, indexed; v up) when uv is given, displayColor when colors
     are, and a UsdPreviewSurface (named `material`) reading texture_file (beside the USD file) when given;
     surfaces: several materials, (name, texture file or None) each, with face_materials (F,):
-    one GeomSubset each, bound to its own UsdPreviewSurface, instead."""
+    one GeomSubset each, bound to its own UsdPreviewSurface, instead. Textures repeat where uv
+    leaves [0, 1] (tiled), else clamp."""
     n_frames = positions.shape[0]
+    wrap_mode = "repeat" if tiled(uv) else "clamp"
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     stage.SetTimeCodesPerSecond(fps)
@@ -296,9 +335,9 @@ def build_stage(faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
     if surfaces is not None:
         names = [name or f"Material_{k}" for k, (name, _) in enumerate(surfaces)]
         names = [n if names.index(n) == k else f"{n}_{k}" for k, n in enumerate(names)]
-        _subset_materials(stage, mesh, [f for _, f in surfaces], names, face_materials)
+        _subset_materials(stage, mesh, [f for _, f in surfaces], names, face_materials, wrap_mode)
     elif texture_file is not None:
-        _preview_material(stage, mesh.GetPrim(), texture_file, material)
+        _preview_material(stage, mesh.GetPrim(), texture_file, material, wrap_mode)
     return stage
 
 
