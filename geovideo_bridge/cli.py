@@ -323,7 +323,8 @@ def cmd_compare(args) -> int:
     say = _say(args.quiet)
     anim = _read_input(args, say)
     opts = CompareOptions(**settings, levels=args.lod_levels, chart=_chart_options(args), gop=args.gop,
-                          jobs=args.jobs, baselines=not args.no_baselines, keep_files=args.keep_files)
+                          jobs=args.jobs, baselines=not args.no_baselines, keep_files=args.keep_files,
+                          weld_tolerance=_weld(args))
     t0 = time.perf_counter()
     with progress_bar("comparing", args.quiet, unit="run") as bar:
         doc = compare(anim, args.output, opts, command=shlex.join(["gvb", *args.argv]), say=say, progress=bar)

@@ -243,6 +243,28 @@ def test_bad_options_fail_before_any_work(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+# ---------------------------------------------------------------- weld options
+
+@pytest.mark.parametrize("weld, tolerance, vertices", [([], 1e-6, 642), (["--weld-tolerance", "1e-4"], 1e-4, 642),
+                                                       (["--no-weld"], None, 643)])
+def test_weld_options_reach_the_chart_and_every_run(tmp_path, weld, tolerance, vertices):
+    """A sphere with one vertex split in two: welded (by default, or at a given tolerance) every run
+    counts 642 vertices; --no-weld charts and packs the 643 as they are."""
+    anim = deforming_sphere(frames=4)
+    faces = anim.faces.copy()
+    faces[0, 0] = anim.n_vertices  # face 0's first corner on a copy of its vertex
+    positions = np.concatenate([anim.positions, anim.positions[:, anim.faces[0, :1]]], axis=1)
+    src = tmp_path / "split.npz"
+    np.savez(src, positions=positions, faces=faces, fps=np.float64(anim.fps))
+    out = tmp_path / "report"
+    assert main(["compare", str(src), "-p", "ffv1-lossless", "--no-baselines", "--size", str(SIZE),
+                 "--eval-frames", "2", "-o", str(out), "-q", *weld]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["settings"]["weld_tolerance"] == tolerance
+    (run,) = doc["runs"]
+    assert run["status"] == "ok" and run["bpv"] == pytest.approx(8 * run["bytes"] / (vertices * 4))
+
+
 # ---------------------------------------------------------------- jobs side by side
 
 def test_jobs_in_processes_give_the_same_files(tmp_path):

@@ -41,7 +41,8 @@ class CompareOptions:
     names or .toml paths otherwise. frames: "A:B[:STEP]" of the input (None: all). Lossless presets
     and those without a quality knob are packed once, the others at each of bpvs. draco_qbits:
     Draco's position quantization bits, two runs each. picture_backend: "pyvista", "matplotlib" or
-    None (pyvista where OpenGL works). keep_files: keep the .mkv files in DIR/files."""
+    None (pyvista where OpenGL works). keep_files: keep the .mkv files in DIR/files.
+    weld_tolerance: the chart's mesh and every run weld at it, as gvb pack (None: no weld)."""
 
     presets: tuple[str, ...] = ()
     bpvs: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0)
@@ -56,6 +57,7 @@ class CompareOptions:
     draco_qbits: tuple[int, ...] = (6, 8, 10, 12, 14)
     keep_files: bool = False
     picture_backend: str | None = None
+    weld_tolerance: float | None = DEFAULT_TOLERANCE
 
 
 def resolve_presets(names: tuple[str, ...]) -> list[str]:
@@ -190,7 +192,7 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
     anim = animation_frames(anim, opts.frames)
     frames = eval_frames(anim.n_frames, opts.eval_frames)
     chart_grid(opts.size, opts.levels)
-    prep = prepare_input(anim, DEFAULT_TOLERANCE, say)  # welded as pack welds
+    prep = prepare_input(anim, opts.weld_tolerance, say)  # welded as every run's pack welds
     say(f"charting {prep.anim.n_vertices} vertices, {anim.n_frames} frames onto {opts.size}x{opts.size}")
     t0 = time.perf_counter()
     atlas = build_atlas(prep.anim, prep.parts.labels, opts.size, opts.chart, opts.levels, progress=say)
@@ -204,7 +206,7 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
     work = Path(tempfile.mkdtemp(prefix=".gvb-compare-", dir=out_dir))
     try:
         ctx = Context(anim, atlas, opts.size, frames, work, opts.gop, tuple(opts.bpvs), tuple(opts.draco_qbits),
-                      prep.vertex_map)
+                      prep.vertex_map, opts.weld_tolerance)
         runs = execute(ctx, jobs, opts.jobs, progress, say)
         if opts.baselines:
             runs.append(uncoded_run(next(r for r in runs if r.family == REFERENCE), opts.size, anim.n_vertices))

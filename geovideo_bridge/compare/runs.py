@@ -20,6 +20,7 @@ from ..gim.atlas import Atlas
 from ..container.sideband import encoded_size
 from ..metrics import kg_error
 from ..presets import load_preset
+from ..repair import DEFAULT_TOLERANCE
 from .measure import frame_errors, summarize
 
 Progress = Callable[[int, int], None]
@@ -106,6 +107,7 @@ class Context:
     bpvs: tuple[float, ...] = ()
     draco_qbits: tuple[int, ...] = ()
     vertex_map: np.ndarray | None = None  # welded vertex of each input vertex (repair.prepare); None: identity
+    weld_tolerance: float | None = DEFAULT_TOLERANCE  # every pack welds as the chart's mesh was (None: no weld)
 
 
 def job_name(job: Job) -> str:
@@ -122,7 +124,8 @@ def video_run(ctx: Context, job: Job) -> Run:
     settings = load_preset(job.preset)
     path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
     overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
-    result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides)
+    result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides,
+                  weld_tolerance=ctx.weld_tolerance)
     t0 = time.perf_counter()  # the first may pay for imports and cold caches: the better of two passes
     decoded = unpack(path)
     decode_s = time.perf_counter() - t0
