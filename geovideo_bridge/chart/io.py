@@ -51,6 +51,16 @@ def save_chart(chart: Chart, anim: Animation, path, weld: float | None = None) -
         np.savez_compressed(f, **arrays)
 
 
+def chart_weld(path) -> float | None:
+    """The relative weld tolerance a chart file's mesh was welded with (None: not welded, or not said)."""
+    try:
+        with np.load(Path(path), allow_pickle=False) as z:
+            weld = json.loads(str(z["header"])).get("weld")
+    except (OSError, ValueError, KeyError, TypeError, json.JSONDecodeError, AttributeError) as err:
+        raise GvbError(f"not a readable gvb chart file ({type(err).__name__}: {err})", path) from None
+    return float(weld) if isinstance(weld, (int, float)) and not isinstance(weld, bool) else None
+
+
 def load_chart(path, anim: Animation | None = None) -> Chart:
     """Read a chart; with anim, GvbError unless it was computed for the same connectivity."""
     path = Path(path)

@@ -14,7 +14,7 @@ import numpy as np
 from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
-from ..chart.io import load_chart
+from ..chart.io import chart_weld, load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.sequence import Coded, Plan, encode_sequence
@@ -168,29 +168,55 @@ def image_size(prep: Prepared, size: int | None, say: Callable[[str], None]) -> 
 
 
 def input_atlas(prep: Prepared, chart: Chart | Atlas | str | os.PathLike | None, size: int,
-                chart_options: ChartOptions, levels: int | None, say: Callable[[str], None]) -> Atlas:
-    """The atlas pack codes on: a given one, one chart (a Chart, or a chart file from gvb chart,
-    checked against the prepared mesh), or one chart per part built now (gim/atlas.py)."""
+                chart_options: ChartOptions, levels: int | None, say: Callable[[str], None],
+                source: Animation | None = None) -> Atlas:
+    """The atlas pack codes on: a given one, one chart (a Chart of the input `source`'s own vertices,
+    or a chart file from gvb chart, made with or without weld: saved_chart), or one chart per part
+    built now (gim/atlas.py)."""
     anim = prep.anim
     if isinstance(chart, Atlas):
         if chart.size != size or sum(len(c.vertices) for c in chart.charts) != anim.n_vertices:
             raise GvbError(f"the atlas given is for another mesh or size ({chart.size}x{chart.size}); the prepared "
                            f"input has {anim.n_vertices} vertices at {size}x{size}", anim.source)
         return chart
-    if isinstance(chart, (str, os.PathLike)):  # from gvb chart: made on the prepared mesh (fingerprint checked)
-        chart = load_chart(chart, anim)
-        return single_atlas(chart, size)
-    if chart is not None:  # made for the input's own vertices: only where the weld and repair kept them
-        same = (len(prep.vertex_map) == anim.n_vertices and np.array_equal(prep.vertex_map, np.arange(anim.n_vertices)))
-        if not same or chart.lift.shape[1] != anim.n_vertices:
-            raise GvbError(f"the chart is for a mesh of {chart.lift.shape[1]} vertices in the input's order; welding "
-                           f"and repairing gave {anim.n_vertices} vertices in another: chart the prepared input "
-                           "(gvb chart welds alike) and pass it as a chart file or an atlas, or do not weld", anim.source)
-        return single_atlas(chart, size)
+    if chart is not None:
+        return single_atlas(saved_chart(chart, prep, source), size)
     say(f"cutting and parametrizing {anim.n_vertices} vertices"
         + (f" in {prep.parts.count} parts" if prep.parts.count > 1 else "") + f" onto {size}x{size}")
     # default levels may give way to fewer when the cut has many segments; explicit ones may not
     return build_atlas(anim, prep.parts.labels, size, chart_options, levels, progress=say)
+
+
+def saved_chart(chart: Chart | str | os.PathLike, prep: Prepared, source: Animation | None) -> Chart:
+    """A chart made before, on the prepared mesh's vertices. A chart file (gvb chart) names the weld its
+    mesh had; a Chart is of the input's own vertices. Either is renumbered onto the prepared mesh where
+    its mesh has the same faces up to vertex order (repair.remap), so that charts made with or without
+    weld serve both; GvbError (one line) where it is another mesh."""
+    from ..repair.remap import chart_onto, vertex_remap
+
+    anim, source = prep.anim, source if source is not None else prep.anim
+    if isinstance(chart, (str, os.PathLike)):
+        try:
+            return load_chart(chart, anim)  # made on this very mesh
+        except GvbError as mismatch:
+            made_on = prepare(source, chart_weld(chart))  # the mesh gvb chart made it on, welded as it says
+            try:
+                loaded = load_chart(chart, made_on.anim)
+            except GvbError:
+                raise mismatch from None
+            mesh = (made_on.anim.faces, made_on.face_map, made_on.anim.n_vertices)
+    else:
+        loaded, mesh = chart, (source.faces, np.arange(source.n_faces), source.n_vertices)
+        if chart.lift.shape[1] != source.n_vertices:
+            raise GvbError(f"the chart is for a mesh of {chart.lift.shape[1]} vertices; the input has "
+                           f"{source.n_vertices}: chart the input (or gvb chart it) and pass that", anim.source)
+    remap = vertex_remap(*mesh, anim.faces, prep.face_map, anim.n_vertices)
+    if remap is None:
+        welded = "welded" if prep.tolerance is not None else "not welded"
+        raise GvbError(f"the chart's mesh ({mesh[2]} vertices, {len(mesh[0])} faces) is not the prepared input's "
+                       f"({anim.n_vertices} vertices, {anim.n_faces} faces, {welded}) up to vertex order: chart "
+                       "it with the same --weld-tolerance / --no-weld as pack", anim.source)
+    return chart_onto(loaded, remap, anim.n_vertices)
 
 
 def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | None = None,
@@ -229,7 +255,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     size = image_size(prep, size, say)
     chart_grid(size, levels)  # GvbError for a bad size or levels
     t_repair = time.perf_counter() - t0
-    atlas = input_atlas(prep, chart, size, chart_options, levels, say)
+    atlas = input_atlas(prep, chart, size, chart_options, levels, say, anim)
     if len(atlas.charts) > 1:
         say(f"packed {len(atlas.charts)} charts into {size}x{size}: {100 * packing_efficiency(size, atlas.rects):.1f} % "
             f"of the pixels, {atlas.levels} levels of detail")
