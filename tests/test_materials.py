@@ -135,20 +135,26 @@ def test_merge_parts_keeps_uv_and_groups_faces_by_material():
     assert same.groups == () and same.texture == 5 and same.material == 0
 
 
-def test_morph_stress_test_keeps_its_two_textures(shared_data, tmp_path):
-    src = load_animation(shared_data / "gltf" / "MorphStressTest.gltf")
-    assert [m.name for m in src.materials] == ["Base", "TestMaterial"] and src.uv is not None
+@pytest.mark.parametrize("name", ["RiggedFigure", "AnimatedMorphSphere", "MorphStressTest"])
+def test_gltf_samples_come_back_as_their_own_glb(shared_data, tmp_path, name):
+    """The three real samples (first 3 frames, default size): the own-mesh GLB has the input's
+    vertex count, faces, corner UVs and materials, and the Khronos validator finds no error."""
+    src = load_animation(shared_data / "gltf" / f"{name}.gltf")
     frames = dataclasses.replace(src, positions=src.positions[:3])
-    path = tmp_path / "mst.mkv"
-    pack(frames, path)
+    path = tmp_path / "own.mkv"
+    pack(frames, path, keep_connectivity=True)
     d = unpack(path, original_connectivity=True)
     out = write_animation(tmp_path / "own.glb", d.faces, d.positions, d.uv, d.faces_uv, "glb", d.fps,
-                          materials=d.materials, face_materials=d.face_materials)[0]
+                          texture=d.texture_file, material=d.material, materials=d.materials,
+                          face_materials=d.face_materials)[0]
     back = load_animation(out)
     assert back.n_vertices == src.n_vertices and np.array_equal(back.faces, src.faces)
-    assert np.array_equal(back.uv[back.faces_uv], src.uv[src.faces_uv])
-    _same_materials(back, src)
-    assert kg_error(frames.positions, back.positions) < 1.0
+    assert (back.uv is None) == (src.uv is None)
+    if src.uv is not None:
+        assert np.array_equal(back.uv[back.faces_uv], src.uv[src.faces_uv])
+    if src.materials:
+        _same_materials(back, src)
+    assert kg_error(frames.positions, back.positions) < 1.5  # RiggedFigure 1.25 at the chosen 129: benchmarks/gltf_samples.py
     if _validator() is not None:
         script = tmp_path / "validate.js"
         script.write_text(VALIDATE_JS)
