@@ -230,9 +230,10 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     weld_tolerance: vertices that coincide within it (relative to the bounding-box diagonal) in
     every frame are one surface point (None: no weld); bits per vertex count welded vertices.
     size: the image side (None: repair.choose_size's for the welded input). chart: a gvb chart file
-    (made on the prepared mesh), a Chart of anim's own vertices (refused where the weld or repair
-    changed them), or an atlas of the prepared mesh (gim/atlas.py build_atlas / single_atlas); else one is built with chart_options on a grid that leaves `levels`
-    levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
+    or a Chart of anim's own vertices, made with or without weld (renumbered onto the prepared mesh
+    where its faces are the same up to vertex order, else refused: saved_chart), or an atlas of the
+    prepared mesh (gim/atlas.py build_atlas / single_atlas); else one is built with chart_options on
+    a grid that leaves `levels` levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
     the knob is searched for). keep_connectivity stores the input's own layout (for unpack's
     original connectivity: its faces, each input vertex's place in the image through the weld map,
