@@ -199,8 +199,8 @@ def saved_chart(chart: Chart | str | os.PathLike, prep: Prepared, source: Animat
         try:
             return load_chart(chart, anim)  # made on this very mesh
         except GvbError as mismatch:
-            made_on = prepare(source, chart_weld(chart))  # the mesh gvb chart made it on, welded as it says
             try:
+                made_on = prepare(source, chart_weld(chart))  # the mesh gvb chart made it on, welded as it says
                 loaded = load_chart(chart, made_on.anim)
             except GvbError:
                 raise mismatch from None
