@@ -69,9 +69,10 @@ def _describe_chart(info: dict, seconds: float | None = None) -> str:
 
 
 def _overrides(args) -> dict:
-    """pack's coding overrides given on the command line (gop, bframes, iframes_only, bpv, quality)."""
+    """pack's coding overrides given on the command line (gop, bframes, iframes_only, bpv, quality,
+    affine)."""
     given = {"gop": args.gop, "bframes": args.bframes, "iframes_only": args.iframes_only, "bpv": args.bpv,
-             "quality": args.quality}
+             "quality": args.quality, "affine": None if args.affine == "auto" else args.affine}
     return {k: v for k, v in given.items() if v is not None}
 
 
@@ -253,7 +254,8 @@ def cmd_info(args) -> int:
         f"({'lossless' if info['codec']['lossless'] else 'lossy'}, preset {info['codec']['preset']})",
         f"image:       {info['image_size']}x{info['image_size']}, {info['quantization']['bits']}-bit XYZ",
         f"frames:      {info['frames']} at {info['fps']:g} fps ({info['frames'] / info['fps']:.2f} s), "
-        f"types {info['frame_types'][:40]}{'...' if len(info['frame_types']) > 40 else ''}",
+        f"types {info['frame_types'][:40]}{'...' if len(info['frame_types']) > 40 else ''}"
+        + (f"; affine: {info['affine']}" if info["affine"] else ""),
         f"mesh:        {info['mesh']['vertices']} vertices, {info['mesh']['faces']} faces per frame",
         f"rate:        {info['bpv']:.3f} bits per vertex"
         + (f", {info['bpv_stored']:.3f} per stored vertex ({info['mesh']['stored_vertices']})"
@@ -432,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--iframes-only", action="store_true", help="no prediction: every frame an I-frame")
         sp_.add_argument("--bpv", type=float, help="target bits per vertex for the whole file (lossy presets)")
         sp_.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
+        sp_.add_argument("--affine", choices=("auto", "frame", "chart"), default="auto",
+                         help="several charts: one affine map per frame or per chart (default auto: both are "
+                              "coded and the one that codes better is kept)")
         sp_.add_argument("--chart", help="reuse a chart saved by gvb chart")
         sp_.add_argument("--sidecar", action="store_true", help="also write the sideband as OUT.gvb.json")
         sp_.add_argument("--keep-connectivity", action=argparse.BooleanOptionalAction, default=None,

@@ -80,11 +80,13 @@ def test_golden_file_still_decodes_to_the_same_hash(name):
 def test_golden_files_are_small_and_cover_lossless_lossy_and_every_version():
     read = {name: read_header(DATA / name) for name in GOLDEN["files"]}
     kinds = {(sb.version, sb.codec.name, sb.codec.lossless) for sb in read.values()}
-    assert kinds == {(v, "ffv1", True) for v in (1, 2)} | {(v, "wavelet", False) for v in (1, 2)}
+    assert kinds == {(v, "ffv1", True) for v in (1, 2)} | {(v, "wavelet", False) for v in (1, 2, 3)}
     assert all(sb.version == GOLDEN["files"][name]["version"] for name, sb in read.items())
     assert all((DATA / name).stat().st_size < 100_000 for name in GOLDEN["files"])
     assert all("P" in sb.frame_types for sb in read.values() if sb.codec.name == "wavelet")  # prediction is covered
-    assert [name for name, sb in read.items() if sb.atlas is not None] == ["golden-v2-multipart.mkv"]  # several charts
+    assert [name for name, sb in read.items() if sb.atlas is not None] == ["golden-v2-multipart.mkv",
+                                                                            "golden-v3-multipart.mkv"]  # several charts
+    assert [name for name, sb in read.items() if sb.coding.affine == "chart"] == ["golden-v3-multipart.mkv"]
     for old, new in (("golden-ffv1.mkv", "golden-v2-ffv1.mkv"), ("golden-wavelet.mkv", "golden-v2-wavelet.mkv")):
         # the same input in both versions: the same meshes (version 2 changed only how the sideband is stored)
         assert GOLDEN["files"][old]["positions_sha256"] == GOLDEN["files"][new]["positions_sha256"]

@@ -22,7 +22,7 @@ from geovideo_bridge.coding import CODECS
 from geovideo_bridge.coding.predict import dequantize_affine, quantize_affine
 from geovideo_bridge.coding.sequence import RESIDUAL_OFFSET
 from geovideo_bridge.container.track import read_sideband
-from geovideo_bridge.container.sideband import (AFFINE_BOUND, FORMAT_VERSION, STREAM_RESIDUAL_OFFSET, CutNode,
+from geovideo_bridge.container.sideband import (AFFINE_BOUND, BASE_VERSION, FORMAT_VERSION, STREAM_RESIDUAL_OFFSET, CutNode,
                                                 Limits, Sideband, check, decode_sideband, encode_sideband,
                                                 encoded_size, json_bytes, limits_in_effect, to_json)
 from geovideo_bridge.errors import GvbError
@@ -85,7 +85,7 @@ def test_version_1_reads_to_the_same_sideband_as_its_version_2_bytes(name):
     assert sb.version == 1 and sb.frames == len(sb.frame_types) == V1[name]["frames"]
     header, arrays = encode_sideband(sb)
     back = decode_sideband(header, arrays, "f.mkv", CODECS)
-    assert back == sb and back.version == FORMAT_VERSION
+    assert back == sb and back.version == BASE_VERSION  # one map per frame: version 2 holds it
     assert decode_sideband(V1[name], None, "f.mkv", CODECS) == sb  # version 1 as parsed JSON ...
     assert decode_sideband(json.dumps(V1[name]).encode(), None, "f.mkv", CODECS) == sb  # ... or as its bytes
     assert json.loads(header)["version"] == 2 and json.loads(header)["format"] == "geovideo-bridge"
@@ -200,7 +200,8 @@ def _set(d, dotted: str, value) -> None:
 
 
 V1_CASES = [
-    ("version", 3, "file format version 3 is newer than this gvb (2); upgrade geovideo-bridge"),
+    ("version", FORMAT_VERSION + 1, f"file format version {FORMAT_VERSION + 1} is newer than this gvb "
+                                    f"({FORMAT_VERSION}); upgrade geovideo-bridge"),
     ("version", 0, "version = 0 must be >= 1"),
     ("version", "1", "version = '1' must be an integer"),
     ("format", "other", "format = 'other', expected 'geovideo-bridge'"),
@@ -404,8 +405,9 @@ def header_and_values(sb: Sideband | None = None) -> tuple[dict, list[int]]:
 def test_newer_versions_and_damaged_headers_are_refused():
     header, values = header_and_values()
     arrays = arrays_of(values)
-    assert v2_error(header | {"version": 3}, arrays) == \
-        "f.mkv: sideband: file format version 3 is newer than this gvb (2); upgrade geovideo-bridge"
+    assert v2_error(header | {"version": FORMAT_VERSION + 1}, arrays) == \
+        (f"f.mkv: sideband: file format version {FORMAT_VERSION + 1} is newer than this gvb ({FORMAT_VERSION}); "
+         "upgrade geovideo-bridge")
     assert error_of(decode_sideband, b"{", arrays, "f.mkv", CODECS).startswith("f.mkv: sideband attachment is not valid JSON")
     assert error_of(decode_sideband, b"[]", arrays, "f.mkv", CODECS) == "f.mkv: sideband attachment is not a JSON object"
     assert v2_error(header, None) == "f.mkv: sideband: version 2 keeps its arrays in a gvb-sideband.bin attachment, " \

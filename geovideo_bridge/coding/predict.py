@@ -2,7 +2,11 @@
 
 A P-frame is predicted from the previous anchor's *reconstruction* (closed loop) by a 3x4
 affine map fitted by least squares; a B-frame from the average of two transformed anchors,
-weighted by distance in time. Nothing refers to a B-frame, so B-frames can be dropped. The
+weighted by distance in time. With several charts in one image (gim/atlas.py) there may be one
+map per chart instead (``Regions``: the paper's "local affine predictors"): each chart's pixels
+are predicted by its own map from the same chart of the reference, and a gutter pixel takes the
+prediction of the chart pixel it copies, as the atlas fills gutters, so the residual's gutters
+copy the residual's chart pixels and lossy coding sees smooth content there too. Nothing refers to a B-frame, so B-frames can be dropped. The
 12 coefficients are quantized (11 bits by default) in normalized coordinates
 u = (code - 32768) / 32768, so the sideband stays small and the decoder's prediction is exact.
 Predictions are computed with element-wise float64 operations only (no BLAS), so every machine
@@ -14,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..gim.atlas import nearest_chart_pixel
 
 CENTRE = 32768.0  # code units: u = (code - CENTRE) / CENTRE
 
@@ -85,10 +91,47 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
     return out * CENTRE + CENTRE
 
 
-def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int) -> np.ndarray:
-    """Prediction (N, N, 3) of a P or B frame from the reconstructed references and quantized maps."""
-    maps = [dequantize_affine(q, bits) for q in coefficients]
-    preds = [apply_affine(m, recon[r]) for m, r in zip(maps, spec.refs)]
+@dataclass(frozen=True)
+class Regions:
+    """Where each of K affine maps applies in an N x N image (one map per chart).
+
+    rects:  (K, 3) int64 (row, col, side) of every chart: map k predicts pixels [row, row + side)
+            x [col, col + side) from the same pixels of the reference.
+    source: (N*N,) int64 flat id of the chart pixel whose prediction each pixel takes (itself on a
+            chart, the nearest chart pixel in a gutter: gim/atlas.py's nearest_chart_pixel).
+    """
+
+    rects: np.ndarray
+    source: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.rects)
+
+
+def chart_regions(size: int, rects: np.ndarray) -> Regions:
+    """The regions of one map per chart of an atlas of rects (K, 3) in an N x N image."""
+    rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
+    return Regions(rects=rects, source=nearest_chart_pixel(size, rects))
+
+
+def apply_maps(maps: list[np.ndarray], ref_codes: np.ndarray, regions: Regions | None) -> np.ndarray:
+    """The prediction (N, N, 3) in code units of one map (3, 4) (regions None) or one per chart."""
+    if regions is None:
+        return apply_affine(maps[0], ref_codes)
+    out = np.empty_like(ref_codes)
+    for m, (r, c, s) in zip(maps, regions.rects.tolist()):
+        out[r:r + s, c:c + s] = apply_affine(m, ref_codes[r:r + s, c:c + s])
+    return out.reshape(-1, 3)[regions.source].reshape(out.shape)
+
+
+def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int,
+            regions: Regions | None = None) -> np.ndarray:
+    """Prediction (N, N, 3) of a P or B frame from the reconstructed references and quantized maps:
+    per reference 12 coefficients, or 12 per chart of regions (chart by chart)."""
+    k = 1 if regions is None else regions.count
+    maps = [[dequantize_affine(q[12 * j:12 * (j + 1)], bits) for j in range(k)] for q in coefficients]
+    preds = [apply_maps(m, recon[r], regions) for m, r in zip(maps, spec.refs)]
     if len(preds) == 1:
         return preds[0]
     t0, t1 = spec.refs
@@ -96,7 +139,18 @@ def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[li
     return w * preds[0] + (1 - w) * preds[1]
 
 
-def choose_maps(spec: FrameSpec, recon: dict[int, np.ndarray], current: np.ndarray, bits: int) -> list[list[int]]:
-    """Quantized least-squares maps from each reference reconstruction to the current frame (codes)."""
-    cur = to_unit(current[::2, ::2])  # every other row and column: the same fit at a quarter of the cost
-    return [quantize_affine(fit_affine(to_unit(recon[r][::2, ::2]), cur), bits) for r in spec.refs]
+def choose_maps(spec: FrameSpec, recon: dict[int, np.ndarray], current: np.ndarray, bits: int,
+                regions: Regions | None = None) -> list[list[int]]:
+    """Quantized least-squares maps from each reference reconstruction to the current frame (codes):
+    per reference one map over the whole image, or one per chart of regions fitted on its pixels
+    (12 coefficients each, chart by chart). Fitted on every other row and column of the image (of
+    each chart): the same fit at a quarter of the cost."""
+    if regions is None:
+        cur = to_unit(current[::2, ::2])
+        return [quantize_affine(fit_affine(to_unit(recon[r][::2, ::2]), cur), bits) for r in spec.refs]
+    out = []
+    for ref in spec.refs:
+        out.append([q for r, c, s in regions.rects.tolist()
+                    for q in quantize_affine(fit_affine(to_unit(recon[ref][r:r + s:2, c:c + s:2]),
+                                                        to_unit(current[r:r + s:2, c:c + s:2])), bits)])
+    return out

@@ -23,16 +23,20 @@ import numpy as np
 
 from ..errors import GvbError
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
-from .predict import FrameSpec, choose_maps, gop_structure, predict
+from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
+
+AFFINE_KINDS = ("frame", "chart")  # one affine map per frame, or one per chart of the atlas
 
 
 @dataclass(frozen=True)
 class Plan:
-    """How to code: frame structure, affine map precision, codec options (quality included)."""
+    """How to code: frame structure, affine map precision and kind (one map per frame, or one per
+    chart), codec options (quality included)."""
 
     gop: int = 1
     bframes: int = 0
     affine_bits: int = 11
+    affine: str = "frame"
     lossless: bool = False
     options: dict = field(default_factory=dict)
 
@@ -40,7 +44,7 @@ class Plan:
 @dataclass
 class Coded:
     """The result of encode_sequence: frames in coding order, the quantized affine maps of each
-    predicted frame (12 per reference) and the coded track: one block per frame (a frame codec)
+    predicted frame (12 per reference, or 12 per reference and chart) and the coded track: one block per frame (a frame codec)
     or a video-only Matroska file (a stream codec), whose residual frames carry RESIDUAL_OFFSET."""
 
     specs: list[FrameSpec]
@@ -85,15 +89,19 @@ def keep_references(recon: dict, index: int, rec: np.ndarray, last_use: dict[int
 def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
                     codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    recon_out: dict[int, np.ndarray] | None = None) -> Coded:
+                    recon_out: dict[int, np.ndarray] | None = None, regions: Regions | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Frame codecs code closed GOPs on two threads
     (each GOP depends on nothing before it). Returns the coding order (a P/B frame whose 16-bit
     residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
-    must reproduce bit for bit). codes_of must be safe to call from two threads.
+    must reproduce bit for bit). codes_of must be safe to call from two threads. regions: the
+    charts whose own maps predict them, needed (and used) when plan.affine is "chart".
     """
+    if plan.affine == "chart" and regions is None:
+        raise ValueError("one affine map per chart needs the charts (regions)")
+    regions = regions if plan.affine == "chart" else None
     specs = structure(n_frames, codec, plan)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
@@ -107,8 +115,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             current = codes_of(spec.index)
             pred, maps = None, []
             if spec.kind != "I":
-                maps = choose_maps(spec, recon, current, plan.affine_bits)
-                pred = np.rint(predict(spec, recon, maps, plan.affine_bits))
+                maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
+                pred = np.rint(predict(spec, recon, maps, plan.affine_bits, regions))
             payload = current if pred is None else current - pred
             if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
@@ -193,6 +201,16 @@ def decode_track(codec: Codec, track, sideband, path,
     yield from decode_sequence(stored, sideband, path, wanted)
 
 
+def affine_regions(sideband) -> Regions | None:
+    """The charts of a file coded with one affine map per chart (sideband coding.affine "chart"),
+    None for one map per frame."""
+    if sideband.coding.affine != "chart":
+        return None
+    size = sideband.image.size
+    rects = [[0, 0, size]] if sideband.atlas is None else sideband.atlas.rects
+    return chart_regions(size, rects)
+
+
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,
                     wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.
@@ -205,6 +223,8 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path
     coding = sideband.coding
     types = sideband.frame_types
     n = sideband.frames
+    regions = affine_regions(sideband)
+    per_ref = 12 * (1 if regions is None else regions.count)
     wanted = sorted(set(range(n) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
@@ -221,8 +241,8 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path
             rec = load()
             if types[index] != "I":
                 spec = FrameSpec(index, types[index], tuple(coding.references[index]))
-                maps = [coding.transforms[index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
-                rec = np.rint(predict(spec, recon, maps, coding.affine_bits)) + rec
+                maps = [coding.transforms[index][per_ref * k:per_ref * (k + 1)] for k in range(len(spec.refs))]
+                rec = np.rint(predict(spec, recon, maps, coding.affine_bits, regions)) + rec
             keep_references(recon, index, rec, last_use, count - 1)
             if index in want:
                 ready[index] = rec

@@ -1,5 +1,7 @@
-"""The sideband: what a decoder needs besides the track to rebuild the meshes. Format version 2;
-version 1 is still read.
+"""The sideband: what a decoder needs besides the track to rebuild the meshes. Format versions 2
+and 3 (3 = 2 with one affine map per chart: ``coding.affine`` "chart"); version 1 is still read.
+A file is written as the oldest version that holds it (``written_version``), so a file with one
+map per frame is the version-2 file it always was.
 
 Defined once, by the frozen dataclasses below (``Sideband`` and its parts): each field's metadata
 says how it is read and checked (``_json``), or, for the bulky arrays, how it is stored (``_packed``).
@@ -14,7 +16,8 @@ all walk that one definition. On disk, version 2 is
   ...), in the order of the packed fields: frame types (0 I, 1 P, 2 B); seam groups and
   cut-nodes, each as a count, the group lengths, then the groups' j-th pixels for j = 0, 1, ...
   as differences of border places (0 at pixel (0, 0), clockwise); coding order as order[k] - k;
-  references as frame - reference; affine maps minus the identity, coefficient by coefficient.
+  references as frame - reference; affine maps minus the identity, coefficient by coefficient
+  (version 3 with ``coding.affine`` "chart": one map per chart of the atlas for every reference).
 
 Reading runs before any image or mesh array is allocated, so a hostile or damaged file cannot make
 gvb allocate frames x size x size memory it should not: what a file may ask for is bounded by
@@ -39,7 +42,9 @@ import numpy as np
 from ..errors import GvbError
 
 FORMAT_NAME = "geovideo-bridge"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # the newest version this gvb reads and writes
+BASE_VERSION = 2  # what a file is written as unless one of its fields needs a newer version
+AFFINE_KINDS = ("frame", "chart")  # one affine map per frame, or one per chart (version 3)
 FRAME_TYPES = ("I", "P", "B")
 MAX_BITS = 16
 AFFINE_BOUND = 2.0  # affine coefficients are quantized over [-2, 2] (coding/predict.py); not stored
@@ -142,10 +147,11 @@ class _Context:
 Read = Callable[[Any, str, _Context], Any]
 
 
-def _json(read: Read, v2: bool = False, **kw):
-    """A field stored in the JSON header (from version 2 on if v2, else in both versions):
-    read(value, field path, context). A field with a default may be missing."""
-    return field(metadata={"read": read, "v2": v2}, **kw)
+def _json(read: Read, since: int = 1, **kw):
+    """A field stored in the JSON header from format version `since` on: read(value, field path,
+    context). A field with a default may be missing (and reads as its default in older versions);
+    a file whose field differs from its default is written as version `since` at least."""
+    return field(metadata={"read": read, "since": since}, **kw)
 
 
 def _nested(cls, **kw):
@@ -314,14 +320,21 @@ def _identity(bits: int) -> np.ndarray:
     return out
 
 
+def _maps_per_reference(ctx: _Context) -> int:
+    """Affine maps per reference of a predicted frame: 1, or one per chart (coding.affine "chart")."""
+    if ctx.values["coding.affine"] != "chart":
+        return 1
+    return 1 if ctx.values.get("atlas") is None else len(ctx.values["atlas"].charts)
+
+
 def _encode_transforms(transforms, sb: "Sideband") -> np.ndarray:
     maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12)
     return (maps - _identity(sb.coding.affine_bits)).T.ravel()
 
 
 def _decode_transforms(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
-    counts = _reference_counts(ctx)
-    total = sum(counts)
+    counts = np.array(_reference_counts(ctx), dtype=np.int64) * _maps_per_reference(ctx)
+    total = int(counts.sum())
     maps = cursor.take(12 * total, name).reshape(12, total).T + _identity(ctx.values["coding.affine_bits"])
     flat = maps.ravel().tolist()
     starts = np.cumsum([0, *counts]).tolist()
@@ -476,7 +489,7 @@ class Mesh:
 
     vertices: int = _json(_whole(1))
     faces: int = _json(_whole(1))
-    stored_vertices: int | None = _json(_stored_vertices, default=None, v2=True)
+    stored_vertices: int | None = _json(_stored_vertices, default=None, since=2)
 
     def __post_init__(self):
         if self.stored_vertices is None:
@@ -566,13 +579,21 @@ class CutNode:
     pixels: tuple[int, ...]
 
 
+def _affine_kind(v, name: str, ctx: _Context) -> str:
+    if v not in AFFINE_KINDS:
+        raise _Bad(f"{name} = {v!r} is not one of {', '.join(map(repr, AFFINE_KINDS))}")
+    return v
+
+
 @dataclass(frozen=True, kw_only=True)
 class Coding:
     """Frames in coding (= track) order; per display frame its references and quantized affine maps
-    (12 per reference, ``affine_bits`` bits over +-AFFINE_BOUND)."""
+    (``affine_bits`` bits over +-AFFINE_BOUND): 12 per reference, or with affine "chart" (version
+    3) 12 per reference and chart of the atlas, reference by reference, chart by chart."""
 
     order: tuple[int, ...] = _packed(_ORDER)
     affine_bits: int = _json(_whole(2, 30))
+    affine: str = _json(_affine_kind, default="frame", since=3)
     references: tuple[tuple[int, ...], ...] = _packed(_REFERENCES)
     transforms: tuple[tuple[int, ...], ...] = _packed(_TRANSFORMS)
 
@@ -586,7 +607,8 @@ class Sideband:
     """A geometry video's sideband. frame_types: one letter (I, P, B) per display frame.
     atlas: the charts' places (several charts in one image; None: one chart filling the image).
     chart: the chart summary (informative: gvb info); attachments: role -> attachment file name.
-    version: the format version it was read from (not compared, not written: files get FORMAT_VERSION)."""
+    version: the format version it was read from (not compared, not written: files get
+    written_version's)."""
 
     codec: Codec = _nested(Codec)
     image: Image = _nested(Image)
@@ -595,7 +617,7 @@ class Sideband:
     frames: int = _json(_frames)
     frame_types: str = _packed(_TYPES)
     mesh: Mesh = _nested(Mesh)
-    atlas: AtlasLayout | None = _json(_atlas, default=None, v2=True)
+    atlas: AtlasLayout | None = _json(_atlas, default=None, since=2)
     seams: Seams = _nested(Seams)
     cut_nodes: tuple[CutNode, ...] = _packed(_CUT_NODES)
     chart: dict = _json(_chart, default_factory=dict)
@@ -660,7 +682,7 @@ def _read(cls, obj: dict, where: str, ctx: _Context):
             value = _read(sub, inner, name + ".", ctx)
         elif "packed" in meta and ctx.version >= 2:  # no arrays: only the header is being checked
             value = None if ctx.arrays is None else meta["packed"].decode(ctx.arrays, name, ctx)
-        elif _has_default(f) and (f.name not in obj or (meta.get("v2") and ctx.version == 1)):
+        elif _has_default(f) and (f.name not in obj or ctx.version < meta["since"]):
             value = _default(f)
         else:
             raw = _get(obj, f.name, where.rstrip("."))
@@ -743,11 +765,12 @@ def _relations(sb: Sideband) -> None:
         if off:
             raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
                        f"{sb.atlas.levels}")
-    _check_coding(sb.coding, sb.frame_types)
+    _check_coding(sb.coding, sb.frame_types, len(rects) if sb.coding.affine == "chart" else 1)
 
 
-def _check_coding(c: Coding, types: str) -> None:
-    """Coding order, references and affine maps: every index in range, references decoded first."""
+def _check_coding(c: Coding, types: str, per_reference: int = 1) -> None:
+    """Coding order, references and affine maps (per_reference maps for each reference): every
+    index in range, references decoded first."""
     n = len(types)
     if len(c.order) != n or sorted(x if _is_int(x) else -1 for x in c.order) != list(range(n)):
         raise _Bad(f"coding.order must list each of the {n} frames once")
@@ -767,8 +790,8 @@ def _check_coding(c: Coding, types: str) -> None:
             if types[x] == "B":
                 raise _Bad(f"coding.references[{f}]: frame {x} is a B-frame, which nothing may reference")
         m = c.transforms[f]
-        if len(m) != 12 * need or any(not _is_int(v) or abs(v) > top for v in m):
-            raise _Bad(f"coding.transforms[{f}] must hold {12 * need} integers within +-{top}")
+        if len(m) != 12 * need * per_reference or any(not _is_int(v) or abs(v) > top for v in m):
+            raise _Bad(f"coding.transforms[{f}] must hold {12 * need * per_reference} integers within +-{top}")
 
 
 def _bad_to_error(run: Callable[[], Any], path):
@@ -796,16 +819,17 @@ def parse_header(data: bytes, path) -> dict:
     return side
 
 
-def _max_values(frames: int, border: int) -> int:
+def _max_values(frames: int, border: int, maps: int = 1) -> int:
     """The most int32 values the arrays of a valid sideband with this header hold: per frame a type,
-    a place in the order, up to 2 references with 12 coefficients each; seams and cut-nodes (counts,
-    lengths, pixels) cover the charts' `border` pixels (4 (N - 1) for one chart) at most once each."""
-    return 28 * frames + 2 + 4 * border
+    a place in the order, up to 2 references with `maps` maps of 12 coefficients each; seams and
+    cut-nodes (counts, lengths, pixels) cover the charts' `border` pixels (4 (N - 1) for one chart)
+    at most once each."""
+    return (4 + 24 * maps) * frames + 2 + 4 * border
 
 
-def _inflate(data: bytes, frames: int, size: int, rects: np.ndarray) -> _Cursor:
+def _inflate(data: bytes, frames: int, size: int, rects: np.ndarray, maps: int = 1) -> _Cursor:
     """The arrays' int32 values, inflated no further than a valid sideband of this header needs."""
-    most = 4 * _max_values(frames, int(_border_offsets(rects)[-1]))
+    most = 4 * _max_values(frames, int(_border_offsets(rects)[-1]), maps)
     inflate = zlib.decompressobj()
     try:
         raw = inflate.decompress(data, most + 1)
@@ -831,7 +855,9 @@ def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
     frames = _frames(_get(obj, "frames", ""), "frames", ctx)
     ctx.values["image.size"] = size
     rects = _full_image(size) if "atlas" not in obj else _atlas(obj["atlas"], "atlas", ctx).rects
-    ctx.arrays = _inflate(arrays, frames, size, rects)
+    coding = _obj(obj, "coding")
+    per_chart = ctx.version >= 3 and _affine_kind(coding.get("affine", "frame"), "coding.affine", ctx) == "chart"
+    ctx.arrays = _inflate(arrays, frames, size, rects, len(rects) if per_chart else 1)
     sb = _read(Sideband, obj, "", ctx)
     left = len(ctx.arrays.values) - ctx.arrays.at
     if left:
@@ -865,7 +891,7 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
     ctx = _Context(limits or _LIMITS.get(), codecs)
 
     def header_and_relations() -> None:  # first: the arrays can only hold valid types, border pixels, maps
-        _read(Sideband, json.loads(_dumps(_write(sb, sb))), "", ctx)
+        _read(Sideband, json.loads(_dumps(_write(sb, sb), FORMAT_VERSION)), "", ctx)
         _types_from_list(list(sb.frame_types), "frame_types", ctx)
         _relations(sb)
 
@@ -876,6 +902,23 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
         raise GvbError(f"sideband: {changed} does not read back as written (JSON keeps no tuples or "
                        "non-string keys)", path)
     return sb
+
+
+def written_version(sb: Sideband) -> int:
+    """The format version sb is written as: the oldest that holds every field that differs from its
+    default (BASE_VERSION for a file with one affine map per frame, as every file before version 3)."""
+
+    def newest(obj) -> int:
+        version = BASE_VERSION
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            if "nested" in f.metadata:
+                version = max(version, newest(v))
+            elif "since" in f.metadata and _has_default(f) and v != _default(f):
+                version = max(version, f.metadata["since"])
+        return version
+
+    return newest(sb)
 
 
 def _write(obj, sb: Sideband, packed: list | None = None) -> dict:
@@ -901,10 +944,10 @@ def _text(obj) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("ascii")
 
 
-def _dumps(obj: dict) -> bytes:
+def _dumps(obj: dict, version: int) -> bytes:
     """The header: deterministic JSON (sorted keys, compact separators, ASCII, no NaN or infinity)."""
     try:
-        return _text({"format": FORMAT_NAME, "version": FORMAT_VERSION, **obj})
+        return _text({"format": FORMAT_NAME, "version": version, **obj})
     except (TypeError, ValueError) as err:
         raise _Bad(f"cannot be stored as JSON ({err})") from None
 
@@ -939,7 +982,7 @@ def encode_sideband(sb: Sideband, path=None) -> tuple[bytes, bytes]:
     """(JSON header, arrays) of a valid sideband (see check), as version 2 stores them; the same
     bytes for the same sideband. GvbError naming path for a chart or options value JSON cannot hold."""
     packed: list[np.ndarray] = []
-    header = _bad_to_error(lambda: _dumps(_write(sb, sb, packed)), path)
+    header = _bad_to_error(lambda: _dumps(_write(sb, sb, packed), written_version(sb)), path)
     values = np.concatenate(packed)
     if len(values) and (values.min() < -(1 << 31) or values.max() >= 1 << 31):
         raise GvbError("sideband: arrays do not fit 32-bit integers (more than 2^31 frames?)", path)

@@ -33,6 +33,7 @@ def file_info(path) -> dict:
         "mesh": plain["mesh"],
         "quantization": plain["quantization"],
         "frame_types": sideband.frame_types,
+        "affine": affine_info(sideband),
         "seam_groups": len(sideband.seams.groups),
         "cut_nodes": len(sideband.cut_nodes),
         "chart": sideband.chart,
@@ -52,6 +53,14 @@ def atlas_info(sideband: Sideband) -> dict:
     rects = chart_rects(sideband)
     return {"charts": len(rects), "sides": rects[:, 2].tolist(),
             "packing_efficiency": packing_efficiency(sideband.image.size, rects), "levels": levels_of(sideband)}
+
+
+def affine_info(sideband: Sideband) -> str | None:
+    """How P and B frames are predicted: "per frame" (one affine map each), "per chart" (one per
+    chart of the atlas), None without predicted frames."""
+    if set(sideband.frame_types) <= {"I"}:
+        return None
+    return f"per {sideband.coding.affine}"
 
 
 def frame_rates(sideband: Sideband) -> list[dict]:

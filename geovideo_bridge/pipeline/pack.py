@@ -17,14 +17,16 @@ from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
-from ..coding.sequence import Coded, Plan, encode_sequence
+from ..coding.predict import Regions, chart_regions
+from ..coding.sequence import Coded, Plan, encode_sequence, predicts
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
                                   Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
-                         atlas_vertex_places, build_atlas, packing_efficiency, single_atlas, surface_area)
+                         atlas_vertex_places, build_atlas, chart_mask, packing_efficiency, single_atlas,
+                         surface_area)
 from ..gim.quantize import quantize, sequence_bbox
 from ..repair import DEFAULT_TOLERANCE, Prepared, choose_size, prepare
 from ..presets import load_preset
@@ -98,8 +100,8 @@ def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
     types, refs = ["I"] * n, [()] * n
     for spec in coded.specs:
         types[spec.index], refs[spec.index] = spec.kind, tuple(spec.refs)
-    coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, references=tuple(refs),
-                    transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
+    coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, affine=plan.affine,
+                    references=tuple(refs), transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
     return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options))
 
 
@@ -135,8 +137,49 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
     if overrides.get("iframes_only"):
         coding["gop"] = 1
     return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
-                affine_bits=int(coding.get("affine_bits", 11)), lossless=bool(settings.get("lossless", False)),
-                options=options)
+                affine_bits=int(coding.get("affine_bits", 11)), affine=overrides.get("affine") or "frame",
+                lossless=bool(settings.get("lossless", False)), options=options)
+
+
+def coding_error(codes_of: Callable[[int], np.ndarray], mask: np.ndarray) -> Callable[[dict], float]:
+    """The error of a coding pass: RMS difference in code units, over the chart pixels mask (N, N),
+    between the encoder's reconstruction of every frame {t: (N, N, 3)} and the codes it coded."""
+    def error(recon: dict[int, np.ndarray]) -> float:
+        sq = sum(float(((recon[t] - codes_of(t))[mask] ** 2).sum()) for t in recon)
+        return float(np.sqrt(sq / (3 * mask.sum() * max(len(recon), 1))))
+    return error
+
+
+def choose_affine(write, plan: Plan, searched: Callable[[Plan, float | None], Plan],
+                  error: Callable[[dict], float], lossless: bool, target: float | None, regions: Regions,
+                  say: Callable[[str], None]) -> Plan:
+    """One affine map per frame (plan, already rate-searched to target when there is one) or one
+    per chart of regions: both coded, the one that codes better kept, and said with the figures.
+
+    Lossless: the fewer bytes. Lossy: the smaller error at the same file size: with a target both
+    are searched to it; without one, per chart is searched to the bytes per frame gives at the
+    plan's quality setting and, when it wins there, kept at that setting (its curve is the lower
+    one). write(plan, recon=...) -> (bytes, ...); searched(plan, target bytes or None) -> plan.
+    """
+    def measured(p: Plan) -> tuple[int, float]:
+        recon: dict[int, np.ndarray] = {}
+        return write(p, recon=recon)[0], error(recon)
+
+    frame, chart = replace(plan, affine="frame"), replace(plan, affine="chart")
+    b_f, e_f = measured(frame)
+    if lossless:
+        b_c, e_c = measured(chart)
+        win, why = b_c < b_f, "fewer bytes, lossless"
+    else:
+        probe = searched(chart, target if target is not None else b_f)
+        b_c, e_c = measured(probe)
+        win = e_c < e_f
+        why = "smaller error at " + ("the target rate" if target is not None else f"the {b_f} bytes of per frame")
+        chart = probe if target is not None else chart
+    say(f"affine: per {'chart' if win else 'frame'} ({why if win else 'one map per chart codes no better'}): "
+        f"per frame {b_f} bytes, RMS error {e_f:.3g} codes; per chart ({regions.count} maps a frame) {b_c} bytes, "
+        f"{e_c:.3g} codes")
+    return chart if win else frame
 
 
 def prepare_input(anim: Animation, weld_tolerance: float | None, say: Callable[[str], None]) -> Prepared:
@@ -208,7 +251,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     changed them), or an atlas of the prepared mesh (gim/atlas.py build_atlas / single_atlas); else one is built with chart_options on a grid that leaves `levels`
     levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
-    the knob is searched for). keep_connectivity stores the input's own layout (for unpack's
+    the knob is searched for), affine ("frame" or "chart": one affine map per frame or per chart,
+    instead of coding both and keeping the better; see choose_affine. One chart, or a codec
+    without affine prediction: per frame). keep_connectivity stores the input's own layout (for unpack's
     original connectivity: its faces, each input vertex's place in the image through the weld map,
     corner UVs, colours, material name and texture file); None (the default) keeps it when the
     input has UVs or a texture, and says what it costs. A texture (anim.uv, faces_uv, texture) and
@@ -250,21 +295,33 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     def codes_of(t: int) -> np.ndarray:
         return quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
 
+    # several charts and affine prediction: one map per chart is tried as well as one per frame
+    regions = chart_regions(size, atlas.rects) if len(atlas.charts) > 1 and predicts(codec, plan) else None
+    if regions is None:
+        plan = replace(plan, affine="frame")
     atomic = AtomicOutput(out_path)
     with atomic:
         track = Path(atomic.temp(".video.mkv"))
 
-        def write(p: Plan, bar: Progress | None = None) -> tuple[int, Sideband, Coded]:
-            coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
+        def write(p: Plan, bar: Progress | None = None,
+                  recon: dict[int, np.ndarray] | None = None) -> tuple[int, Sideband, Coded]:
+            coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
+                                    recon_out=recon, regions=regions)
             sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
             write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                       codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
             return os.path.getsize(atomic.tmp), sideband, coded
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
-        if overrides.get("bpv") is not None:
-            target = overrides["bpv"] * prep.n_welded * anim.n_frames / 8
-            plan = search_rate(write, plan, quality_knob(settings["codec"]), target, settings, say)
+        target = None if overrides.get("bpv") is None else overrides["bpv"] * prep.n_welded * anim.n_frames / 8
+
+        def searched(p: Plan, to: float | None) -> Plan:
+            return p if to is None else search_rate(write, p, quality_knob(settings["codec"]), to, settings, say)
+
+        plan = searched(plan, target)
+        if regions is not None and overrides.get("affine") is None:
+            plan = choose_affine(write, plan, searched, coding_error(codes_of, chart_mask(size, atlas.rects)),
+                                 plan.lossless, target, regions, say)
         t2 = time.perf_counter()
         nbytes, sideband, coded = write(plan, progress)
         t_encode = time.perf_counter() - t2

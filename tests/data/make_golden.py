@@ -12,7 +12,8 @@ an older gvb stop decoding to the same meshes, so a golden file is never remade:
   version 2 and cannot make them again);
 - golden-v2-ffv1.mkv, golden-v2-wavelet.mkv: format version 2, made by this script;
 - golden-v2-multipart.mkv: format version 2 with an atlas (two parts, a sphere and a torus, 4
-  frames, in one 65 x 65 image, wavelet-pb), made by this script.
+  frames, in one 65 x 65 image, wavelet-pb, one affine map per frame), made by this script;
+- golden-v3-multipart.mkv: format version 3, the same input with one affine map per chart.
 
 Without names the script makes the files of FILES that golden.json does not list yet; with names,
 those (on purpose: a format change). The other entries of golden.json stay as they are.
@@ -28,14 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.container.sideband import FORMAT_VERSION
 from geovideo_bridge.pipeline import pack, read_header, unpack
 from geovideo_bridge.samples import bending_torus, deforming_sphere
 
 HERE = Path(__file__).resolve().parent
-FILES = {f"golden-v{FORMAT_VERSION}-ffv1.mkv": ("ffv1-lossless", "sphere", 33),
-         f"golden-v{FORMAT_VERSION}-wavelet.mkv": ("wavelet", "sphere", 33),
-         f"golden-v{FORMAT_VERSION}-multipart.mkv": ("wavelet-pb", "two parts", 65)}
+FILES = {"golden-v2-ffv1.mkv": ("ffv1-lossless", "sphere", 33, {}),
+         "golden-v2-wavelet.mkv": ("wavelet", "sphere", 33, {}),
+         "golden-v2-multipart.mkv": ("wavelet-pb", "two parts", 65, {"affine": "frame"}),
+         "golden-v3-multipart.mkv": ("wavelet-pb", "two parts", 65, {"affine": "chart"})}  # one map per chart
 
 
 def sample(name: str) -> Animation:
@@ -59,8 +60,8 @@ def main(names: list[str]) -> None:
     if unknown:
         raise SystemExit(f"not a golden file this gvb makes: {', '.join(unknown)} (it makes {', '.join(FILES)})")
     for name in names or [n for n in FILES if n not in doc["files"]]:
-        path, (preset, what, size) = HERE / name, FILES[name]
-        pack(sample(what), path, preset=preset, size=size)
+        path, (preset, what, size, overrides) = HERE / name, FILES[name]
+        pack(sample(what), path, preset=preset, size=size, overrides=overrides)
         d = unpack(path)
         doc["files"][name] = {"preset": preset, "version": read_header(path).version,
                               "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
