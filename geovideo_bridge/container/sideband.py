@@ -17,7 +17,8 @@ all walk that one definition. On disk, version 2 is
   cut-nodes, each as a count, the group lengths, then the groups' j-th pixels for j = 0, 1, ...
   as differences of border places (0 at pixel (0, 0), clockwise); coding order as order[k] - k;
   references as frame - reference; affine maps minus the identity, coefficient by coefficient
-  (version 3 with ``coding.affine`` "chart": one map per chart of the atlas for every reference).
+  (version 3 with ``coding.affine`` "chart": one map per chart of the atlas for every reference,
+  zigzag-coded, by coefficient, chart and map).
 
 Reading runs before any image or mesh array is allocated, so a hostile or damaged file cannot make
 gvb allocate frames x size x size memory it should not: what a file may ask for is bounded by
@@ -327,15 +328,34 @@ def _maps_per_reference(ctx: _Context) -> int:
     return 1 if ctx.values.get("atlas") is None else len(ctx.values["atlas"].charts)
 
 
+def _zigzag(v: np.ndarray) -> np.ndarray:
+    """Signed -> non-negative integers, small magnitudes to small values (0, -1, 1, -2 -> 0, 1, 2, 3):
+    the upper byte planes of small maps stay zero."""
+    return np.where(v >= 0, 2 * v, -2 * v - 1)
+
+
+def _unzigzag(z: np.ndarray) -> np.ndarray:
+    return (z >> 1) ^ -(z & 1)
+
+
 def _encode_transforms(transforms, sb: "Sideband") -> np.ndarray:
-    maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12)
-    return (maps - _identity(sb.coding.affine_bits)).T.ravel()
+    """Maps minus the identity, coefficient by coefficient; one map per chart (version 3): zigzag
+    values, by coefficient, then chart, then map (each chart's coefficient over time in a row)."""
+    maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12) - _identity(sb.coding.affine_bits)
+    if sb.coding.affine != "chart":
+        return maps.T.ravel()
+    charts = len(chart_rects(sb))
+    return _zigzag(maps.reshape(-1, charts, 12).transpose(2, 1, 0)).ravel()
 
 
 def _decode_transforms(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
-    counts = np.array(_reference_counts(ctx), dtype=np.int64) * _maps_per_reference(ctx)
+    charts = _maps_per_reference(ctx)
+    counts = np.array(_reference_counts(ctx), dtype=np.int64) * charts
     total = int(counts.sum())
-    maps = cursor.take(12 * total, name).reshape(12, total).T + _identity(ctx.values["coding.affine_bits"])
+    values = cursor.take(12 * total, name)
+    if ctx.values["coding.affine"] == "chart":
+        values = _unzigzag(values).reshape(12, charts, total // charts).transpose(2, 1, 0).reshape(total, 12).T
+    maps = values.reshape(12, total).T + _identity(ctx.values["coding.affine_bits"])
     flat = maps.ravel().tolist()
     starts = np.cumsum([0, *counts]).tolist()
     return tuple(tuple(flat[12 * a:12 * b]) for a, b in zip(starts, starts[1:]))
