@@ -16,7 +16,7 @@ from geovideo_bridge.coding import CODECS, get_codec
 from geovideo_bridge.coding.predict import (FrameSpec, apply_affine, chart_regions, choose_maps, dequantize_affine,
                                             predict)
 from geovideo_bridge.coding.sequence import Plan, decode_sequence, encode_sequence
-from geovideo_bridge.container.sideband import (Codec, Coding, Image, Mesh, Quantization, Seams, Sideband, check,
+from geovideo_bridge.container.sideband import (Codec, Coding, Image, Limits, Mesh, Quantization, Seams, Sideband, check,
                                                 decode_sideband, encode_sideband, written_version)
 from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
@@ -133,6 +133,8 @@ def test_per_chart_transforms_are_checked():
     obj["coding"]["affine"] = "part"
     with pytest.raises(GvbError, match="coding.affine = 'part' is not one of 'frame', 'chart'"):
         decode_sideband(json.dumps(obj).encode(), arrays, "t.mkv", CODECS)
+    with pytest.raises(GvbError, match="one map per chart for 3 charts x 3 frames is more than 8 chart-frames"):
+        decode_sideband(header, arrays, "t.mkv", CODECS, Limits(max_frames=8))
     obj["coding"]["affine"], obj["version"] = "chart", 2  # a version-2 file has no per-chart maps: ignored
     with pytest.raises(GvbError, match="arrays have 48 values after their last field"):
         decode_sideband(json.dumps(obj).encode(), arrays, "t.mkv", CODECS)

@@ -877,6 +877,9 @@ def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
     rects = _full_image(size) if "atlas" not in obj else _atlas(obj["atlas"], "atlas", ctx).rects
     coding = _obj(obj, "coding")
     per_chart = ctx.version >= 3 and _affine_kind(coding.get("affine", "frame"), "coding.affine", ctx) == "chart"
+    if per_chart and len(rects) * frames > ctx.limits.max_frames:  # the maps are bounded as frames are
+        raise _Bad(f"coding.affine: one map per chart for {len(rects)} charts x {frames} frames is more than "
+                   f"{ctx.limits.max_frames} chart-frames (raise the limit with --max-frames)")
     ctx.arrays = _inflate(arrays, frames, size, rects, len(rects) if per_chart else 1)
     sb = _read(Sideband, obj, "", ctx)
     left = len(ctx.arrays.values) - ctx.arrays.at
