@@ -190,3 +190,15 @@ def test_per_chart_lossy_lands_on_the_rate_and_keeps_seams_closed_and_parts_wate
         for g in sb.seams.groups:
             flat = d.images.reshape(4, -1, 3)[:, list(g)]
             assert np.array_equal(flat, np.repeat(flat[:, :1], len(g), axis=1))
+
+
+def test_residual_frames_of_a_per_chart_file_mux_back_to_the_same_meshes(tmp_path):
+    path = tmp_path / "x.mkv"
+    pack(two_parts(5), path, preset="ffv1-affine", size=65, overrides={"affine": "chart"})
+    assert main(["frames", str(path), "-o", str(tmp_path / "fr"), "--residual", "-q"]) == 0
+    side = json.loads((tmp_path / "fr" / "sideband.json").read_text())
+    assert side["coding"]["affine"] == "chart" and len(side["gvb_frames"]["affine_maps"]["1"][0]) == 2  # 2 charts
+    out = tmp_path / "back.mkv"
+    assert main(["mux", str(tmp_path / "fr"), "--sideband", str(tmp_path / "fr" / "sideband.json"), "-o", str(out)]) == 0
+    assert read_header(out).coding.affine == "chart"
+    assert np.array_equal(unpack(out).positions, unpack(path).positions)

@@ -211,6 +211,14 @@ def affine_regions(sideband) -> Regions | None:
     return chart_regions(size, rects)
 
 
+def reference_maps(sideband, index: int) -> list[list[int]]:
+    """The quantized maps of display frame `index`, one list per reference: 12 coefficients, or 12
+    per chart with one map per chart (chart by chart)."""
+    transforms, refs = sideband.coding.transforms[index], sideband.coding.references[index]
+    step = len(transforms) // max(len(refs), 1)
+    return [list(transforms[step * k:step * (k + 1)]) for k in range(len(refs))]
+
+
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,
                     wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) in display order.
@@ -224,7 +232,6 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path
     types = sideband.frame_types
     n = sideband.frames
     regions = affine_regions(sideband)
-    per_ref = 12 * (1 if regions is None else regions.count)
     wanted = sorted(set(range(n) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
@@ -241,8 +248,7 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path
             rec = load()
             if types[index] != "I":
                 spec = FrameSpec(index, types[index], tuple(coding.references[index]))
-                maps = [coding.transforms[index][per_ref * k:per_ref * (k + 1)] for k in range(len(spec.refs))]
-                rec = np.rint(predict(spec, recon, maps, coding.affine_bits, regions)) + rec
+                rec = np.rint(predict(spec, recon, reference_maps(sideband, index), coding.affine_bits, regions)) + rec
             keep_references(recon, index, rec, last_use, count - 1)
             if index in want:
                 ready[index] = rec

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..animation import Animation
 from ..coding.predict import FrameSpec, predict
+from ..coding.sequence import affine_regions, reference_maps
 from ..pipeline import decode_codes, read_header, unpack
 from .claims import families
 from .measure import diagonal, vertex_errors
@@ -104,7 +105,8 @@ def residual_images(run: Run) -> bytes | None:
     if types[t] == "P":
         coding = sideband.coding
         spec = FrameSpec(t, "P", (r,))
-        prediction = np.rint(predict(spec, {r: codes[r]}, [coding.transforms[t][:12]], coding.affine_bits))
+        prediction = np.rint(predict(spec, {r: codes[r]}, reference_maps(sideband, t), coding.affine_bits,
+                                     affine_regions(sideband)))
         maps.append((f"affine P residual of frame {t}", magnitude(codes[t] - prediction)))
     clim = (0.0, max(float(np.percentile(m, 99.5)) for _, m in maps) or 1e-9)
     return images_chart(np.clip(codes[t] / top, 0, 1), maps, f"{run.name}: geometry image of frame {t}",

@@ -28,6 +28,7 @@ from ..atomic import atomic_dir, refuse_overwrite
 from ..coding import CODECS
 from ..coding.codec import RESIDUAL_OFFSET
 from ..coding.predict import FrameSpec, dequantize_affine, predict
+from ..coding.sequence import affine_regions, reference_maps
 from ..container.sideband import (Codec as CodecPart, Coding, CutNode, Image, Seams, Sideband, check, json_bytes,
                                   to_json)
 from ..errors import GvbError
@@ -88,6 +89,7 @@ def residual_payloads(file, sb: Sideband):
         for r in coding.references[f]:
             last[r] = k
     have: dict[int, np.ndarray] = {}
+    regions = affine_regions(sb)
     k = 0
     for t, codes in decode_codes(file, sb):
         have[t] = codes
@@ -96,8 +98,7 @@ def residual_payloads(file, sb: Sideband):
             payload = have[f]
             if types[f] != "I":
                 spec = FrameSpec(f, types[f], tuple(coding.references[f]))
-                maps = [coding.transforms[f][12 * j:12 * (j + 1)] for j in range(len(spec.refs))]
-                payload = have[f] - np.rint(predict(spec, have, maps, coding.affine_bits))
+                payload = have[f] - np.rint(predict(spec, have, reference_maps(sb, f), coding.affine_bits, regions))
             yield f, payload
             for old in [i for i in have if position[i] <= k and last.get(i, -1) <= k]:
                 del have[old]
@@ -105,10 +106,16 @@ def residual_payloads(file, sb: Sideband):
 
 
 def _affine_maps(sb: Sideband) -> dict[str, list]:
-    """Display index -> the 3 x 4 affine map of each reference (on normalized codes, coding/predict.py), as floats."""
-    c = sb.coding
-    return {str(f): [dequantize_affine(list(c.transforms[f][12 * j:12 * (j + 1)]), c.affine_bits).tolist()
-                     for j in range(len(c.references[f]))] for f in range(sb.frames) if c.references[f]}
+    """Display index -> the 3 x 4 affine map of each reference (on normalized codes, coding/predict.py),
+    as floats; with one map per chart (sideband coding.affine "chart"), each reference's list of
+    maps, chart by chart."""
+    bits, per_chart = sb.coding.affine_bits, sb.coding.affine == "chart"
+
+    def floats(q: list[int]):
+        maps = [dequantize_affine(q[12 * j:12 * (j + 1)], bits).tolist() for j in range(len(q) // 12)]
+        return maps if per_chart else maps[0]
+
+    return {str(f): [floats(q) for q in reference_maps(sb, f)] for f in range(sb.frames) if sb.coding.references[f]}
 
 
 def _pixels(payload: np.ndarray, fmt: str, offset: int, top: int, name: str, path) -> np.ndarray:
