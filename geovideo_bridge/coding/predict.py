@@ -2,12 +2,15 @@
 
 A P-frame is predicted from the previous anchor's *reconstruction* (closed loop) by a 3x4
 affine map fitted by least squares; a B-frame from the average of two transformed anchors,
-weighted by distance in time. With several charts in one image (gim/atlas.py) there may be one
-map per chart instead (``Regions``: the paper's "local affine predictors"): each chart's pixels
-are predicted by its own map from the same chart of the reference, and a gutter pixel takes the
-prediction of the chart pixel it copies, as the atlas fills gutters, so the residual's gutters
-copy the residual's chart pixels and lossy coding sees smooth content there too. Nothing refers to a B-frame, so B-frames can be dropped. The
-12 coefficients are quantized (11 bits by default) in normalized coordinates
+weighted by distance in time. Nothing refers to a B-frame, so B-frames can be dropped.
+
+With several charts in one image (gim/atlas.py) there may be one map per chart instead
+(``Regions``: the paper's "local affine predictors"): each chart's pixels are predicted by its own
+map from the same chart of the reference, and a gutter pixel takes the prediction of the chart
+pixel it copies, as the atlas fills gutters, so the residual's gutters copy the residual's chart
+pixels and lossy coding sees smooth content there too. No prediction reads a reference's gutter.
+
+The 12 coefficients are quantized (11 bits by default) in normalized coordinates
 u = (code - 32768) / 32768, so the sideband stays small and the decoder's prediction is exact.
 Predictions are computed with element-wise float64 operations only (no BLAS), so every machine
 reproduces them bit for bit.
@@ -116,7 +119,8 @@ def chart_regions(size: int, rects: np.ndarray) -> Regions:
 
 
 def apply_maps(maps: list[np.ndarray], ref_codes: np.ndarray, regions: Regions | None) -> np.ndarray:
-    """The prediction (N, N, 3) in code units of one map (3, 4) (regions None) or one per chart."""
+    """The prediction (N, N, 3) in code units of a reference image (N, N, 3) by maps: one (3, 4)
+    map (regions None) or one per chart of regions."""
     if regions is None:
         return apply_affine(maps[0], ref_codes)
     out = np.empty_like(ref_codes)

@@ -25,13 +25,11 @@ from ..errors import GvbError
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
 
-AFFINE_KINDS = ("frame", "chart")  # one affine map per frame, or one per chart of the atlas
-
 
 @dataclass(frozen=True)
 class Plan:
-    """How to code: frame structure, affine map precision and kind (one map per frame, or one per
-    chart), codec options (quality included)."""
+    """How to code: frame structure, affine map precision and kind ("frame": one map per frame,
+    "chart": one per chart of the atlas), codec options (quality included)."""
 
     gop: int = 1
     bframes: int = 0
@@ -44,8 +42,9 @@ class Plan:
 @dataclass
 class Coded:
     """The result of encode_sequence: frames in coding order, the quantized affine maps of each
-    predicted frame (12 per reference, or 12 per reference and chart) and the coded track: one block per frame (a frame codec)
-    or a video-only Matroska file (a stream codec), whose residual frames carry RESIDUAL_OFFSET."""
+    predicted frame (12 per reference, or 12 per reference and chart) and the coded track: one
+    block per frame (a frame codec) or a video-only Matroska file (a stream codec), whose
+    residual frames carry RESIDUAL_OFFSET."""
 
     specs: list[FrameSpec]
     maps: dict[int, list[int]]
