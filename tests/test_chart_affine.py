@@ -51,14 +51,15 @@ def test_per_chart_maps_predict_each_charts_own_motion_and_gutters_copy_their_ch
     errors = {}
     for name, reg in (("frame", None), ("chart", regions)):
         maps = choose_maps(spec, {0: ref}, cur, 16, reg)
-        assert len(maps[0]) == 12 * (1 if reg is None else 3)
+        assert len(maps[0]) == 12 * (1 if reg is None else 4)  # the frame's map, then one per chart
         pred = predict(spec, {0: ref}, maps, 16, reg)
         errors[name] = np.abs(cur - pred)[chart_mask(SIZE, RECTS)].max()
         if reg is not None:  # every gutter pixel is predicted as the chart pixel it copies
             flat = pred.reshape(-1, 3)
             assert np.array_equal(flat, flat[regions.source])
             for k, (r, c, s) in enumerate(RECTS.tolist()):  # chart k: its own map on its own pixels
-                own = apply_affine(dequantize_affine(maps[0][12 * k:12 * k + 12], 16), ref[r:r + s, c:c + s])
+                own = apply_affine(dequantize_affine(maps[0][12 * (k + 1):12 * (k + 2)], 16), ref[r:r + s, c:c + s])
+                assert maps[0][12 * (k + 1):12 * (k + 2)] != maps[0][:12]  # each chart pays for its own
                 assert np.array_equal(pred[r:r + s, c:c + s], own)
     assert errors["chart"] < 2 and errors["frame"] > 50 * errors["chart"]
 
@@ -85,7 +86,7 @@ def test_per_chart_prediction_decodes_to_the_encoders_reconstruction_bit_for_bit
     recon: dict[int, np.ndarray] = {}
     coded = encode_sequence(lambda t: frames[t], len(frames), SIZE, 30.0, get_codec(codec), plan, tmp_path / "t.mkv",
                             recon_out=recon, regions=regions)
-    assert all(len(coded.maps[s.index]) == 12 * 3 * len(s.refs) for s in coded.specs)
+    assert all(len(coded.maps[s.index]) == 12 * 4 * len(s.refs) for s in coded.specs)
     sb = sideband_of(coded, plan, len(frames))
     back = decode_sideband(*encode_sideband(sb), "t.mkv", CODECS)
     assert back == sb and back.version == 3 and written_version(sb) == 3
@@ -125,7 +126,7 @@ def test_per_chart_transforms_are_checked():
                    transforms=tuple(m[:12] for m in sb.coding.transforms))
     import dataclasses
 
-    with pytest.raises(GvbError, match=r"coding.transforms\[1\] must hold 36 integers"):
+    with pytest.raises(GvbError, match=r"coding.transforms\[1\] must hold 48 integers"):
         check(dataclasses.replace(sb, coding=short), "t.mkv", CODECS)
     header, arrays = encode_sideband(sb)
     obj = json.loads(header)
@@ -135,8 +136,8 @@ def test_per_chart_transforms_are_checked():
         decode_sideband(json.dumps(obj).encode(), arrays, "t.mkv", CODECS)
     with pytest.raises(GvbError, match="one map per chart for 3 charts x 3 frames is more than 8 chart-frames"):
         decode_sideband(header, arrays, "t.mkv", CODECS, Limits(max_frames=8))
-    obj["coding"]["affine"], obj["version"] = "chart", 2  # a version-2 file has no per-chart maps: ignored
-    with pytest.raises(GvbError, match="arrays have 48 values after their last field"):
+    obj["coding"]["affine"], obj["version"] = "chart", 2  # a version-2 file has no per-chart maps: 2 P-frames x 36 left
+    with pytest.raises(GvbError, match="arrays have 72 values after their last field"):
         decode_sideband(json.dumps(obj).encode(), arrays, "t.mkv", CODECS)
 
 
@@ -197,7 +198,7 @@ def test_residual_frames_of_a_per_chart_file_mux_back_to_the_same_meshes(tmp_pat
     pack(two_parts(5), path, preset="ffv1-affine", size=65, overrides={"affine": "chart"})
     assert main(["frames", str(path), "-o", str(tmp_path / "fr"), "--residual", "-q"]) == 0
     side = json.loads((tmp_path / "fr" / "sideband.json").read_text())
-    assert side["coding"]["affine"] == "chart" and len(side["gvb_frames"]["affine_maps"]["1"][0]) == 2  # 2 charts
+    assert side["coding"]["affine"] == "chart" and len(side["gvb_frames"]["affine_maps"]["1"][0]) == 3  # frame's, 2 charts
     out = tmp_path / "back.mkv"
     assert main(["mux", str(tmp_path / "fr"), "--sideband", str(tmp_path / "fr" / "sideband.json"), "-o", str(out)]) == 0
     assert read_header(out).coding.affine == "chart"

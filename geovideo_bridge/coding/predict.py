@@ -9,6 +9,9 @@ With several charts in one image (gim/atlas.py) there may be one map per chart i
 map from the same chart of the reference, and a gutter pixel takes the prediction of the chart
 pixel it copies, as the atlas fills gutters, so the residual's gutters copy the residual's chart
 pixels and lossy coding sees smooth content there too. No prediction reads a reference's gutter.
+Per reference the frame's map comes first, then each chart's: its own where that pays for its 12
+coefficients (``own_map_pays``), else the frame's again (the sideband stores charts' maps as
+differences from the frame's, so a repeated one costs next to nothing).
 
 The 12 coefficients are quantized (11 bits by default) in normalized coordinates
 u = (code - 32768) / 32768, so the sideband stays small and the decoder's prediction is exact.
@@ -25,6 +28,7 @@ import numpy as np
 from ..gim.atlas import nearest_chart_pixel
 
 CENTRE = 32768.0  # code units: u = (code - CENTRE) / CENTRE
+MAP_BITS = 96.0  # what a chart's own map is taken to cost: 12 coefficients of 8 bits
 
 
 @dataclass(frozen=True)
@@ -132,9 +136,10 @@ def apply_maps(maps: list[np.ndarray], ref_codes: np.ndarray, regions: Regions |
 def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int,
             regions: Regions | None = None) -> np.ndarray:
     """Prediction (N, N, 3) of a P or B frame from the reconstructed references and quantized maps:
-    per reference 12 coefficients, or 12 per chart of regions (chart by chart)."""
-    k = 1 if regions is None else regions.count
-    maps = [[dequantize_affine(q[12 * j:12 * (j + 1)], bits) for j in range(k)] for q in coefficients]
+    per reference 12 coefficients, or with regions 12 x (1 + K): the frame's map, then chart by
+    chart the map that predicts it."""
+    first, k = (0, 1) if regions is None else (1, regions.count)
+    maps = [[dequantize_affine(q[12 * j:12 * (j + 1)], bits) for j in range(first, first + k)] for q in coefficients]
     preds = [apply_maps(m, recon[r], regions) for m, r in zip(maps, spec.refs)]
     if len(preds) == 1:
         return preds[0]
@@ -143,18 +148,32 @@ def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[li
     return w * preds[0] + (1 - w) * preds[1]
 
 
+def own_map_pays(pixels: int, sse_frame: float, sse_own: float) -> bool:
+    """Whether a chart of `pixels` pixels takes its own map: the bits its residual saves at high rate,
+    half a bit per sample for each halving of the prediction error (3 samples a pixel), exceed
+    MAP_BITS."""
+    return sse_own > 0 and 1.5 * pixels * np.log2(max(sse_frame, 1e-300) / sse_own) > MAP_BITS \
+        or sse_own == 0 < sse_frame
+
+
 def choose_maps(spec: FrameSpec, recon: dict[int, np.ndarray], current: np.ndarray, bits: int,
                 regions: Regions | None = None) -> list[list[int]]:
     """Quantized least-squares maps from each reference reconstruction to the current frame (codes):
-    per reference one map over the whole image, or one per chart of regions fitted on its pixels
-    (12 coefficients each, chart by chart). Fitted on every other row and column of the image (of
-    each chart): the same fit at a quarter of the cost."""
+    per reference one map over the whole image (12 coefficients), or with regions the frame's map
+    and then, chart by chart, its own map fitted on its pixels where that pays (own_map_pays, on
+    the error of the quantized maps) or else the frame's again. Fitted and judged on every other
+    row and column of the image (of each chart): the same fit at a quarter of the cost."""
+    cur = to_unit(current[::2, ::2])
+    frame = [quantize_affine(fit_affine(to_unit(recon[r][::2, ::2]), cur), bits) for r in spec.refs]
     if regions is None:
-        cur = to_unit(current[::2, ::2])
-        return [quantize_affine(fit_affine(to_unit(recon[r][::2, ::2]), cur), bits) for r in spec.refs]
+        return frame
     out = []
-    for ref in spec.refs:
-        out.append([q for r, c, s in regions.rects.tolist()
-                    for q in quantize_affine(fit_affine(to_unit(recon[ref][r:r + s:2, c:c + s:2]),
-                                                        to_unit(current[r:r + s:2, c:c + s:2])), bits)])
+    for ref, q_frame in zip(spec.refs, frame):
+        maps = list(q_frame)
+        for r, c, s in regions.rects.tolist():
+            ref_k, cur_k = recon[ref][r:r + s:2, c:c + s:2], current[r:r + s:2, c:c + s:2]
+            q_own = quantize_affine(fit_affine(to_unit(ref_k), to_unit(cur_k)), bits)
+            sse = [float(((apply_affine(dequantize_affine(q, bits), ref_k) - cur_k) ** 2).sum()) for q in (q_frame, q_own)]
+            maps += q_own if own_map_pays(s * s, *sse) else q_frame
+        out.append(maps)
     return out

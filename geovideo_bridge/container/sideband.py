@@ -17,8 +17,8 @@ all walk that one definition. On disk, version 2 is
   cut-nodes, each as a count, the group lengths, then the groups' j-th pixels for j = 0, 1, ...
   as differences of border places (0 at pixel (0, 0), clockwise); coding order as order[k] - k;
   references as frame - reference; affine maps minus the identity, coefficient by coefficient
-  (version 3 with ``coding.affine`` "chart": one map per chart of the atlas for every reference,
-  zigzag-coded, by coefficient, chart and map).
+  (version 3 with ``coding.affine`` "chart": for every reference the frame's map and one per
+  chart of the atlas, the charts' minus the frame's, zigzag-coded, by coefficient, slot and map).
 
 Reading runs before any image or mesh array is allocated, so a hostile or damaged file cannot make
 gvb allocate frames x size x size memory it should not: what a file may ask for is bounded by
@@ -322,10 +322,11 @@ def _identity(bits: int) -> np.ndarray:
 
 
 def _maps_per_reference(ctx: _Context) -> int:
-    """Affine maps per reference of a predicted frame: 1, or one per chart (coding.affine "chart")."""
+    """Affine maps per reference of a predicted frame: 1, or with coding.affine "chart" the frame's
+    and one per chart."""
     if ctx.values["coding.affine"] != "chart":
         return 1
-    return 1 if ctx.values.get("atlas") is None else len(ctx.values["atlas"].charts)
+    return 1 + (1 if ctx.values.get("atlas") is None else len(ctx.values["atlas"].charts))
 
 
 def _zigzag(v: np.ndarray) -> np.ndarray:
@@ -339,23 +340,29 @@ def _unzigzag(z: np.ndarray) -> np.ndarray:
 
 
 def _encode_transforms(transforms, sb: "Sideband") -> np.ndarray:
-    """Maps minus the identity, coefficient by coefficient; one map per chart (version 3): zigzag
-    values, by coefficient, then chart, then map (each chart's coefficient over time in a row)."""
-    maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12) - _identity(sb.coding.affine_bits)
+    """Maps minus the identity, coefficient by coefficient; with one map per chart (version 3), per
+    reference the frame's map minus the identity and each chart's minus the frame's, as zigzag
+    values, by coefficient, then slot (frame, chart 1, ...), then reference (one series over time)."""
+    maps = np.array([v for t in transforms for v in t], dtype=np.int64).reshape(-1, 12)
     if sb.coding.affine != "chart":
-        return maps.T.ravel()
-    charts = len(chart_rects(sb))
-    return _zigzag(maps.reshape(-1, charts, 12).transpose(2, 1, 0)).ravel()
+        return (maps - _identity(sb.coding.affine_bits)).T.ravel()
+    slots = maps.reshape(-1, 1 + len(chart_rects(sb)), 12)
+    delta = np.concatenate([slots[:, :1] - _identity(sb.coding.affine_bits), slots[:, 1:] - slots[:, :1]], axis=1)
+    return _zigzag(delta.transpose(2, 1, 0)).ravel()
 
 
 def _decode_transforms(cursor: _Cursor, name: str, ctx: _Context) -> tuple[tuple[int, ...], ...]:
-    charts = _maps_per_reference(ctx)
-    counts = np.array(_reference_counts(ctx), dtype=np.int64) * charts
+    slots = _maps_per_reference(ctx)
+    counts = np.array(_reference_counts(ctx), dtype=np.int64) * slots
     total = int(counts.sum())
     values = cursor.take(12 * total, name)
+    identity = _identity(ctx.values["coding.affine_bits"])
     if ctx.values["coding.affine"] == "chart":
-        values = _unzigzag(values).reshape(12, charts, total // charts).transpose(2, 1, 0).reshape(total, 12).T
-    maps = values.reshape(12, total).T + _identity(ctx.values["coding.affine_bits"])
+        delta = _unzigzag(values).reshape(12, slots, total // slots).transpose(2, 1, 0)
+        frame = delta[:, :1] + identity
+        maps = np.concatenate([frame, delta[:, 1:] + frame], axis=1).reshape(total, 12)
+    else:
+        maps = values.reshape(12, total).T + identity
     flat = maps.ravel().tolist()
     starts = np.cumsum([0, *counts]).tolist()
     return tuple(tuple(flat[12 * a:12 * b]) for a, b in zip(starts, starts[1:]))
@@ -609,7 +616,8 @@ def _affine_kind(v, name: str, ctx: _Context) -> str:
 class Coding:
     """Frames in coding (= track) order; per display frame its references and quantized affine maps
     (``affine_bits`` bits over +-AFFINE_BOUND): 12 per reference, or with affine "chart" (version
-    3) 12 per reference and chart of the atlas, reference by reference, chart by chart."""
+    3) 12 x (1 + K) per reference, reference by reference: the frame's map, then the map of each
+    of the atlas's K charts (the frame's again where a chart has none of its own)."""
 
     order: tuple[int, ...] = _packed(_ORDER)
     affine_bits: int = _json(_whole(2, 30))
@@ -785,7 +793,7 @@ def _relations(sb: Sideband) -> None:
         if off:
             raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
                        f"{sb.atlas.levels}")
-    _check_coding(sb.coding, sb.frame_types, len(rects) if sb.coding.affine == "chart" else 1)
+    _check_coding(sb.coding, sb.frame_types, 1 + len(rects) if sb.coding.affine == "chart" else 1)
 
 
 def _check_coding(c: Coding, types: str, per_reference: int = 1) -> None:
@@ -880,7 +888,7 @@ def _from_v2(obj: dict, arrays: bytes | None, ctx: _Context) -> Sideband:
     if per_chart and len(rects) * frames > ctx.limits.max_frames:  # the maps are bounded as frames are
         raise _Bad(f"coding.affine: one map per chart for {len(rects)} charts x {frames} frames is more than "
                    f"{ctx.limits.max_frames} chart-frames (raise the limit with --max-frames)")
-    ctx.arrays = _inflate(arrays, frames, size, rects, len(rects) if per_chart else 1)
+    ctx.arrays = _inflate(arrays, frames, size, rects, 1 + len(rects) if per_chart else 1)
     sb = _read(Sideband, obj, "", ctx)
     left = len(ctx.arrays.values) - ctx.arrays.at
     if left:

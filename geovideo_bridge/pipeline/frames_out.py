@@ -108,7 +108,7 @@ def residual_payloads(file, sb: Sideband):
 def _affine_maps(sb: Sideband) -> dict[str, list]:
     """Display index -> the 3 x 4 affine map of each reference (on normalized codes, coding/predict.py),
     as floats; with one map per chart (sideband coding.affine "chart"), each reference's list of
-    maps, chart by chart."""
+    maps: the frame's, then chart by chart."""
     bits, per_chart = sb.coding.affine_bits, sb.coding.affine == "chart"
 
     def floats(q: list[int]):
