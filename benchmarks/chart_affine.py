@@ -1,6 +1,7 @@
 """One affine map per frame or one per chart (issue 12, item 2's prediction), coded and measured.
 
-    PYTHONPATH=$PWD python benchmarks/chart_affine.py [--frames 64] [--eval 8] [--bpv 1,2,4]
+    PYTHONPATH=$PWD python benchmarks/chart_affine.py [--frames 64] [--eval 8] [--bpv 1,2,4] [--only chicken]
+                                                      [--no-lossless]
 
 For chickenCrossing (the first --frames frames, 41 parts, at 257) and MorphStressTest (9 parts, at
 the size gvb chooses), each of ffv1-affine (lossless) and wavelet-pb at every --bpv is packed three
@@ -64,10 +65,10 @@ def line(name: str, kind: str, bpv: float | None, x: dict) -> str:
             f"{'yes' if x['watertight'] else 'NO'}; seams closed: {'yes' if x['seams'] else 'NO'}; {x['seconds']:.0f} s")
 
 
-def bench(name: str, anim, size: int | None, bpvs: list[float], n_eval: int, work: Path) -> None:
+def bench(name: str, anim, size: int | None, bpvs: list[float], n_eval: int, work: Path, lossless: bool) -> None:
     frames = eval_frames(anim.n_frames, n_eval)
     atlas = None
-    for preset, bpv in [("ffv1-affine", None)] + [("wavelet-pb", b) for b in bpvs]:
+    for preset, bpv in [("ffv1-affine", None)] * lossless + [("wavelet-pb", b) for b in bpvs]:
         runs = {}
         for kind in ("frame", "chart", None):  # per frame, per chart, auto
             x = run(anim, atlas, work / f"{name}-{kind}.mkv", preset, bpv, kind, frames, size)
@@ -89,17 +90,19 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=64, help="first frames of chickenCrossing")
     ap.add_argument("--eval", type=int, default=8, help="evaluated frames per run")
-    ap.add_argument("--bpv", default="1,2,4", help="wavelet-pb target rates")
+    ap.add_argument("--bpv", default="1,2,4", help="wavelet-pb target rates (none: only ffv1-affine)")
+    ap.add_argument("--no-lossless", dest="lossless", action="store_false", help="no ffv1-affine runs")
     ap.add_argument("--only", choices=("chicken", "morph"), help="one input only")
     args = ap.parse_args()
-    bpvs = [float(b) for b in args.bpv.split(",")]
+    bpvs = [] if args.bpv == "none" else [float(b) for b in args.bpv.split(",")]
     work = Path(tempfile.mkdtemp(prefix="gvb-chart-affine-"))
     chicken, morph = SHARED / "chickenCrossing.npz", SHARED / "gltf" / "MorphStressTest.gltf"
     if chicken.exists() and args.only != "morph":
         full = load_animation(chicken)
-        bench("chickenCrossing", replace(full, positions=full.positions[:args.frames]), 257, bpvs, args.eval, work)
+        bench("chickenCrossing", replace(full, positions=full.positions[:args.frames]), 257, bpvs, args.eval, work,
+              args.lossless)
     if morph.exists() and args.only != "chicken":
-        bench("MorphStressTest", load_animation(morph), None, bpvs, args.eval, work)
+        bench("MorphStressTest", load_animation(morph), None, bpvs, args.eval, work, args.lossless)
     return 0
 
 
