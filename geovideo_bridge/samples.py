@@ -93,3 +93,87 @@ def torus_geometry_image(n: int, phase: float = 0.0) -> np.ndarray:
 
 
 SAMPLES = {"sphere": deforming_sphere, "torus": bending_torus, "sheet": waving_sheet}
+
+
+# A figure of capsules (name: end a, end b, radius, parent bone, joint = a), metres; the left forearm ends on
+# the hip, so the surface has one handle (genus 1), as a person with a hand on the hip does.
+_BONES = {
+    "torso": ((0, 0, 0.95), (0, 0, 1.45), 0.17, None),
+    "neck": ((0, 0, 1.45), (0, 0, 1.6), 0.05, "torso"),
+    "head": ((0, 0, 1.6), (0, 0, 1.7), 0.11, "neck"),
+    "lupper": ((0.22, 0, 1.4), (0.42, 0, 1.18), 0.045, "torso"),
+    "lfore": ((0.42, 0, 1.18), (0.2, 0, 1.0), 0.04, "lupper"),
+    "rupper": ((-0.22, 0, 1.4), (-0.45, 0, 1.25), 0.045, "torso"),
+    "rfore": ((-0.45, 0, 1.25), (-0.62, 0, 1.1), 0.04, "rupper"),
+    "lthigh": ((0.1, 0, 0.92), (0.11, 0, 0.5), 0.07, None),
+    "lshin": ((0.11, 0, 0.5), (0.12, 0, 0.08), 0.05, "lthigh"),
+    "rthigh": ((-0.1, 0, 0.92), (-0.11, 0, 0.5), 0.07, None),
+    "rshin": ((-0.11, 0, 0.5), (-0.12, 0, 0.08), 0.05, "rthigh"),
+}
+
+
+def _rotation(axis: int, angle: float) -> np.ndarray:
+    """(3, 3) rotation by angle (radians) about coordinate axis 0, 1 or 2."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def _figure_pose(phase: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each bone's rigid map (R (3, 3), t (3,)) at a walk phase in radians: legs swing, the right arm
+    waves, the torso twists and the body bobs; the left arm stays on the hip."""
+    local = {"torso": _rotation(2, 0.25 * np.sin(phase)), "neck": _rotation(0, 0.2 * np.sin(2 * phase)),
+             "rupper": _rotation(1, -0.9 + 0.7 * np.sin(phase)), "rfore": _rotation(1, -0.8 - 0.6 * np.sin(2 * phase)),
+             "lthigh": _rotation(0, 0.5 * np.sin(phase)), "rthigh": _rotation(0, -0.5 * np.sin(phase)),
+             "lshin": _rotation(0, -0.4 * max(0.0, np.sin(phase + 1))),
+             "rshin": _rotation(0, -0.4 * max(0.0, -np.sin(phase + 1)))}
+    bob = np.array([0, 0, 0.03 * np.cos(2 * phase)])
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for name, (a, _, _, parent) in _BONES.items():  # parents come first
+        pr, pt = out[parent] if parent else (np.eye(3), bob)
+        rot = local.get(name, np.eye(3))
+        joint = np.asarray(a, dtype=np.float64)
+        out[name] = (pr @ rot, pr @ (joint - rot @ joint) + pt)  # turn about the joint, then the parent's map
+    return out
+
+
+def limbed_figure(frames: int = 16, resolution: int = 64) -> Animation:
+    """Closed genus-1 walking figure with long limbs (a hand on the hip makes the handle): the
+    marching-cubes surface of smoothly joined capsules on a grid `resolution` cells high, skinned
+    to its bones (smooth weights from the distance to each bone). About 3.3k vertices at 64, 15.8k
+    at 142. (T, V, 3) metres."""
+    import igl
+
+    names = list(_BONES)
+    ends = np.array([[_BONES[k][0], _BONES[k][1]] for k in names], dtype=np.float64)  # (B, 2, 3)
+    radii = np.array([_BONES[k][2] for k in names])
+    lo, hi = np.array([-0.8, -0.3, 0.0]), np.array([0.8, 0.3, 1.85])
+    n = np.ceil((hi - lo) / (hi - lo).max() * resolution).astype(int)
+    z, y, x = np.meshgrid(*(np.linspace(lo[i], hi[i], n[i]) for i in (2, 1, 0)), indexing="ij")
+    grid = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+
+    def bone_distances(p: np.ndarray) -> np.ndarray:  # (P, B) distance to each capsule's surface
+        ab = ends[:, 1] - ends[:, 0]
+        t = np.clip(np.einsum("pbk,bk->pb", p[:, None] - ends[None, :, 0], ab) / (ab * ab).sum(1), 0, 1)
+        return np.linalg.norm(p[:, None] - ends[None, :, 0] - t[..., None] * ab, axis=2) - radii
+
+    dist = bone_distances(grid)
+    field = dist[:, 0]
+    for b in range(1, len(names)):  # polynomial smooth minimum: rounded joints
+        h = np.clip(0.5 + 0.5 * (dist[:, b] - field) / 0.06, 0, 1)
+        field = dist[:, b] * (1 - h) + field * h - 0.06 * h * (1 - h)
+    verts, faces, _ = igl.marching_cubes(field, grid, int(n[0]), int(n[1]), int(n[2]), 0.0)
+    mesh = trimesh.Trimesh(verts, faces, process=True)
+    trimesh.smoothing.filter_taubin(mesh, iterations=10)
+    rest = np.asarray(mesh.vertices, dtype=np.float64)
+    near = bone_distances(rest)
+    weights = np.exp(-(near - near.min(axis=1, keepdims=True)) / 0.015)
+    weights /= weights.sum(axis=1, keepdims=True)
+    out = []
+    for k in range(frames):
+        pose = _figure_pose(2 * np.pi * k / max(frames, 1))
+        moved = np.stack([rest @ pose[name][0].T + pose[name][1] for name in names], axis=1)  # (V, B, 3)
+        out.append(np.einsum("vb,vbk->vk", weights, moved))
+    return Animation(np.asarray(mesh.faces, dtype=np.int64), np.stack(out), 30.0, "sample:figure")

@@ -25,6 +25,7 @@ class Segment:
     kind:       "cut" (a cut path, seen twice) or "border" (a boundary loop of the input).
     mate:       index of the other copy of a cut segment, -1 for border segments.
     min_length: fewest grid units it may get (3 where fewer would close a loop; see keep_loops_open).
+    fixed:      when > 0, the length it must get (a seam shared with another chart, gim/atlas.py).
     start, length: perimeter position and length in grid units (set by lay_out).
     """
 
@@ -38,6 +39,7 @@ class Segment:
     start: int = 0
     length: int = 0
     min_length: int = 1
+    fixed: int = 0
 
 
 def split_segments(loop_orig: np.ndarray, is_node: np.ndarray, is_border_edge, edge_length) -> list[Segment]:
@@ -102,15 +104,17 @@ def keep_loops_open(segments: list[Segment], loop_of_vertex: dict[int, int]) -> 
 
 def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
     """Integer lengths in grid units, proportional to 3D length, at least each min_length, mates
-    equal, summing to total_units.
+    equal, each fixed segment its fixed length, summing to total_units.
 
     Raises ValueError when the perimeter cannot give every segment its minimum.
     """
-    low = np.array([s.min_length for s in segments], dtype=np.int64)
+    fixed = np.array([s.fixed for s in segments], dtype=np.int64)
+    low = np.where(fixed > 0, fixed, [s.min_length for s in segments]).astype(np.int64)
     if low.sum() > total_units:
         raise ValueError("perimeter too short")
     lengths = np.array([max(s.length3d, 1e-12) for s in segments])
-    target = lengths / lengths.sum() * total_units
+    free = fixed == 0
+    target = np.where(free, lengths / max(lengths[free].sum(), 1e-300) * (total_units - fixed.sum()), fixed)
     units = np.maximum(low, np.floor(target)).astype(np.int64)
     for s, seg in enumerate(segments):  # mates: the same length
         if seg.mate >= 0:
@@ -119,17 +123,19 @@ def allocate_lengths(segments: list[Segment], total_units: int) -> list[int]:
     while units.sum() != total_units:
         excess = units.sum() - total_units
         if excess > 0:
-            slack = np.where(units > low, units - target, -np.inf)
+            slack = np.where((units > low) & free, units - target, -np.inf)
             if excess == 1 and np.isfinite(np.where(cost == 1, slack, -np.inf)).any():
                 slack = np.where(cost == 1, slack, -np.inf)  # an odd excess is best taken off a border
             s = int(np.argmax(slack))
             if not np.isfinite(slack[s]):
                 raise ValueError("perimeter too short")
         else:
-            need = target - units
+            need = np.where(free, target - units, -np.inf)
             if excess == -1:
                 need = np.where(cost == 1, need, -np.inf)
             s = int(np.argmax(need))
+            if not np.isfinite(need[s]):
+                raise ValueError("perimeter cannot be filled")
         step = 1 if excess < 0 else -1
         units[s] += step
         if segments[s].mate >= 0:

@@ -220,7 +220,9 @@ class ChartCut:
     cut_faces: (Fc, 3) cut-mesh triangles over cut-mesh vertices with original ids source (Vc,);
     loop:      (B,) cut-mesh boundary loop, starting at a cut-node;
     segments:  the boundary segments (not yet laid out on a grid);
-    info:      the cut's figures for Chart.info; seconds: its time.
+    info:      the cut's figures for Chart.info; seconds: its time;
+    faces:     (F, 3) the oriented faces that were cut; cut: (E,) bool the cut edges over their
+               edge_topology (open_cut opens them again with more segment nodes).
     """
 
     cut_faces: np.ndarray
@@ -229,6 +231,8 @@ class ChartCut:
     segments: list[Segment]
     info: dict
     seconds: float
+    faces: np.ndarray | None = None
+    cut: np.ndarray | None = None
 
     def min_grid(self) -> int:
         """The smallest grid G whose perimeter 4G holds every segment's minimum length (at least 2)."""
@@ -252,18 +256,30 @@ def cut_chart(anim: Animation, options: ChartOptions = ChartOptions(),
                          progress=lambda k, m: say(f"cut growth step {k}: mean stretch {m:.3g}"))
         cut, steps = grown.cut, grown.steps
     t_cut = time.perf_counter() - t0
+    info = {"cut": options.cut, "cut_frames": judges.tolist(), "cut_steps": steps, "cut_edges": int(cut.sum())}
+    return open_cut(anim, faces, cut, info, t_cut)
 
+
+def open_cut(anim: Animation, faces: np.ndarray, cut: np.ndarray, info: dict, seconds: float,
+             nodes: np.ndarray | None = None) -> ChartCut:
+    """The ChartCut of faces (F, 3) (oriented, chartable) opened along cut (E,) bool over
+    edge_topology(faces).edges; nodes: (n,) more vertex ids that must start a boundary segment
+    (where another chart's seam meets this one's border)."""
+    topo = edge_topology(faces)
     cut_faces, source = open_along_cut(faces, topo, cut)
     loop = check_disk(cut_faces, anim.source)
     open_edges = cut | (topo.edge_faces == 1)
     valence = np.bincount(topo.edges[open_edges].ravel(), minlength=anim.n_vertices)
     is_node = (valence > 0) & (valence != 2)
+    if nodes is not None:
+        is_node[np.asarray(nodes, dtype=np.int64)] = True
     loop_orig = source[loop]
     if not is_node[loop_orig].any():
         is_node[loop_orig[0]] = True  # a disk without cuts: start anywhere
     loop = np.roll(loop, -int(np.argmax(is_node[loop_orig])))
     loop_orig = source[loop]
     ids = edge_id_matrix(topo, anim.n_vertices)
+    lengths = proxy_edge_lengths(anim.positions, topo.edges)
 
     def is_border(a, b):
         return topo.edge_faces[lookup_edges(ids, a, b)] == 1
@@ -273,10 +289,9 @@ def cut_chart(anim: Animation, options: ChartOptions = ChartOptions(),
 
     segments = split_segments(loop_orig, is_node, is_border, edge_length)
     keep_loops_open(segments, {int(v): k for k, lp in enumerate(boundary_loops(faces)) for v in lp})
-    info = {"cut": options.cut, "cut_frames": judges.tolist(), "cut_steps": steps, "cut_edges": int(cut.sum()),
-            "segments": len(segments), "cut_nodes": int(is_node.sum())}
+    info = {**info, "segments": len(segments), "cut_nodes": int(is_node.sum())}
     return ChartCut(cut_faces=cut_faces, source=source, loop=loop, segments=segments, info=info,
-                    seconds=t_cut)
+                    seconds=seconds, faces=faces, cut=cut)
 
 
 def build_chart(anim: Animation, grid: int = 64, options: ChartOptions = ChartOptions(), max_grid: int | None = None,

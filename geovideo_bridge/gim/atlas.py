@@ -29,13 +29,14 @@ import scipy.sparse as sp
 
 from ..animation import Animation
 from ..chart.boundary import lay_out
-from ..chart.chart import (Chart, ChartCut, ChartOptions, build_chart, chart_grid, chart_on_grid, check_size,
-                           cut_chart, default_lod_levels, pixel_scale)
+from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
+                           default_lod_levels, pixel_scale)
 from ..errors import GvbError
 from .gridmesh import GridMesh, grid_mesh_pixels
+from .partsplit import Region, Split, link_lengths, plan_split, sub_animation
 from .original import vertex_places
 from .sampling import sampling_matrix
-from .seams import cut_nodes, seam_groups
+from .seams import cut_nodes, mate_pairs, pair_groups, segment_pixels
 
 MIN_COARSE_SIDE = 5  # pixels of a chart at the coarsest level
 MIN_GUTTER = 2  # pixels between two charts at level 0
@@ -50,6 +51,8 @@ class AtlasChart:
     vertices: (V_i,) int64 vertex id in the whole mesh of each of the part's vertices.
     row, col: pixel offset of the chart's corner (0, 0) in the N x N image.
     side:     s_i, the chart's square is pixels [row, row + s_i) x [col, col + s_i).
+    part:     the connected part it belongs to (several charts of one part share seams).
+    faces:    (F_i,) int64 ids of the mesh faces it holds (None: all faces, a single chart).
     """
 
     chart: Chart
@@ -57,28 +60,28 @@ class AtlasChart:
     row: int
     col: int
     side: int
+    part: int = 0
+    faces: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class Atlas:
-    """Charts packed into one N x N image with L levels of detail (see the module's docstring)."""
+    """Charts packed into one N x N image with L levels of detail (see the module's docstring).
+
+    links: the seams between charts of one part, (chart a, segment i of a, chart b, segment j of
+    b): segment i runs along the same surface edges as segment j, in the opposite direction, with
+    the same length in grid units, so their pixels pair up like a cut's seam mates.
+    """
 
     size: int
     levels: int
     charts: tuple[AtlasChart, ...]
+    links: tuple[tuple[int, int, int, int], ...] = ()
 
     @property
     def rects(self) -> np.ndarray:
         """(K, 3) int64 (row, col, side) of every chart in pixels at level 0."""
         return np.array([[c.row, c.col, c.side] for c in self.charts], dtype=np.int64).reshape(-1, 3)
-
-
-def part_animation(anim: Animation, faces: np.ndarray) -> tuple[Animation, np.ndarray]:
-    """(the sub-animation of faces (F_i, 3) over their own vertices, its vertex ids (V_i,) in anim)."""
-    vertices, local = np.unique(faces, return_inverse=True)
-    sub = dataclasses.replace(anim, faces=local.reshape(-1, 3).astype(np.int64), positions=anim.positions[:, vertices],
-                              uv=None, faces_uv=None, texture=None, colors=None)
-    return sub, vertices.astype(np.int64)
 
 
 def fitting_grid(cut: ChartCut) -> int:
@@ -186,12 +189,13 @@ def fit_grids(weights: np.ndarray, min_grids: np.ndarray, size: int, levels: int
 
 
 def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOptions = ChartOptions(),
-                levels: int | None = None, progress: Callable[[str], None] | None = None) -> Atlas:
+                levels: int | None = None, progress: Callable[[str], None] | None = None, split: bool = True) -> Atlas:
     """Chart every part of anim and pack the charts into one N x N image.
 
-    labels: (F,) int part of each face (0..P-1, e.g. repair.mesh_parts(...).labels). One part
-    gives pipeline.pack's single chart (build_chart on the whole animation with today's grid
-    rules). Several: each part is cut once, parametrized at a provisional grid to measure its
+    labels: (F,) int part of each face (0..P-1, e.g. repair.mesh_parts(...).labels). A part that
+    one square stretches too much becomes several charts (gim/partsplit.py, measured; split=False
+    turns it off). One part of one chart gives pipeline.pack's single chart (build_chart's grid
+    rules). Several charts: each is cut once, parametrized at a provisional grid to measure its
     mean L2 stretch sigma_i (and choose its boundary rotation, kept as a fraction of the side for
     the final grid), and given image area in proportion to area_i * sigma_i (Sander et al.
     2001: that minimizes the summed squared sampling error); levels: L, default as many as keep
@@ -203,29 +207,86 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
     labels = np.asarray(labels, dtype=np.int64)
     n_parts = int(labels.max()) + 1 if len(labels) else 0
     if n_parts <= 1:
-        chart = build_chart(anim, chart_grid(size, levels), options, max_grid=size - 1 if levels is None else None,
-                            progress=say)
-        return single_atlas(chart, size)
-    parts = [part_animation(anim, anim.faces[labels == i]) for i in range(n_parts)]
-    say(f"cutting {n_parts} parts")
-    cuts = [cut_chart(sub, options) for sub, _ in parts]
-    min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(c)) for c in cuts], dtype=np.int64)
+        cut = cut_chart(anim, options, say)
+        plan = plan_split(anim, cut, size, levels, options, say) if split else None
+        if plan is None:
+            chart = chart_on_grid(anim, cut, chart_grid(size, levels), options,
+                                  max_grid=size - 1 if levels is None else None)
+            return single_atlas(chart, size)
+        units, links = split_units(plan, np.arange(anim.n_vertices), np.arange(anim.n_faces), 0, 0)
+    else:
+        say(f"cutting {n_parts} parts")
+        units, links = [], []
+        for i in range(n_parts):
+            face_ids = np.flatnonzero(labels == i)
+            sub, vertices = sub_animation(anim, anim.faces[face_ids])
+            cut = cut_chart(sub, options)
+            plan = plan_split(sub, cut, size, levels, options, say) if split else None
+            if plan is None:
+                units.append(Unit(sub, vertices, face_ids, cut, i))
+            else:
+                more, more_links = split_units(plan, vertices, face_ids, i, len(units))
+                units, links = units + more, links + more_links
+    min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(u.cut)) for u in units], dtype=np.int64)
     lv = atlas_levels(min_grids, size, levels, anim.source)
-    first = [chart_on_grid(sub, cut, int(max(g, PROVISIONAL_GRID)), options)
-             for (sub, _), cut, g in zip(parts, cuts, min_grids)]
+    first = [chart_on_grid(u.sub, u.cut, int(max(g, PROVISIONAL_GRID)), options) for u, g in zip(units, min_grids)]
     frame = options.param_frame
-    area = np.array([surface_area(sub.positions[frame], sub.faces) for sub, _ in parts])
+    area = np.array([surface_area(u.sub.positions[frame], u.sub.faces) for u in units])
     weights = area * np.array([c.info["mean_l2_stretch"] for c in first])
-    grids, offsets = fit_grids(weights, min_grids, size, lv)
+    fitted = fit_grids(weights, min_grids, size, lv)
+    if fitted is None:
+        raise GvbError(f"{len(units)} charts do not fit a {size}x{size} image; use a larger --size", anim.source)
+    grids, offsets = fitted
+    fix_links(units, links, grids, anim.source)
     unit = 1 << lv
-    say(f"packed {n_parts} charts with {lv} levels of detail")
+    say(f"packed {len(units)} charts with {lv} levels of detail")
     charts = []
-    for i, ((sub, vertices), cut, g) in enumerate(zip(parts, cuts, grids)):
+    for i, (u, g) in enumerate(zip(units, grids)):
         turn = first[i].info["boundary_rotation"] * int(g) // first[i].grid  # the same fraction of a side
-        chart = first[i] if first[i].grid == g else chart_on_grid(sub, cut, int(g), options, rotation=turn)
-        charts.append(AtlasChart(chart, vertices, int(offsets[i, 0]) * unit, int(offsets[i, 1]) * unit,
-                                 int(g) * unit + 1))
-    return Atlas(size=size, levels=lv, charts=tuple(charts))
+        linked = any(s.fixed for s in u.cut.segments)
+        chart = (first[i] if first[i].grid == g and not linked
+                 else chart_on_grid(u.sub, u.cut, int(g), options, rotation=turn))
+        charts.append(AtlasChart(chart, u.vertices, int(offsets[i, 0]) * unit, int(offsets[i, 1]) * unit,
+                                 int(g) * unit + 1, part=u.part, faces=u.faces))
+    return Atlas(size=size, levels=lv, charts=tuple(charts), links=tuple(links))
+
+
+@dataclass
+class Unit:
+    """What becomes one chart: sub (a sub-animation over its own vertices), vertices (V_i,) and
+    faces (F_i,) its ids in the whole mesh, its cut, and the part it belongs to."""
+
+    sub: Animation
+    vertices: np.ndarray
+    faces: np.ndarray
+    cut: ChartCut
+    part: int
+
+
+def split_units(plan: Split, vertices: np.ndarray, face_ids: np.ndarray, part: int, first: int
+                ) -> tuple[list[Unit], list[tuple[int, int, int, int]]]:
+    """The units and links (chart indices from `first` on) of a part split by partsplit.plan_split;
+    vertices (V_p,) and face_ids (F_p,) map the part's own ids to the whole mesh's."""
+    units = [Unit(r.sub, vertices[r.vertices], face_ids[r.faces], r.cut, part) for r in plan.regions]
+    links = [(first + a, i, first + b, j) for a, i, b, j in plan.links]
+    return units, links
+
+
+def fix_links(units: list[Unit], links: list[tuple[int, int, int, int]], grids: np.ndarray, path) -> None:
+    """Give both copies of every link its length in grid units (partsplit.link_lengths), per part."""
+    if not links:
+        return
+    for s in (s for u in units for s in u.cut.segments):
+        s.fixed = 0
+    charts = sorted({k for a, _, b, _ in links for k in (a, b)})
+    where = {k: n for n, k in enumerate(charts)}
+    regions = [Region(units[k].sub, units[k].vertices, units[k].faces, units[k].cut) for k in charts]
+    local = [(where[a], i, where[b], j) for a, i, b, j in links]
+    lengths = link_lengths(regions, local, grids[charts])
+    if lengths is None:
+        raise GvbError("internal error: the seams between the charts of a split part do not fit their grids", path)
+    for (a, i, b, j), n in zip(links, lengths):
+        units[a].cut.segments[i].fixed = units[b].cut.segments[j].fixed = int(n)
 
 
 def single_atlas(chart: Chart, size: int) -> Atlas:
@@ -311,18 +372,34 @@ def atlas_sampling_matrix(atlas: Atlas, n_vertices: int) -> sp.csr_matrix:
                            shape=(n * n, n_vertices))
     placed.sort_indices()
     nearest = nearest_chart_pixel(n, atlas.rects)
+    if atlas.links:  # both copies of a link read the row of the group's first pixel: bit-identical samples
+        read = np.arange(n * n)
+        for g in atlas_seam_groups(atlas):
+            read[g] = g[0]
+        nearest = read[nearest]
     if np.array_equal(nearest, np.arange(n * n)):
         return placed
     return placed[nearest]
 
 
-def atlas_seam_groups(atlas: Atlas) -> list[list[int]]:
-    """Every chart's seam groups (seams.seam_groups) as flat pixel ids of the N x N image, sorted."""
-    groups = []
+def atlas_seam_pairs(atlas: Atlas) -> tuple[np.ndarray, np.ndarray]:
+    """Flat pixel ids (a (P,), b (P,)) of the N x N image that hold one surface point: every
+    chart's seam mates, and the pixels of the two copies of every link."""
+    a, b = [], []
     for c in atlas.charts:
-        groups += [sorted(to_image(g, c.side, c.row, c.col, atlas.size).tolist())
-                   for g in seam_groups(c.chart, c.side)]
-    return sorted(groups)
+        pa, pb = mate_pairs(c.chart, c.side)
+        a.append(to_image(pa, c.side, c.row, c.col, atlas.size))
+        b.append(to_image(pb, c.side, c.row, c.col, atlas.size))
+    for ka, i, kb, j in atlas.links:
+        ca, cb = atlas.charts[ka], atlas.charts[kb]
+        a.append(to_image(segment_pixels(ca.chart, ca.side, i), ca.side, ca.row, ca.col, atlas.size))
+        b.append(to_image(segment_pixels(cb.chart, cb.side, j, reverse=True), cb.side, cb.row, cb.col, atlas.size))
+    return np.concatenate(a), np.concatenate(b)
+
+
+def atlas_seam_groups(atlas: Atlas) -> list[list[int]]:
+    """Every seam group of the image (atlas_seam_pairs joined into groups) as sorted flat pixel ids."""
+    return pair_groups(*atlas_seam_pairs(atlas), atlas.size * atlas.size)
 
 
 def atlas_cut_nodes(atlas: Atlas) -> list[dict]:
@@ -345,8 +422,17 @@ def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step:
     rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
     labels = chart_labels(size, rects).ravel()
     by_chart: list[list[list[int]]] = [[] for _ in rects]
+    across = []  # groups over several charts (the links of a split part): welded after meshing
     for g in groups:
-        by_chart[labels[g[0]]].append(g)
+        k = labels[np.asarray(g)]
+        if (k == k[0]).all():
+            by_chart[k[0]].append(g)
+            continue
+        across.append(g)
+        for c in np.unique(k):
+            mine = np.asarray(g)[k == c]
+            if len(mine) > 1:
+                by_chart[c].append(mine.tolist())
     parts, n_vertices, n_uv = [], 0, 0
     for (r0, c0, s), chart_groups in zip(rects.tolist(), by_chart):
         local = [((np.asarray(g) // size - r0) * s + np.asarray(g) % size - c0).tolist() for g in chart_groups]
@@ -355,9 +441,22 @@ def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step:
                       faces_uv + n_uv))
         n_vertices, n_uv = n_vertices + len(used), n_uv + len(uv_pixels)
     vertex_pixels, faces, uv_pixels, faces_uv = (np.concatenate(x) for x in zip(*parts))
+    if across:
+        vertex_pixels, faces = weld_groups(vertex_pixels, faces, across, size)
     r, c = np.divmod(uv_pixels, size)
     return GridMesh(vertex_pixels=vertex_pixels, faces=faces, uv=np.stack([c, r], axis=1) / (size - 1),
                     faces_uv=faces_uv)
+
+
+def weld_groups(vertex_pixels: np.ndarray, faces: np.ndarray, groups: list[list[int]], size: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Merge the vertices (M,) (their pixels) of a grid mesh whose pixels share a group; faces (F, 3)
+    renumbered. Returns (vertex_pixels (M',), faces)."""
+    rep = np.arange(size * size)
+    for g in groups:
+        rep[np.asarray(g)] = min(g)
+    merged, index = np.unique(rep[vertex_pixels], return_inverse=True)
+    return merged, index.ravel()[faces]
 
 
 def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:

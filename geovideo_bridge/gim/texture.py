@@ -92,8 +92,8 @@ def remap_texture(texture: np.ndarray, st: np.ndarray) -> np.ndarray:
 
 def resample_atlas_texture(atlas, labels: np.ndarray, faces: np.ndarray, uv: np.ndarray, faces_uv: np.ndarray,
                            texture: np.ndarray, resolution: int) -> np.ndarray:
-    """resample_texture for an atlas (gim/atlas.py): each chart's part (faces labelled k, labels
-    (F,)) into the chart's rectangle of the R x R texel space, so that the grid mesh's UVs
+    """resample_texture for an atlas (gim/atlas.py): each chart's faces (its own list, or those
+    labelled k, labels (F,)) into the chart's rectangle of the R x R texel space, so that the grid mesh's UVs
     (column, row) / (N - 1) of the whole image address it; texels between charts copy the nearest
     chart texel. One chart filling the image gives resample_texture's image."""
     from scipy import ndimage
@@ -103,7 +103,7 @@ def resample_atlas_texture(atlas, labels: np.ndarray, faces: np.ndarray, uv: np.
     r, n = resolution, atlas.size
     st = np.full((r, r, 2), np.nan)  # row 0 at v = 0 here; flipped at the end
     for k, c in enumerate(atlas.charts):
-        mine = np.flatnonzero(labels == k)
+        mine = np.flatnonzero(labels == k) if c.faces is None else c.faces
         parent, weights = parent_faces(c.chart, np.searchsorted(c.vertices, faces[mine]))
         x0, y0 = (int(np.ceil(o / (n - 1) * r - 0.5)) for o in (c.col, c.row))
         x1, y1 = (int(np.floor((o + c.side - 1) / (n - 1) * r - 0.5)) for o in (c.col, c.row))
