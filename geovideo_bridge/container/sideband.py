@@ -547,6 +547,16 @@ def _atlas(v, name: str, ctx: _Context) -> AtlasLayout:
     return AtlasLayout(levels=levels, charts=tuple(charts))
 
 
+def _chart_parts(v, name: str, ctx: _Context) -> tuple[int, ...]:
+    """The part of every chart of the atlas (charts of one part may share seam groups)."""
+    atlas = ctx.values.get("atlas")
+    n = 0 if atlas is None else len(atlas.charts)
+    raw = _list(v, name)
+    if len(raw) != n:
+        raise _Bad(f"{name} has {len(raw)} entries for the atlas's {n} charts")
+    return tuple(_int(x, f"{name}[{i}]", 0, max(n - 1, 0)) for i, x in enumerate(raw))
+
+
 def chart_rects(sb: "Sideband") -> np.ndarray:
     """(K, 3) int64 (row, col, side) of every chart of a sideband: its atlas, or [[0, 0, N]]."""
     return _full_image(sb.image.size) if sb.atlas is None else sb.atlas.rects
@@ -585,6 +595,8 @@ def _frames(v, name: str, ctx: _Context) -> int:
 class Sideband:
     """A geometry video's sideband. frame_types: one letter (I, P, B) per display frame.
     atlas: the charts' places (several charts in one image; None: one chart filling the image).
+    chart_parts: the part of every chart where a part has several charts (their seam groups may
+    span them: the seams between the charts of one part); empty: every chart its own part.
     chart: the chart summary (informative: gvb info); attachments: role -> attachment file name.
     version: the format version it was read from (not compared, not written: files get FORMAT_VERSION)."""
 
@@ -596,6 +608,7 @@ class Sideband:
     frame_types: str = _packed(_TYPES)
     mesh: Mesh = _nested(Mesh)
     atlas: AtlasLayout | None = _json(_atlas, default=None, v2=True)
+    chart_parts: tuple[int, ...] = _json(_chart_parts, default=(), v2=True)
     seams: Seams = _nested(Seams)
     cut_nodes: tuple[CutNode, ...] = _packed(_CUT_NODES)
     chart: dict = _json(_chart, default_factory=dict)
@@ -693,9 +706,11 @@ def _from_v1(obj: dict, ctx: _Context) -> Sideband:
     return dataclasses.replace(sb, version=1)
 
 
-def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, seen: set, other: str) -> None:
-    """A list of distinct flat pixel ids on the border of one chart of rects (K, 3) (one chart: the
-    image's border), none of them in ``seen`` (the pixels of the ``other`` lists before it; updated)."""
+def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, seen: set, other: str,
+                   parts: tuple[int, ...] = ()) -> None:
+    """A list of distinct flat pixel ids on the borders of the charts of one part (rects (K, 3);
+    parts: the part of each chart, empty: each chart its own; one chart: the image's border), none
+    of them in ``seen`` (the pixels of the ``other`` lists before it; updated)."""
     mine: set = set()
     home = None
     for i, p in enumerate(_list(v, name, min_len)):
@@ -707,7 +722,7 @@ def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, see
         k = 0 if len(rects) == 1 else int(_chart_of(np.array([p]), size, rects)[0])
         if k < 0:
             raise _Bad(f"{name}[{i}] = {p} (row {r}, column {c}) is in no chart")
-        if home is not None and k != home:
+        if home is not None and k != home and not (parts and parts[k] == parts[home]):
             raise _Bad(f"{name}[{i}] = {p} is in chart {k}, the {other}'s first pixel in chart {home}")
         home = k
         r0, c0, s = rects[k].tolist()
@@ -734,7 +749,7 @@ def _relations(sb: Sideband) -> None:
     size, rects = sb.image.size, chart_rects(sb)
     seen: set = set()
     for g, group in enumerate(sb.seams.groups):
-        _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group")
+        _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group", sb.chart_parts)
     seen = set()
     unit = 1 if sb.atlas is None else 1 << sb.atlas.levels
     for c, node in enumerate(sb.cut_nodes):

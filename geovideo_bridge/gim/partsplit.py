@@ -9,8 +9,11 @@ units, so their pixels pair up exactly like a cut's seam mates and the seams clo
 
 The decision is measured, not guessed: every chart's frame-averaged L2 stretch sigma_i is
 measured on a provisional grid, the charts are packed (fit_grids), and the predicted remeshing
-error of the part, sqrt(sum_i (A_i / A) (sigma_i^2 A_i / n_i)^p) with n_i the chart's pixels,
-A_i its area and p = ERROR_POWER, is compared with one chart filling the image. The power is
+error of the part, max_i (sigma_i^2 A_i / n_i)^p with n_i the chart's pixels, A_i its area and
+p = ERROR_POWER, is compared with one chart filling the image. The worst chart, not the mean,
+because the worst chart sets the part's error: on the 3k-vertex figure at 129 the area-weighted
+mean predicted 6 charts at 1.42 x one chart's error where 3.2 x was measured (59.2 against 69.6 dB),
+their worst chart having stretch 3.8. The power is
 calibrated on the project's sequences: each halving of the sample spacing h gains 8-9 dB
 (repair/size.py), error ~ h^1.4 = (h^2)^0.7.
 """
@@ -78,8 +81,7 @@ def area(anim: Animation, faces: np.ndarray, frame: int = 0) -> float:
 
 def predicted_error(stretch: np.ndarray, areas: np.ndarray, pixels: np.ndarray) -> float:
     """The module docstring's error model for charts (K,) of stretch, area and pixel count."""
-    h2 = stretch ** 2 * areas / pixels
-    return float(np.sqrt((areas / areas.sum()) @ h2 ** (2 * ERROR_POWER)))
+    return float(((stretch ** 2 * areas / pixels) ** ERROR_POWER).max())
 
 
 def sub_animation(anim: Animation, faces: np.ndarray) -> tuple[Animation, np.ndarray]:

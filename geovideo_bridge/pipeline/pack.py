@@ -49,6 +49,7 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         mesh=Mesh(vertices=prep.n_welded, faces=anim.n_faces if n_input_faces is None else n_input_faces,
                   stored_vertices=None if stored == prep.n_welded else stored),
         atlas=atlas_layout(atlas),
+        chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
         chart=chart_summary(atlas, anim),
@@ -77,7 +78,7 @@ def chart_summary(atlas: Atlas, anim: Animation) -> dict:
     every = weights @ np.array([p["per_frame"] for p in per])
     first = atlas.charts[0].chart.info
     return {"cut": first.get("cut"), "param": first.get("param"), "param_frame": first.get("param_frame", 0),
-            "parts": len(atlas.charts), "lod_levels": atlas.levels,
+            "parts": len({c.part for c in atlas.charts}), "lod_levels": atlas.levels,
             "cut_steps": int(sum(c.chart.info.get("cut_steps", 0) for c in atlas.charts)),
             "cut_edges": int(sum(c.chart.info.get("cut_edges", 0) for c in atlas.charts)),
             "segments": int(sum(c.chart.info.get("segments", 0) for c in atlas.charts)),
@@ -173,7 +174,7 @@ def input_atlas(prep: Prepared, chart: Chart | Atlas | str | os.PathLike | None,
     checked against the prepared mesh), or one chart per part built now (gim/atlas.py)."""
     anim = prep.anim
     if isinstance(chart, Atlas):
-        if chart.size != size or sum(len(c.vertices) for c in chart.charts) != anim.n_vertices:
+        if chart.size != size or len(np.unique(np.concatenate([c.vertices for c in chart.charts]))) != anim.n_vertices:
             raise GvbError(f"the atlas given is for another mesh or size ({chart.size}x{chart.size}); the prepared "
                            f"input has {anim.n_vertices} vertices at {size}x{size}", anim.source)
         return chart
