@@ -20,9 +20,11 @@ def deforming_sphere(frames: int = 16, subdivisions: int = 3) -> Animation:
     return Animation(np.asarray(base.faces, dtype=np.int64), pos, 30.0, "sample:sphere")
 
 
-def bending_torus(frames: int = 16, major: int = 48, minor: int = 16) -> Animation:
-    """Closed genus-1 surface: a torus that bends like a taco and breathes. (T, major*minor, 3)."""
-    base = trimesh.creation.torus(1.0, 0.35, major_sections=major, minor_sections=minor)
+def bending_torus(frames: int = 16, major: int = 48, minor: int = 16, thickness: float = 0.35) -> Animation:
+    """Closed genus-1 surface: a torus of radius 1 and tube radius `thickness` that bends like a taco
+    and breathes (a thin one, like a limb closed into a ring, is the case one square chart stretches
+    most). (T, major*minor, 3)."""
+    base = trimesh.creation.torus(1.0, thickness, major_sections=major, minor_sections=minor)
     v = np.asarray(base.vertices, dtype=np.float64)
     out = []
     for k in range(frames):

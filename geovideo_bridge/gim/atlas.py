@@ -33,7 +33,7 @@ from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_g
                            default_lod_levels, pixel_scale)
 from ..errors import GvbError
 from .gridmesh import GridMesh, grid_mesh_pixels
-from .partsplit import Region, Split, link_lengths, plan_split, sub_animation
+from .partsplit import SPLIT_MIN_VERTICES, Region, Split, link_lengths, plan_split, sub_animation
 from .original import vertex_places
 from .sampling import sampling_matrix
 from .seams import cut_nodes, mate_pairs, pair_groups, segment_pixels
@@ -208,36 +208,49 @@ def build_atlas(anim: Animation, labels: np.ndarray, size: int, options: ChartOp
     n_parts = int(labels.max()) + 1 if len(labels) else 0
     if n_parts <= 1:
         cut = cut_chart(anim, options, say)
-        plan = plan_split(anim, cut, size, levels, options, say) if split else None
+        single = single_atlas(chart_on_grid(anim, cut, chart_grid(size, levels), options,
+                                            max_grid=size - 1 if levels is None else None), size)
+        plan = plan_split(anim, cut, single, levels, options, say) if split else None
+        return single if plan is None else plan.atlas
+    say(f"cutting {n_parts} parts")
+    units, links = [], []
+    for i in range(n_parts):
+        face_ids = np.flatnonzero(labels == i)
+        sub, vertices = sub_animation(anim, anim.faces[face_ids])
+        cut = cut_chart(sub, options)
+        plan = None
+        if split and sub.n_vertices >= SPLIT_MIN_VERTICES:
+            alone = single_atlas(chart_on_grid(sub, cut, chart_grid(size, levels), options,
+                                               max_grid=size - 1 if levels is None else None), size)
+            plan = plan_split(sub, cut, alone, levels, options, say)
         if plan is None:
-            chart = chart_on_grid(anim, cut, chart_grid(size, levels), options,
-                                  max_grid=size - 1 if levels is None else None)
-            return single_atlas(chart, size)
-        units, links = split_units(plan, np.arange(anim.n_vertices), np.arange(anim.n_faces), 0, 0)
-    else:
-        say(f"cutting {n_parts} parts")
-        units, links = [], []
-        for i in range(n_parts):
-            face_ids = np.flatnonzero(labels == i)
-            sub, vertices = sub_animation(anim, anim.faces[face_ids])
-            cut = cut_chart(sub, options)
-            plan = plan_split(sub, cut, size, levels, options, say) if split else None
-            if plan is None:
-                units.append(Unit(sub, vertices, face_ids, cut, i))
-            else:
-                more, more_links = split_units(plan, vertices, face_ids, i, len(units))
-                units, links = units + more, links + more_links
+            units.append(Unit(sub, vertices, face_ids, cut, i))
+        else:
+            more, more_links = split_units(plan, vertices, face_ids, i, len(units))
+            units, links = units + more, links + more_links
+    atlas = pack_units(units, links, size, levels, options, anim.source, say)
+    if atlas is None:  # the seams of split parts do not fit this packing: every part one chart
+        return build_atlas(anim, labels, size, options, levels, progress, split=False)
+    return atlas
+
+
+def pack_units(units: list["Unit"], links: list[tuple[int, int, int, int]], size: int, levels: int | None,
+               options: ChartOptions, source=None, say: Callable[[str], None] = lambda msg: None) -> Atlas | None:
+    """Parametrize every unit and pack the charts into the N x N image (build_atlas's rules); links
+    between units get their lengths (partsplit.link_lengths). None when the links do not fit the
+    charts' grids; GvbError when the charts do not fit the image."""
     min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(u.cut)) for u in units], dtype=np.int64)
-    lv = atlas_levels(min_grids, size, levels, anim.source)
+    lv = atlas_levels(min_grids, size, levels, source)
     first = [chart_on_grid(u.sub, u.cut, int(max(g, PROVISIONAL_GRID)), options) for u, g in zip(units, min_grids)]
     frame = options.param_frame
     area = np.array([surface_area(u.sub.positions[frame], u.sub.faces) for u in units])
     weights = area * np.array([c.info["mean_l2_stretch"] for c in first])
     fitted = fit_grids(weights, min_grids, size, lv)
     if fitted is None:
-        raise GvbError(f"{len(units)} charts do not fit a {size}x{size} image; use a larger --size", anim.source)
+        raise GvbError(f"{len(units)} charts do not fit a {size}x{size} image; use a larger --size", source)
     grids, offsets = fitted
-    fix_links(units, links, grids, anim.source)
+    if not fix_links(units, links, grids):
+        return None
     unit = 1 << lv
     say(f"packed {len(units)} charts with {lv} levels of detail")
     charts = []
@@ -272,10 +285,11 @@ def split_units(plan: Split, vertices: np.ndarray, face_ids: np.ndarray, part: i
     return units, links
 
 
-def fix_links(units: list[Unit], links: list[tuple[int, int, int, int]], grids: np.ndarray, path) -> None:
-    """Give both copies of every link its length in grid units (partsplit.link_lengths), per part."""
+def fix_links(units: list[Unit], links: list[tuple[int, int, int, int]], grids: np.ndarray) -> bool:
+    """Give both copies of every link its length in grid units (partsplit.link_lengths) for the
+    charts' grids (K,); False when they cannot have one."""
     if not links:
-        return
+        return True
     for s in (s for u in units for s in u.cut.segments):
         s.fixed = 0
     charts = sorted({k for a, _, b, _ in links for k in (a, b)})
@@ -284,9 +298,10 @@ def fix_links(units: list[Unit], links: list[tuple[int, int, int, int]], grids: 
     local = [(where[a], i, where[b], j) for a, i, b, j in links]
     lengths = link_lengths(regions, local, grids[charts])
     if lengths is None:
-        raise GvbError("internal error: the seams between the charts of a split part do not fit their grids", path)
+        return False
     for (a, i, b, j), n in zip(links, lengths):
         units[a].cut.segments[i].fixed = units[b].cut.segments[j].fixed = int(n)
+    return True
 
 
 def single_atlas(chart: Chart, size: int) -> Atlas:
@@ -468,6 +483,28 @@ def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:
     if np.isnan(places).any():
         raise ValueError(f"{int(np.isnan(places[:, 0]).sum())} vertices are in no chart")
     return places
+
+
+def vertex_error(atlas: Atlas, anim: Animation, frames: np.ndarray) -> float:
+    """How well the atlas's geometry images give back the mesh: the worst over frames (K,) of the RMS
+    distance between each vertex and the image bilinearly interpolated at its place
+    (atlas_vertex_places), relative to the frame's bounding-box diagonal. A cheap stand-in for the
+    remeshing error (16-bit quantization and the grid mesh's diagonal left out)."""
+    n = atlas.size
+    s = atlas_sampling_matrix(atlas, anim.n_vertices)
+    places = atlas_vertex_places(atlas, anim.n_vertices)
+    c0 = np.clip(np.floor(places).astype(np.int64), 0, n - 2)
+    fu, fv = (places - c0).T
+    base = c0[:, 1] * n + c0[:, 0]
+    corners = [(base, (1 - fu) * (1 - fv)), (base + 1, fu * (1 - fv)), (base + n, (1 - fu) * fv), (base + n + 1, fu * fv)]
+    worst = 0.0
+    for t in frames:
+        x = anim.positions[t]
+        image = s @ x
+        back = sum(w[:, None] * image[p] for p, w in corners)
+        diag = np.linalg.norm(x.max(axis=0) - x.min(axis=0))
+        worst = max(worst, float(np.sqrt(((back - x) ** 2).sum(axis=1).mean())) / diag)
+    return worst
 
 
 def atlas_sideband(atlas: Atlas) -> dict:

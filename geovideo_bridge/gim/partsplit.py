@@ -29,11 +29,16 @@ from ..animation import Animation
 from ..chart.chart import ChartCut, ChartOptions, chart_on_grid, cut_chart, cut_frames, open_cut, stretch_summary
 from ..chart.split import split_regions
 from ..chart.topology import edge_topology
+from ..errors import GvbError
 
 SPLIT_MIN_VERTICES = 1000  # smaller parts stay one chart (a chart's minimum size would dominate)
-SPLIT_STRETCH = 1.25  # a chart stretched less than this stays one chart (splitting cannot pay for the packing)
+SPLIT_STRETCH = 1.8  # a chart stretched less than this stays one chart (see the module docstring)
 SPLIT_COUNTS = (2, 3, 4, 6, 8)  # region counts tried, in turn, while the prediction improves
-SPLIT_MARGIN = 0.05  # the split must predict at least this much less error
+SPLIT_MARGIN = 0.05  # the split must measure at least this much less error
+SCREEN_RATIO = 2.0  # splits predicted worse than this many times one chart's error are not measured
+MEASURED = 2  # the best predicted splits that are built and measured
+REFINE_STRETCH = 1.6  # a region stretched this many times the least stretched one is split again
+REFINE_ROUNDS = 2
 ERROR_POWER = 0.7
 MEASURE_GRID = 8
 
@@ -52,12 +57,13 @@ class Region:
 
 @dataclass
 class Split:
-    """A part's charts: regions, links (region a, segment i, region b, segment j), predicted error
-    ratio to one chart (< 1)."""
+    """A part's charts: regions, links (region a, segment i, region b, segment j), the predicted
+    error ratio to one chart, and (once measured) the atlas of the part alone."""
 
     regions: list[Region]
     links: list[tuple[int, int, int, int]]
-    ratio: float
+    ratio: float = np.inf
+    atlas: object = None
 
 
 def measure_options(options: ChartOptions) -> ChartOptions:
@@ -92,19 +98,24 @@ def sub_animation(anim: Animation, faces: np.ndarray) -> tuple[Animation, np.nda
     return sub, vertices.astype(np.int64)
 
 
-def region_cuts(anim: Animation, labels: np.ndarray, options: ChartOptions) -> list[Region] | None:
+def region_cuts(anim: Animation, labels: np.ndarray, options: ChartOptions, cache: dict) -> list[Region] | None:
     """Cut every region of anim (labels (F,)) and open the cuts again so that every vertex where
     one region's border meets another's boundary structure (its cut-nodes, or a change of neighbour)
-    starts a segment in both; None when a region cannot be charted."""
+    starts a segment in both; None when a region cannot be charted. cache: face ids bytes -> the
+    region's cut (the expensive part), kept across calls."""
     regions = []
     for r in range(int(labels.max()) + 1):
         face_ids = np.flatnonzero(labels == r)
         sub, vertices = sub_animation(anim, anim.faces[face_ids])
-        try:
-            cut = cut_chart(sub, options)
-        except Exception:  # a region the chart cannot take (GvbError): no split of this count
+        key = face_ids.tobytes()
+        if key not in cache:
+            try:
+                cache[key] = cut_chart(sub, options)
+            except GvbError:  # a region the chart cannot take: no split of this count
+                cache[key] = None
+        if cache[key] is None:
             return None
-        regions.append(Region(sub, vertices, face_ids, cut))
+        regions.append(Region(sub, vertices, face_ids, cache[key]))
     nodes = shared_nodes(anim, labels, regions)
     for reg in regions:
         local = np.flatnonzero(np.isin(reg.vertices, nodes))
@@ -234,58 +245,97 @@ def fill_even(lengths: np.ndarray, mins: np.ndarray, total: int) -> np.ndarray |
     return out
 
 
-def try_split(anim: Animation, k: int, size: int, levels: int | None, options: ChartOptions):
-    """(Split with ratio unset, predicted error) of k regions of anim packed alone in the image, or None."""
+def try_split(anim: Animation, k: int, size: int, levels: int | None, options: ChartOptions,
+              cache: dict) -> tuple[Split, float] | None:
+    """(Split, predicted error) of k regions of anim packed alone in the N x N image, or None. A
+    region stretched more than REFINE_STRETCH x the least stretched one is split in two again (at
+    most REFINE_ROUNDS times). cache: face ids bytes -> ChartCut, shared by the tries."""
     from .atlas import MIN_COARSE_SIDE, atlas_levels, fit_grids, fitting_grid
 
     judges = cut_frames(anim.n_frames, options)
     labels = split_regions(anim.faces, anim.positions[judges], k)
-    if labels.max() < 1:
-        return None
-    regions = region_cuts(anim, labels, options)
-    links = None if regions is None else find_links(anim, regions)
-    if links is None:
-        return None
-    link_min_lengths(regions, links)
-    min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(r.cut)) for r in regions], dtype=np.int64)
+    for refine in range(REFINE_ROUNDS + 1):
+        if labels.max() < 1:
+            return None
+        regions = region_cuts(anim, labels, options, cache)
+        links = None if regions is None else find_links(anim, regions)
+        if links is None:
+            return None
+        link_min_lengths(regions, links)
+        min_grids = np.array([max(MIN_COARSE_SIDE - 1, fitting_grid(r.cut)) for r in regions], dtype=np.int64)
+        for reg, g in zip(regions, min_grids):
+            key = ("stretch", reg.faces.tobytes())
+            if key not in cache:
+                cache[key] = frames_mean_stretch(reg.sub, reg.cut, int(max(g, MEASURE_GRID)), options)
+            reg.stretch = cache[key]
+        sigma = np.array([r.stretch for r in regions])
+        worst = int(np.argmax(sigma))
+        if refine == REFINE_ROUNDS or sigma[worst] < REFINE_STRETCH * sigma.min():
+            break
+        mine = labels == worst
+        sub, _ = sub_animation(anim, anim.faces[mine])
+        halves = split_regions(sub.faces, sub.positions[judges], 2)
+        labels = labels.copy()
+        labels[np.flatnonzero(mine)[halves == 1]] = labels.max() + 1
     try:
         lv = atlas_levels(min_grids, size, levels, anim.source)
-    except Exception:
+    except GvbError:
         return None
-    for reg, g in zip(regions, min_grids):
-        reg.stretch = frames_mean_stretch(reg.sub, reg.cut, int(max(g, MEASURE_GRID)), options)
     areas = np.array([area(anim, anim.faces[r.faces], options.param_frame) for r in regions])
-    sigma = np.array([r.stretch for r in regions])
     fitted = fit_grids(areas * sigma, min_grids, size, lv)
     if fitted is None or link_lengths(regions, links, fitted[0]) is None:
         return None
     pixels = (fitted[0] * (1 << lv) + 1).astype(float) ** 2
-    return Split(regions, links, 1.0), predicted_error(sigma, areas, pixels)
+    return Split(regions, links), predicted_error(sigma, areas, pixels)
 
 
-def plan_split(anim: Animation, cut: ChartCut, size: int, levels: int | None, options: ChartOptions,
+def plan_split(anim: Animation, cut: ChartCut, single, levels: int | None, options: ChartOptions,
                say=lambda msg: None) -> Split | None:
-    """The split of one part (anim, its cut) whose predicted error is lowest, if it beats one chart
-    filling the image by SPLIT_MARGIN; None otherwise (and for small or little-stretched parts)."""
+    """The split of one part (anim, its cut) into several charts whose measured vertex error
+    (atlas.vertex_error, over the frames that judge the cut) beats one chart (`single`, the part's
+    atlas of one chart filling the N x N image) by SPLIT_MARGIN; None otherwise, and for small or
+    little-stretched parts. Split counts are screened by the predicted error; the MEASURED best
+    predicted (below SCREEN_RATIO x one chart's) are built and measured. Returns the Split with
+    its atlas (the part alone in the image)."""
+    from .atlas import Unit, pack_units, vertex_error
+
     if anim.n_vertices < SPLIT_MIN_VERTICES:
         return None
-    sigma = frames_mean_stretch(anim, cut, max(MEASURE_GRID, cut.min_grid()), options)
+    judges = cut_frames(anim.n_frames, options)
+    chart = single.charts[0].chart
+    sigma = float(np.mean([x["mean_l2_stretch"] for x in stretch_summary(chart, anim.positions[judges])]))
     if sigma < SPLIT_STRETCH:
         return None
-    single = predicted_error(np.array([sigma]), np.array([area(anim, anim.faces, options.param_frame)]),
-                             np.array([float(size * size)]))
-    best, best_error, worse = None, single * (1 - SPLIT_MARGIN), 0
+    size = single.size
+    one = predicted_error(np.array([sigma]), np.array([area(anim, anim.faces, options.param_frame)]),
+                          np.array([float(size * size)]))
+    screened, cache, worse, best_ratio = [], {}, 0, np.inf
     for k in SPLIT_COUNTS:
-        tried = try_split(anim, k, size, levels, options)
+        tried = try_split(anim, k, size, levels, options, cache)
         if tried is not None:
             split, error = tried
-            say(f"{len(split.regions)} charts: predicted remeshing error {error / single:.2f} of one chart's "
+            split.ratio = error / one
+            screened.append(split)
+            say(f"{len(split.regions)} charts: predicted remeshing error {split.ratio:.2f} x one chart's "
                 f"(stretch {', '.join(f'{r.stretch:.2f}' for r in split.regions)} against {sigma:.2f})")
-            if error < best_error:
-                best, best_error, worse = split, error, 0
-                best.ratio = error / single
-                continue
-        worse += 1
-        if worse >= 2:
-            break
+        if tried is None or split.ratio >= best_ratio:
+            worse += 1
+            if worse >= 2:
+                break
+        else:
+            best_ratio, worse = split.ratio, 0
+    chosen = sorted((s for s in screened if s.ratio < SCREEN_RATIO), key=lambda s: s.ratio)[:MEASURED]
+    if not chosen:
+        return None
+    base = vertex_error(single, anim, judges)
+    best, best_error = None, base * (1 - SPLIT_MARGIN)
+    for split in chosen:
+        units = [Unit(r.sub, r.vertices, r.faces, r.cut, 0) for r in split.regions]
+        atlas = pack_units(units, split.links, size, levels, options, anim.source)
+        if atlas is None:
+            continue
+        error = vertex_error(atlas, anim, judges)
+        say(f"{len(units)} charts: measured vertex error {error / base:.2f} x one chart's")
+        if error < best_error:
+            best, best_error, split.atlas = split, error, atlas
     return best
