@@ -13,7 +13,8 @@ dequantized (exactly what an ffv1-lossless file decodes to: pack verifies the de
 the seams are closed, the grid mesh reads it, and compare.measure.frame_errors gives the symmetric
 RMS surface distance against the prepared input (PSNR on the bounding-box diagonal): worst and
 mean over the frames. Every closed part's mesh is checked watertight (each edge in two faces) at
-every level of detail.
+every level of detail. Where the split keeps one chart per part the atlas is the same (checked)
+and its PSNR is not measured twice (the surface sampling of the measure varies by a few 0.1 dB).
 """
 
 from __future__ import annotations
@@ -66,6 +67,12 @@ def lossless_psnr(atlas: at.Atlas, anim, frames: list[int]) -> np.ndarray:
     return np.array(frame_errors(anim, frames, meshes)["psnr"])
 
 
+def same_atlas(x: at.Atlas, y: at.Atlas) -> bool:
+    """Whether two atlases place the same charts (same rectangles, same parametrizations)."""
+    return (np.array_equal(x.rects, y.rects) and x.links == y.links
+            and all(np.array_equal(c.chart.uv, d.chart.uv) for c, d in zip(x.charts, y.charts)))
+
+
 def inputs(only: list[str] | None):
     """(name, animation) of the shared sequences that exist, then the procedural figure."""
     yield from ((n, a) for n, a in animations([str(SHARED / p) for p in INPUTS]) if not only or n in only)
@@ -87,12 +94,16 @@ def main() -> int:
         a, parts = prep.anim, prep.parts
         size, _ = choose_size(prep.n_welded, parts.count)
         frames = [int(t) for t in eval_frames(a.n_frames, args.frames)]
-        rows = []
+        rows, before = [], None
         for split in (False, True):
             t0 = time.perf_counter()
             atlas = at.build_atlas(a, parts.labels, size, split=split)
             seconds = time.perf_counter() - t0
-            psnr = lossless_psnr(atlas, a, frames)
+            if before is not None and same_atlas(before[0], atlas):
+                psnr = before[1]  # the same charts give the same file: the PSNR is not measured twice
+            else:
+                psnr = lossless_psnr(atlas, a, frames)
+            before = atlas, psnr
             rows.append((len(atlas.charts), 100 * at.packing_efficiency(size, atlas.rects), seconds, psnr.min(),
                          psnr.mean(), "yes" if closed_parts_watertight(atlas, parts.closed) else "NO"))
         (c0, e0, s0, w0, m0, ok0), (c1, e1, s1, w1, m1, ok1) = rows

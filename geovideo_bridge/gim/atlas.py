@@ -33,7 +33,7 @@ from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_g
                            default_lod_levels, pixel_scale)
 from ..errors import GvbError
 from .gridmesh import GridMesh, grid_mesh_pixels
-from .partsplit import SPLIT_MIN_VERTICES, Region, Split, link_lengths, plan_split, sub_animation
+from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .original import vertex_places
 from .sampling import sampling_matrix
 from .seams import cut_nodes, mate_pairs, pair_groups, segment_pixels
@@ -292,11 +292,7 @@ def fix_links(units: list[Unit], links: list[tuple[int, int, int, int]], grids: 
         return True
     for s in (s for u in units for s in u.cut.segments):
         s.fixed = 0
-    charts = sorted({k for a, _, b, _ in links for k in (a, b)})
-    where = {k: n for n, k in enumerate(charts)}
-    regions = [Region(units[k].sub, units[k].vertices, units[k].faces, units[k].cut) for k in charts]
-    local = [(where[a], i, where[b], j) for a, i, b, j in links]
-    lengths = link_lengths(regions, local, grids[charts])
+    lengths = link_lengths([u.cut.segments for u in units], links, grids)
     if lengths is None:
         return False
     for (a, i, b, j), n in zip(links, lengths):

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..animation import Animation
+from ..chart.boundary import Segment
 from ..chart.chart import ChartCut, ChartOptions, chart_on_grid, cut_chart, cut_frames, open_cut, stretch_summary
 from ..chart.split import split_regions
 from ..chart.topology import edge_topology
@@ -188,14 +189,14 @@ def link_min_lengths(regions: list[Region], links: list[tuple[int, int, int, int
         sa.min_length = sb.min_length = m + m % 2
 
 
-def link_lengths(regions: list[Region], links: list[tuple[int, int, int, int]], grids: np.ndarray
+def link_lengths(segs: list[list[Segment]], links: list[tuple[int, int, int, int]], grids: np.ndarray
                  ) -> list[int] | None:
     """Even lengths (grid units) of the links for charts of grids G_r (R,): near each chart's share of
     its perimeter 4 G_r by 3D length, and leaving every chart room for its own segments' minimum.
-    A chart with no segments of its own takes exactly 4 G_r over its links. None when impossible."""
-    segs = [reg.cut.segments for reg in regions]
+    A chart with no segments of its own takes exactly 4 G_r over its links. segs: every chart's
+    boundary segments. None when impossible."""
     perim = [sum(s.length3d for s in ss) for ss in segs]
-    in_link = [set() for _ in regions]
+    in_link = [set() for _ in segs]
     for a, i, b, j in links:
         in_link[a].add(i)
         in_link[b].add(j)
@@ -208,8 +209,8 @@ def link_lengths(regions: list[Region], links: list[tuple[int, int, int, int]], 
         mins.append(m)
     lengths, mins = np.array(lengths, dtype=np.int64), np.array(mins, dtype=np.int64)
     locked = np.zeros(len(links), dtype=bool)
-    of_region = [[k for k, (a, _, b, _) in enumerate(links) if r in (a, b)] for r in range(len(regions))]
-    for r in range(len(regions)):
+    of_region = [[k for k, (a, _, b, _) in enumerate(links) if r in (a, b)] for r in range(len(segs))]
+    for r in range(len(segs)):
         if len(in_link[r]) != len(segs[r]):
             continue
         ks = np.array(of_region[r])  # no own segments: the links fill the perimeter exactly
@@ -221,9 +222,9 @@ def link_lengths(regions: list[Region], links: list[tuple[int, int, int, int]], 
         if spread is None:
             return None
         lengths[ks], locked[ks] = spread, True
-    for r in range(len(regions)):
+    for r in range(len(segs)):
         ks = np.array(of_region[r], dtype=np.int64)
-        own = sum(s.min_length * 1 for k, s in enumerate(segs[r]) if k not in in_link[r])
+        own = sum(s.min_length for k, s in enumerate(segs[r]) if k not in in_link[r])
         while len(ks) and lengths[ks].sum() + own > 4 * grids[r]:
             slack = np.where(locked[ks] | (lengths[ks] - mins[ks] < 2), -1, lengths[ks] - mins[ks])
             if slack.max() < 0:
@@ -283,7 +284,7 @@ def try_split(anim: Animation, k: int, size: int, levels: int | None, options: C
         return None
     areas = np.array([area(anim, anim.faces[r.faces], options.param_frame) for r in regions])
     fitted = fit_grids(areas * sigma, min_grids, size, lv)
-    if fitted is None or link_lengths(regions, links, fitted[0]) is None:
+    if fitted is None or link_lengths([r.cut.segments for r in regions], links, fitted[0]) is None:
         return None
     pixels = (fitted[0] * (1 << lv) + 1).astype(float) ** 2
     return Split(regions, links), predicted_error(sigma, areas, pixels)
