@@ -88,11 +88,18 @@ def _weld(args) -> float | None:
     return DEFAULT_TOLERANCE
 
 
+def _parts_in(atlas: dict) -> str:
+    """"P in " where P parts have more charts than parts (a part split into several), else ""."""
+    return f"{atlas['parts']} in " if atlas["parts"] != atlas["charts"] else ""
+
+
 def _describe_atlas(info: dict, seconds: float | None = None) -> str:
     """The chart line of pack: one chart's, or for several their count, packing and stretch."""
     if "parts" not in info:
         return _describe_chart(info, seconds)
-    return (f"{info['parts']} charts, {100 * info['packing_efficiency']:.1f} % of the image, "
+    charts = len(info.get("charts", ())) or info["parts"]
+    return (f"{charts} charts" + (f" of {info['parts']} parts" if charts != info["parts"] else "")
+            + f", {100 * info['packing_efficiency']:.1f} % of the image, "
             f"{info['lod_levels']} levels of detail; param {info['param']}: mean L2 stretch "
             f"{info['mean_l2_stretch']:.3f}, worst face {info['max_l2_stretch']:.3g}"
             + ("" if seconds is None else f"; {seconds:.2f} s"))
@@ -261,7 +268,7 @@ def cmd_info(args) -> int:
         + f" ({info['bytes'] * 8 / info['frames'] / 1000:.1f} kbit/frame)",
         f"sideband:    {_sideband_bytes(info['sideband_bytes'], info['bytes'])}",
         f"seams:       {info['seam_groups']} seam-mate groups, {info['cut_nodes']} cut-nodes",
-        *([f"parts:       {info['atlas']['charts']} charts, {100 * info['atlas']['packing_efficiency']:.1f} % of the "
+        *([f"parts:       {_parts_in(info['atlas'])}{info['atlas']['charts']} charts, {100 * info['atlas']['packing_efficiency']:.1f} % of the "
            f"image packed; sides {', '.join(map(str, info['atlas']['sides'][:12]))}"
            f"{' ...' if info['atlas']['charts'] > 12 else ''}"] if info["atlas"]["charts"] > 1 else []),
         f"bounding box: {info['quantization']['bbox_min']} .. {info['quantization']['bbox_max']}",

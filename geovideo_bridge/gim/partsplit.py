@@ -7,15 +7,22 @@ opposite directions, from the same nodes): a link. Both copies get the same even
 units, so their pixels pair up exactly like a cut's seam mates and the seams close after decoding
 (the pixel pairs join the sideband's seam groups; the grid mesh welds them into one surface).
 
-The decision is measured, not guessed: every chart's frame-averaged L2 stretch sigma_i is
-measured on a provisional grid, the charts are packed (fit_grids), and the predicted remeshing
-error of the part, max_i (sigma_i^2 A_i / n_i)^p with n_i the chart's pixels, A_i its area and
-p = ERROR_POWER, is compared with one chart filling the image. The worst chart, not the mean,
-because the worst chart sets the part's error: on the 3k-vertex figure at 129 the area-weighted
-mean predicted 6 charts at 1.42 x one chart's error where 3.2 x was measured (59.2 against 69.6 dB),
-their worst chart having stretch 3.8. The power is
-calibrated on the project's sequences: each halving of the sample spacing h gains 8-9 dB
-(repair/size.py), error ~ h^1.4 = (h^2)^0.7.
+The decision is measured, not guessed. Screening: every region chart's frame-averaged L2
+stretch sigma_i is measured on a provisional grid, the charts are packed (fit_grids), and the
+predicted remeshing error max_i (sigma_i^2 A_i / n_i)^p (n_i the chart's pixels, A_i its area,
+p = ERROR_POWER: each halving of the sample spacing h gains 8-9 dB, repair/size.py, so error ~
+h^1.4) is compared with one chart filling the image; the worst chart, not the area-weighted mean,
+because it sets the part's error. The prediction only ranks: on the 3k-vertex figure at 129 it
+gave 1.78, 1.91 and 2.51 x one chart's error where 1.13, 1.11 and 3.3 x were measured. So the
+MEASURED best-ranked splits are built in full and compared with the one chart by the error of
+the mesh's own vertices read back from the images (atlas.vertex_error); the split is kept only
+when that is SPLIT_MARGIN lower.
+
+Where it pays (benchmarks/multichart.py): a thin ring (tube 0.12 of the radius, 2560 vertices,
+one chart's stretch 2.4) at 129 went from 62.5 to 71.3 dB worst frame as 9 charts. Where it does
+not: on the walking figure (3k and 15.7k vertices, one chart's stretch 1.5-1.6) the best split
+measured 1.16-1.26 x one chart's vertex error, at 5-6 x the chart time; the shared sequences'
+charts are stretched as little (crane 1.38, pcow 1.55, horse 1.62). Hence SPLIT_STRETCH.
 """
 
 from __future__ import annotations

@@ -47,10 +47,12 @@ def file_info(path) -> dict:
 
 
 def atlas_info(sideband: Sideband) -> dict:
-    """The charts of a file: {"charts": K, "sides": [pixels a side of each], "packing_efficiency":
-    chart pixels / N^2, "levels": L} (one chart filling the image for a file without an atlas)."""
+    """The charts of a file: {"charts": K, "parts": P (several charts of one part share seams),
+    "sides": [pixels a side of each], "packing_efficiency": chart pixels / N^2, "levels": L} (one
+    chart filling the image for a file without an atlas)."""
     rects = chart_rects(sideband)
-    return {"charts": len(rects), "sides": rects[:, 2].tolist(),
+    parts = len(set(sideband.chart_parts)) if sideband.chart_parts else len(rects)
+    return {"charts": len(rects), "parts": parts, "sides": rects[:, 2].tolist(),
             "packing_efficiency": packing_efficiency(sideband.image.size, rects), "levels": levels_of(sideband)}
 
 
