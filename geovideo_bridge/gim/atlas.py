@@ -1,4 +1,5 @@
-"""The atlas: one chart per connected part, packed as squares into one N x N geometry image.
+"""The atlas: one chart per connected part (or several, gim/partsplit.py), packed as squares into
+one N x N geometry image.
 
 Multi-chart geometry images (Sander, Wood, Gortler, Snyder & Hoppe, SGP 2003) pack charts into one
 image and close the seams between them after decoding; here every chart is a square geometry
@@ -15,7 +16,11 @@ atlas of smaller charts, crack-free within each part. Charts are at least 4 * 2^
 levels.max_level), and at least 2 gutter pixels (outside every chart) separate two charts at
 level 0; gutter pixels copy the nearest chart pixel, so lossy coding sees smooth content.
 
-A single part gives an atlas of one chart filling the image: exactly the single-chart result.
+A single part gives an atlas of one chart filling the image: exactly the single-chart result,
+unless one square stretches it so much that several charts measure better (gim/partsplit.py);
+the seams between the charts of one part (links) pair their pixels like a cut's seam mates, join
+the seam groups (closed after decoding) and are welded by the grid mesh, so a closed part decodes
+watertight at every level.
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_g
                            default_lod_levels, pixel_scale)
 from ..errors import GvbError
 from .gridmesh import GridMesh, grid_mesh_pixels
-from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .original import vertex_places
+from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .sampling import sampling_matrix
 from .seams import cut_nodes, mate_pairs, pair_groups, segment_pixels
 
