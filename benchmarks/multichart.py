@@ -87,7 +87,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=8, help="frames compared per input (evenly spaced)")
     ap.add_argument("--only", nargs="*", help="input names (file stems, or figure) to run")
     args = ap.parse_args()
-    print(f"{'input':<20}{'welded v':>9}{'N':>5}{'parts':>6}{'charts':>9}{'eff %':>10}{'chart s':>10}"
+    print(f"{'input':<20}{'welded v':>9}{'N':>5}{'parts':>6}{'charts':>9} {'eff %':>10} {'chart s':>11}"
           f"{'worst dB':>14}{'mean dB':>14}  watertight   (each: one chart per part -> split)")
     for name, anim in inputs(args.only):
         prep = prepare(anim)
@@ -107,8 +107,8 @@ def main() -> int:
             rows.append((len(atlas.charts), 100 * at.packing_efficiency(size, atlas.rects), seconds, psnr.min(),
                          psnr.mean(), "yes" if closed_parts_watertight(atlas, parts.closed) else "NO"))
         (c0, e0, s0, w0, m0, ok0), (c1, e1, s1, w1, m1, ok1) = rows
-        print(f"{name:<20}{prep.n_welded:>9}{size:>5}{parts.count:>6}{f'{c0}->{c1}':>9}{f'{e0:.0f}->{e1:.0f}':>10}"
-              f"{f'{s0:.1f}->{s1:.1f}':>10}{f'{w0:.1f}->{w1:.1f}':>14}{f'{m0:.1f}->{m1:.1f}':>14}  {ok0}->{ok1}",
+        print(f"{name:<20}{prep.n_welded:>9}{size:>5}{parts.count:>6}{f'{c0}->{c1}':>9} {f'{e0:.0f}->{e1:.0f}':>10}"
+              f" {f'{s0:.1f}->{s1:.1f}':>11}{f'{w0:.1f}->{w1:.1f}':>14}{f'{m0:.1f}->{m1:.1f}':>14}  {ok0}->{ok1}",
               flush=True)
     return 0
 

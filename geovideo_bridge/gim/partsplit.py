@@ -41,10 +41,10 @@ from ..errors import GvbError
 
 SPLIT_MIN_VERTICES = 1000  # smaller parts stay one chart (a chart's minimum size would dominate)
 SPLIT_STRETCH = 1.8  # a chart stretched less than this stays one chart (see the module docstring)
-SPLIT_COUNTS = (2, 3, 4, 6, 8)  # region counts tried, in turn, while the prediction improves
+SPLIT_COUNTS = (4, 8)  # region counts tried (2 or 3 squares pack into 48-68 % of the image: never better)
 SPLIT_MARGIN = 0.05  # the split must measure at least this much less error
 SCREEN_RATIO = 2.0  # splits predicted worse than this many times one chart's error are not measured
-MEASURED = 2  # the best predicted splits that are built and measured
+MEASURED = 1  # the best predicted splits that are built and measured
 REFINE_STRETCH = 1.6  # a region stretched this many times the least stretched one is split again
 REFINE_ROUNDS = 2
 ERROR_POWER = 0.7
