@@ -22,7 +22,9 @@ Where it pays (benchmarks/multichart.py): a thin ring (tube 0.12 of the radius, 
 one chart's stretch 2.4) at 129 went from 62.5 to 71.3 dB worst frame as 9 charts. Where it does
 not: on the walking figure (3k and 15.7k vertices, one chart's stretch 1.5-1.6) the best split
 measured 1.16-1.26 x one chart's vertex error, at 5-6 x the chart time; the shared sequences'
-charts are stretched as little (crane 1.38, pcow 1.55, horse 1.62). Hence SPLIT_STRETCH.
+charts are stretched as little on their reference frame (crane 1.38, pcow 1.55, horse 1.62).
+Hence SPLIT_STRETCH; horse and face-poses, more stretched over all judged frames, are screened
+and keep one chart (2.3-2.5 x the chart time).
 """
 
 from __future__ import annotations
