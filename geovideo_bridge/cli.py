@@ -177,7 +177,7 @@ def cmd_unpack(args) -> int:
     refuse_overwrite(output_target(args.output, args.format), args.force,
                      f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
     stream = iter_unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
-                         original_connectivity=args.original_connectivity)
+                         original_connectivity=args.original_connectivity, images=False)
     r = stream.reader
     # frames go from the decoder to the writer one at a time (obj, ply, pc2, mdd): bounded memory
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)

@@ -150,11 +150,6 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     The file names of the one-file formats follow output_target(out, fmt). Output is written
     under temporary names and renamed at the end.
     """
-    from .glbwrite import write_glb
-    from .npz import write_npz
-    from .objply import write_obj_sequence, write_ply_sequence
-    from .texture import ImageFile, check_colors, check_texture
-
     out = Path(out)
     if vat_format is not None and fmt != "vat":
         raise GvbError("--vat-format applies to --format vat only", out)
@@ -163,7 +158,7 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     faces = np.asarray(faces, dtype=np.int64)
     if not isinstance(positions, FrameStream):
         positions = np.asarray(positions)
-    elif fmt in ("npz", "glb", "usd"):  # these formats need every frame at once
+    elif fmt in ("glb", "usd"):  # these formats need every frame at once (npz writes them as they come)
         positions = np.asarray(positions)
     if positions.ndim != 3 or positions.shape[2] != 3:
         raise ValueError(f"positions must be T x N x 3, got shape {positions.shape}")
@@ -177,19 +172,30 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
                              f"{faces_uv.shape}")
     if texture is not None and uv is None:
         raise ValueError("a texture needs uv (and faces_uv) to map it")
-    texture = check_texture(texture) if texture is not None and not isinstance(texture, ImageFile) else texture
-    colors = check_colors(colors, positions.shape[1]) if colors is not None else None
+    if texture is not None or colors is not None:
+        from .texture import ImageFile, check_colors, check_texture  # PIL: only with a texture or colours
+
+        texture = check_texture(texture) if texture is not None and not isinstance(texture, ImageFile) else texture
+        colors = check_colors(colors, positions.shape[1]) if colors is not None else None
     target = output_target(out, fmt)
     try:
         if fmt == "obj":
+            from .objply import write_obj_sequence  # trimesh: obj and ply only
+
             return write_obj_sequence(out, faces, positions, uv, faces_uv, fps, progress,
                                       texture, colors, material)
         if fmt == "ply":
+            from .objply import write_ply_sequence
+
             return write_ply_sequence(out, faces, positions, uv, faces_uv, progress, texture,
                                       colors)
         if fmt == "npz":
+            from .npz import write_npz
+
             written = [write_npz(target, faces, positions, uv, faces_uv, fps)]
         elif fmt == "glb":
+            from .glbwrite import write_glb
+
             return [write_glb(target, faces, positions, uv, faces_uv, fps, texture, colors,
                               progress, material)]
         elif fmt == "usd":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -59,15 +60,36 @@ def _fps(value: np.ndarray, path) -> float:
     return float(value.item())
 
 
-def write_npz(out: Path, faces: np.ndarray, positions: np.ndarray, uv: np.ndarray | None,
+def write_npz(out: Path, faces: np.ndarray, positions, uv: np.ndarray | None,
               faces_uv: np.ndarray | None, fps: float) -> Path:
     """Write one .npz: positions float32 (T, N, 3), faces int32 (F, 3), uv float32 (U, 2),
-    faces_uv int32 (F, 3) (the uv keys only if uv is given) and fps. Returns the path."""
-    arrays = {"positions": np.asarray(positions, np.float32), "faces": np.asarray(faces, np.int32),
-              "fps": np.float64(fps)}
+    faces_uv int32 (F, 3) (the uv keys only if uv is given) and fps. Returns the path.
+
+    positions: an array, or frames that come one at a time (formats.frames.FrameStream), which
+    go into the file as they come: the same file as np.savez writes (members in the same order,
+    each an .npy of format 1.0, stored), without holding the sequence in memory."""
+    arrays = {"positions": positions, "faces": np.asarray(faces, np.int32), "fps": np.float64(fps)}
     if uv is not None:
         arrays["uv"] = np.asarray(uv, np.float32)
         arrays["faces_uv"] = np.asarray(faces_uv, np.int32)
-    with AtomicOutput(out, suffix=".npz") as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+    with AtomicOutput(out, suffix=".npz") as tmp, \
+            zipfile.ZipFile(tmp, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key, value in arrays.items():
+            with zf.open(key + ".npy", "w", force_zip64=True) as member:  # as np.savez opens them
+                if key == "positions" and not isinstance(value, np.ndarray):
+                    _write_frames(member, value)
+                else:
+                    np.lib.format.write_array(member, np.asarray(value, np.float32) if key == "positions" else value,
+                                              allow_pickle=False)
     return out
+
+
+def _write_frames(member, frames) -> None:
+    """A float32 (T, N, 3) .npy of frames (N, 3) that come one at a time (frames.shape: (T, N, 3))."""
+    shape = tuple(int(n) for n in frames.shape)
+    np.lib.format.write_array_header_1_0(member, {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")),
+                                                  "fortran_order": False, "shape": shape})
+    buf = np.empty(shape[1:], dtype="<f4")
+    for frame in frames:
+        buf[...] = frame
+        member.write(buf.data)

@@ -12,7 +12,6 @@ from typing import Iterable
 
 import numpy as np
 
-from .atlas import atlas_grid_mesh
 from .gridmesh import grid_mesh
 
 
@@ -49,6 +48,8 @@ def level_cost(size: int, seam_groups, level: int, rects: np.ndarray | None = No
     every level). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
     side), None for one chart filling the image.
     """
+    from .atlas import atlas_grid_mesh  # imports the chart stage, which unpack does not need
+
     mesh = (grid_mesh(size, seam_groups, step=1 << level) if rects is None
             else atlas_grid_mesh(size, rects, seam_groups, step=1 << level))
     n = level_size(size, level)

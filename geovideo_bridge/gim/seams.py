@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from ..chart.boundary import perimeter_pixels
-from ..chart.chart import Chart, side_scale
+
+if TYPE_CHECKING:
+    from ..chart.chart import Chart
 
 
 def seam_groups(chart: Chart, size: int) -> list[list[int]]:
@@ -18,6 +18,11 @@ def seam_groups(chart: Chart, size: int) -> list[list[int]]:
     Pixel k of a cut segment mates with pixel length - k of the other copy; chains of mates
     through cut-nodes merge into one group.
     """
+    import scipy.sparse as sp  # the chart stage and scipy: pack's, not unpack's (seam_closer)
+    from scipy.sparse.csgraph import connected_components
+
+    from ..chart.chart import side_scale
+
     n_perim, scale = 4 * (size - 1), side_scale(chart, size)
     a, b = [], []
     for s, seg in enumerate(chart.segments):
@@ -40,6 +45,8 @@ def seam_groups(chart: Chart, size: int) -> list[list[int]]:
 
 def cut_nodes(chart: Chart, size: int) -> list[dict]:
     """Each cut-node's original vertex id and the flat pixel ids where it sits on the perimeter."""
+    from ..chart.chart import side_scale
+
     pix, scale = perimeter_pixels(size), side_scale(chart, size)
     nodes: dict[int, list[int]] = {}
     for seg in chart.segments:
@@ -63,3 +70,50 @@ def seam_closer(groups: Sequence[Sequence[int]]):
         return flat.reshape(image.shape)
 
     return close
+
+
+def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi, bits: int):
+    """Dequantization and seam closing in one step, on the pixels a mesh reads only.
+
+    Returns a function: codes (N, N, 3) (any memory layout) -> float64 (M, 3) positions of the
+    flat pixel ids ``pixels`` (M,), bit for bit
+    ``seam_closer(groups)(dequantize(clip(codes, 0, 2^bits - 1), lo, hi, bits)).reshape(-1, 3)[pixels]``:
+    every step is elementwise, so it can run on the gathered pixels and the seam groups' members
+    alone (the group sums add the members in the same order), not on the whole image."""
+    from .quantize import dequantize
+
+    pixels = np.asarray(pixels, dtype=np.int64)
+    top = (1 << bits) - 1
+    if groups:
+        members = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
+        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+        count = np.bincount(label, minlength=len(groups))
+        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.int64)
+        group_of[members] = label  # a pixel in several groups takes the last, as seam_closer's assignment does
+        where = group_of[pixels]
+        seam_rows = np.flatnonzero(where >= 0)
+        seam_group = where[seam_rows]
+        wanted = np.concatenate([pixels, members])
+    else:
+        wanted = pixels
+
+    def vertices(codes: np.ndarray) -> np.ndarray:
+        values = dequantize(np.clip(gather(codes, wanted), 0, top), lo, hi, bits)  # (len(wanted), 3)
+        out = values[:len(pixels)]
+        if groups:
+            seam = values[len(pixels):]
+            mean = np.stack([np.bincount(label, seam[:, c], len(groups)) for c in range(3)], 1)
+            out[seam_rows] = (mean / count[:, None])[seam_group]
+        return out
+
+    return vertices
+
+
+def gather(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """image (N, N, C) at flat pixel ids (K,): (K, C), read channel by channel where the channels
+    are planes in memory (a planar decoder's output), else pixel by pixel."""
+    planes = image.transpose(2, 0, 1)
+    if planes.flags.c_contiguous:
+        flat = planes.reshape(planes.shape[0], -1)
+        return flat[:, pixels].T
+    return image.reshape(-1, image.shape[-1])[pixels]

@@ -14,11 +14,10 @@ from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
 from ..errors import GvbError
-from ..gim.atlas import atlas_grid_mesh
 from ..gim.gridmesh import GridMesh, grid_mesh
 from ..gim.levels import decimate, level_size, max_level
 from ..gim.quantize import dequantize
-from ..gim.seams import seam_closer
+from ..gim.seams import closed_vertices, seam_closer
 from .frames import select_frames
 
 Progress = Callable[[int, int], None]
@@ -53,6 +52,8 @@ def file_grid_mesh(sideband: Sideband, level: int = 0) -> GridMesh:
     step = 1 << level
     if sideband.atlas is None:
         return grid_mesh(sideband.image.size, sideband.seams.groups, step)
+    from ..gim.atlas import atlas_grid_mesh  # the chart stage: only for files with several charts
+
     return atlas_grid_mesh(sideband.image.size, sideband.atlas.rects, sideband.seams.groups, step)
 
 
@@ -101,16 +102,25 @@ def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = 
     q = sideband.quantization
     close = seam_closer(sideband.seams.groups)
     top = (1 << q.bits) - 1
-    total = sideband.frames if wanted is None else len(wanted)
-    for done, (t, codes) in enumerate(decode_codes(file, sideband, wanted), start=1):
+    for t, codes in _counted(decode_codes(file, sideband, wanted), sideband, wanted, progress):
         yield t, close(dequantize(np.clip(codes, 0, top), q.bbox_min, q.bbox_max, q.bits))
+
+
+def _counted(items: Iterator, sideband: Sideband, wanted: list[int] | None, progress: Progress | None) -> Iterator:
+    """items, with progress(done, total) called after each."""
+    total = sideband.frames if wanted is None else len(wanted)
+    for done, item in enumerate(items, start=1):
+        yield item
         if progress:
             progress(done, total)
 
 
 @dataclass(frozen=True)
 class MeshReader:
-    """How decoded images become meshes: vertices (M, 3) of an image, the faces, UVs, colours."""
+    """How decoded images become meshes: vertices (M, 3) of a seam-closed image, the faces, UVs,
+    colours; from_codes: vertices (M, 3) straight from a frame's decoded codes (N, N, 3), the same
+    values without building the closed image (gim/seams.py closed_vertices; None with original
+    connectivity, which samples the whole image)."""
 
     n_vertices: int
     vertices: Callable[[np.ndarray], np.ndarray]
@@ -122,13 +132,11 @@ class MeshReader:
     colors: np.ndarray | None
     texture_file: object = None  # formats.texture.ImageFile: the input's texture as it came
     material: str | None = None
+    from_codes: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False) -> MeshReader:
     """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
-    from ..formats.texture import ImageFile, read_image
-    from ..gim import original
-
     path = file.path
     size = sideband.image.size
     top = levels_of(sideband)
@@ -137,10 +145,14 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
                        f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
     attached = sideband.attachments
     colors_img = None
+    if attached:
+        from ..formats.texture import ImageFile, read_image  # PIL: only for files with attachments
     if "colors" in attached:
         colors_img = read_image(_attachment(file, attached["colors"]), path)
         colors_img = colors_img.astype(np.float64) / 255
     if original_connectivity:
+        from ..gim import original
+
         if "connectivity" not in attached:
             raise GvbError("the file has no original connectivity (pack it with --keep-connectivity)", path)
         orig = original.decode(_attachment(file, attached["connectivity"]), size, path)
@@ -156,9 +168,11 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
                           material=orig.material)  # the resampled texture needs grid UVs: not this one
     grid = file_grid_mesh(sideband, level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
+    q = sideband.quantization
     return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
-                  colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels])
+                  colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
+                  from_codes=closed_vertices(sideband.seams.groups, grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits))
 
 
 def _attachment(file: GvbFile, name: str) -> bytes:
@@ -171,7 +185,8 @@ def _attachment(file: GvbFile, name: str) -> bytes:
 @dataclass
 class DecodedStream:
     """A streaming unpack: frames come one at a time from `items`, (t, vertices (M, 3), image
-    (N, N, 3)), so memory stays bounded whatever the length."""
+    (N, N, 3), or None when iter_unpack was asked for no images), so memory stays bounded
+    whatever the length."""
 
     sideband: Sideband
     reader: MeshReader
@@ -181,12 +196,19 @@ class DecodedStream:
 
 
 def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
-                progress: Progress | None = None) -> DecodedStream:
-    """unpack's options, frames decoded lazily (see DecodedStream)."""
+                progress: Progress | None = None, images: bool = True) -> DecodedStream:
+    """unpack's options, frames decoded lazily (see DecodedStream). images: also give each frame's
+    seam-closed image (False: None instead, and the grid mesh's vertices come from the decoded
+    codes without the whole closed image: the same values, faster)."""
     file, sideband = open_packed(path)
     reader = mesh_reader(file, sideband, level, original_connectivity)
     wanted, fps = select_frames(sideband, frames, skip_b, path)
-    items = ((t, reader.vertices(image), image) for t, image in decode_images(file, sideband, wanted, progress))
+    if images or reader.from_codes is None:
+        items = ((t, reader.vertices(image), image if images else None)
+                 for t, image in decode_images(file, sideband, wanted, progress))
+    else:
+        items = ((t, reader.from_codes(codes), None)
+                 for t, codes in _counted(decode_codes(file, sideband, wanted), sideband, wanted, progress))
     return DecodedStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
 
 
@@ -198,7 +220,7 @@ def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_con
     a slice or indices (only what they need is read and decoded); skip_b: only I and P frames;
     original_connectivity: the input's own vertices and faces (if packed with keep_connectivity).
     """
-    stream = iter_unpack(path, level, frames, skip_b, original_connectivity, progress)
+    stream = iter_unpack(path, level, frames, skip_b, original_connectivity, progress, images=keep_images)
     positions, images = [], []
     for _, vertices, image in stream.items:
         positions.append(vertices)

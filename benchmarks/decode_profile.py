@@ -1,0 +1,168 @@
+"""Where `gvb unpack --format npz` spends its time, stage by stage, for one or more checkouts.
+
+    python benchmarks/decode_profile.py FILE.mkv [FILE.mkv ...]                  # this checkout
+    python benchmarks/decode_profile.py FILE.mkv --tree /path/to/old --tree .    # before/after
+
+Each stage runs on its own, one thread, over every frame of the file, with the package's own
+functions (so the same script measures any checkout):
+
+- imports: a fresh interpreter importing what `gvb unpack --format npz` imports, minus one that
+  imports numpy only;
+- decode: the codec's decode of every stored frame (a frame codec's blocks; a stream codec's
+  samples from ffmpeg's pipe, to code units as float64);
+- inverse prediction: the rounded affine prediction of every P/B frame from its references, plus
+  the decoded residual;
+- dequantize: clip to the code range and map to model units (float64);
+- seam closing: every seam group set to its mean;
+- mesh output: the grid mesh's vertices of every frame, stacked and written as npz (float32).
+
+Then the whole command (a fresh interpreter: `gvb unpack FILE -o OUT.npz --format npz -q`), the
+median of --repeat runs, the trees interleaved. Stage times are the median of --repeat passes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+STAGES = ("imports", "decode", "inverse prediction", "dequantize", "seam closing", "mesh output")
+
+# what `gvb unpack --format npz` imports before it decodes (cli, the unpack pipeline, the writers)
+IMPORTS = ("import geovideo_bridge.cli, geovideo_bridge.pipeline.unpack, geovideo_bridge.formats.npz; "
+           "from geovideo_bridge.formats import write_animation; from geovideo_bridge.pipeline import iter_unpack")
+
+
+def import_seconds() -> float:
+    """Seconds to import the unpack command's modules in a fresh interpreter, beyond numpy's."""
+    def wall(code: str) -> float:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-P", "-c", code], check=True, env=os.environ.copy())
+        return time.perf_counter() - t0
+
+    base = wall("import numpy")
+    return max(wall("import numpy; " + IMPORTS) - base, 0.0)
+
+
+def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
+    """One single-threaded pass of each stage over every frame of the file at path."""
+    import numpy as np
+
+    from geovideo_bridge.coding import codec_of
+    from geovideo_bridge.coding.codec import FrameCodec, RESIDUAL_OFFSET
+    from geovideo_bridge.coding.predict import FrameSpec, predict
+    from geovideo_bridge.formats.npz import write_npz
+    from geovideo_bridge.gim.quantize import dequantize
+    from geovideo_bridge.gim.seams import seam_closer
+    from geovideo_bridge.pipeline.unpack import file_grid_mesh, open_packed
+
+    file, sb = open_packed(path)
+    codec = codec_of(sb.codec, file.path)
+    size, order, types, coding = sb.image.size, sb.coding.order, sb.frame_types, sb.coding
+    out: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    if isinstance(codec, FrameCodec):
+        payloads = [codec.decode(b, size, types[f] != "I", path) for f, b in zip(order, file.track.blocks(0, None))]
+    else:
+        payloads = [codec.from_samples(x, size).astype(np.float64, order="C") - (0 if types[f] == "I" else RESIDUAL_OFFSET)
+                    for f, x in zip(order, file.track.samples(0, None, codec.pix_fmt, *codec.picture(size)))]
+    out["decode"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    recon: dict[int, np.ndarray] = {}
+    for f, payload in zip(order, payloads):
+        if types[f] != "I":
+            spec = FrameSpec(f, types[f], tuple(coding.references[f]))
+            maps = [coding.transforms[f][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
+            payload = np.rint(predict(spec, recon, maps, coding.affine_bits)) + payload
+        recon[f] = payload  # every frame kept: the stage's memory is not the point here
+    out["inverse prediction"] = time.perf_counter() - t0
+    codes = [recon[t] for t in range(sb.frames)]
+    del payloads, recon
+
+    q = sb.quantization
+    top = (1 << q.bits) - 1
+    t0 = time.perf_counter()
+    images = [dequantize(np.clip(c, 0, top), q.bbox_min, q.bbox_max, q.bits) for c in codes]
+    out["dequantize"] = time.perf_counter() - t0
+    del codes
+
+    close = seam_closer(sb.seams.groups)
+    t0 = time.perf_counter()
+    images = [close(image) for image in images]
+    out["seam closing"] = time.perf_counter() - t0
+
+    grid = file_grid_mesh(sb)
+    t0 = time.perf_counter()
+    positions = np.stack([image.reshape(-1, 3)[grid.vertex_pixels] for image in images])
+    write_npz(Path(out_dir) / "stages.npz", grid.faces, positions, grid.uv, grid.faces_uv, sb.fps)
+    out["mesh output"] = time.perf_counter() - t0
+    return out
+
+
+def command_seconds(tree: Path, path: str, out: str) -> float:
+    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-P", "-c", code, "unpack", path, "-o", out, "--format", "npz", "-q", "--force"],
+                   env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def child(path: str, out_dir: str) -> None:
+    """The stage pass in this interpreter, printed as one line of seconds (imports first)."""
+    stages = {"imports": import_seconds(), **stage_seconds(path, out_dir)}
+    print(" ".join(f"{stages[s]:.4f}" for s in STAGES))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("files", nargs="+")
+    ap.add_argument("--tree", action="append", type=Path, help="checkout to profile (repeatable; default this one)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        with tempfile.TemporaryDirectory() as tmp:
+            child(args.files[0], tmp)
+        return 0
+    trees = [t.resolve() for t in (args.tree or [ROOT])]
+    print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}, median of {args.repeat}; seconds")
+    print("# trees: " + ", ".join(f"[{k}] {t}" for k, t in enumerate(trees)))
+    with tempfile.TemporaryDirectory() as tmp:
+        for path in args.files:
+            from geovideo_bridge.pipeline.unpack import read_header
+
+            sb = read_header(path)
+            stages = [[] for _ in trees]
+            whole = [[] for _ in trees]
+            for _ in range(args.repeat):
+                for k, tree in enumerate(trees):
+                    env = {**os.environ, "PYTHONPATH": str(tree)}
+                    line = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), path, "--child"],
+                                          env=env, check=True, capture_output=True, text=True).stdout
+                    stages[k].append([float(x) for x in line.split()])
+                    whole[k].append(command_seconds(tree, path, f"{tmp}/out-{k}.npz"))
+            name = f"{Path(path).name} ({sb.codec.preset or sb.codec.name}, {sb.frames} frames, {sb.image.size})"
+            print(name)
+            for s, stage in enumerate(STAGES):
+                meds = [statistics.median(r[s] for r in stages[k]) for k in range(len(trees))]
+                print(f"  {stage:<20}" + "  ".join(f"[{k}] {m:6.3f}" + ("" if k == 0 else f" {m / max(meds[0], 1e-9):5.2f}x")
+                                                  for k, m in enumerate(meds)))
+            meds = [statistics.median(w) for w in whole]
+            print(f"  {'whole command':<20}" + "  ".join(
+                f"[{k}] {m:6.3f} {sb.frames / m:6.1f} f/s" + ("" if k == 0 else f" {m / meds[0]:5.2f}x")
+                for k, m in enumerate(meds)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
