@@ -76,13 +76,22 @@ def to_unit(codes: np.ndarray) -> np.ndarray:
 def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
     """The prediction (N, N, 3) in code units of A (3, 4) applied to a reference image in code units.
 
-    Element-wise, in a fixed order: the same bits on every machine.
+    Element-wise, in a fixed order: the same bits on every machine (and in any memory layout:
+    ((a0 u0 + a1 u1) + a2 u2) + a3, computed in place, channel by channel).
     """
     u = to_unit(ref_codes)
     out = np.empty_like(u)
+    term = np.empty(u.shape[:-1])
     for i in range(3):
-        out[..., i] = ((a[i, 0] * u[..., 0] + a[i, 1] * u[..., 1]) + a[i, 2] * u[..., 2]) + a[i, 3]
-    return out * CENTRE + CENTRE
+        o = out[..., i]
+        np.multiply(u[..., 0], a[i, 0], out=o)
+        for j in (1, 2):
+            np.multiply(u[..., j], a[i, j], out=term)
+            o += term
+        o += a[i, 3]
+    out *= CENTRE
+    out += CENTRE
+    return out
 
 
 def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int) -> np.ndarray:
@@ -93,7 +102,11 @@ def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[li
         return preds[0]
     t0, t1 = spec.refs
     w = (t1 - spec.index) / (t1 - t0)  # the nearer reference weighs more
-    return w * preds[0] + (1 - w) * preds[1]
+    out, other = preds
+    out *= w
+    other *= 1 - w
+    out += other  # w * preds[0] + (1 - w) * preds[1], in place
+    return out
 
 
 def choose_maps(spec: FrameSpec, recon: dict[int, np.ndarray], current: np.ndarray, bits: int) -> list[list[int]]:

@@ -14,6 +14,7 @@ Lossy stream codecs use their own inter prediction instead. All images are in co
 from __future__ import annotations
 
 import threading
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -187,10 +188,36 @@ def decode_track(codec: Codec, track, sideband, path,
                   for f, block in zip(order[first:stop], track.blocks(first, end)))
     else:
         samples = track.samples(first, end, codec.pix_fmt, *codec.picture(size))
-        stored = ((lambda x=x, f=f: codec.from_samples(x, size).astype(np.float64, order="C")
+        stored = ((lambda x=x, f=f: codec.from_samples(x, size).astype(np.float64, order="K")
                    - (0 if types[f] == "I" else RESIDUAL_OFFSET))
                   for f, x in zip(order[first:stop], samples))
     yield from decode_sequence(stored, sideband, path, wanted)
+
+
+DECODE_THREADS = 2  # the frames' payloads decode on two threads (numpy releases the GIL) while the caller predicts
+
+
+def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed: set[int],
+                  threads: int = DECODE_THREADS) -> Iterator[tuple[int, np.ndarray | None]]:
+    """(display index, its decoded payload, or None if not needed) for each (index, decode) of
+    ``stored``, in order. The decodes run on ``threads`` worker threads, up to twice as many
+    frames ahead of the caller (which predicts and outputs the earlier ones meanwhile); an error
+    comes out at its frame, as it would decoding one frame after the other."""
+    pending: deque = deque()
+    with ThreadPoolExecutor(threads) as pool:
+        try:
+            for index, load in stored:
+                pending.append((index, pool.submit(load) if index in needed else None))
+                if len(pending) > 2 * threads:
+                    index, job = pending.popleft()
+                    yield index, None if job is None else job.result()
+            while pending:
+                index, job = pending.popleft()
+                yield index, None if job is None else job.result()
+        finally:  # the caller stopped early, or a decode failed: drop what has not started
+            for _, job in pending:
+                if job is not None:
+                    job.cancel()
 
 
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,
@@ -215,14 +242,16 @@ def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path
     want = set(wanted)
     next_out = 0
     count = 0
-    for index, load in zip(span, payloads):
+    for index, rec in decoded_ahead(zip(span, payloads), needed):
         count += 1
         if index in needed:
-            rec = load()
             if types[index] != "I":
                 spec = FrameSpec(index, types[index], tuple(coding.references[index]))
                 maps = [coding.transforms[index][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
-                rec = np.rint(predict(spec, recon, maps, coding.affine_bits)) + rec
+                pred = predict(spec, recon, maps, coding.affine_bits)
+                np.rint(pred, out=pred)
+                pred += rec
+                rec = pred  # np.rint(prediction) + payload
             keep_references(recon, index, rec, last_use, count - 1)
             if index in want:
                 ready[index] = rec

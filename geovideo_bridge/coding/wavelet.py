@@ -9,7 +9,7 @@ frame and does the prediction (I/P frames) and the rate control itself (its rate
     decode_frame(data, size, path=None) -> recon
 
 ``image`` is float (N, N, 3) in code units (I-frame codes 0..65535, or residuals around 0);
-``recon`` is float64 (N, N, 3); ``decode_frame(encode_frame(...))`` is bit for bit the encoder's
+``recon`` is float64 (N, N, 3) (a view of three channel planes); ``decode_frame(encode_frame(...))`` is bit for bit the encoder's
 own ``recon`` (same machine and numpy). ``step`` may also come as ``options["step"]``, and
 ``encode_frame(image, options)`` works too; ``CODEC.quality`` names ``step`` as the rate knob.
 
@@ -282,11 +282,13 @@ def _reconstruct(plan: _Plan, step32: float, qa: np.ndarray, mags, negs) -> np.n
 
 
 def _synthesize(plan: _Plan, step32: float, qa: np.ndarray, flats) -> np.ndarray:
-    """The float64 (N, N, 3) image: the last inverse step writes straight into its layout."""
+    """The float64 (N, N, 3) image, a view of channel planes (3, N, N) in memory: the last inverse
+    step writes straight into them (contiguous rows), and the prediction and the mesh read them
+    plane by plane."""
     ll = (qa.astype(np.float64) * (step32 * plan.ll_scale)).astype(_work_dtype(step32))
-    image = np.empty((plan.size, plan.size, 3), dtype=np.float64)
-    plan.transform.inverse(ll, flats, out=image.transpose(2, 0, 1))
-    return image
+    planes = np.empty((3, plan.size, plan.size), dtype=np.float64)
+    plan.transform.inverse(ll, flats, out=planes)
+    return planes.transpose(1, 2, 0)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -24,6 +24,11 @@ def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) 
 
 def dequantize(codes: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
     """uint codes (..., 3) -> float64 positions in model units (the centre of each code's bin)."""
+    base, inv = dequantize_terms(lo, hi, bits)
+    return base + codes.astype(np.float64) * inv
+
+
+def dequantize_terms(lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """(base (3,), step (3,)) float64: dequantize(codes) = base + codes * step, channel by channel."""
     scale = _scale(lo, hi, bits)
-    inv = np.where(scale > 0, 1.0 / np.where(scale > 0, scale, 1.0), 0.0)
-    return np.asarray(lo, dtype=np.float64) + codes.astype(np.float64) * inv
+    return np.asarray(lo, dtype=np.float64), np.where(scale > 0, 1.0 / np.where(scale > 0, scale, 1.0), 0.0)

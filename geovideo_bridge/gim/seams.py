@@ -78,17 +78,19 @@ def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi,
     Returns a function: codes (N, N, 3) (any memory layout) -> float64 (M, 3) positions of the
     flat pixel ids ``pixels`` (M,), bit for bit
     ``seam_closer(groups)(dequantize(clip(codes, 0, 2^bits - 1), lo, hi, bits)).reshape(-1, 3)[pixels]``:
-    every step is elementwise, so it can run on the gathered pixels and the seam groups' members
-    alone (the group sums add the members in the same order), not on the whole image."""
-    from .quantize import dequantize
+    every step is elementwise, so it runs on the gathered pixels and the seam groups' members
+    alone (the group sums add the members in the same order), one channel plane at a time."""
+    from .quantize import dequantize_terms
 
-    pixels = np.asarray(pixels, dtype=np.int64)
+    pixels = np.asarray(pixels, dtype=np.intp)
     top = (1 << bits) - 1
+    base, inv = dequantize_terms(lo, hi, bits)
+    m = len(pixels)
     if groups:
-        members = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
+        members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
         label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
         count = np.bincount(label, minlength=len(groups))
-        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.int64)
+        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
         group_of[members] = label  # a pixel in several groups takes the last, as seam_closer's assignment does
         where = group_of[pixels]
         seam_rows = np.flatnonzero(where >= 0)
@@ -98,22 +100,24 @@ def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi,
         wanted = pixels
 
     def vertices(codes: np.ndarray) -> np.ndarray:
-        values = dequantize(np.clip(gather(codes, wanted), 0, top), lo, hi, bits)  # (len(wanted), 3)
-        out = values[:len(pixels)]
-        if groups:
-            seam = values[len(pixels):]
-            mean = np.stack([np.bincount(label, seam[:, c], len(groups)) for c in range(3)], 1)
-            out[seam_rows] = (mean / count[:, None])[seam_group]
-        return out
+        planes = gather_planes(codes, wanted)                                # (3, len(wanted)) float64
+        np.clip(planes, 0, top, out=planes)
+        for c in range(3):
+            planes[c] *= inv[c]
+            planes[c] += base[c]                                             # lo + code * inv
+            if groups:
+                mean = np.bincount(label, planes[c, m:], len(groups)) / count
+                planes[c, seam_rows] = mean[seam_group]
+        return planes[:, :m].T
 
     return vertices
 
 
-def gather(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    """image (N, N, C) at flat pixel ids (K,): (K, C), read channel by channel where the channels
-    are planes in memory (a planar decoder's output), else pixel by pixel."""
+def gather_planes(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """float64 (C, K): image (N, N, C) at flat pixel ids (K,) (intp), channel by channel, from
+    channel planes in memory (a planar decoder's output) or interleaved channels alike."""
     planes = image.transpose(2, 0, 1)
     if planes.flags.c_contiguous:
-        flat = planes.reshape(planes.shape[0], -1)
-        return flat[:, pixels].T
-    return image.reshape(-1, image.shape[-1])[pixels]
+        return np.take(planes.reshape(planes.shape[0], -1), pixels, axis=1).astype(np.float64, copy=False)
+    flat = image.reshape(-1, image.shape[-1])  # a copy unless the pixels are contiguous
+    return np.ascontiguousarray(np.take(flat, pixels, axis=0).T, dtype=np.float64)
