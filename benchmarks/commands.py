@@ -7,8 +7,10 @@ Every command runs in a fresh interpreter (imports included), `--repeat` times p
 interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
 for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
 per input and tree and passed to every pack with --chart, as a user coding one
-sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
-and the bundled sphere sample. The files each tree writes are compared byte for byte.
+sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow, horse-gallop and crane from ../shared/data (skipped when absent)
+and the bundled sphere sample. The files each tree writes are compared byte for byte. The
+`ffmpeg -f null` row times the bundled ffmpeg alone decoding the x265 file (what an x265 unpack
+is measured against, in the same run); --unpack-only times the unpacks alone.
 """
 
 from __future__ import annotations
@@ -35,8 +37,13 @@ PACKS = [
 ]
 # run on the file the pack of the same preset wrote
 UNPACKS = [
+    ("unpack npz", "pack wavelet --bpv 4", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack npz --level 1", "pack wavelet --bpv 4", "gvb unpack {file} -o {out}.npz --format npz --level 1"),
     ("unpack npz", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack npz --level 1", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --level 1"),
+    ("unpack npz --level 2", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --level 2"),
     ("unpack npz", "pack x265-crf --bpv 2", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("ffmpeg -f null (no gvb)", "pack x265-crf --bpv 2", "ffmpeg -i {file} -f null -"),
     ("unpack npz", "pack ffv1-lossless", "gvb unpack {file} -o {out}.npz --format npz"),
     ("unpack --frames 10:12", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --frames 10:12"),
     ("info", "pack wavelet-pb --bpv 2", "gvb info {file}"),
@@ -45,15 +52,22 @@ UNPACKS = [
 
 def inputs() -> list[tuple[str, str]]:
     found = [("sphere", str(ROOT / "samples" / "sphere.npz"))]
-    for name, rel in (("pcow", "pcow.npz"), ("horse-gallop", "horse-gallop")):
+    for name, rel in (("pcow", "pcow.npz"), ("horse-gallop", "horse-gallop"), ("crane", "crane.npz")):
         if (SHARED / rel).exists():
             found.append((name, str(SHARED / rel)))
     return found
 
 
 def run(tree: Path, command: str) -> float:
-    """Wall seconds of one `gvb ...` command run with tree's package first on the path."""
+    """Wall seconds of one `gvb ...` command run with tree's package first on the path (or of the
+    bundled ffmpeg alone, for an `ffmpeg ...` command: the same for every tree)."""
     argv = command.split()
+    if argv[0] == "ffmpeg":
+        import imageio_ffmpeg
+
+        t0 = time.perf_counter()
+        subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", *argv[1:]], check=True)
+        return time.perf_counter() - t0
     assert argv[0] == "gvb"
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
@@ -77,7 +91,9 @@ def main() -> int:
     ap.add_argument("--tree", action="append", type=Path, help="checkout to time (repeatable; default this one)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--size", type=int, default=257)
-    ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop)")
+    ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop, crane)")
+    ap.add_argument("--unpack-only", action="store_true",
+                    help="time the unpacks only (each pack runs once per tree, to make their files)")
     args = ap.parse_args()
     trees = [t.resolve() for t in (args.tree or [ROOT])]
     print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}, size {args.size}, median of {args.repeat}")
@@ -96,7 +112,7 @@ def main() -> int:
             jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
             for label, cmd, src in jobs:
                 times: list[list[float]] = [[] for _ in trees]
-                for r in range(args.repeat):
+                for r in range(1 if src is None and args.unpack_only else args.repeat):
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
@@ -112,7 +128,9 @@ def main() -> int:
                     same = "  files identical" if len(hashes) == 1 else "  FILES DIFFER"
                 cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s"
                                   + ("" if k == 0 else f" {m / medians[0]:5.2f}x") for k, m in enumerate(medians))
-                print(f"{name:<13} {what:<34} {cells}{same}", flush=True)
+                if src is None and args.unpack_only:
+                    cells = "(one run each, not timed)"
+                print(f"{name:<13} {what:<40} {cells}{same}", flush=True)
     return 0
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib.util
 import platform
 import subprocess
-from importlib import metadata
 
 from .errors import GvbError
 
@@ -52,6 +51,8 @@ def libav_versions() -> str:
 def versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:
     """Python, each installed package's version (None where missing), ffmpeg's version line and
     PyAV's libav* versions."""
+    from importlib import metadata  # 40 ms of imports (email, zipfile...) that the other commands do not need
+
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in packages:
         try:
