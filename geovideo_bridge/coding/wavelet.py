@@ -346,7 +346,8 @@ def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float,
     count = 3 * plan.transform.ll_shape[0] * plan.transform.ll_shape[1]
     m, neg, _ = r.group([count], False)
     qa = _ll_undpcm(np.where(neg, -m, m).reshape((3,) + plan.transform.ll_shape))
-    dense = [np.zeros(plan.nsyms[k], dtype=np.int32) for k in range(levels)]
+    # the magnitudes of the levels with children (the finest level's are never read back)
+    dense = [None if k == 0 else np.zeros(plan.nsyms[k], dtype=np.int32) for k in range(levels)]
     flats = [np.zeros(plan.nsyms[k], dtype=_work_dtype(step32)) for k in range(levels)]
 
     dt = _work_dtype(step32)

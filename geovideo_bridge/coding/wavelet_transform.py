@@ -145,9 +145,11 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
 def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None) -> np.ndarray:
     """Inverse of forward_level: (C, n, n), written into out (any layout and dtype) if given."""
     steps, ks, kd = LIFTING[wavelet]
-    lo = _lift_inverse(ll, lh, steps, ks, kd, axis=-1)                      # horizontal
-    hi = _lift_inverse(hl, hh, steps, ks, kd, axis=-1)
-    return _lift_inverse(lo, hi, steps, ks, kd, out=out)                    # vertical
+    # horizontal: the rows of (LL | LH) and of (HL | HH) in one pass, stacked (lo rows, then hi rows)
+    rows = _lift_inverse(np.concatenate([ll, hl], axis=-2), np.concatenate([lh, hh], axis=-2), steps, ks, kd,
+                         axis=-1, own=True)
+    n_lo = ll.shape[-2]
+    return _lift_inverse(rows[..., :n_lo, :], rows[..., n_lo:, :], steps, ks, kd, out=out, own=True)  # vertical
 
 
 def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
@@ -185,11 +187,16 @@ def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
 
 
 def _lift_inverse(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
-                  out: np.ndarray | None = None) -> np.ndarray:
+                  out: np.ndarray | None = None, own: bool = False) -> np.ndarray:
     """Inverse of _lift_forward: (s, d) -> x with ns + nd samples along axis (written into out
-    if given, any layout and dtype)."""
-    s = s * (1.0 / ks)
-    d = d * (1.0 / kd)
+    if given, any layout and dtype). own: s and d are scratch the caller no longer needs (they
+    are worked on in place instead of copied)."""
+    if own:
+        s *= 1.0 / ks
+        d *= 1.0 / kd
+    else:
+        s = s * (1.0 / ks)
+        d = d * (1.0 / kd)
     ns, nd = s.shape[axis], d.shape[axis]
     head, tail = _along(axis, None, -1), _along(axis, 1, None)
     buf = np.empty_like(d)
