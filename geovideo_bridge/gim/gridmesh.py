@@ -57,19 +57,32 @@ def grid_mesh_pixels(size: int, groups: list[list[int]], step: int = 1
     n = len(coarse)
     pixel_of = (coarse[:, None] * size + coarse[None, :]).ravel()  # coarse index -> flat pixel
     rep = np.arange(size * size)
+    grouped = np.zeros(size * size, dtype=bool)
     for g in groups:
         rep[np.asarray(g, dtype=np.int64)] = min(g)  # a tuple index would mean one element of an N-d array
+        grouped[np.asarray(g, dtype=np.int64)] = True
     tri_px = pixel_of[grid_faces(n)]
-    welded = rep[tri_px]
-    ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
-    tri_px, welded = tri_px[ok], welded[ok]
+    # only faces with a corner in a seam group can collapse or fold (the others are distinct grid triangles)
+    near = np.flatnonzero(grouped[tri_px].any(axis=1))
+    w = rep[tri_px[near]]
+    ok = (w[:, 0] != w[:, 1]) & (w[:, 1] != w[:, 2]) & (w[:, 2] != w[:, 0])
     # where a cut ends at a corner of the square, welding folds the corner quad into two
     # coincident triangles of opposite orientation: drop both, the seam closes without them
-    sorted_px = np.sort(welded, axis=1).astype(np.int64)
+    sorted_px = np.sort(w, axis=1).astype(np.int64)
     key = (sorted_px[:, 0] * (size * size) + sorted_px[:, 1]) * (size * size) + sorted_px[:, 2]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    single = counts[inverse.ravel()] == 1
-    tri_px, welded = tri_px[single], welded[single]
-    used, faces = np.unique(welded, return_inverse=True)
-    uv_pixels, faces_uv = np.unique(tri_px, return_inverse=True)
+    keys, counts = np.unique(key[ok], return_counts=True)
+    keep = np.ones(len(tri_px), dtype=bool)
+    keep[near] = ok & ~np.isin(key, keys[counts > 1])
+    tri_px = tri_px[keep]
+    welded = rep[tri_px]
+    used, faces = _compact(welded, size * size)
+    uv_pixels, faces_uv = _compact(tri_px, size * size)
     return (used, faces.reshape(-1, 3).astype(np.int64), uv_pixels, faces_uv.reshape(-1, 3).astype(np.int64))
+
+
+def _compact(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.unique(ids, return_inverse=True) for ids in 0..n-1 (the sorted ids used, each id's
+    index among them), from a mask of the n ids instead of a sort."""
+    used = np.zeros(n, dtype=bool)
+    used[ids.ravel()] = True
+    return np.flatnonzero(used), (np.cumsum(used) - 1)[ids]
