@@ -4,8 +4,9 @@
     python benchmarks/commands.py --tree /path/to/old --tree .      # before/after, interleaved
 
 Every command runs in a fresh interpreter (imports included), `--repeat` times per tree, the trees
-interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
-for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
+interleaved so machine noise hits them alike; the median wall time is printed with frames/s, the
+median CPU time (user + system, all threads; less sensitive to other work on the machine than the
+wall time) and, for two or more trees, the ratio of each tree's wall time to the first one's. A chart is computed once
 per input and tree and passed to every pack with --chart, as a user coding one
 sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow, horse-gallop and crane from ../shared/data (skipped when absent)
 and the bundled sphere sample. The files each tree writes are compared byte for byte. The
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -58,25 +60,35 @@ def inputs() -> list[tuple[str, str]]:
     return found
 
 
-def run(tree: Path, command: str) -> float:
+def cpu_of_children() -> float:
+    """User + system CPU seconds of the finished child processes so far."""
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
+def run(tree: Path, command: str, cpu: list | None = None) -> float:
     """Wall seconds of one `gvb ...` command run with tree's package first on the path (or of the
     bundled ffmpeg alone, for an `ffmpeg ...` command: the same for every tree)."""
     argv = command.split()
     if argv[0] == "ffmpeg":
         import imageio_ffmpeg
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_of_children()
         subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", *argv[1:]], check=True)
+        if cpu is not None:
+            cpu.append(cpu_of_children() - c0)
         return time.perf_counter() - t0
     assert argv[0] == "gvb"
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_of_children()
     quiet = ["-q"] if argv[1] in ("pack", "unpack") else []
     # -P: the working folder does not go before PYTHONPATH, so the tree's package is the one imported
     proc = subprocess.run([sys.executable, "-P", "-c", code, *argv[1:], *quiet], env=env, capture_output=True,
                           text=True)
     seconds = time.perf_counter() - t0
+    if cpu is not None:
+        cpu.append(cpu_of_children() - c0)
     if proc.returncode != 0:
         raise SystemExit(f"{tree}: {command} failed: {proc.stderr.strip().splitlines()[-1:]}")
     return seconds
@@ -112,12 +124,13 @@ def main() -> int:
             jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
             for label, cmd, src in jobs:
                 times: list[list[float]] = [[] for _ in trees]
+                cpus: list[list[float]] = [[] for _ in trees]
                 for r in range(1 if src is None and args.unpack_only else args.repeat):
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
                         times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out, "size": args.size,
-                                                                "file": file})))
+                                                                "file": file}), cpus[k]))
                         if src is None:
                             written[(k, label)] = out + ".mkv"
                 medians = [statistics.median(t) for t in times]
@@ -126,7 +139,8 @@ def main() -> int:
                 if src is None and len(trees) > 1:
                     hashes = {digest(written[(k, label)]) for k in range(len(trees))}
                     same = "  files identical" if len(hashes) == 1 else "  FILES DIFFER"
-                cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s"
+                cpu = [statistics.median(c) for c in cpus]
+                cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s cpu {cpu[k]:5.2f} s"
                                   + ("" if k == 0 else f" {m / medians[0]:5.2f}x") for k, m in enumerate(medians))
                 if src is None and args.unpack_only:
                     cells = "(one run each, not timed)"

@@ -14,16 +14,22 @@ functions (so the same script measures any checkout):
   the decoded residual;
 - dequantize: clip to the code range and map to model units (float64);
 - seam closing: every seam group set to its mean;
-- mesh output: the grid mesh's vertices of every frame, stacked and written as npz (float32).
+- mesh output: the grid mesh's vertices of every frame, stacked and written as npz (float32);
+- fused (one step): where the checkout has it (gim/seams.py closed_vertices), dequantization,
+  seam closing and the mesh's vertices in one step per frame, from the codes (what unpack runs
+  instead of the three stages before; "-" where it does not).
 
-Then the whole command (a fresh interpreter: `gvb unpack FILE -o OUT.npz --format npz -q`), the
-median of --repeat runs, the trees interleaved. Stage times are the median of --repeat passes.
+Stage times are CPU seconds (time.process_time: the machine is shared, wall time is noisier), the
+median of --repeat passes. Then the whole command (a fresh interpreter: `gvb unpack FILE -o OUT.npz
+--format npz -q`): median wall seconds, frames/s and CPU seconds (all threads and ffmpeg), the trees
+interleaved.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -33,7 +39,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-STAGES = ("imports", "decode", "inverse prediction", "dequantize", "seam closing", "mesh output")
+STAGES = ("imports", "decode", "inverse prediction", "dequantize", "seam closing", "mesh output",
+          "fused (one step)")
 
 # what `gvb unpack --format npz` imports before it decodes (cli, the unpack pipeline, the writers)
 IMPORTS = ("import geovideo_bridge.cli, geovideo_bridge.pipeline.unpack, geovideo_bridge.formats.npz; "
@@ -41,11 +48,11 @@ IMPORTS = ("import geovideo_bridge.cli, geovideo_bridge.pipeline.unpack, geovide
 
 
 def import_seconds() -> float:
-    """Seconds to import the unpack command's modules in a fresh interpreter, beyond numpy's."""
-    def wall(code: str) -> float:
-        t0 = time.perf_counter()
+    """CPU seconds to import the unpack command's modules in a fresh interpreter, beyond numpy's."""
+    def wall(code: str) -> float:  # CPU seconds of the interpreter
+        c0 = _children_cpu()
         subprocess.run([sys.executable, "-P", "-c", code], check=True, env=os.environ.copy())
-        return time.perf_counter() - t0
+        return _children_cpu() - c0
 
     base = wall("import numpy")
     return max(wall("import numpy; " + IMPORTS) - base, 0.0)
@@ -68,15 +75,15 @@ def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
     size, order, types, coding = sb.image.size, sb.coding.order, sb.frame_types, sb.coding
     out: dict[str, float] = {}
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     if isinstance(codec, FrameCodec):
         payloads = [codec.decode(b, size, types[f] != "I", path) for f, b in zip(order, file.track.blocks(0, None))]
     else:
         payloads = [codec.from_samples(x, size).astype(np.float64, order="C") - (0 if types[f] == "I" else RESIDUAL_OFFSET)
                     for f, x in zip(order, file.track.samples(0, None, codec.pix_fmt, *codec.picture(size)))]
-    out["decode"] = time.perf_counter() - t0
+    out["decode"] = time.process_time() - t0
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     recon: dict[int, np.ndarray] = {}
     for f, payload in zip(order, payloads):
         if types[f] != "I":
@@ -84,37 +91,54 @@ def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
             maps = [coding.transforms[f][12 * k:12 * (k + 1)] for k in range(len(spec.refs))]
             payload = np.rint(predict(spec, recon, maps, coding.affine_bits)) + payload
         recon[f] = payload  # every frame kept: the stage's memory is not the point here
-    out["inverse prediction"] = time.perf_counter() - t0
+    out["inverse prediction"] = time.process_time() - t0
     codes = [recon[t] for t in range(sb.frames)]
     del payloads, recon
 
     q = sb.quantization
     top = (1 << q.bits) - 1
-    t0 = time.perf_counter()
+    grid = file_grid_mesh(sb)
+    out["fused (one step)"] = float("nan")
+    try:
+        from geovideo_bridge.gim.seams import closed_vertices
+    except ImportError:
+        pass
+    else:
+        read = closed_vertices(sb.seams.groups, grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits)
+        t0 = time.process_time()
+        for c in codes:
+            read(c)
+        out["fused (one step)"] = time.process_time() - t0
+    t0 = time.process_time()
     images = [dequantize(np.clip(c, 0, top), q.bbox_min, q.bbox_max, q.bits) for c in codes]
-    out["dequantize"] = time.perf_counter() - t0
+    out["dequantize"] = time.process_time() - t0
     del codes
 
     close = seam_closer(sb.seams.groups)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     images = [close(image) for image in images]
-    out["seam closing"] = time.perf_counter() - t0
+    out["seam closing"] = time.process_time() - t0
 
-    grid = file_grid_mesh(sb)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     positions = np.stack([image.reshape(-1, 3)[grid.vertex_pixels] for image in images])
     write_npz(Path(out_dir) / "stages.npz", grid.faces, positions, grid.uv, grid.faces_uv, sb.fps)
-    out["mesh output"] = time.perf_counter() - t0
+    out["mesh output"] = time.process_time() - t0
     return out
 
 
-def command_seconds(tree: Path, path: str, out: str) -> float:
+def command_seconds(tree: Path, path: str, out: str) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of all its threads) of `gvb unpack path -o out --format npz`."""
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu()
     subprocess.run([sys.executable, "-P", "-c", code, "unpack", path, "-o", out, "--format", "npz", "-q", "--force"],
                    env=env, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu() - c0
+
+
+def _children_cpu() -> float:
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
 
 
 def child(path: str, out_dir: str) -> None:
@@ -155,11 +179,14 @@ def main() -> int:
             print(name)
             for s, stage in enumerate(STAGES):
                 meds = [statistics.median(r[s] for r in stages[k]) for k in range(len(trees))]
-                print(f"  {stage:<20}" + "  ".join(f"[{k}] {m:6.3f}" + ("" if k == 0 else f" {m / max(meds[0], 1e-9):5.2f}x")
-                                                  for k, m in enumerate(meds)))
-            meds = [statistics.median(w) for w in whole]
+                print(f"  {stage:<20}" + "  ".join(
+                    ("   -  " if m != m else f"[{k}] {m:6.3f}") + ("" if k == 0 or m != m or meds[0] != meds[0]
+                                                                 else f" {m / max(meds[0], 1e-9):5.2f}x")
+                    for k, m in enumerate(meds)))
+            meds = [statistics.median(w for w, _ in runs) for runs in whole]
+            cpu = [statistics.median(c for _, c in runs) for runs in whole]
             print(f"  {'whole command':<20}" + "  ".join(
-                f"[{k}] {m:6.3f} {sb.frames / m:6.1f} f/s" + ("" if k == 0 else f" {m / meds[0]:5.2f}x")
+                f"[{k}] {m:6.3f} {sb.frames / m:6.1f} f/s cpu {cpu[k]:5.2f}" + ("" if k == 0 else f" {m / meds[0]:5.2f}x")
                 for k, m in enumerate(meds)), flush=True)
     return 0
 
