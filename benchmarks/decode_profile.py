@@ -21,8 +21,9 @@ functions (so the same script measures any checkout):
 
 Stage times are CPU seconds (time.process_time: the machine is shared, wall time is noisier), the
 median of --repeat passes. Then the whole command (a fresh interpreter: `gvb unpack FILE -o OUT.npz
---format npz -q`): median wall seconds, frames/s and CPU seconds (all threads and ffmpeg), the trees
-interleaved.
+--format npz -q`, and at each of --levels): median wall seconds, frames/s and CPU seconds (all
+threads and ffmpeg), the trees interleaved; for a file of a stream codec also the bundled ffmpeg
+alone decoding it to null, in the same rounds.
 """
 
 from __future__ import annotations
@@ -126,13 +127,24 @@ def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
     return out
 
 
-def command_seconds(tree: Path, path: str, out: str) -> tuple[float, float]:
-    """(wall seconds, CPU seconds of all its threads) of `gvb unpack path -o out --format npz`."""
+def command_seconds(tree: Path, path: str, out: str, level: int = 0) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of all its threads) of `gvb unpack path -o out --format npz
+    --level level`."""
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0, c0 = time.perf_counter(), _children_cpu()
-    subprocess.run([sys.executable, "-P", "-c", code, "unpack", path, "-o", out, "--format", "npz", "-q", "--force"],
-                   env=env, check=True, capture_output=True)
+    subprocess.run([sys.executable, "-P", "-c", code, "unpack", path, "-o", out, "--format", "npz", "-q", "--force",
+                    "--level", str(level)], env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0, _children_cpu() - c0
+
+
+def ffmpeg_seconds(path: str) -> tuple[float, float]:
+    """(wall, CPU) seconds of the bundled ffmpeg alone decoding the file's video track to null."""
+    import imageio_ffmpeg
+
+    t0, c0 = time.perf_counter(), _children_cpu()
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-i", path, "-f", "null",
+                    "-"], check=True)
     return time.perf_counter() - t0, _children_cpu() - c0
 
 
@@ -152,6 +164,8 @@ def main() -> int:
     ap.add_argument("files", nargs="+")
     ap.add_argument("--tree", action="append", type=Path, help="checkout to profile (repeatable; default this one)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--levels", type=int, nargs="*", default=[], help="also time the whole command at these levels")
+    ap.add_argument("--no-stages", action="store_true", help="time the whole commands only")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -167,27 +181,40 @@ def main() -> int:
 
             sb = read_header(path)
             stages = [[] for _ in trees]
-            whole = [[] for _ in trees]
+            levels = [0] + [v for v in args.levels if v != 0]
+            whole = {(v, k): [] for v in levels for k in range(len(trees))}
+            stream = sb.codec.name not in ("wavelet", "j2k", "exr")
+            ffmpeg = []
             for _ in range(args.repeat):
                 for k, tree in enumerate(trees):
                     env = {**os.environ, "PYTHONPATH": str(tree)}
-                    line = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), path, "--child"],
-                                          env=env, check=True, capture_output=True, text=True).stdout
-                    stages[k].append([float(x) for x in line.split()])
-                    whole[k].append(command_seconds(tree, path, f"{tmp}/out-{k}.npz"))
+                    if not args.no_stages:
+                        line = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), path, "--child"],
+                                              env=env, check=True, capture_output=True, text=True).stdout
+                        stages[k].append([float(x) for x in line.split()])
+                    for v in levels:
+                        whole[(v, k)].append(command_seconds(tree, path, f"{tmp}/out-{k}.npz", v))
+                    if stream:
+                        ffmpeg.append(ffmpeg_seconds(path))
             name = f"{Path(path).name} ({sb.codec.preset or sb.codec.name}, {sb.frames} frames, {sb.image.size})"
             print(name)
-            for s, stage in enumerate(STAGES):
+            for s, stage in enumerate(STAGES if not args.no_stages else ()):
                 meds = [statistics.median(r[s] for r in stages[k]) for k in range(len(trees))]
                 print(f"  {stage:<20}" + "  ".join(
                     ("   -  " if m != m else f"[{k}] {m:6.3f}") + ("" if k == 0 or m != m or meds[0] != meds[0]
                                                                  else f" {m / max(meds[0], 1e-9):5.2f}x")
                     for k, m in enumerate(meds)))
-            meds = [statistics.median(w for w, _ in runs) for runs in whole]
-            cpu = [statistics.median(c for _, c in runs) for runs in whole]
-            print(f"  {'whole command':<20}" + "  ".join(
-                f"[{k}] {m:6.3f} {sb.frames / m:6.1f} f/s cpu {cpu[k]:5.2f}" + ("" if k == 0 else f" {m / meds[0]:5.2f}x")
-                for k, m in enumerate(meds)), flush=True)
+            for v in levels:
+                meds = [statistics.median(w for w, _ in whole[(v, k)]) for k in range(len(trees))]
+                cpu = [statistics.median(c for _, c in whole[(v, k)]) for k in range(len(trees))]
+                label = "whole command" + (f" -l {v}" if v else "")
+                print(f"  {label:<20}" + "  ".join(
+                    f"[{k}] {m:6.3f} {sb.frames / m:6.1f} f/s cpu {cpu[k]:5.2f}" + ("" if k == 0 else f" {m / meds[0]:5.2f}x")
+                    for k, m in enumerate(meds)), flush=True)
+            if ffmpeg:
+                m, c = statistics.median(w for w, _ in ffmpeg), statistics.median(c for _, c in ffmpeg)
+                print(f"  {'ffmpeg alone, null':<20}    {m:6.3f} {sb.frames / m:6.1f} f/s cpu {c:5.2f} (the bundled binary, "
+                      "interleaved with the unpacks)", flush=True)
     return 0
 
 
