@@ -33,10 +33,9 @@ def to_bits(codes16: np.ndarray, bits: int) -> np.ndarray:
 
 
 def from_bits(codes: np.ndarray, bits: int) -> np.ndarray:
-    """b-bit codes -> 16-bit code units round(c * 65535 / M), uint16 (values > M clip), in the
-    memory layout of ``codes`` (a decoder's channel planes stay planes)."""
+    """b-bit codes -> 16-bit code units round(c * 65535 / M), uint16 (values > M clip)."""
     top = (1 << bits) - 1
-    c = np.minimum(np.asarray(codes).astype(np.uint32, order="K"), top)
+    c = np.minimum(np.asarray(codes).astype(np.uint32, order="C"), top)
     return ((c * _MAX16 + top // 2) // top).astype(np.uint16)
 
 
