@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from ..chart.boundary import perimeter_pixels
-from ..chart.chart import Chart, side_scale
+
+if TYPE_CHECKING:
+    from ..chart.chart import Chart
 
 
 def segment_pixels(chart: Chart, size: int, s: int, reverse: bool = False) -> np.ndarray:
     """Flat pixel ids (length * scale + 1,) of segment s of chart drawn at side `size`, from its
     first vertex to its last (reverse: from the last)."""
+    from ..chart.chart import side_scale  # the chart stage: pack's, not unpack's (seam_closer)
+
     n_perim, scale = 4 * (size - 1), side_scale(chart, size)
     seg = chart.segments[s]
     k = np.arange(seg.length * scale + 1)
@@ -37,6 +39,9 @@ def mate_pairs(chart: Chart, size: int) -> tuple[np.ndarray, np.ndarray]:
 
 def pair_groups(a: np.ndarray, b: np.ndarray, n_pixels: int) -> list[list[int]]:
     """Groups of >= 2 pixel ids joined by the pairs (a[i], b[i]) (chains merge), sorted."""
+    import scipy.sparse as sp  # scipy: pack's, not unpack's
+    from scipy.sparse.csgraph import connected_components
+
     if not len(a):
         return []
     graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n_pixels, n_pixels))
@@ -59,6 +64,8 @@ def seam_groups(chart: Chart, size: int) -> list[list[int]]:
 
 def cut_nodes(chart: Chart, size: int) -> list[dict]:
     """Each cut-node's original vertex id and the flat pixel ids where it sits on the perimeter."""
+    from ..chart.chart import side_scale
+
     pix, scale = perimeter_pixels(size), side_scale(chart, size)
     nodes: dict[int, list[int]] = {}
     for seg in chart.segments:
@@ -82,3 +89,54 @@ def seam_closer(groups: Sequence[Sequence[int]]):
         return flat.reshape(image.shape)
 
     return close
+
+
+def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi, bits: int):
+    """Dequantization and seam closing in one step, on the pixels a mesh reads only.
+
+    Returns a function: codes (N, N, 3) (any memory layout) -> float64 (M, 3) positions of the
+    flat pixel ids ``pixels`` (M,), bit for bit
+    ``seam_closer(groups)(dequantize(clip(codes, 0, 2^bits - 1), lo, hi, bits)).reshape(-1, 3)[pixels]``:
+    every step is elementwise, so it runs on the gathered pixels and the seam groups' members
+    alone (the group sums add the members in the same order), one channel plane at a time."""
+    from .quantize import dequantize_terms
+
+    pixels = np.asarray(pixels, dtype=np.intp)
+    top = (1 << bits) - 1
+    base, inv = dequantize_terms(lo, hi, bits)
+    m = len(pixels)
+    if groups:
+        members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
+        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+        count = np.bincount(label, minlength=len(groups))
+        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
+        group_of[members] = label  # a pixel in several groups takes the last, as seam_closer's assignment does
+        where = group_of[pixels]
+        seam_rows = np.flatnonzero(where >= 0)
+        seam_group = where[seam_rows]
+        wanted = np.concatenate([pixels, members])
+    else:
+        wanted = pixels
+
+    def vertices(codes: np.ndarray) -> np.ndarray:
+        planes = gather_planes(codes, wanted)                                # (3, len(wanted)) float64
+        np.clip(planes, 0, top, out=planes)
+        for c in range(3):
+            planes[c] *= inv[c]
+            planes[c] += base[c]                                             # lo + code * inv
+            if groups:
+                mean = np.bincount(label, planes[c, m:], len(groups)) / count
+                planes[c, seam_rows] = mean[seam_group]
+        return planes[:, :m].T
+
+    return vertices
+
+
+def gather_planes(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """float64 (C, K): image (N, N, C) at flat pixel ids (K,) (intp), channel by channel, from
+    channel planes in memory (a planar decoder's output) or interleaved channels alike."""
+    planes = image.transpose(2, 0, 1)
+    if planes.flags.c_contiguous:
+        return np.take(planes.reshape(planes.shape[0], -1), pixels, axis=1).astype(np.float64, copy=False)
+    flat = image.reshape(-1, image.shape[-1])  # a copy unless the pixels are contiguous
+    return np.ascontiguousarray(np.take(flat, pixels, axis=0).T, dtype=np.float64)
