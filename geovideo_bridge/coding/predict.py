@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..gim.atlas import nearest_chart_pixel
 
 CENTRE = 32768.0  # code units: u = (code - CENTRE) / CENTRE
 MAP_BITS = 96.0  # what a chart's own map is taken to cost: 12 coefficients of 8 bits
@@ -128,6 +127,8 @@ class Regions:
 def chart_regions(size: int, rects: np.ndarray) -> Regions:
     """The regions of one map per chart of an atlas of rects (K, 3) in an N x N image."""
     rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
+    from ..gim.atlas import nearest_chart_pixel  # scipy: only for files with several charts
+
     return Regions(rects=rects, source=nearest_chart_pixel(size, rects))
 
 

@@ -31,7 +31,6 @@ import numpy as np
 from ..animation import Animation, Material
 from ..chart.chart import Chart, side_scale
 from ..errors import GvbError
-from ..formats.texture import material_image
 
 ATTACHMENT = "gvb-connectivity.bin"
 SOURCE_TEXTURE = "gvb-source-texture"  # + .png or .jpg: the input's own texture file (-K: material K's)
@@ -107,6 +106,8 @@ def attachments(source: Animation, places: np.ndarray, size: int) -> tuple[list[
                     face_materials=source.face_materials if several else None)
     files, listed = [(ATTACHMENT, MIME, encode(orig, size))], {"connectivity": ATTACHMENT}
     own = source.materials if several else (Material(source.material, source.texture, source.texture_file),)
+    from ..formats.texture import material_image  # PIL: pack's, not unpack's
+
     for k, material in enumerate(own):
         image = material_image(material)
         if image is not None:
