@@ -158,7 +158,7 @@ def test_sideband_atlas_is_checked(tmp_path):
     path = tmp_path / "x.mkv"
     sb = pack(moving_parts(PARTS["two closed"]()), path, size=65).sideband
     a, b = sb.atlas.charts
-    assert check(sb, path, CODECS) is sb
+    assert check(sb, path, CODECS) == sb  # the same sideband (its version: the one it is written as)
     overlapping = dataclasses.replace(sb, atlas=dataclasses.replace(sb.atlas, charts=(b, a, a)))
     with pytest.raises(GvbError, match="overlaps an earlier chart"):
         check(overlapping, path, CODECS)
