@@ -69,9 +69,11 @@ def _describe_chart(info: dict, seconds: float | None = None) -> str:
 
 
 def _overrides(args) -> dict:
-    """pack's coding overrides given on the command line (gop, bframes, iframes_only, bpv, quality)."""
+    """pack's coding overrides given on the command line (gop, bframes, iframes_only, bpv, quality,
+    a temporal transform's segment and components)."""
     given = {"gop": args.gop, "bframes": args.bframes, "iframes_only": args.iframes_only, "bpv": args.bpv,
-             "quality": args.quality}
+             "quality": args.quality, "segment": getattr(args, "segment", None),
+             "components": getattr(args, "components", None)}
     return {k: v for k, v in given.items() if v is not None}
 
 
@@ -266,6 +268,8 @@ def cmd_info(args) -> int:
            f"{' ...' if info['atlas']['charts'] > 12 else ''}"] if info["atlas"]["charts"] > 1 else []),
         f"bounding box: {info['quantization']['bbox_min']} .. {info['quantization']['bbox_max']}",
     ]
+    if info["temporal"]:
+        lines.insert(4, f"transform:   {_describe_temporal(info['temporal'])}")
     if c:
         every = c.get("stretch_all_frames", {})
         lines.append(f"chart:       cut {c.get('cut')} ({c.get('cut_steps')} growth steps, {c.get('cut_edges')} cut edges), "
@@ -284,6 +288,15 @@ def cmd_info(args) -> int:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
     print("\n".join(lines))
     return 0
+
+
+def _describe_temporal(t: dict) -> str:
+    """'pca over time, 2 segments (at most 120 frames: 0, 88), k = 41, 39 basis images'."""
+    n = len(t["segments"])
+    starts = ", ".join(map(str, t["segments"][:8])) + (" ..." if n > 8 else "")
+    ks = ", ".join(map(str, t["components"][:8])) + (" ..." if n > 8 else "")
+    return (f"{t['transform']} over time, {n} segment{'s' if n > 1 else ''} (at most {t['segment']} frames, "
+            f"starting at {starts}), k = {ks} basis images")
 
 
 def _sideband_bytes(b: dict, file_bytes: int) -> str:
@@ -430,6 +443,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--gop", type=int, help="I-frame every N frames (P/B frames between; overrides the preset)")
         sp_.add_argument("--bframes", type=int, help="B-frames between two anchors")
         sp_.add_argument("--iframes-only", action="store_true", help="no prediction: every frame an I-frame")
+        sp_.add_argument("--segment", type=_whole, metavar="W",
+                         help="temporal-transform presets (wavelet-pca): at most W frames a segment (default: the "
+                              "whole sequence while it fits 256 MiB of frames)")
+        sp_.add_argument("--components", type=_whole, metavar="K",
+                         help="temporal-transform presets: K basis images a segment (default: chosen from the step)")
         sp_.add_argument("--bpv", type=float, help="target bits per vertex for the whole file (lossy presets)")
         sp_.add_argument("--quality", type=float, help="the codec's quality knob (wavelet step, x265/AV1 crf, ...)")
         sp_.add_argument("--chart", help="reuse a chart saved by gvb chart")

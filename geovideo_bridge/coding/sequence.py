@@ -24,32 +24,40 @@ import numpy as np
 from ..errors import GvbError
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from .predict import FrameSpec, choose_maps, gop_structure, predict
+from . import temporal
 
 
 @dataclass(frozen=True)
 class Plan:
-    """How to code: frame structure, affine map precision, codec options (quality included)."""
+    """How to code: frame structure, affine map precision, codec options (quality included), or a
+    temporal transform instead of the frame structure (coding/temporal.py)."""
 
     gop: int = 1
     bframes: int = 0
     affine_bits: int = 11
     lossless: bool = False
     options: dict = field(default_factory=dict)
+    temporal: temporal.TemporalPlan | None = None
 
 
 @dataclass
 class Coded:
     """The result of encode_sequence: frames in coding order, the quantized affine maps of each
     predicted frame (12 per reference) and the coded track: one block per frame (a frame codec)
-    or a video-only Matroska file (a stream codec), whose residual frames carry RESIDUAL_OFFSET."""
+    or a video-only Matroska file (a stream codec), whose residual frames carry RESIDUAL_OFFSET.
+    transform: what a temporal transform coded (segments, components; None for the frame structure)."""
 
     specs: list[FrameSpec]
     maps: dict[int, list[int]]
     track: list[bytes] | Path
+    transform: temporal.TemporalCoded | None = None
 
     @property
     def keyframes(self) -> list[bool]:
-        """Per stored frame, in coding order: an I-frame (which the track indexes)."""
+        """Per stored frame, in coding order: an I-frame (which the track indexes), or with a
+        temporal transform the first frame of a segment."""
+        if self.transform is not None:
+            return self.transform.keys
         return [s.kind == "I" for s in self.specs]
 
 
@@ -94,6 +102,11 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
     must reproduce bit for bit). codes_of must be safe to call from two threads.
     """
+    if plan.temporal is not None:
+        coded = temporal.encode(codes_of, n_frames, size, codec, plan.options, plan.temporal, plan.lossless,
+                                progress, recon_out)
+        return Coded(specs=[FrameSpec(t, "I") for t in range(n_frames)], maps={}, track=coded.blocks,
+                     transform=coded)
     specs = structure(n_frames, codec, plan)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
@@ -175,8 +188,11 @@ def decode_track(codec: Codec, track, sideband, path,
 
     track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
     ``samples(first, stop, pix_fmt, width, height)`` (uint16 at the codec's depth, of its
-    ``picture(size)``); stop None: to the end.
+    ``picture(size)``); stop None: to the end. A temporal transform's segments: coding/temporal.py.
     """
+    if sideband.temporal is not None:
+        yield from temporal.decode(codec, track, sideband, path, wanted)
+        return
     size = sideband.image.size
     order, types = sideband.coding.order, sideband.frame_types
     first, stop = stored_span(sideband, frames_needed(sideband, range(sideband.frames) if wanted is None

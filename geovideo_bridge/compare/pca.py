@@ -37,79 +37,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..coding.symbols import U32, ByteReader, best_order, decode_symbols, encode_symbols, time_codes, time_residuals
+
 LAYOUTS = ("shapes", "trajectories")
 HEADER = struct.Struct("<4sBIIIIId")  # magic, layout, T, V, F, k, roots, q
-STREAM = struct.Struct("<iiffI")  # lo, hi, P(0), mean |x| of the nonzeros, ANS words
 COMP = struct.Struct("<fB")  # time step, delta order
-U32 = struct.Struct("<I")
-MAX_ALPHABET = 1 << 20  # wider residual ranges are stored as lzma'd int32 instead
-
-
-# ---------------------------------------------------------------- entropy coding
-
-def _model(lo: int, hi: int, p0: float, mu: float):
-    """constriction Categorical over lo..hi: P(0) = p0, P(x) = (1 - p0)/2 (1 - th) th^(|x| - 1)."""
-    import constriction
-
-    x = np.abs(np.arange(lo, hi + 1, dtype=np.float64))
-    th = min(max(1.0 - 1.0 / max(float(mu), 1.0), 1e-9), 1.0 - 1e-9)
-    pm = np.where(x == 0, p0, 0.5 * (1.0 - p0) * (1.0 - th) * np.exp((x - 1) * np.log(th)))
-    return constriction.stream.model.Categorical(np.maximum(pm, 1e-12), perfect=False)
-
-
-def encode_symbols(x: np.ndarray) -> bytes:
-    """Integer residuals (any shape) as one stream: b"\\0" if all zero, else a flag byte, then an
-    ANS stream with its model's parameters (flag 1) or lzma of int32 for very wide ranges (flag 2)."""
-    import constriction
-
-    x = np.asarray(x, np.int64).ravel()
-    if not x.any():
-        return b"\0"
-    lo, hi = int(x.min()), int(x.max())
-    if hi - lo >= MAX_ALPHABET:
-        data = lzma.compress(x.astype("<i4").tobytes(), preset=9)
-        return b"\2" + U32.pack(len(data)) + data
-    nz = x != 0
-    p0, mu = np.float32(1.0 - nz.mean()), np.float32(np.abs(x[nz]).mean())
-    coder = constriction.stream.stack.AnsCoder()
-    coder.encode_reverse((x - lo).astype(np.int32), _model(lo, hi, float(p0), float(mu)))
-    words = coder.get_compressed().astype("<u4")
-    return b"\1" + STREAM.pack(lo, hi, p0, mu, len(words)) + words.tobytes()
-
-
-def decode_symbols(reader: "ByteReader", n: int) -> np.ndarray:
-    """(n,) int64 from an encode_symbols stream."""
-    import constriction
-
-    flag = reader.take(1)
-    if flag == b"\0":
-        return np.zeros(n, np.int64)
-    if flag == b"\2":
-        return np.frombuffer(lzma.decompress(reader.take(U32.unpack(reader.take(4))[0])), "<i4").astype(np.int64)
-    if flag != b"\1":
-        raise ValueError("corrupted PCA stream")
-    lo, hi, p0, mu, nwords = STREAM.unpack(reader.take(STREAM.size))
-    words = np.frombuffer(reader.take(4 * nwords), "<u4").astype(np.uint32)
-    coder = constriction.stream.stack.AnsCoder(words)
-    return coder.decode(_model(lo, hi, p0, mu), n).astype(np.int64) + lo
-
-
-class ByteReader:
-    """Reads a byte string front to back (the baselines' streams); ValueError when it runs out."""
-
-    def __init__(self, data: bytes):
-        self.data, self.pos = data, 0
-
-    def take(self, n: int) -> bytes:
-        if self.pos + n > len(self.data):
-            raise ValueError("truncated baseline stream")
-        out = self.data[self.pos:self.pos + n]
-        self.pos += n
-        return out
-
-    def chunk(self) -> bytes:
-        """A block written as a u32 length, then the bytes."""
-        return self.take(struct.unpack("<I", self.take(4))[0])
 
 
 # ---------------------------------------------------------------- connectivity
@@ -256,21 +188,6 @@ def factor(positions: np.ndarray, layout: int) -> Factors:
     return Factors(layout, mean, u * s, vt, s)
 
 
-def _time_residuals(codes: np.ndarray, order: int) -> np.ndarray:
-    """(ct, T) codes -> residuals of order 1 (c[t] - c[t-1]) or 2 (c[t] - 2 c[t-1] + c[t-2])."""
-    out = codes
-    for _ in range(order):
-        out = np.diff(out, axis=1, prepend=0)
-    return out
-
-
-def _time_codes(res: np.ndarray, order: int) -> np.ndarray:
-    out = res
-    for _ in range(order):
-        out = np.cumsum(out, axis=1)
-    return out
-
-
 @dataclass
 class Encoded:
     """One (layout, q) encoding of every component up to k_max: the pieces and their figures.
@@ -306,8 +223,8 @@ def encode_components(f: Factors, faces: bytes, pred: MeshPredictor, t: int, q: 
         mres = pred.residuals(mcodes.reshape(v, cs))
         mean_bytes = mres[pred.roots].astype("<i4").tobytes() + encode_symbols(np.delete(mres, pred.roots, 0))
     else:
-        order = _best_order(mcodes.reshape(ct, t))
-        mean_bytes = bytes([order]) + encode_symbols(_time_residuals(mcodes.reshape(ct, t), order))
+        order = best_order(mcodes.reshape(ct, t))
+        mean_bytes = bytes([order]) + encode_symbols(time_residuals(mcodes.reshape(ct, t), order))
     mean_error = float(((mcodes * mstep - f.mean) ** 2).sum() * (t if f.layout == 0 else v))
     prefix = faces + mean_bytes
     size, chunks, errors = len(prefix) + HEADER.size, [], []
@@ -323,10 +240,10 @@ def encode_components(f: Factors, faces: bytes, pred: MeshPredictor, t: int, q: 
                 break  # the mesh side quantizes to nothing: so do (almost) all the smaller components
             step = np.float32(q / f.s[i])
             bcodes = np.rint(f.b[i] / float(step)).astype(np.int64).reshape(ct, t)
-            order = _best_order(bcodes)
+            order = best_order(bcodes)
             r = res[:, :, i - first]
             chunk = (COMP.pack(step, order) + r[pred.roots].astype("<i4").tobytes()
-                     + encode_symbols(np.delete(r, pred.roots, 0)) + encode_symbols(_time_residuals(bcodes, order)))
+                     + encode_symbols(np.delete(r, pred.roots, 0)) + encode_symbols(time_residuals(bcodes, order)))
             a_hat, b_hat = codes[:, i - first] * q, bcodes.ravel() * float(step)
             errors.append(f.s[i] ** 2 + (a_hat @ a_hat) * (b_hat @ b_hat)
                           - 2 * (f.a[:, i] @ a_hat) * (f.b[i] @ b_hat))
@@ -340,11 +257,6 @@ def encode_components(f: Factors, faces: bytes, pred: MeshPredictor, t: int, q: 
     s2 = f.s ** 2
     tail = np.r_[np.cumsum(s2[::-1])[::-1], 0.0]
     return Encoded(f.layout, q, prefix, chunks, mean_error, np.array(errors), tail)
-
-
-def _best_order(codes: np.ndarray) -> int:
-    """1 or 2: the delta order with the smaller sum of absolute residuals."""
-    return min((1, 2), key=lambda o: np.abs(_time_residuals(codes, o)).sum())
 
 
 def assemble(enc: Encoded, t: int, v: int, n_faces: int, n_roots: int, k: int) -> bytes:
@@ -412,7 +324,7 @@ def decode(data: bytes) -> PcaStream:
         mean = (pred.codes(mres) * mstep).reshape(-1, 1)
     else:
         order = reader.take(1)[0]
-        mean = (_time_codes(decode_symbols(reader, ct * t).reshape(ct, t), order) * mstep).reshape(1, -1)
+        mean = (time_codes(decode_symbols(reader, ct * t).reshape(ct, t), order) * mstep).reshape(1, -1)
     res = np.zeros((v, cs, k), np.int64)
     b = np.empty((k, ct * t))
     for i in range(k):
@@ -420,7 +332,7 @@ def decode(data: bytes) -> PcaStream:
         r = np.zeros((v, cs), np.int64)
         mesh_residuals(r)
         res[:, :, i] = r
-        b[i] = _time_codes(decode_symbols(reader, ct * t).reshape(ct, t), order).ravel() * float(step)
+        b[i] = time_codes(decode_symbols(reader, ct * t).reshape(ct, t), order).ravel() * float(step)
     a = pred.codes(res.reshape(v, cs * k)).reshape(v * cs, k) * q
     return PcaStream(layout, faces, mean, a, b, t)
 

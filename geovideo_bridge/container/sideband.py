@@ -577,6 +577,46 @@ class Coding:
     transforms: tuple[tuple[int, ...], ...] = _packed(_TRANSFORMS)
 
 
+TEMPORAL_TRANSFORMS = ("pca",)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Temporal:
+    """A temporal transform over the frames (coding/temporal.py) instead of affine prediction:
+    the frames are cut into segments starting at ``segments`` (the first is 0; each at most
+    ``segment`` frames long); segment i holds a mean image and ``components[i]`` basis images,
+    coded by the frame codec, and its frames' coefficients, all in the block of its first frame
+    (the other frames' blocks are empty). Every frame is an I-frame with no references."""
+
+    transform: str
+    segment: int
+    segments: tuple[int, ...]
+    components: tuple[int, ...]
+
+
+def _temporal(v, name: str, ctx: _Context) -> Temporal:
+    """A temporal part: a known transform, segments starting at 0, increasing, inside the frames,
+    none longer than ``segment``, and per segment a component count below its length."""
+    _object(v, name, ctx)
+    transform = _str(_get(v, "transform", name), f"{name}.transform")
+    if transform not in TEMPORAL_TRANSFORMS:
+        raise _Bad(f"{name}.transform = {transform[:40]!r} is not one of {', '.join(TEMPORAL_TRANSFORMS)}")
+    frames = ctx.values["frames"]
+    segment = _int(_get(v, "segment", name), f"{name}.segment", 1, frames)
+    starts = _list(_get(v, "segments", name), f"{name}.segments", 1)
+    if len(starts) > frames:
+        raise _Bad(f"{name}.segments has {len(starts)} entries, more than the {frames} frames")
+    starts = [_int(x, f"{name}.segments[{i}]", 0, frames - 1) for i, x in enumerate(starts)]
+    ends = starts[1:] + [frames]
+    if starts[0] != 0 or any(b - a < 1 or b - a > segment for a, b in zip(starts, ends)):
+        raise _Bad(f"{name}.segments must start at 0 and increase by 1..{segment} frames up to {frames}")
+    ks = _list(_get(v, "components", name), f"{name}.components")
+    if len(ks) != len(starts):
+        raise _Bad(f"{name}.components has {len(ks)} entries, segments {len(starts)}")
+    ks = [_int(k, f"{name}.components[{i}]", 0, b - a) for i, (k, a, b) in enumerate(zip(ks, starts, ends))]
+    return Temporal(transform=transform, segment=segment, segments=tuple(starts), components=tuple(ks))
+
+
 def _frames(v, name: str, ctx: _Context) -> int:
     return _int(v, name, 1, ctx.limits.max_frames, " (raise the limit with --max-frames)")
 
@@ -585,6 +625,8 @@ def _frames(v, name: str, ctx: _Context) -> int:
 class Sideband:
     """A geometry video's sideband. frame_types: one letter (I, P, B) per display frame.
     atlas: the charts' places (several charts in one image; None: one chart filling the image).
+    temporal: the temporal transform the frames are coded with (None: each frame on its own or
+    affine-predicted, as frame_types and coding say).
     chart: the chart summary (informative: gvb info); attachments: role -> attachment file name.
     version: the format version it was read from (not compared, not written: files get FORMAT_VERSION)."""
 
@@ -601,6 +643,7 @@ class Sideband:
     chart: dict = _json(_chart, default_factory=dict)
     attachments: dict = _json(_attachments, default_factory=dict)
     coding: Coding = _nested(Coding)
+    temporal: Temporal | None = _json(_temporal, default=None, v2=True)
     version: int = field(default=FORMAT_VERSION, compare=False)
 
     @classmethod
@@ -744,6 +787,8 @@ def _relations(sb: Sideband) -> None:
             raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
                        f"{sb.atlas.levels}")
     _check_coding(sb.coding, sb.frame_types)
+    if sb.temporal is not None and sb.frame_types != "I" * sb.frames:
+        raise _Bad("a temporal transform's frames must all be I-frames (no references)")
 
 
 def _check_coding(c: Coding, types: str) -> None:

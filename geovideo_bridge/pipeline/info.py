@@ -13,7 +13,8 @@ from .unpack import levels_of, open_packed
 
 def file_info(path) -> dict:
     """What `gvb info` shows (plain JSON values): codec, size, frames, fps, bytes, bpv (per vertex
-    and, when they differ, per stored vertex), the sideband's bytes as stored and a summary of it."""
+    and, when they differ, per stored vertex), the sideband's bytes as stored and a summary of it
+    (with "temporal": the temporal transform, its segments and components, or None)."""
     file, sideband = open_packed(path)
     nbytes = os.path.getsize(path)
     header, arrays = file.sideband_parts()
@@ -43,6 +44,7 @@ def file_info(path) -> dict:
                               None if sideband.atlas is None else sideband.atlas.rects)
                    for k in range(levels_of(sideband) + 1)],
         "rates": frame_rates(sideband),
+        "temporal": plain.get("temporal"),
     }
 
 

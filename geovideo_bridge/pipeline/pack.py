@@ -18,8 +18,10 @@ from ..chart.io import load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.sequence import Coded, Plan, encode_sequence
+from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
-                                  Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
+                                  Quantization, Seams, Sideband, Temporal, check, encode_sideband, json_bytes,
+                                  to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
 from ..gim import original
@@ -93,14 +95,18 @@ def chart_summary(atlas: Atlas, anim: Animation) -> dict:
 
 def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
     """base with the frame types, coding order, references and affine maps of a coded sequence,
-    and the codec options it was coded with."""
+    the codec options it was coded with, and the temporal transform's segments if it has one."""
     n = base.frames
     types, refs = ["I"] * n, [()] * n
     for spec in coded.specs:
         types[spec.index], refs[spec.index] = spec.kind, tuple(spec.refs)
     coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, references=tuple(refs),
                     transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
-    return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options))
+    t = coded.transform
+    part = None if t is None else Temporal(transform=plan.temporal.transform, segment=t.segment,
+                                           segments=tuple(t.starts), components=tuple(t.components))
+    return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options),
+                   temporal=part)
 
 
 def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> dict:
@@ -134,9 +140,15 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
         options[quality_knob(settings["codec"]).option] = overrides["quality"]
     if overrides.get("iframes_only"):
         coding["gop"] = 1
+    transform = dict(settings.get("temporal", {}))
+    if transform:
+        transform.update({k: overrides[k] for k in ("segment", "components") if overrides.get(k) is not None})
+    elif overrides.get("segment") is not None or overrides.get("components") is not None:
+        raise GvbError(f"--segment and --components need a temporal-transform preset (such as wavelet-pca), "
+                       f"not {settings['name']}")
     return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
                 affine_bits=int(coding.get("affine_bits", 11)), lossless=bool(settings.get("lossless", False)),
-                options=options)
+                options=options, temporal=temporal_plan(transform))
 
 
 def prepare_input(anim: Animation, weld_tolerance: float | None, say: Callable[[str], None]) -> Prepared:
@@ -208,7 +220,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     changed them), or an atlas of the prepared mesh (gim/atlas.py build_atlas / single_atlas); else one is built with chart_options on a grid that leaves `levels`
     levels of detail (default: 65 coarsest, fewer when charts must stay >= 5 pixels there).
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
-    the knob is searched for). keep_connectivity stores the input's own layout (for unpack's
+    the knob is searched for), segment and components (a temporal transform's, coding/temporal.py). keep_connectivity stores the input's own layout (for unpack's
     original connectivity: its faces, each input vertex's place in the image through the weld map,
     corner UVs, colours, material name and texture file); None (the default) keeps it when the
     input has UVs or a texture, and says what it costs. A texture (anim.uv, faces_uv, texture) and

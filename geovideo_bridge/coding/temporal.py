@@ -1,0 +1,329 @@
+"""The temporal transform: principal components over time of the geometry images, each image
+coded by a frame codec (the wavelet coder at one step).
+
+A segment of T frames x_t (N, N, 3 codes, flattened to D = 3 N^2) is coded as a mean image m and
+k basis images b_j = (X - m)^T u_j / sqrt(T) (u_j the j-th eigenvector of the frames' Gram
+matrix: each basis is a principal component scaled by its singular value / sqrt(T), so that its
+coefficients c_tj = sqrt(T) u_tj have unit mean square and one codec step gives every basis the
+same share of the error: reverse water-filling; the codec's dead zone drops what is below it).
+The mean and the bases go through the frame codec (the mean as an image, the bases as signed
+residual images); the coefficients are then fitted by least squares to the *decoded* mean and
+bases (closed loop: they absorb part of the bases' coding error), quantized with one step in code
+units per sample (component j's step in c units is that over the rms of its decoded basis), and
+delta-coded over time (order 0, 1 or 2 per component) into one entropy-coded stream each.
+
+Frame t of a segment decodes as m^ + sum_j c^_tj b^_j (float64, in fixed batches of frames, the
+same operations in the encoder's reconstruction). Memory is bounded by one segment: its frames while
+encoding (float32, at most MEMORY_BOUND bytes unless ``segment`` asks for longer segments), its
+bases while decoding.
+
+Segment block (the block of the segment's first frame; the other frames' blocks are empty),
+little-endian, framed by coding/framing.py (magic b"GVT1", CRC-32):
+
+    u8       version (1)
+    u16      k, the number of basis images
+    u32      T, the frames of the segment
+    f32 x k  coefficient step of each component (c = integer x step)
+    u8 x k   delta order over time of each component's coefficients
+    chunk    the mean image's block (u32 length, bytes)
+    chunk    k times: a basis image's block
+    ...      k coefficient streams (coding/symbols.py), T integers each
+
+Lossless coding is refused: the bases and the coefficients are rounded.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from ..errors import GvbError
+from .codec import Codec, FrameCodec
+from .framing import frame_block, unframe_block
+from .symbols import ByteReader, best_order, chunk, decode_symbols, encode_symbols, time_codes, time_residuals
+
+MAGIC = b"GVT1"
+VERSION = 1
+HEAD = struct.Struct("<BHI")  # version, k, T
+MEMORY_BOUND = 256 << 20      # bytes of float32 frames one segment may hold while encoding
+CHUNK = 1 << 16               # columns of the frame matrix handled at once in float64
+BATCH = 16                    # frames reconstructed (and fitted) at once: one pass over the bases
+TRANSFORMS = ("pca",)
+
+
+@dataclass(frozen=True)
+class TemporalPlan:
+    """How the temporal transform codes: ``transform`` ("pca"); ``segment``: at most this many
+    frames a segment (0: the whole sequence while it fits MEMORY_BOUND, else the longest that
+    fits); ``components``: k per segment (0: every component whose rms is above ``keep`` times the
+    coding noise of the mean image, so that k follows the codec's step); ``coef_step``: the
+    coefficients' step in code units per sample, relative to that noise."""
+
+    transform: str = "pca"
+    segment: int = 0
+    components: int = 0
+    keep: float = 1.0
+    coef_step: float = 1.0
+
+
+def temporal_plan(table: dict | None) -> TemporalPlan | None:
+    """The TemporalPlan of a preset's [temporal] table (with overrides applied); None for none;
+    GvbError for an unknown transform or key, or a bad value."""
+    if not table:
+        return None
+    known = {"transform", "segment", "components", "keep", "coef_step"}
+    extra = sorted(set(table) - known)
+    if extra:
+        raise GvbError(f"temporal option {extra[0]!r} is unknown (known: {', '.join(sorted(known))})")
+    plan = TemporalPlan(**table)
+    if plan.transform not in TRANSFORMS:
+        raise GvbError(f"temporal transform {plan.transform!r} is unknown (known: {', '.join(TRANSFORMS)})")
+    for name in ("segment", "components"):
+        v = getattr(plan, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise GvbError(f"temporal option {name} = {v!r} must be a whole number >= 0 (0: chosen)")
+    for name in ("keep", "coef_step"):
+        v = getattr(plan, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e6:
+            raise GvbError(f"temporal option {name} = {v!r} must be a number > 0")
+    return plan
+
+
+def segment_starts(n_frames: int, size: int, segment: int = 0) -> list[int]:
+    """First frame of each segment: segments of at most ``segment`` frames (0: the most whose
+    float32 frames fit MEMORY_BOUND), as equal in length as they can be."""
+    longest = segment or max(2, MEMORY_BOUND // (4 * 3 * size * size))
+    count = -(-n_frames // longest)
+    return [round(i * n_frames / count) for i in range(count)]
+
+
+def segment_length(n_frames: int, size: int, segment: int = 0) -> int:
+    """The longest segment segment_starts allows (what the sideband records)."""
+    return min(n_frames, segment or max(2, MEMORY_BOUND // (4 * 3 * size * size)))
+
+
+# ---------------------------------------------------------------- the transform
+
+
+def frame_matrix(codes_of: Callable[[int], np.ndarray], frames: Iterable[int]) -> np.ndarray:
+    """(T, D) float32 of the frames' codes (N, N, 3) flattened (16-bit codes are exact in float32)."""
+    return np.stack([np.asarray(codes_of(t), np.float32).ravel() for t in frames])
+
+
+def _columns(x: np.ndarray, mean: np.ndarray) -> Iterator[tuple[slice, np.ndarray]]:
+    """(columns, float32 x - mean there) over CHUNK columns at a time."""
+    for c in range(0, x.shape[1], CHUNK):
+        cols = slice(c, c + CHUNK)
+        yield cols, x[:, cols] - mean[cols].astype(np.float32)
+
+
+def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean (D,) float64, eigenvalues (T,) descending, eigenvectors (T, T) as columns) of the
+    frames x (T, D = 3 N^2): the Gram matrix of x - mean on every other row and column of the
+    images (a quarter of the work; geometry images are smooth, and the coefficients are fitted to
+    the decoded bases afterwards), in float32 with float64 sums of the chunks; eigenvalues scaled
+    to the whole image."""
+    mean = x.mean(axis=0, dtype=np.float64)
+    sub = x.reshape(len(x), size, size, 3)[:, ::2, ::2].reshape(len(x), -1)
+    sub_mean = mean.reshape(size, size, 3)[::2, ::2].ravel()
+    gram = np.zeros((len(x), len(x)))
+    for _, xc in _columns(sub, sub_mean):
+        gram += (xc @ xc.T).astype(np.float64)
+    lam, u = np.linalg.eigh(gram)
+    return mean, np.maximum(lam[::-1], 0.0) * (x.shape[1] / sub.shape[1]), u[:, ::-1]
+
+
+def basis_images(x: np.ndarray, mean: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(k, D) float64 basis images (X - mean)^T u_j / sqrt(T) of the eigenvectors u (T, k)."""
+    out = np.empty((u.shape[1], x.shape[1]))
+    ut = u.T.astype(np.float32)
+    for cols, xc in _columns(x, mean):
+        out[:, cols] = ut @ xc
+    return out / math.sqrt(len(x))
+
+
+def fit_coefficients(x: np.ndarray, mean: np.ndarray, bases: np.ndarray) -> np.ndarray:
+    """(T, k) least-squares coefficients of the frames x (T, D) minus mean (D,) on bases (k, D)
+    (the projections in float32, the k x k system in float64)."""
+    if not len(bases):
+        return np.zeros((len(x), 0))
+    proj = np.empty((len(bases), len(x)))
+    b32, m32 = bases.astype(np.float32), mean.astype(np.float32)
+    for first in range(0, len(x), BATCH):
+        rows = slice(first, first + BATCH)
+        proj[:, rows] = b32 @ (x[rows] - m32).T
+    gram = bases @ bases.T
+    return np.linalg.lstsq(gram, proj, rcond=None)[0].T
+
+
+def component_count(eigenvalues: np.ndarray, n_samples: int, noise: float, keep: float, limit: int) -> int:
+    """How many components have an rms per sample (sqrt(eigenvalue / (T D)) of their basis image)
+    above keep x noise (code units), at most limit."""
+    t = len(eigenvalues)
+    rms = np.sqrt(eigenvalues / (t * n_samples))
+    return int(min(limit, np.count_nonzero(rms > keep * noise)))
+
+
+def quantize_coefficients(coef: np.ndarray, bases: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """(integers (T, k), steps (k,) float32): coefficient j's step is ``step`` code units per
+    sample over the rms of its basis, so that every component's rounding adds the same error."""
+    rms = np.sqrt((bases ** 2).mean(axis=1)) if len(bases) else np.zeros(0)
+    steps = (step / np.maximum(rms, 1e-12)).astype(np.float32)
+    return np.rint(coef / steps.astype(np.float64)).astype(np.int64), steps
+
+
+@dataclass
+class Segment:
+    """A decoded segment: mean (D,), bases (k, D), coefficients (T, k), float64. Its frames are
+    reconstructed BATCH at a time (one pass over the bases), always in the same batches, so a
+    frame has the same bits whichever frames were asked for."""
+
+    size: int
+    mean: np.ndarray
+    bases: np.ndarray
+    coef: np.ndarray
+
+    def batch(self, first: int) -> np.ndarray:
+        """(n, N, N, 3) codes of frames first .. first + BATCH - 1 (fewer at the end); first a
+        multiple of BATCH."""
+        coef = self.coef[first:first + BATCH]
+        flat = coef @ self.bases + self.mean if len(self.bases) else np.repeat(self.mean[None], len(coef), 0)
+        return flat.reshape(len(coef), self.size, self.size, 3)
+
+    def frames(self, wanted: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
+        """(t, codes (N, N, 3)) of the wanted frames of the segment (sorted), batch by batch."""
+        wanted = list(wanted)
+        for first in sorted({t - t % BATCH for t in wanted}):
+            images = self.batch(first)
+            for t in wanted:
+                if first <= t < first + BATCH:
+                    yield t, images[t - first]
+
+
+# ---------------------------------------------------------------- one segment
+
+
+def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict,
+                   plan: TemporalPlan) -> tuple[bytes, Segment]:
+    """(the segment's block, its decoded Segment) for frames x (T, D) float32 codes."""
+    t, d = x.shape
+    mean, lam, u = principal_components(x, size)
+    mean_block, mean_hat = codec.encode(mean.reshape(size, size, 3), False, options)
+    mean_hat = mean_hat.ravel()
+    noise = max(float(np.sqrt(np.mean((mean_hat - mean) ** 2))), 1e-3)
+    k = plan.components or component_count(lam, d, noise, plan.keep, t - 1)
+    k = min(k, t - 1 if t > 1 else 0, int(np.count_nonzero(lam > 0)))
+    blocks, decoded = [], []
+    for j, b in enumerate(basis_images(x, mean, u[:, :k])):
+        block, b_hat = codec.encode(b.reshape(size, size, 3), True, options)
+        if not np.any(b_hat) and not plan.components:
+            break  # quantized to nothing: so are the weaker components
+        blocks.append(block)
+        decoded.append(b_hat.ravel())
+    bases = np.array(decoded).reshape(len(decoded), d)
+    ints, steps = quantize_coefficients(fit_coefficients(x, mean_hat, bases), bases, plan.coef_step * noise)
+    orders = [best_order(ints[:, j], (0, 1, 2)) for j in range(len(bases))]
+    body = (HEAD.pack(VERSION, len(bases), t) + steps.astype("<f4").tobytes() + bytes(orders) + chunk(mean_block)
+            + b"".join(chunk(b) for b in blocks)
+            + b"".join(encode_symbols(time_residuals(ints[:, j], o)) for j, o in enumerate(orders)))
+    coef = ints * steps.astype(np.float64)
+    return frame_block(MAGIC, body), Segment(size, mean_hat, bases, coef)
+
+
+def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, components: int,
+                   path=None) -> Segment:
+    """The Segment of a block, which must hold ``frames`` frames and ``components`` bases (as the
+    sideband says); GvbError naming path for a damaged one."""
+    body = unframe_block(data, MAGIC, "temporal segment", path)
+    try:
+        r = ByteReader(body)
+        version, k, t = HEAD.unpack(r.take(HEAD.size))
+        if version != VERSION:
+            raise GvbError(f"temporal segment: version {version} is not supported (expected {VERSION})", path)
+        if (k, t) != (components, frames):
+            raise GvbError(f"temporal segment holds {k} components of {t} frames, the sideband says "
+                           f"{components} of {frames} (damaged file)", path)
+        steps = np.frombuffer(r.take(4 * k), "<f4").astype(np.float64)
+        orders = list(r.take(k))
+        if any(o > 2 for o in orders) or not np.isfinite(steps).all():
+            raise ValueError("bad coefficient steps or orders")
+        mean = codec.decode(r.chunk(), size, False, path).ravel()
+        bases = np.empty((k, mean.size))
+        for j in range(k):
+            bases[j] = codec.decode(r.chunk(), size, True, path).ravel()
+        ints = np.empty((t, k), np.int64)
+        for j, o in enumerate(orders):
+            ints[:, j] = time_codes(decode_symbols(r, t), o)
+        if r.pos != len(body):
+            raise ValueError("trailing bytes")
+    except (ValueError, OverflowError, struct.error) as err:
+        raise GvbError(f"temporal segment is damaged ({err})", path) from None
+    return Segment(size, mean, bases, ints * steps)
+
+
+# ---------------------------------------------------------------- the sequence
+
+
+@dataclass
+class TemporalCoded:
+    """What encode gives the sequence coder: one block per frame (a segment's block on its first
+    frame, empty ones after), keyframe flags (the segments' first frames), and the sideband's
+    temporal figures (segment starts, components per segment, the longest segment)."""
+
+    blocks: list[bytes]
+    keys: list[bool]
+    starts: list[int]
+    components: list[int]
+    segment: int
+
+
+def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, codec: Codec, options: dict,
+           plan: TemporalPlan, lossless: bool = False, progress: Callable[[int, int], None] | None = None,
+           recon_out: dict[int, np.ndarray] | None = None) -> TemporalCoded:
+    """Code frames codes_of(t) (N, N, 3), t = 0..T-1, segment by segment. recon_out, if given,
+    receives the decoder's reconstruction of every frame. GvbError for a lossless preset or a
+    codec that is not a frame codec."""
+    if lossless:
+        raise GvbError("the temporal transform is lossy (its bases and coefficients are rounded): use a lossless "
+                       "preset such as ffv1-lossless for exact coding")
+    if not isinstance(codec, FrameCodec):
+        raise GvbError(f"the temporal transform codes its images with a frame codec (wavelet, j2k, exr), "
+                       f"not {codec.name}")
+    starts = segment_starts(n_frames, size, plan.segment)
+    blocks, keys, ks = [], [], []
+    for a, b in zip(starts, starts[1:] + [n_frames]):
+        block, seg = encode_segment(frame_matrix(codes_of, range(a, b)), size, codec, options, plan)
+        blocks += [block] + [b""] * (b - a - 1)
+        keys += [True] + [False] * (b - a - 1)
+        ks.append(len(seg.bases))
+        if recon_out is not None:
+            for t, image in seg.frames(range(b - a)):
+                recon_out[a + t] = image
+        if progress:
+            progress(b, n_frames)
+    return TemporalCoded(blocks, keys, starts, ks, segment_length(n_frames, size, plan.segment))
+
+
+def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = None
+           ) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) of the wanted frames (default all),
+    in display order, reading only the blocks of the segments they fall in, one segment's bases
+    in memory at a time. track: a block track (``blocks(first, stop)``)."""
+    temporal, n, size = sideband.temporal, sideband.frames, sideband.image.size
+    wanted = sorted(set(range(n) if wanted is None else wanted))
+    starts = list(temporal.segments)
+    ends = starts[1:] + [n]
+    for a, b, k in zip(starts, ends, temporal.components):
+        mine = [t for t in wanted if a <= t < b]
+        if not mine:
+            continue
+        block = next(iter(track.blocks(a, a + 1)), None)
+        if block is None:
+            raise GvbError(f"the track ends before frame {a} (truncated or damaged file)", path)
+        seg = decode_segment(block, codec, size, b - a, k, path)
+        for t, image in seg.frames(t - a for t in mine):
+            yield a + t, image

@@ -1,0 +1,163 @@
+"""The temporal transform (coding/temporal.py, preset wavelet-pca): principal components over time
+of the geometry images. A range decode equals the same frames of a full decode, seams are closed,
+a segment boundary leaves no jump in the error, --bpv lands within 5 %, lossless is refused in one
+line, damaged segments and sidebands are refused."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from geovideo_bridge.cli import main
+from geovideo_bridge.coding import get_codec
+from geovideo_bridge.coding.temporal import (Segment, TemporalPlan, component_count, decode_segment, encode_segment,
+                                             segment_starts, temporal_plan)
+from geovideo_bridge.container.sideband import Temporal, check
+from geovideo_bridge.coding import CODECS
+from geovideo_bridge.errors import GvbError
+from geovideo_bridge.pipeline import file_info, pack, unpack
+from geovideo_bridge.pipeline.unpack import decode_codes, open_packed
+from geovideo_bridge.samples import deforming_sphere
+
+SIZE = 65
+
+
+@pytest.fixture(scope="module")
+def sheet():
+    return deforming_sphere(frames=24)
+
+
+@pytest.fixture(scope="module")
+def packed(sheet, tmp_path_factory):
+    """(lossless reference, wavelet-pca with 3 segments of 8 frames), on one chart."""
+    folder = tmp_path_factory.mktemp("temporal")
+    ref = pack(sheet, folder / "ref.mkv", preset="ffv1-lossless", size=SIZE)
+    pca = pack(sheet, folder / "pca.mkv", preset="wavelet-pca", size=SIZE, chart=ref.atlas,
+               overrides={"segment": 8, "quality": 8.0})
+    return ref, pca
+
+
+def frame_errors(ref_path, path) -> np.ndarray:
+    """Per-frame rms error (code units) of a file's decoded codes against the lossless reference's."""
+    ref = dict(decode_codes(ref_path, open_packed(ref_path)[1]))
+    return np.array([np.sqrt(np.mean((codes - ref[t]) ** 2)) for t, codes in decode_codes(path, open_packed(path)[1])])
+
+
+def test_segment_starts_are_balanced_and_bounded():
+    assert segment_starts(24, SIZE, 8) == [0, 8, 16]
+    assert segment_starts(25, SIZE, 8) == [0, 6, 12, 19]
+    assert segment_starts(175, 257) == [0]  # 175 frames of 257 x 257 fit the memory bound
+    assert len(segment_starts(175, 513)) == 3
+
+
+def test_components_follow_the_noise():
+    lam = np.array([100.0, 25.0, 4.0, 1.0]) ** 2 * 4 * 10  # rms 100, 25, 4, 1 over T = 4, D = 10
+    assert component_count(lam, 10, noise=5.0, keep=1.0, limit=3) == 2
+    assert component_count(lam, 10, noise=0.1, keep=1.0, limit=3) == 3
+
+
+def test_segment_block_round_trip_is_the_encoders_reconstruction():
+    rng = np.random.default_rng(1)
+    t, n = 10, 17
+    base = rng.normal(size=(3, n * n * 3)) * 3000
+    x = (32768 + rng.normal(size=(t, 3)) @ base).astype(np.float32)
+    codec = get_codec("wavelet")
+    block, seg = encode_segment(x, n, codec, {"step": 4.0}, TemporalPlan())
+    back = decode_segment(block, codec, n, t, len(seg.bases))
+    assert len(seg.bases) >= 3
+    for (i, a), (j, b) in zip(seg.frames(range(t)), back.frames(range(t))):
+        assert i == j and np.array_equal(a, b)
+    assert np.sqrt(np.mean((np.stack([a for _, a in back.frames(range(t))]).reshape(t, -1) - x) ** 2)) < 4
+    with pytest.raises(GvbError, match="damaged"):
+        decode_segment(block[:-3] + b"xyz", codec, n, t, len(seg.bases))
+    with pytest.raises(GvbError, match="sideband says"):
+        decode_segment(block, codec, n, t + 1, len(seg.bases))
+
+
+def test_sideband_and_info_describe_the_segments(packed):
+    _, pca = packed
+    tmp = pca.sideband.temporal
+    assert tmp.transform == "pca" and tmp.segments == (0, 8, 16) and tmp.segment == 8
+    assert all(1 <= k <= 7 for k in tmp.components)
+    info = file_info(pca.path)
+    assert info["temporal"]["components"] == list(tmp.components)
+    bad = replace(pca.sideband, temporal=replace(tmp, segments=(1, 8, 16)))
+    with pytest.raises(GvbError, match="temporal.segments must start at 0"):
+        check(bad, "x.mkv", CODECS)
+    with pytest.raises(GvbError, match="components"):
+        check(replace(pca.sideband, temporal=replace(tmp, components=(9, 1, 1))), "x.mkv", CODECS)
+
+
+def test_a_range_decode_equals_the_same_frames_of_a_full_decode(packed):
+    _, pca = packed
+    full = unpack(pca.path, keep_images=True)
+    part = unpack(pca.path, frames="6:19:2", keep_images=True)
+    assert part.frames == list(range(6, 19, 2))
+    assert np.array_equal(part.images, full.images[6:19:2])
+    assert np.array_equal(part.positions, full.positions[6:19:2])
+    lod = unpack(pca.path, level=1, frames="3:5")
+    assert lod.positions.shape[1] < full.positions.shape[1]
+
+
+def test_seams_are_closed_after_coding(packed):
+    _, pca = packed
+    images = unpack(pca.path, keep_images=True).images.reshape(24, -1, 3)
+    groups = pca.sideband.seams.groups
+    assert groups
+    for g in groups:
+        assert np.array_equal(images[:, list(g)], np.repeat(images[:, [g[0]]], len(g), axis=1))
+
+
+def test_a_segment_boundary_leaves_no_jump_in_the_error(packed):
+    ref, pca = packed
+    db = 20 * np.log10(frame_errors(ref.path, pca.path))
+    for b in pca.sideband.temporal.segments[1:]:
+        typical = np.abs(np.diff(db[b - 3:b])).max() if b >= 3 else 0.0
+        assert abs(db[b] - db[b - 1]) <= max(1.0, typical), (b, db[b - 3:b + 3])
+
+
+def test_rate_control_lands_within_5_percent(sheet, packed, tmp_path):
+    ref, pca = packed
+    target = 0.6 * pca.bpv
+    out = pack(sheet, tmp_path / "r.mkv", preset="wavelet-pca", size=SIZE, chart=ref.atlas, overrides={"bpv": target})
+    assert abs(out.bpv / target - 1) <= 0.05
+
+
+def test_lossless_is_refused_in_one_line(sheet, tmp_path, capsys):
+    preset = tmp_path / "pca-lossless.toml"
+    preset.write_text('codec = "wavelet"\nlossless = true\n[temporal]\ntransform = "pca"\n')
+    with pytest.raises(GvbError, match="temporal transform is lossy"):
+        pack(sheet, tmp_path / "x.mkv", preset=str(preset), size=SIZE)
+    assert not (tmp_path / "x.mkv").exists()
+    npz = tmp_path / "sheet.npz"
+    np.savez(npz, positions=sheet.positions, faces=sheet.faces)
+    assert main(["pack", str(npz), "-o", str(tmp_path / "y.mkv"), "--preset-file", str(preset), "--size", "65"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "temporal transform is lossy" in err[-1] and not any("Traceback" in line for line in err)
+
+
+def test_temporal_options_are_checked(sheet, tmp_path):
+    with pytest.raises(GvbError, match="need a temporal-transform preset"):
+        pack(sheet, tmp_path / "x.mkv", preset="wavelet-pb", size=SIZE, overrides={"segment": 4})
+    with pytest.raises(GvbError, match="frame codec"):
+        pack(sheet, tmp_path / "x.mkv", preset=_stream_pca(tmp_path), size=SIZE)
+    with pytest.raises(GvbError, match="unknown"):
+        temporal_plan({"transform": "pca", "windows": 3})
+
+
+def _stream_pca(folder) -> str:
+    path = folder / "x265-pca.toml"
+    path.write_text('codec = "x265"\nlossless = false\n[temporal]\ntransform = "pca"\n')
+    return str(path)
+
+
+def test_all_components_with_a_fine_step_come_close(sheet, packed, tmp_path):
+    """k = all components and a fine step: the transform itself loses nothing (what is left is
+    the codec's rounding)."""
+    ref, _ = packed
+    out = pack(sheet, tmp_path / "fine.mkv", preset="wavelet-pca", size=SIZE, chart=ref.atlas,
+               overrides={"quality": 0.25, "components": 23})
+    assert out.sideband.temporal.components[0] >= 12  # every component the sphere's motion has
+    assert frame_errors(ref.path, out.path).max() < 0.5
