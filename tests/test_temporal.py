@@ -161,3 +161,12 @@ def test_all_components_with_a_fine_step_come_close(sheet, packed, tmp_path):
                overrides={"quality": 0.25, "components": 23})
     assert out.sideband.temporal.components[0] >= 12  # every component the sphere's motion has
     assert frame_errors(ref.path, out.path).max() < 0.5
+
+
+def test_j2k_pca_codes_the_same_transform(sheet, packed, tmp_path):
+    ref, _ = packed
+    out = pack(sheet, tmp_path / "j.mkv", preset="j2k-pca", size=SIZE, chart=ref.atlas, overrides={"segment": 12})
+    assert out.sideband.codec.name == "j2k" and out.sideband.temporal.segments == (0, 12)
+    full = unpack(out.path, keep_images=True)
+    assert np.array_equal(unpack(out.path, frames="11:13", keep_images=True).images, full.images[11:13])
+    assert frame_errors(ref.path, out.path).max() < 200

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import struct
+import weakref
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
 
@@ -61,7 +62,8 @@ class TemporalPlan:
     frames a segment (0: the whole sequence while it fits MEMORY_BOUND, else the longest that
     fits); ``components``: k per segment (0: every component whose rms is above ``keep`` times the
     coding noise of the mean image, so that k follows the codec's step); ``coef_step``: the
-    coefficients' step in code units per sample, relative to that noise."""
+    coefficients' step in code units per sample, relative to that noise over sqrt(k) (the k
+    components' rounding errors add up in every frame)."""
 
     transform: str = "pca"
     segment: int = 0
@@ -207,11 +209,33 @@ class Segment:
 # ---------------------------------------------------------------- one segment
 
 
-def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict,
-                   plan: TemporalPlan) -> tuple[bytes, Segment]:
-    """(the segment's block, its decoded Segment) for frames x (T, D) float32 codes."""
+# codes_of -> (first, stop, frames, principal components) of the segment analysed last: the rate
+# search codes the same frames at several steps, and only the coding depends on the step
+_ANALYSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int) -> tuple:
+    """(frames (T, D) float32, mean, eigenvalues, eigenvectors) of frames first..stop-1, from the
+    last call's if it was the same (one segment kept per codes_of, freed with it)."""
+    last = _ANALYSED.get(codes_of)
+    if last is not None and last[:2] == (first, stop):
+        return last[2]
+    _ANALYSED.pop(codes_of, None)
+    x = frame_matrix(codes_of, range(first, stop))
+    found = (x, *principal_components(x, size))
+    try:
+        _ANALYSED[codes_of] = (first, stop, found)
+    except TypeError:  # not weakly referable: no cache
+        pass
+    return found
+
+
+def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, plan: TemporalPlan,
+                   analysis: tuple | None = None) -> tuple[bytes, Segment]:
+    """(the segment's block, its decoded Segment) for frames x (T, D) float32 codes; analysis:
+    their (mean, eigenvalues, eigenvectors) if known (principal_components)."""
     t, d = x.shape
-    mean, lam, u = principal_components(x, size)
+    mean, lam, u = analysis or principal_components(x, size)
     mean_block, mean_hat = codec.encode(mean.reshape(size, size, 3), False, options)
     mean_hat = mean_hat.ravel()
     noise = max(float(np.sqrt(np.mean((mean_hat - mean) ** 2))), 1e-3)
@@ -225,7 +249,8 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict,
         blocks.append(block)
         decoded.append(b_hat.ravel())
     bases = np.array(decoded).reshape(len(decoded), d)
-    ints, steps = quantize_coefficients(fit_coefficients(x, mean_hat, bases), bases, plan.coef_step * noise)
+    coef_step = plan.coef_step * noise / math.sqrt(max(len(bases), 1))  # k roundings add up
+    ints, steps = quantize_coefficients(fit_coefficients(x, mean_hat, bases), bases, coef_step)
     orders = [best_order(ints[:, j], (0, 1, 2)) for j in range(len(bases))]
     body = (HEAD.pack(VERSION, len(bases), t) + steps.astype("<f4").tobytes() + bytes(orders) + chunk(mean_block)
             + b"".join(chunk(b) for b in blocks)
@@ -296,7 +321,8 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     starts = segment_starts(n_frames, size, plan.segment)
     blocks, keys, ks = [], [], []
     for a, b in zip(starts, starts[1:] + [n_frames]):
-        block, seg = encode_segment(frame_matrix(codes_of, range(a, b)), size, codec, options, plan)
+        x, *analysis = analysed_segment(codes_of, a, b, size)
+        block, seg = encode_segment(x, size, codec, options, plan, tuple(analysis))
         blocks += [block] + [b""] * (b - a - 1)
         keys += [True] + [False] * (b - a - 1)
         ks.append(len(seg.bases))

@@ -115,6 +115,14 @@ def job_name(job: Job) -> str:
     return name if job.target_bpv is None else f"{name} @ {job.target_bpv:g} bpv"
 
 
+def video_params(sideband) -> dict:
+    """A geometry video's settings for the report: its codec options, and with a temporal
+    transform the components of each segment ("k") and the segments' first frames."""
+    t = sideband.temporal
+    extra = {} if t is None else {"k": list(t.components), "segments": list(t.segments)}
+    return {**sideband.codec.options, **extra}
+
+
 def video_run(ctx: Context, job: Job) -> Run:
     """Pack anim with job.preset on the shared chart (at job.target_bpv), unpack it and measure."""
     from ..pipeline import pack, unpack
@@ -132,7 +140,7 @@ def video_run(ctx: Context, job: Job) -> Run:
     decode_s = min(decode_s, seconds)
     return Run(name=job_name(job), family=settings["name"], kind="video", codec=settings["codec"],
                lossless=bool(settings.get("lossless")), target_bpv=job.target_bpv,
-               params=result.sideband.codec.options, bytes=result.bytes, bpv=result.bpv,
+               params=video_params(result.sideband), bytes=result.bytes, bpv=result.bpv,
                sideband_bytes=encoded_size(result.sideband), frame_types=result.sideband.frame_types,
                encode_s=result.seconds["encode"], search_s=result.seconds["rate_search"], decode_s=decode_s,
                n_frames=ctx.anim.n_frames, frames=ctx.frames, errors=errors, kg=kg, file=str(path), hidden=job.hidden)
