@@ -8,7 +8,8 @@ coefficients c_tj = sqrt(T) u_tj have unit mean square and one codec step gives 
 same share of the error: reverse water-filling; the codec's dead zone drops what is below it).
 The mean and the bases go through the frame codec (the mean as an image, the bases as signed
 residual images); the coefficients are then fitted by least squares to the *decoded* mean and
-bases (closed loop: they absorb part of the bases' coding error), quantized with one step in code
+bases (closed loop: they absorb part of the bases' coding error; fitted on every other row and
+column, a quarter of the work), quantized with one step in code
 units per sample (component j's step in c units is that over the rms of its decoded basis), and
 delta-coded over time (order 0, 1 or 2 per component) into one entropy-coded stream each.
 
@@ -68,8 +69,8 @@ class TemporalPlan:
     transform: str = "pca"
     segment: int = 0
     components: int = 0
-    keep: float = 1.0
-    coef_step: float = 1.0
+    keep: float = 0.25
+    coef_step: float = 2.0
 
 
 def temporal_plan(table: dict | None) -> TemporalPlan | None:
@@ -123,6 +124,11 @@ def _columns(x: np.ndarray, mean: np.ndarray) -> Iterator[tuple[slice, np.ndarra
         yield cols, x[:, cols] - mean[cols].astype(np.float32)
 
 
+def subsampled(images: np.ndarray, size: int) -> np.ndarray:
+    """(n, D') every other row and column of n flattened (N, N, 3) images (n, D = 3 N^2)."""
+    return images.reshape(len(images), size, size, 3)[:, ::2, ::2].reshape(len(images), -1)
+
+
 def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(mean (D,) float64, eigenvalues (T,) descending, eigenvectors (T, T) as columns) of the
     frames x (T, D = 3 N^2): the Gram matrix of x - mean on every other row and column of the
@@ -130,8 +136,7 @@ def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarr
     the decoded bases afterwards), in float32 with float64 sums of the chunks; eigenvalues scaled
     to the whole image."""
     mean = x.mean(axis=0, dtype=np.float64)
-    sub = x.reshape(len(x), size, size, 3)[:, ::2, ::2].reshape(len(x), -1)
-    sub_mean = mean.reshape(size, size, 3)[::2, ::2].ravel()
+    sub, sub_mean = subsampled(x, size), subsampled(mean[None], size)[0]
     gram = np.zeros((len(x), len(x)))
     for _, xc in _columns(sub, sub_mean):
         gram += (xc @ xc.T).astype(np.float64)
@@ -150,7 +155,9 @@ def basis_images(x: np.ndarray, mean: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 def fit_coefficients(x: np.ndarray, mean: np.ndarray, bases: np.ndarray) -> np.ndarray:
     """(T, k) least-squares coefficients of the frames x (T, D) minus mean (D,) on bases (k, D)
-    (the projections in float32, the k x k system in float64)."""
+    (the projections in float32, the k x k system in float64). The encoder fits on every other
+    row and column (subsampled): on crane at 257 that gave the same PSNR as the whole images
+    (69.61 dB), and the eigenvectors' own coefficients sqrt(T) u 0.09 dB less."""
     if not len(bases):
         return np.zeros((len(x), 0))
     proj = np.empty((len(bases), len(x)))
@@ -180,20 +187,27 @@ def quantize_coefficients(coef: np.ndarray, bases: np.ndarray, step: float) -> t
 
 @dataclass
 class Segment:
-    """A decoded segment: mean (D,), bases (k, D), coefficients (T, k), float64. Its frames are
-    reconstructed BATCH at a time (one pass over the bases), always in the same batches, so a
-    frame has the same bits whichever frames were asked for."""
+    """A decoded segment: mean (D,) float64, bases (k, D) and coefficients (T, k) float32 (their
+    products' rounding, ~1e-3 code units, is far below the coding error; half the memory and
+    time of float64). Its frames are reconstructed BATCH at a time (one pass over the bases),
+    always in the same batches, so a frame has the same bits whichever frames were asked for."""
 
     size: int
     mean: np.ndarray
     bases: np.ndarray
     coef: np.ndarray
 
+    def __post_init__(self):
+        self.bases = np.ascontiguousarray(self.bases, np.float32)
+        self.coef = np.ascontiguousarray(self.coef, np.float32)
+
     def batch(self, first: int) -> np.ndarray:
-        """(n, N, N, 3) codes of frames first .. first + BATCH - 1 (fewer at the end); first a
-        multiple of BATCH."""
+        """(n, N, N, 3) float64 codes of frames first .. first + BATCH - 1 (fewer at the end); first
+        a multiple of BATCH."""
         coef = self.coef[first:first + BATCH]
-        flat = coef @ self.bases + self.mean if len(self.bases) else np.repeat(self.mean[None], len(coef), 0)
+        flat = np.repeat(self.mean[None], len(coef), 0)
+        if len(self.bases):
+            flat += coef @ self.bases
         return flat.reshape(len(coef), self.size, self.size, 3)
 
     def frames(self, wanted: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
@@ -250,7 +264,8 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
         decoded.append(b_hat.ravel())
     bases = np.array(decoded).reshape(len(decoded), d)
     coef_step = plan.coef_step * noise / math.sqrt(max(len(bases), 1))  # k roundings add up
-    ints, steps = quantize_coefficients(fit_coefficients(x, mean_hat, bases), bases, coef_step)
+    coef = fit_coefficients(subsampled(x, size), subsampled(mean_hat[None], size)[0], subsampled(bases, size))
+    ints, steps = quantize_coefficients(coef, bases, coef_step)
     orders = [best_order(ints[:, j], (0, 1, 2)) for j in range(len(bases))]
     body = (HEAD.pack(VERSION, len(bases), t) + steps.astype("<f4").tobytes() + bytes(orders) + chunk(mean_block)
             + b"".join(chunk(b) for b in blocks)
@@ -277,7 +292,7 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
         if any(o > 2 for o in orders) or not np.isfinite(steps).all():
             raise ValueError("bad coefficient steps or orders")
         mean = codec.decode(r.chunk(), size, False, path).ravel()
-        bases = np.empty((k, mean.size))
+        bases = np.empty((k, mean.size), np.float32)
         for j in range(k):
             bases[j] = codec.decode(r.chunk(), size, True, path).ravel()
         ints = np.empty((t, k), np.int64)
