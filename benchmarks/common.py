@@ -1,7 +1,9 @@
-"""What the benchmark scripts share: the data folder, the inputs that exist, and the error measure."""
+"""What the benchmark scripts share: the data folder, the inputs that exist, the arguments of the
+scripts that run `gvb compare`, and the error measure."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 from typing import Iterator
@@ -17,11 +19,29 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 def animations(paths: list[str]) -> Iterator[tuple[str, Animation]]:
     """(name, animation) of every path that exists; the others are reported and skipped."""
-    for p in paths:
-        if not Path(p).exists():
-            print(f"skip {p}: not found", file=sys.stderr)
-            continue
+    for p in existing(paths):
         yield Path(p).stem, load_animation(p)
+
+
+def existing(paths: list[str]) -> Iterator[str]:
+    """The paths that exist; the others are reported and skipped."""
+    for p in paths:
+        if Path(p).exists():
+            yield p
+        else:
+            print(f"skip {p}: not found", file=sys.stderr)
+
+
+def compare_arguments(description: str, inputs: list[str], out: str) -> argparse.Namespace:
+    """The arguments of a script that runs `gvb compare` on inputs: --inputs, --out (made), and more
+    gvb compare options after --."""
+    ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--inputs", nargs="*", default=inputs)
+    ap.add_argument("--out", type=Path, default=Path(out), help="folder for the reports")
+    ap.add_argument("extra", nargs="*", help="more gvb compare options, after --")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    return args
 
 
 def frame_errors_of(anim: Animation, positions, faces: np.ndarray, frames: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -14,28 +14,19 @@ is most of it); results in benchmarks/results-compare.txt.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from geovideo_bridge.cli import main as gvb
 
-from common import SHARED
+from common import SHARED, compare_arguments, existing
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--inputs", nargs="*", default=[str(SHARED / "pcow.npz"), str(SHARED / "horse-gallop")])
-    ap.add_argument("--out", type=Path, default=Path("compare-results"), help="folder for the reports")
-    ap.add_argument("extra", nargs="*", help="more gvb compare options, after --")
-    args = ap.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = compare_arguments(__doc__, [str(SHARED / "pcow.npz"), str(SHARED / "horse-gallop")], "compare-results")
     status = 0
-    for path in args.inputs:
-        if not Path(path).exists():
-            print(f"skip {path}: not found", file=sys.stderr)
-            continue
+    for path in existing(args.inputs):
         command = ["compare", path, "-p", "all", "--bpv", "1,2,4,8", "-o", str(args.out / Path(path).stem),
                    "--force", *args.extra]
         print("gvb " + " ".join(command), flush=True)

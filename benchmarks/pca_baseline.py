@@ -14,14 +14,13 @@ benchmarks/results-pca.txt.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from geovideo_bridge.cli import main as gvb
 
-from common import SHARED
+from common import SHARED, compare_arguments, existing
 
 INPUTS = {"crane": "0:96", "pcow": None}  # crane: 96 of its 175 frames, to keep the run near 15 minutes
 
@@ -39,17 +38,9 @@ def table(doc: dict) -> list[str]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--inputs", nargs="*", default=[str(SHARED / f"{n}.npz") for n in INPUTS])
-    ap.add_argument("--out", type=Path, default=Path("pca-results"), help="folder for the reports")
-    ap.add_argument("extra", nargs="*", help="more gvb compare options, after --")
-    args = ap.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = compare_arguments(__doc__, [str(SHARED / f"{n}.npz") for n in INPUTS], "pca-results")
     status = 0
-    for path in args.inputs:
-        if not Path(path).exists():
-            print(f"skip {path}: not found", file=sys.stderr)
-            continue
+    for path in existing(args.inputs):
         name = Path(path).stem
         frames = ["--frames", INPUTS[name]] if INPUTS.get(name) else []
         command = ["compare", path, "-p", "wavelet-pb,x265-crf", "--bpv", "0.5,1,2,4", "--eval-frames", "6",

@@ -16,14 +16,13 @@ benchmarks/results-temporal.txt.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from geovideo_bridge.cli import main as gvb
 
-from common import SHARED
+from common import SHARED, compare_arguments, existing
 
 INPUTS = ("crane.npz", "pcow.npz", "horse-gallop")
 BPVS = (0.5, 1.0, 1.5, 2.0)
@@ -64,17 +63,9 @@ def comparison(doc: dict) -> list[str]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--inputs", nargs="*", default=[str(SHARED / n) for n in INPUTS])
-    ap.add_argument("--out", type=Path, default=Path("temporal-results"), help="folder for the reports")
-    ap.add_argument("extra", nargs="*", help="more gvb compare options, after --")
-    args = ap.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    args = compare_arguments(__doc__, [str(SHARED / n) for n in INPUTS], "temporal-results")
     status = 0
-    for path in args.inputs:
-        if not Path(path).exists():
-            print(f"skip {path}: not found", file=sys.stderr)
-            continue
+    for path in existing(args.inputs):
         name = Path(path).stem
         command = ["compare", path, "-p", "wavelet-pca,wavelet-pb", "--bpv", ",".join(f"{b:g}" for b in BPVS),
                    "--eval-frames", "6", "--size", "257", "-o", str(args.out / name), "--force", "-q", *args.extra]
