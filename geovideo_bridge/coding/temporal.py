@@ -52,7 +52,7 @@ MAGIC = b"GVT1"
 VERSION = 1
 HEAD = struct.Struct("<BHI")  # version, k, T
 MEMORY_BOUND = 256 << 20      # bytes of float32 frames one segment may hold while encoding
-CHUNK = 1 << 16               # columns of the frame matrix handled at once in float64
+CHUNK = 1 << 16               # columns of the frame matrix handled at once
 BATCH = 16                    # frames reconstructed (and fitted) at once: one pass over the bases
 TRANSFORMS = ("pca",)
 
@@ -96,17 +96,17 @@ def temporal_plan(table: dict | None) -> TemporalPlan | None:
     return plan
 
 
-def segment_starts(n_frames: int, size: int, segment: int = 0) -> list[int]:
-    """First frame of each segment: segments of at most ``segment`` frames (0: the most whose
-    float32 frames fit MEMORY_BOUND), as equal in length as they can be."""
-    longest = segment or max(2, MEMORY_BOUND // (4 * 3 * size * size))
-    count = -(-n_frames // longest)
-    return [round(i * n_frames / count) for i in range(count)]
-
-
 def segment_length(n_frames: int, size: int, segment: int = 0) -> int:
-    """The longest segment segment_starts allows (what the sideband records)."""
+    """The longest segment allowed (what the sideband records): ``segment`` frames, or (0) the
+    most whose float32 (size, size, 3) frames fit MEMORY_BOUND; at most n_frames."""
     return min(n_frames, segment or max(2, MEMORY_BOUND // (4 * 3 * size * size)))
+
+
+def segment_starts(n_frames: int, size: int, segment: int = 0) -> list[int]:
+    """First frame of each segment: segments of at most segment_length frames, as equal in length
+    as they can be."""
+    count = -(-n_frames // segment_length(n_frames, size, segment))
+    return [round(i * n_frames / count) for i in range(count)]
 
 
 # ---------------------------------------------------------------- the transform
