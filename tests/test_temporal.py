@@ -114,8 +114,7 @@ def test_a_segment_boundary_leaves_no_jump_in_the_error(packed):
     ref, pca = packed
     db = 20 * np.log10(frame_errors(ref.path, pca.path))
     for b in pca.sideband.temporal.segments[1:]:
-        typical = np.abs(np.diff(db[b - 3:b])).max() if b >= 3 else 0.0
-        assert abs(db[b] - db[b - 1]) <= max(1.0, typical), (b, db[b - 3:b + 3])
+        assert abs(db[b] - db[b - 1]) <= 1.0, (b, db[b - 3:b + 3])
 
 
 def test_rate_control_lands_within_5_percent(sheet, packed, tmp_path):
