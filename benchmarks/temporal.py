@@ -5,7 +5,8 @@
 
 For each input, runs
 
-    gvb compare INPUT -p wavelet-pca,wavelet-pb --bpv 0.5,1,1.5,2 --eval-frames 6 --size 257 -o OUT/<name> --force -q
+    gvb compare INPUT -p wavelet-pca,wavelet-pb --bpv 0.5,1,2 --eval-frames 4 --draco-qbits 8,10 --size 257
+        -o OUT/<name> --force -q
 
 and prints, from results.json, one line per run (family, target, bpv, mean and worst PSNR, KG error,
 encode and decode seconds, the transform's components), then per target rate wavelet-pca's PSNR
@@ -25,7 +26,7 @@ from geovideo_bridge.cli import main as gvb
 from common import SHARED, compare_arguments, existing
 
 INPUTS = ("crane.npz", "pcow.npz", "horse-gallop")
-BPVS = (0.5, 1.0, 1.5, 2.0)
+BPVS = (0.5, 1.0, 2.0)
 
 
 def table(doc: dict) -> list[str]:
@@ -68,7 +69,8 @@ def main() -> int:
     for path in existing(args.inputs):
         name = Path(path).stem
         command = ["compare", path, "-p", "wavelet-pca,wavelet-pb", "--bpv", ",".join(f"{b:g}" for b in BPVS),
-                   "--eval-frames", "6", "--size", "257", "-o", str(args.out / name), "--force", "-q", *args.extra]
+                   "--eval-frames", "4", "--draco-qbits", "8,10",
+                   "--size", "257", "-o", str(args.out / name), "--force", "-q", *args.extra]
         print("gvb " + " ".join(command), flush=True)
         status |= gvb(command)
         doc = json.loads((args.out / name / "results.json").read_text())
