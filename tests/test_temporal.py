@@ -76,13 +76,15 @@ def test_segment_block_round_trip_is_the_encoders_reconstruction():
         decode_segment(block, codec, n, t + 1, len(seg.bases))
 
 
-def test_sideband_and_info_describe_the_segments(packed):
+def test_sideband_and_info_describe_the_segments(packed, capsys):
     _, pca = packed
     tmp = pca.sideband.temporal
     assert tmp.transform == "pca" and tmp.segments == (0, 8, 16) and tmp.segment == 8
     assert all(1 <= k <= 7 for k in tmp.components)
     info = file_info(pca.path)
     assert info["temporal"]["components"] == list(tmp.components)
+    assert main(["info", str(pca.path)]) == 0
+    assert "transform:   pca over time, 3 segments (at most 8 frames, starting at 0, 8, 16)" in capsys.readouterr().out
     bad = replace(pca.sideband, temporal=replace(tmp, segments=(1, 8, 16)))
     with pytest.raises(GvbError, match="temporal.segments must start at 0"):
         check(bad, "x.mkv", CODECS)
