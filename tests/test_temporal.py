@@ -5,6 +5,7 @@ line, damaged segments and sidebands are refused."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -171,3 +172,15 @@ def test_j2k_pca_codes_the_same_transform(sheet, packed, tmp_path):
     full = unpack(out.path, keep_images=True)
     assert np.array_equal(unpack(out.path, frames="11:13", keep_images=True).images, full.images[11:13])
     assert frame_errors(ref.path, out.path).max() < 200
+
+
+def test_gvb_compare_runs_the_transform(tmp_path):
+    anim = deforming_sphere(frames=8)
+    src = tmp_path / "sphere.npz"
+    np.savez(src, positions=anim.positions, faces=anim.faces, fps=np.float64(anim.fps))
+    out = tmp_path / "report"
+    assert main(["compare", str(src), "-p", "wavelet-pca", "--bpv", "8", "--size", "33", "--eval-frames", "2",
+                 "--no-baselines", "-o", str(out), "-q"]) == 0
+    run = next(r for r in json.loads((out / "results.json").read_text())["runs"] if r["family"] == "wavelet-pca")
+    assert run["status"] == "ok" and run["params"]["segments"] == [0] and run["params"]["k"][0] >= 1
+    assert abs(run["bpv"] / 8 - 1) <= 0.05
