@@ -19,8 +19,10 @@ from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.predict import Regions, chart_regions
 from ..coding.sequence import Coded, Plan, encode_sequence, predicts
+from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
-                                  Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
+                                  Quantization, Seams, Sideband, Temporal, check, encode_sideband, json_bytes,
+                                  to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
 from ..gim import original
@@ -96,14 +98,18 @@ def chart_summary(atlas: Atlas, anim: Animation) -> dict:
 
 def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
     """base with the frame types, coding order, references and affine maps of a coded sequence,
-    and the codec options it was coded with."""
+    the codec options it was coded with, and the temporal transform's segments if it has one."""
     n = base.frames
     types, refs = ["I"] * n, [()] * n
     for spec in coded.specs:
         types[spec.index], refs[spec.index] = spec.kind, tuple(spec.refs)
     coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, affine=plan.affine,
                     references=tuple(refs), transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
-    return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options))
+    t = coded.transform
+    part = None if t is None else Temporal(transform=plan.temporal.transform, segment=t.segment,
+                                           segments=tuple(t.starts), components=tuple(t.components))
+    return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options),
+                   temporal=part)
 
 
 def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> dict:
@@ -137,9 +143,16 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
         options[quality_knob(settings["codec"]).option] = overrides["quality"]
     if overrides.get("iframes_only"):
         coding["gop"] = 1
+    transform = dict(settings.get("temporal", {}))
+    if transform:
+        transform.update({k: overrides[k] for k in ("segment", "components") if overrides.get(k) is not None})
+    elif overrides.get("segment") is not None or overrides.get("components") is not None:
+        raise GvbError(f"--segment and --components need a temporal-transform preset (such as wavelet-pca), "
+                       f"not {settings['name']}")
     return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
                 affine_bits=int(coding.get("affine_bits", 11)), affine=overrides.get("affine") or "frame",
-                lossless=bool(settings.get("lossless", False)), options=options)
+                lossless=bool(settings.get("lossless", False)), options=options,
+                temporal=temporal_plan(transform))
 
 
 def coding_error(codes_of: Callable[[int], np.ndarray], mask: np.ndarray) -> Callable[[dict], float]:
@@ -281,7 +294,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     overrides: gop, bframes, iframes_only, quality (the codec's knob), bpv (a target rate that
     the knob is searched for), affine ("frame" or "chart": one affine map per frame or per chart,
     instead of coding both and keeping the better; see choose_affine. One chart, or a codec
-    without affine prediction: per frame). keep_connectivity stores the input's own layout (for unpack's
+    without affine prediction: per frame), segment and components (a temporal transform's,
+    coding/temporal.py). keep_connectivity stores the input's own layout (for unpack's
     original connectivity: its faces, each input vertex's place in the image through the weld map,
     corner UVs, colours, material name and texture file); None (the default) keeps it when the
     input has UVs or a texture, and says what it costs. A texture (anim.uv, faces_uv, texture) and
