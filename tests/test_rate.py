@@ -46,3 +46,81 @@ def test_probes_stay_inside_the_bracket_away_from_its_ends():
     for tried in ([], [(0.0, 10.0)], [(0.0, 10.0), (1.0, 12.0)], [(2.0, 9.0), (3.0, 8.0)]):
         x = next_probe(1.0, 5.0, tried, 11.0)
         assert 1.4 - 1e-12 <= x <= 4.6 + 1e-12
+
+
+def test_a_biased_estimate_takes_one_pass_and_one_correction():
+    """The sample's estimate is 13 % high (its GOPs are busier than the sequence's): the final pass
+    misses by that much, the correction scales the estimate and lands."""
+    knob = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True, slope=-0.75)
+    size_of = lambda step: 4e7 * step ** -0.8  # noqa: E731
+    passes = []
+
+    def write(plan):
+        passes.append(plan.options["step"])
+        return int(size_of(plan.options["step"])), None, None
+
+    estimate = lambda plan: 1.13 * size_of(plan.options["step"])  # noqa: E731
+    plan = search_rate(write, Plan(), knob, 3e5, {}, lambda msg: None, estimate=estimate)
+    assert len(passes) == 2 and plan.options["step"] == passes[-1]
+    assert abs(size_of(plan.options["step"]) / 3e5 - 1) <= 0.01
+
+
+def test_the_pass_closest_to_the_target_wins_over_a_worse_correction():
+    knob = Quality(option="crf", low=0, high=63, better="low", integer=True)
+    size_of = lambda crf: 1e6 * np.exp(-0.11 * crf)  # noqa: E731
+    passes = []
+
+    def write(plan):
+        passes.append(plan.options["crf"])
+        return int(size_of(plan.options["crf"])), None, None
+
+    plan = search_rate(write, Plan(), knob, 1.3e5, {}, lambda msg: None, estimate=lambda p: size_of(p.options["crf"]))
+    assert len(passes) == 1  # the estimate was right: the final pass lands, nothing to correct
+    assert abs(size_of(plan.options["crf"]) / 1.3e5 - 1) < 0.06
+
+
+@pytest.fixture(scope="module")
+def long_sphere():
+    """64 frames: enough GOPs of 16 for a rate sample of two (coding/sequence.rate_sample)."""
+    from geovideo_bridge.chart.chart import ChartOptions, build_chart
+    from geovideo_bridge.samples import deforming_sphere
+
+    anim = deforming_sphere(frames=64, subdivisions=2)
+    return anim, build_chart(anim, 32, ChartOptions())
+
+
+@pytest.mark.parametrize("preset,target", [("wavelet", 24.0), ("wavelet-pb", 16.0), ("wavelet-i", 40.0),
+                                           ("x265-crf", 3.0), ("vp9-crf", 3.0)])
+def test_pack_lands_within_5_percent_from_a_sample(tmp_path, long_sphere, preset, target):
+    """Whole GOPs (stream segments for x265 and VP9) are sampled, one final pass, at most one more;
+    the file lands within 5 % of --bpv and is the one the chosen knob gives."""
+    from geovideo_bridge.coding.sequence import rate_sample
+    from geovideo_bridge.pipeline import pack
+
+    anim, chart = long_sphere
+    log = []
+    r = pack(anim, tmp_path / "x.mkv", preset=preset, size=33, chart=chart, overrides={"bpv": target},
+             say=log.append)
+    assert any("probes on a sample" in line for line in log)
+    passes = sum(1 for line in log if "final pass at" in line or "corrected to" in line)
+    assert 1 <= passes <= 2 and sum("estimated at" in line for line in log) <= 6
+    real = (tmp_path / "x.mkv").stat().st_size * 8 / (anim.n_vertices * anim.n_frames)
+    assert abs(real / target - 1) <= 0.05, f"{preset}: {real:.3f} bpv for a target of {target}"
+    assert any(line.startswith("time: setup") for line in log)
+    again = pack(anim, tmp_path / "y.mkv", preset=preset, size=33, chart=chart,
+                 overrides={"quality": r.sideband.codec.options[next(iter(
+                     k for k in r.sideband.codec.options if k in ("step", "crf")))]})
+    assert again.path.read_bytes() == r.path.read_bytes()
+
+
+def test_rate_sample_takes_whole_gops_spread_over_the_sequence():
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import rate_sample
+
+    wavelet, x265 = get_codec("wavelet"), get_codec("x265")
+    frames = rate_sample(204, wavelet, Plan(gop=16))
+    assert frames == list(range(48, 64)) + list(range(144, 160))
+    assert rate_sample(40, wavelet, Plan(gop=16)) is None  # two GOPs of 16 would be most of it
+    every = rate_sample(204, wavelet, Plan(gop=1))
+    assert len(every) == 26 and len(set(every)) == 26 and max(every) > 190
+    assert rate_sample(204, x265, Plan(gop=16)) == list(range(48, 64)) + list(range(144, 160))

@@ -22,7 +22,9 @@ RESIDUAL_OFFSET = 32768
 class Quality:
     """The option that trades bytes for error, for a rate search: ``option`` goes from ``low`` to
     ``high``; ``better`` names the end that gives more bytes ("low" or "high"); ``log``: bisect
-    log(value); ``integer``: the codec rounds a real value to the nearest integer."""
+    log(value); ``integer``: the codec rounds a real value to the nearest integer; ``slope``: a
+    first guess of d log(bytes) / d knob (per unit of log(value) for a log knob), which aims the
+    search's second probe (None: the middle of the bracket)."""
 
     option: str
     low: float
@@ -30,6 +32,7 @@ class Quality:
     better: str
     log: bool = False
     integer: bool = False
+    slope: float | None = None
 
 
 class Codec(ABC):

@@ -65,6 +65,29 @@ def structure(n_frames: int, codec: Codec, plan: Plan) -> list[FrameSpec]:
     return [FrameSpec(t, "I") for t in range(n_frames)]
 
 
+STREAM_SEGMENT = 16   # frames of one sampled segment of a stream codec's sequence
+SAMPLE_SHARE = 8      # a rate sample holds about 1 / SAMPLE_SHARE of the frames, at least 2 runs
+
+
+def rate_sample(n_frames: int, codec: Codec, plan: Plan) -> list[int] | None:
+    """Display indices of a sample for a rate estimate: whole runs that code the same alone as in
+    the whole sequence, spread evenly over it, about 1 / SAMPLE_SHARE of the frames and at least
+    two runs; None when that would be half the sequence or more.
+
+    A run is a closed GOP of a predicting frame codec (its P and B frames included, all of gop
+    frames: concatenated, such runs get the same frame structure, hence the same blocks), one frame
+    of an I-frame-only frame codec, and a segment of STREAM_SEGMENT consecutive frames for a
+    stream codec (which predicts with its own GOPs; a segment's first frame becomes an I-frame).
+    """
+    length = (plan.gop if predicts(codec, plan) else 1) if isinstance(codec, FrameCodec) else STREAM_SEGMENT
+    runs = n_frames // length
+    count = max(2, -(-n_frames // (SAMPLE_SHARE * length)))
+    if 2 * count * length > n_frames or count > runs:
+        return None
+    picks = [int((i + 0.5) * runs / count) for i in range(count)]
+    return [r * length + t for r in picks for t in range(length)]
+
+
 def last_uses(order: list[tuple[int, tuple | list]]) -> dict[int, int]:
     """Frame index -> the last position in the coding order of a frame that references it."""
     last: dict[int, int] = {}

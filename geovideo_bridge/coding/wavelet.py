@@ -371,7 +371,7 @@ class Wavelet(FrameCodec):
     lossless = False
     depth = 16
     # the finest band's quantization step, larger = fewer bytes, bisected on a log scale
-    quality = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True)
+    quality = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True, slope=-0.75)
 
     def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
         return encode_frame_with_reconstruction(payload, options=options)

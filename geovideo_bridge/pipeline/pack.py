@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -17,7 +18,7 @@ from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
-from ..coding.sequence import Coded, Plan, encode_sequence
+from ..coding.sequence import Coded, Plan, encode_sequence, rate_sample
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
                                   Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
@@ -113,8 +114,9 @@ def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> 
 
 @dataclass
 class PackResult:
-    """What pack made. seconds: repair (weld, repair, parts), chart, setup (sampling, seams),
-    rate_search (the extra passes of --bpv), encode (the final coding pass with the container);
+    """What pack made. seconds: repair (weld, repair, parts), chart, setup (sampling, seams, the
+    quantized codes of every frame), rate_search (--bpv: the probes on a sample and the passes before the last), encode
+    (the last coding pass, with the container);
     atlas: the charts it coded on; prepared: the welded, repaired input (repair.prepare)."""
 
     path: Path
@@ -247,34 +249,84 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
     base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
 
+    codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+
     def codes_of(t: int) -> np.ndarray:
-        return quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
+        return codes[t].astype(np.float64)
 
     atomic = AtomicOutput(out_path)
     with atomic:
         track = Path(atomic.temp(".video.mkv"))
+        passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # options -> (file, ...) of every pass
+        clock = {"sample": 0.0, "pass": 0.0}  # seconds on the rate sample; of the latest pass
 
         def write(p: Plan, bar: Progress | None = None) -> tuple[int, Sideband, Coded]:
-            coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
-            sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
-            write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
-                      codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
-            return os.path.getsize(atomic.tmp), sideband, coded
+            key = repr(sorted(p.options.items()))
+            if key not in passes:
+                t = time.perf_counter()
+                coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
+                sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
+                write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
+                          codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
+                passes[key] = (Path(atomic.tmp).read_bytes(), sideband, coded)
+                clock["pass"] = time.perf_counter() - t
+            data, sideband, coded = passes[key]
+            if Path(atomic.tmp).read_bytes() != data:
+                Path(atomic.tmp).write_bytes(data)  # an earlier pass came closer to the target
+            return len(data), sideband, coded
 
-        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
+        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame, codes
         if overrides.get("bpv") is not None:
             target = overrides["bpv"] * prep.n_welded * anim.n_frames / 8
-            plan = search_rate(write, plan, quality_knob(settings["codec"]), target, settings, say)
-        t2 = time.perf_counter()
+            frames = rate_sample(anim.n_frames, codec, plan)
+            estimate = None
+            if frames is not None:
+                extra = len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
+
+                def estimate(p: Plan) -> float:
+                    t = time.perf_counter()
+                    coded = encode_sequence(lambda k: codes_of(frames[k]), len(frames), size, anim.fps, codec, p,
+                                            track)
+                    nbytes = (sum(map(len, coded.track)) if isinstance(coded.track, list)
+                              else os.path.getsize(coded.track))
+                    clock["sample"] += time.perf_counter() - t
+                    return extra + nbytes * anim.n_frames / len(frames)
+
+                say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, then a final pass")
+            plan = search_rate(lambda p: write(p, progress), plan, quality_knob(settings["codec"]), target, settings,
+                               say, estimate=estimate)
         nbytes, sideband, coded = write(plan, progress)
-        t_encode = time.perf_counter() - t2
+        t_final = clock["pass"]
+        t_search = time.perf_counter() - t1 - t_setup - t_final
+        say(f"time: setup {t_setup:.2f} s, rate search {t_search:.2f} s ({clock['sample']:.2f} s on the sample, "
+            f"{len(passes) - 1} more passes), final pass {t_final:.2f} s "
+            f"({anim.n_frames / max(t_final, 1e-9):.1f} frames/s)")
         if settings.get("lossless"):
             verify_lossless(atomic.tmp, sideband, codes_of, out_path)
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"repair": t_repair, "chart": t_chart, "setup": t_setup,
-                               "rate_search": t2 - t1 - t_setup, "encode": t_encode}, atlas=atlas, prepared=prep)
+                               "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep)
+
+
+def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, chunk: int = 16) -> np.ndarray:
+    """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry images
+    sampling (N*N, V) @ positions[t], quantized in the sequence's box; chunk frames at a time, on
+    two threads (the same values as frame by frame: every column of a sparse product is summed
+    alone)."""
+    n_frames, n_vertices = positions.shape[:2]
+    out = np.empty((n_frames, size, size, 3), dtype=np.uint16)
+
+    def fill(start: int) -> None:
+        block = positions[start:start + chunk]
+        images = sampling @ block.transpose(1, 0, 2).reshape(n_vertices, -1)       # (N*N, k*3)
+        images = images.reshape(size, size, len(block), 3).transpose(2, 0, 1, 3)
+        out[start:start + len(block)] = quantize(images, lo, hi, bits)
+
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(fill, range(0, n_frames, chunk)))
+    return out
 
 
 def has_texture_layout(anim: Animation) -> bool:
