@@ -92,8 +92,9 @@ def long_sphere():
 @pytest.mark.parametrize("preset,target", [("wavelet", 24.0), ("wavelet-pb", 16.0), ("wavelet-i", 40.0),
                                            ("x265-crf", 3.0), ("vp9-crf", 3.0)])
 def test_pack_lands_within_5_percent_from_a_sample(tmp_path, long_sphere, preset, target):
-    """Whole GOPs (stream segments for x265 and VP9) are sampled, one final pass, at most one more;
-    the file lands within 5 % of --bpv and is the one the chosen knob gives."""
+    """Whole GOPs (stream segments for x265 and VP9) are sampled, scaled by a proxy of the sequence
+    at half the side (frame codecs), one final pass, at most one more; the file lands within 5 % of
+    --bpv and is the one the chosen knob gives."""
     from geovideo_bridge.coding.sequence import rate_sample
     from geovideo_bridge.pipeline import pack
 
@@ -101,7 +102,8 @@ def test_pack_lands_within_5_percent_from_a_sample(tmp_path, long_sphere, preset
     log = []
     r = pack(anim, tmp_path / "x.mkv", preset=preset, size=33, chart=chart, overrides={"bpv": target},
              say=log.append)
-    assert any("probes on a sample" in line for line in log)
+    sampled = [line for line in log if "probes on a sample" in line]
+    assert sampled and ("17x17 proxy" in sampled[0]) == preset.startswith("wavelet")
     passes = sum(1 for line in log if "final pass at" in line or "corrected to" in line)
     assert 1 <= passes <= 2 and sum("estimated at" in line for line in log) <= 6
     real = (tmp_path / "x.mkv").stat().st_size * 8 / (anim.n_vertices * anim.n_frames)

@@ -88,6 +88,14 @@ def rate_sample(n_frames: int, codec: Codec, plan: Plan) -> list[int] | None:
     return [r * length + t for r in picks for t in range(length)]
 
 
+def proxy_scales(codec: Codec) -> bool:
+    """Whether the share of a sequence's bytes that a rate sample holds can be measured on a
+    smaller proxy of the sequence: yes for frame codecs (a sampled run codes alone as in the whole
+    sequence, at any image size); no for stream codecs, where a sample's segments start with
+    I-frames whose weight changes with the image size (on x265 the proxy was 5-8 % off)."""
+    return isinstance(codec, FrameCodec)
+
+
 def last_uses(order: list[tuple[int, tuple | list]]) -> dict[int, int]:
     """Frame index -> the last position in the coding order of a frame that references it."""
     last: dict[int, int] = {}

@@ -103,7 +103,7 @@ class X265(TwelveBitCodec):
     name = "x265"
     codec_id = "V_MPEGH/ISO/HEVC"
     # x265's crf, 0..51, lower = more bytes
-    quality = Quality(option="crf", low=0, high=51, better="low", slope=-0.11)
+    quality = Quality(option="crf", low=0, high=51, better="low", slope=-0.08)
 
     def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
                options: dict | None = None) -> None:

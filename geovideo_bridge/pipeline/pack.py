@@ -18,7 +18,7 @@ from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import load_chart
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
-from ..coding.sequence import Coded, Plan, encode_sequence, rate_sample
+from ..coding.sequence import Coded, Plan, encode_sequence, proxy_scales, rate_sample
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
                                   Quantization, Seams, Sideband, check, encode_sideband, json_bytes, to_json)
 from ..container.track import write_gvb
@@ -282,17 +282,11 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             estimate = None
             if frames is not None:
                 extra = len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
-
-                def estimate(p: Plan) -> float:
-                    t = time.perf_counter()
-                    coded = encode_sequence(lambda k: codes_of(frames[k]), len(frames), size, anim.fps, codec, p,
-                                            track)
-                    nbytes = (sum(map(len, coded.track)) if isinstance(coded.track, list)
-                              else os.path.getsize(coded.track))
-                    clock["sample"] += time.perf_counter() - t
-                    return extra + nbytes * anim.n_frames / len(frames)
-
-                say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, then a final pass")
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, extra, clock)
+                side = (size - 1) // proxy_step(size) + 1
+                scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
+                say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
+                    f"{scaled}, then a final pass")
             plan = search_rate(lambda p: write(p, progress), plan, quality_knob(settings["codec"]), target, settings,
                                say, estimate=estimate)
         nbytes, sideband, coded = write(plan, progress)
@@ -308,6 +302,51 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"repair": t_repair, "chart": t_chart, "setup": t_setup,
                                "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep)
+
+
+PROXY_SIDE = 17   # the smallest image side of the rate sample's proxy (a quarter of the side, or half, or none)
+
+
+def proxy_step(size: int) -> int:
+    """Every how many pixels the rate proxy keeps: 4, or 2 where that would leave fewer than
+    PROXY_SIDE, or 1 (no proxy)."""
+    return next(k for k in (4, 2, 1) if k == 1 or (size - 1) // k + 1 >= PROXY_SIDE)
+
+
+def coded_bytes(coded: Coded) -> int:
+    """The bytes of a coded track: its blocks, or its video file."""
+    return sum(map(len, coded.track)) if isinstance(coded.track, list) else os.path.getsize(coded.track)
+
+
+def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path, extra: int,
+                    clock: dict) -> Callable[[Plan], float]:
+    """The rate search's estimate of a whole file's bytes: extra (sideband and attachments) plus
+    the bytes of the sample frames (coding/sequence.rate_sample) coded at full size, times the
+    ratio of the whole sequence's bytes to the sample's in a proxy, coded once with the first
+    probe's settings: every frame at every proxy_step-th pixel (a sixteenth of the pixels at 257;
+    how the bytes share out over the frames hardly depends on the image size or the knob), or
+    the ratio of the frame counts where coding/sequence.proxy_scales says no.
+    codes: uint16 (T, N, N, 3); clock["sample"] adds up the seconds."""
+    n_frames, size = codes.shape[:2]
+    k = proxy_step(size) if proxy_scales(codec) else 1
+
+    def bytes_of(images: np.ndarray, which, p: Plan) -> int:
+        coded = encode_sequence(lambda t: images[which[t]].astype(np.float64), len(which), images.shape[1], fps,
+                                codec, p, track)
+        return coded_bytes(coded)
+
+    ratio: list[float] = []
+
+    def estimate(p: Plan) -> float:
+        t = time.perf_counter()
+        if not ratio:
+            small = codes[:, ::k, ::k]
+            ratio.append(bytes_of(small, range(n_frames), p) / max(bytes_of(small, frames, p), 1)
+                         if k > 1 else n_frames / len(frames))
+        nbytes = bytes_of(codes, frames, p)
+        clock["sample"] += time.perf_counter() - t
+        return extra + nbytes * ratio[0]
+    return estimate
 
 
 def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, chunk: int = 16) -> np.ndarray:
