@@ -86,30 +86,30 @@ def long_sphere():
     from geovideo_bridge.samples import deforming_sphere
 
     anim = deforming_sphere(frames=64, subdivisions=2)
-    return anim, build_chart(anim, 32, ChartOptions())
+    return anim, build_chart(anim, 64, ChartOptions())
 
 
 @pytest.mark.parametrize("preset,target", [("wavelet", 24.0), ("wavelet-pb", 16.0), ("wavelet-i", 40.0),
                                            ("x265-crf", 3.0), ("vp9-crf", 3.0)])
 def test_pack_lands_within_5_percent_from_a_sample(tmp_path, long_sphere, preset, target):
     """Whole GOPs (stream segments for x265 and VP9) are sampled, scaled by a proxy of the sequence
-    at half the side (frame codecs), one final pass, at most one more; the file lands within 5 % of
+    at half the side (frame codecs; 33 x 33), one final pass, at most one more; the file lands within 5 % of
     --bpv and is the one the chosen knob gives."""
     from geovideo_bridge.coding.sequence import rate_sample
     from geovideo_bridge.pipeline import pack
 
     anim, chart = long_sphere
     log = []
-    r = pack(anim, tmp_path / "x.mkv", preset=preset, size=33, chart=chart, overrides={"bpv": target},
+    r = pack(anim, tmp_path / "x.mkv", preset=preset, size=65, chart=chart, overrides={"bpv": target},
              say=log.append)
     sampled = [line for line in log if "probes on a sample" in line]
-    assert sampled and ("17x17 proxy" in sampled[0]) == preset.startswith("wavelet")
+    assert sampled and ("33x33 proxy" in sampled[0]) == preset.startswith("wavelet")
     passes = sum(1 for line in log if "final pass at" in line or "corrected to" in line)
     assert 1 <= passes <= 2 and sum("estimated at" in line for line in log) <= 6
     real = (tmp_path / "x.mkv").stat().st_size * 8 / (anim.n_vertices * anim.n_frames)
     assert abs(real / target - 1) <= 0.05, f"{preset}: {real:.3f} bpv for a target of {target}"
     assert any(line.startswith("time: setup") for line in log)
-    again = pack(anim, tmp_path / "y.mkv", preset=preset, size=33, chart=chart,
+    again = pack(anim, tmp_path / "y.mkv", preset=preset, size=65, chart=chart,
                  overrides={"quality": r.sideband.codec.options[next(iter(
                      k for k in r.sideband.codec.options if k in ("step", "crf")))]})
     assert again.path.read_bytes() == r.path.read_bytes()

@@ -67,9 +67,11 @@ class FrameCodec(Codec):
     """One self-contained block per image, in a block track."""
 
     @abstractmethod
-    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict,
+               reconstruct: bool = True) -> tuple[bytes, np.ndarray | None]:
         """(block, reconstruction) for a float64 (N, N, 3) payload in code units (signed when
-        is_residual); the reconstruction is exactly what ``decode`` gives for the block."""
+        is_residual); the reconstruction is exactly what ``decode`` gives for the block (None
+        when not reconstruct: no frame refers to this one)."""
 
     @abstractmethod
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:

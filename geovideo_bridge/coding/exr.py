@@ -191,9 +191,10 @@ class Exr(FrameCodec):
     depth = 16
     quality = None  # no rate knob: the size follows from pixel_type and compression
 
-    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict,
+               reconstruct: bool = True) -> tuple[bytes, np.ndarray | None]:
         data = encode_frame(payload * SCALE, options)
-        return data, self.decode(data, payload.shape[0], is_residual)
+        return data, self.decode(data, payload.shape[0], is_residual) if reconstruct else None
 
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
         return decode_frame(data, size, path) / SCALE

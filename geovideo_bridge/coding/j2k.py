@@ -166,10 +166,11 @@ class J2k(FrameCodec):
     # on a log scale; an integer (a real is rounded)
     quality = Quality(option="compression_x1000", low=1, high=1000, better="high", log=True, integer=True)
 
-    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict,
+               reconstruct: bool = True) -> tuple[bytes, np.ndarray | None]:
         offset = RESIDUAL_OFFSET if is_residual else 0
         data = encode_frame(np.clip(payload + offset, 0, 65535).astype(np.uint16), options)
-        return data, self.decode(data, payload.shape[0], is_residual)
+        return data, self.decode(data, payload.shape[0], is_residual) if reconstruct else None
 
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
         return decode_frame(data, size, path).astype(np.float64) - (RESIDUAL_OFFSET if is_residual else 0)

@@ -78,11 +78,20 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
 
     Element-wise, in a fixed order: the same bits on every machine.
     """
-    u = to_unit(ref_codes)
-    out = np.empty_like(u)
-    for i in range(3):
-        out[..., i] = ((a[i, 0] * u[..., 0] + a[i, 1] * u[..., 1]) + a[i, 2] * u[..., 2]) + a[i, 3]
-    return out * CENTRE + CENTRE
+    u = np.array(np.moveaxis(ref_codes, -1, 0), dtype=np.float64, order="C")    # (3, N, N): planes, a copy
+    u -= CENTRE
+    u /= CENTRE                                                                  # to_unit, in place
+    out = np.empty(ref_codes.shape, dtype=np.float64)
+    acc, term = np.empty_like(u[0]), np.empty_like(u[0])
+    for i in range(3):  # ((a0 u0 + a1 u1) + a2 u2) + a3, then back to code units
+        np.multiply(a[i, 0], u[0], out=acc)
+        acc += np.multiply(a[i, 1], u[1], out=term)
+        acc += np.multiply(a[i, 2], u[2], out=term)
+        acc += a[i, 3]
+        acc *= CENTRE
+        acc += CENTRE
+        out[..., i] = acc
+    return out
 
 
 def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int) -> np.ndarray:

@@ -144,13 +144,14 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
             block = None
-            if blocks:
-                block, decoded = codec.encode(payload, pred is not None, plan.options)
+            if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
+                needed = recon_out is not None or last_use.get(spec.index, -1) > k
+                block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
             else:
                 decoded = payload  # lossless stream: the decoder gets exactly this back
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
             out.append((spec, [q for m in maps for q in m], block))
-            rec = decoded if pred is None else pred + decoded
+            rec = None if decoded is None else decoded if pred is None else pred + decoded
             keep_references(recon, spec.index, rec, last_use, k)
             if recon_out is not None:
                 recon_out[spec.index] = rec

@@ -373,7 +373,10 @@ class Wavelet(FrameCodec):
     # the finest band's quantization step, larger = fewer bytes, bisected on a log scale
     quality = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True, slope=-0.75)
 
-    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict,
+               reconstruct: bool = True) -> tuple[bytes, np.ndarray | None]:
+        if not reconstruct:
+            return encode_frame(payload, options=options), None
         return encode_frame_with_reconstruction(payload, options=options)
 
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:

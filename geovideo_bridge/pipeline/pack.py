@@ -16,6 +16,7 @@ from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import load_chart
+from ..chart.stretch import face_stretch, normalized_l2, signed_areas
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.sequence import Coded, Plan, encode_sequence, proxy_scales, rate_sample
@@ -107,9 +108,26 @@ def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
 def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> dict:
     """Mean L2 stretch of the chart in every frame of positions (T, V, 3), summarized: mean, worst
     and the worst frame (and with every, "per_frame": the T values)."""
-    per_frame = np.array([x["mean_l2_stretch"] for x in stretch_summary(chart, positions)])
+    per_frame = frames_mean_l2(chart, positions)
     out = {"mean": float(per_frame.mean()), "worst": float(per_frame.max()), "worst_frame": int(per_frame.argmax())}
     return {**out, "per_frame": per_frame} if every else out
+
+
+def frames_mean_l2(chart: Chart, positions: np.ndarray, chunk: int = 16) -> np.ndarray:
+    """(T,) the chart's mean L2 stretch (chart/stretch.py mean_l2_stretch) in every frame of
+    positions (T, V, 3), bit for bit the values stretch_summary gives: one face_stretch a frame
+    (stretch_summary's worst faces need a second), the surface of chunk frames lifted at once
+    (each column of a sparse product is summed alone)."""
+    n_frames, n_vertices = positions.shape[:2]
+    area2 = np.abs(signed_areas(chart.uv, chart.faces))
+    out = np.empty(n_frames)
+    for start in range(0, n_frames, chunk):
+        block = positions[start:start + chunk]
+        verts = (chart.lift @ block.transpose(1, 0, 2).reshape(n_vertices, -1)).reshape(-1, len(block), 3)
+        for k in range(len(block)):
+            l2, _, area3 = face_stretch(chart.uv, np.ascontiguousarray(verts[:, k]), chart.faces)
+            out[start + k] = normalized_l2(l2, area3, area2)
+    return out
 
 
 @dataclass
@@ -304,7 +322,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                                "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep)
 
 
-PROXY_SIDE = 17   # the smallest image side of the rate sample's proxy (a quarter of the side, or half, or none)
+PROXY_SIDE = 33   # the smallest image side of the rate sample's proxy (a quarter of the side, or half, or none)
 
 
 def proxy_step(size: int) -> int:
