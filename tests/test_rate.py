@@ -126,3 +126,23 @@ def test_rate_sample_takes_whole_gops_spread_over_the_sequence():
     every = rate_sample(204, wavelet, Plan(gop=1))
     assert len(every) == 26 and len(set(every)) == 26 and max(every) > 190
     assert rate_sample(204, x265, Plan(gop=16)) == list(range(48, 64)) + list(range(144, 160))
+
+
+def test_a_sampled_gop_codes_as_in_the_whole_sequence_and_is_taken_as_it_is():
+    """encode_sequence(frames=...) codes only the sample's GOPs; given back as reuse, the whole
+    pass is block for block the pass coded from scratch."""
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import encode_sequence, rate_sample
+    from geovideo_bridge.samples import torus_geometry_image
+
+    frames = [torus_geometry_image(33, phase=0.05 * t) for t in range(40)]
+    codec, plan = get_codec("wavelet"), Plan(gop=8, bframes=1, options={"step": 30.0})
+    sample = rate_sample(len(frames), codec, plan)
+    part = encode_sequence(lambda t: frames[t], len(frames), 33, 30.0, codec, plan, frames=sample)
+    assert sorted(s.index for s in part.specs) == sample and set(part.runs) == {sample[0], sample[8]}
+    whole = encode_sequence(lambda t: frames[t], len(frames), 33, 30.0, codec, plan)
+    calls = []
+    again = encode_sequence(lambda t: calls.append(t) or frames[t], len(frames), 33, 30.0, codec, plan,
+                            reuse=part.runs)
+    assert again.track == whole.track and again.specs == whole.specs and again.maps == whole.maps
+    assert not set(calls) & set(sample)

@@ -17,7 +17,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
@@ -46,6 +46,7 @@ class Coded:
     specs: list[FrameSpec]
     maps: dict[int, list[int]]
     track: list[bytes] | Path
+    runs: dict[int, list] = field(default_factory=dict)  # frame codecs: GOP start -> its (spec, maps, block)
 
     @property
     def keyframes(self) -> list[bool]:
@@ -116,7 +117,8 @@ def keep_references(recon: dict, index: int, rec: np.ndarray, last_use: dict[int
 def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
                     codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    recon_out: dict[int, np.ndarray] | None = None) -> Coded:
+                    recon_out: dict[int, np.ndarray] | None = None, frames: Collection[int] | None = None,
+                    reuse: dict[int, list] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Frame codecs code closed GOPs on two threads
@@ -124,8 +126,24 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
     must reproduce bit for bit). codes_of must be safe to call from two threads.
+
+    frames (a rate sample, rate_sample): code only the GOPs (stream codecs: the frames) that start
+    at these frames, the rest as if absent (a stream codec codes them as one stream). reuse: GOP
+    start -> that GOP as coded by an earlier call with the same plan (Coded.runs), taken as it is
+    (frame codecs: a GOP codes the same alone); ignored with recon_out.
     """
+    reuse = reuse if recon_out is None else None
     specs = structure(n_frames, codec, plan)
+    runs = [[]]
+    for spec in specs:
+        if spec.kind == "I" and runs[-1]:
+            runs.append([])
+        runs[-1].append(spec)
+    if frames is not None:
+        starts = set(frames)
+        runs = [run for run in runs if run[0].index in starts]
+    specs = [spec for run in runs for spec in run]
+    n_frames = len(specs)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
     lock = threading.Lock()
@@ -161,22 +179,22 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     progress(done[0], n_frames)
 
     results: list = []
+    coded_runs: dict[int, list] = {}
     if blocks:
-        gops = [[]]
-        for spec in specs:
-            if spec.kind == "I" and gops[-1]:
-                gops.append([])
-            gops[-1].append(spec)
-        outs = [[] for _ in gops]
+        reuse = reuse or {}
+        outs = [list(reuse.get(run[0].index, [])) for run in runs]
+        done[0] = sum(map(len, outs))
+        todo = [(run, out) for run, out in zip(runs, outs) if not out]
         with ThreadPoolExecutor(2) as pool:  # numpy and the entropy coder release the GIL often enough
-            list(pool.map(lambda g: list(code_frames(*g)), zip(gops, outs)))
+            list(pool.map(lambda g: list(code_frames(*g)), todo))
         results = [r for out in outs for r in out]
+        coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
         track = [block for _, _, block in results]
     else:
         codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
         track = track_path
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
-                 track=track)
+                 track=track, runs=coded_runs)
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

@@ -136,8 +136,9 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
     (C, ceil(n/2), ceil(n/2)), (C, ceil, floor), (C, floor, ceil), (C, floor, floor)."""
     steps, ks, kd = LIFTING[wavelet]
     lo, hi = _lift_forward(x, steps, ks, kd, dtype=dtype)                   # vertical
-    ll, lh = _lift_forward(lo.swapaxes(-1, -2), steps, ks, kd)              # horizontal
-    hl, hh = _lift_forward(hi.swapaxes(-1, -2), steps, ks, kd)
+    # horizontal: on transposed copies, whose rows are contiguous (faster than strided views)
+    ll, lh = _lift_forward(np.ascontiguousarray(lo.swapaxes(-1, -2)), steps, ks, kd)
+    hl, hh = _lift_forward(np.ascontiguousarray(hi.swapaxes(-1, -2)), steps, ks, kd)
     return (np.ascontiguousarray(ll.swapaxes(-1, -2)), lh.swapaxes(-1, -2),
             hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
 

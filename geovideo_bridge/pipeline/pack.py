@@ -278,11 +278,14 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # options -> (file, ...) of every pass
         clock = {"sample": 0.0, "pass": 0.0}  # seconds on the rate sample; of the latest pass
 
+        sampled: dict[str, dict] = {}  # options -> the GOPs a rate sample coded with them
+
         def write(p: Plan, bar: Progress | None = None) -> tuple[int, Sideband, Coded]:
-            key = repr(sorted(p.options.items()))
+            key = plan_key(p)
             if key not in passes:
                 t = time.perf_counter()
-                coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar)
+                coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
+                                        reuse=sampled.get(key))
                 sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
@@ -300,7 +303,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             estimate = None
             if frames is not None:
                 extra = len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
-                estimate = sample_estimate(codes, frames, anim.fps, codec, track, extra, clock)
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, extra, clock, sampled)
                 side = (size - 1) // proxy_step(size) + 1
                 scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
                 say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
@@ -337,34 +340,39 @@ def coded_bytes(coded: Coded) -> int:
 
 
 def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path, extra: int,
-                    clock: dict) -> Callable[[Plan], float]:
+                    clock: dict, runs: dict[str, dict]) -> Callable[[Plan], float]:
     """The rate search's estimate of a whole file's bytes: extra (sideband and attachments) plus
     the bytes of the sample frames (coding/sequence.rate_sample) coded at full size, times the
     ratio of the whole sequence's bytes to the sample's in a proxy, coded once with the first
     probe's settings: every frame at every proxy_step-th pixel (a sixteenth of the pixels at 257;
     how the bytes share out over the frames hardly depends on the image size or the knob), or
     the ratio of the frame counts where coding/sequence.proxy_scales says no.
-    codes: uint16 (T, N, N, 3); clock["sample"] adds up the seconds."""
+    codes: uint16 (T, N, N, 3); clock["sample"] adds up the seconds; runs[plan_key(plan)]
+    receives the sample's coded GOPs (Coded.runs), for the final pass to take."""
     n_frames, size = codes.shape[:2]
     k = proxy_step(size) if proxy_scales(codec) else 1
-
-    def bytes_of(images: np.ndarray, which, p: Plan) -> int:
-        coded = encode_sequence(lambda t: images[which[t]].astype(np.float64), len(which), images.shape[1], fps,
-                                codec, p, track)
-        return coded_bytes(coded)
-
     ratio: list[float] = []
 
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
-        if not ratio:
+        if not ratio and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
             small = codes[:, ::k, ::k]
-            ratio.append(bytes_of(small, range(n_frames), p) / max(bytes_of(small, frames, p), 1)
-                         if k > 1 else n_frames / len(frames))
-        nbytes = bytes_of(codes, frames, p)
+            proxy = encode_sequence(lambda i: small[i].astype(np.float64), n_frames, small.shape[1], fps, codec, p)
+            share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
+            ratio.append(coded_bytes(proxy) / max(share, 1))
+        elif not ratio:
+            ratio.append(n_frames / len(frames))
+        coded = encode_sequence(lambda i: codes[i].astype(np.float64), n_frames, size, fps, codec, p, track,
+                                frames=frames)
+        runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
-        return extra + nbytes * ratio[0]
+        return extra + coded_bytes(coded) * ratio[0]
     return estimate
+
+
+def plan_key(plan: Plan) -> str:
+    """A plan's codec options as a key (the rate search's passes differ in nothing else)."""
+    return repr(sorted(plan.options.items()))
 
 
 def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, chunk: int = 16) -> np.ndarray:
