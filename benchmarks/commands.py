@@ -7,8 +7,14 @@ Every command runs in a fresh interpreter (imports included), `--repeat` times p
 interleaved so machine noise hits them alike; the median wall time is printed with frames/s and,
 for two or more trees, the ratio of each tree's time to the first one's. A chart is computed once
 per input and tree and passed to every pack with --chart, as a user coding one
-sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow and horse-gallop from ../shared/data (skipped when absent)
+sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow, horse-gallop and crane from ../shared/data (skipped when absent)
 and the bundled sphere sample. The files each tree writes are compared byte for byte.
+
+    python benchmarks/commands.py --tree /work/main --tree . --only pcow crane --packs bpv --rate-log
+
+--packs runs only the packs whose label holds one of the words (no unpacks); --rate-log prints, per
+tree, what the last run of each --bpv pack said of its rate search (passes over the whole
+sequence, probes on a sample, the bits per vertex it landed on, its time split).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -45,26 +52,41 @@ UNPACKS = [
 
 def inputs() -> list[tuple[str, str]]:
     found = [("sphere", str(ROOT / "samples" / "sphere.npz"))]
-    for name, rel in (("pcow", "pcow.npz"), ("horse-gallop", "horse-gallop")):
+    for name, rel in (("pcow", "pcow.npz"), ("horse-gallop", "horse-gallop"), ("crane", "crane.npz")):
         if (SHARED / rel).exists():
             found.append((name, str(SHARED / rel)))
     return found
 
 
-def run(tree: Path, command: str) -> float:
-    """Wall seconds of one `gvb ...` command run with tree's package first on the path."""
+def rate_log(text: str) -> str:
+    """What a pack's log says of its rate search: passes over the whole sequence (probes that
+    "give" bytes, the final pass and its correction), probes on a sample, the bits per vertex it
+    landed on and its time split (trees that print one)."""
+    full = sum(text.count(k) for k in (" gives ", "final pass at", "corrected to"))
+    sample = text.count("is estimated at")
+    bpv = re.search(r"([\d.]+) bits per vertex", text)
+    split = re.search(r"time: (.*)", text)
+    return (f"{full} passes, {sample} sample probes, {bpv.group(1) if bpv else '?'} bpv"
+            + (f"; {split.group(1)}" if split else ""))
+
+
+def run(tree: Path, command: str, log: list | None = None) -> float:
+    """Wall seconds of one `gvb ...` command run with tree's package first on the path; with log,
+    the command runs without -q and log receives its stdout and stderr."""
     argv = command.split()
     assert argv[0] == "gvb"
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0 = time.perf_counter()
-    quiet = ["-q"] if argv[1] in ("pack", "unpack") else []
+    quiet = ["-q"] if argv[1] in ("pack", "unpack") and log is None else []
     # -P: the working folder does not go before PYTHONPATH, so the tree's package is the one imported
     proc = subprocess.run([sys.executable, "-P", "-c", code, *argv[1:], *quiet], env=env, capture_output=True,
                           text=True)
     seconds = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{tree}: {command} failed: {proc.stderr.strip().splitlines()[-1:]}")
+    if log is not None:
+        log.append(proc.stdout + proc.stderr)
     return seconds
 
 
@@ -77,7 +99,10 @@ def main() -> int:
     ap.add_argument("--tree", action="append", type=Path, help="checkout to time (repeatable; default this one)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--size", type=int, default=257)
-    ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop)")
+    ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop, crane)")
+    ap.add_argument("--packs", nargs="*", help="pack labels to run (substrings, e.g. 'wavelet --bpv'); no unpacks")
+    ap.add_argument("--rate-log", action="store_true",
+                    help="packs log their rate search: passes, sample probes, bpv and time split per tree")
     args = ap.parse_args()
     trees = [t.resolve() for t in (args.tree or [ROOT])]
     print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}, size {args.size}, median of {args.repeat}")
@@ -94,14 +119,18 @@ def main() -> int:
                 run(tree, f"gvb chart {path} --size {args.size} -o {chart}")
             written: dict[tuple[int, str], str] = {}
             jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
+            if args.packs is not None:
+                jobs = [j for j in jobs if j[2] is None and any(p in j[0] for p in args.packs)]
             for label, cmd, src in jobs:
                 times: list[list[float]] = [[] for _ in trees]
+                logs: list[list[str]] = [[] for _ in trees]
                 for r in range(args.repeat):
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
+                        log = logs[k] if args.rate_log and src is None and "--bpv" in cmd else None
                         times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out, "size": args.size,
-                                                                "file": file})))
+                                                                "file": file}), log))
                         if src is None:
                             written[(k, label)] = out + ".mkv"
                 medians = [statistics.median(t) for t in times]
@@ -113,6 +142,9 @@ def main() -> int:
                 cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s"
                                   + ("" if k == 0 else f" {m / medians[0]:5.2f}x") for k, m in enumerate(medians))
                 print(f"{name:<13} {what:<34} {cells}{same}", flush=True)
+                for k, texts in enumerate(logs):
+                    if texts:
+                        print(f"{'':<13} [{k}] {rate_log(texts[-1])}", flush=True)
     return 0
 
 
