@@ -1,6 +1,7 @@
 """Where `gvb pack -p PRESET --quality Q --chart C` spends its time, stage by stage, on one thread.
 
     python benchmarks/pack_stages.py INPUT CHART [--preset wavelet] [--quality 344] [--size 257]
+    PYTHONPATH=/path/to/other/tree python -P benchmarks/pack_stages.py ...   # that tree's pack
 
 Stages, in the order pack runs them: read the input, weld and repair, load the chart, the sampling
 matrix, the chart summary (stretch of every frame, for the sideband), the codes of every frame
@@ -24,8 +25,9 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 CPU = defaultdict(float)
 
@@ -97,8 +99,14 @@ def main() -> int:
     sampling = stage("sampling matrix", atlas_sampling_matrix, atlas, prep.anim.n_vertices)
     stage("chart summary (stretch)", pack_module.chart_summary, atlas, prep.anim)
     lo, hi = sequence_bbox(prep.anim.positions)
-    codes = stage("codes of every frame", pack_module.sequence_codes, sampling, prep.anim.positions, args.size,
-                  lo, hi, 16)
+    if hasattr(pack_module, "sequence_codes"):
+        codes = stage("codes of every frame", pack_module.sequence_codes, sampling, prep.anim.positions, args.size,
+                      lo, hi, 16)
+    else:  # a tree from before sequence_codes: frame by frame, as its pack did in every pass
+        from geovideo_bridge.gim.quantize import quantize
+
+        codes = stage("codes of every frame", lambda: np.stack([
+            quantize((sampling @ p).reshape(args.size, args.size, 3), lo, hi, 16) for p in prep.anim.positions]))
 
     settings = load_preset(args.preset)
     codec = get_codec(settings["codec"])

@@ -375,22 +375,16 @@ def plan_key(plan: Plan) -> str:
     return repr(sorted(plan.options.items()))
 
 
-def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, chunk: int = 16) -> np.ndarray:
-    """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry images
-    sampling (N*N, V) @ positions[t], quantized in the sequence's box; chunk frames at a time, on
-    two threads (the same values as frame by frame: every column of a sparse product is summed
-    alone)."""
-    n_frames, n_vertices = positions.shape[:2]
-    out = np.empty((n_frames, size, size, 3), dtype=np.uint16)
+def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
+    """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
+    sampling (N*N, V) @ positions[t], quantized in the sequence's box; frames on two threads."""
+    out = np.empty((positions.shape[0], size, size, 3), dtype=np.uint16)
 
-    def fill(start: int) -> None:
-        block = positions[start:start + chunk]
-        images = sampling @ block.transpose(1, 0, 2).reshape(n_vertices, -1)       # (N*N, k*3)
-        images = images.reshape(size, size, len(block), 3).transpose(2, 0, 1, 3)
-        out[start:start + len(block)] = quantize(images, lo, hi, bits)
+    def fill(t: int) -> None:
+        out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
 
     with ThreadPoolExecutor(2) as pool:
-        list(pool.map(fill, range(0, n_frames, chunk)))
+        list(pool.map(fill, range(positions.shape[0])))
     return out
 
 
