@@ -20,26 +20,49 @@ def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[
     value of the Jacobian (undersampling), and the face's surface area. Faces with no
     parametric area get infinite stretch.
     """
-    p = uv[faces]  # (F, 3, 2)
-    s, t = p[..., 0], p[..., 1]
-    area2 = signed_areas(uv, faces)
-    q = verts[..., faces, :]  # (..., F, 3, 3)
+    return map_stretch(ParamTerms.of(uv, faces), verts, linf=True)
+
+
+class ParamTerms:
+    """What face_stretch needs of the parametrization alone (uv (V, 2), faces (F, 3)), computed
+    once for a chart that many frames are measured on: the faces, their signed parametric areas
+    (F,), the differences of the corners' t and s coordinates ((F, 1) each, in face_stretch's
+    order), 1 / (2 area) (F, 1) and the faces without area (F,)."""
+
+    def __init__(self, faces, area2, dt, ds, inv, flat):
+        self.faces, self.area2, self.dt, self.ds, self.inv, self.flat = faces, area2, dt, ds, inv, flat
+
+    @classmethod
+    def of(cls, uv: np.ndarray, faces: np.ndarray) -> "ParamTerms":
+        p = uv[faces]  # (F, 3, 2)
+        s, t = p[..., 0], p[..., 1]
+        area2 = signed_areas(uv, faces)
+        dt = tuple((t[:, i] - t[:, j])[:, None] for i, j in ((1, 2), (2, 0), (0, 1)))
+        ds = tuple((s[:, i] - s[:, j])[:, None] for i, j in ((2, 1), (0, 2), (1, 0)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = (1.0 / (2 * area2))[:, None]
+        return cls(faces, area2, dt, ds, inv, ~(area2 > 0))
+
+
+def map_stretch(terms: ParamTerms, verts: np.ndarray, linf: bool = False):
+    """face_stretch's (l2, linf, area3d) for the parametrization of terms (ParamTerms.of) and
+    verts (V, 3) or (T, V, 3); linf is None unless asked for."""
+    q = verts[..., terms.faces, :]  # (..., F, 3, 3)
+    dt, ds, inv = terms.dt, terms.ds, terms.inv
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / (2 * area2)
-        ss = (q[..., 0, :] * (t[:, 1] - t[:, 2])[:, None] + q[..., 1, :] * (t[:, 2] - t[:, 0])[:, None]
-              + q[..., 2, :] * (t[:, 0] - t[:, 1])[:, None]) * inv[:, None]
-        st = (q[..., 0, :] * (s[:, 2] - s[:, 1])[:, None] + q[..., 1, :] * (s[:, 0] - s[:, 2])[:, None]
-              + q[..., 2, :] * (s[:, 1] - s[:, 0])[:, None]) * inv[:, None]
+        ss = (q[..., 0, :] * dt[0] + q[..., 1, :] * dt[1] + q[..., 2, :] * dt[2]) * inv
+        st = (q[..., 0, :] * ds[0] + q[..., 1, :] * ds[1] + q[..., 2, :] * ds[2]) * inv
         a = np.einsum("...i,...i->...", ss, ss)
-        b = np.einsum("...i,...i->...", ss, st)
         c = np.einsum("...i,...i->...", st, st)
         l2 = np.sqrt((a + c) / 2)
-        linf = np.sqrt(np.maximum((a + c + np.sqrt((a - c) ** 2 + 4 * b * b)) / 2, 0))
-    flat = ~(area2 > 0)
-    l2 = np.where(flat, np.inf, l2)
-    linf = np.where(flat, np.inf, linf)
+        big = None
+        if linf:
+            b = np.einsum("...i,...i->...", ss, st)
+            big = np.sqrt(np.maximum((a + c + np.sqrt((a - c) ** 2 + 4 * b * b)) / 2, 0))
+    l2 = np.where(terms.flat, np.inf, l2)
+    big = None if big is None else np.where(terms.flat, np.inf, big)
     area3 = 0.5 * np.linalg.norm(np.cross(q[..., 1, :] - q[..., 0, :], q[..., 2, :] - q[..., 0, :]), axis=-1)
-    return l2, linf, area3
+    return l2, big, area3
 
 
 def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import load_chart
-from ..chart.stretch import face_stretch, normalized_l2, signed_areas
+from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.sequence import Coded, Plan, encode_sequence, proxy_scales, rate_sample
@@ -115,17 +115,19 @@ def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> 
 
 def frames_mean_l2(chart: Chart, positions: np.ndarray, chunk: int = 16) -> np.ndarray:
     """(T,) the chart's mean L2 stretch (chart/stretch.py mean_l2_stretch) in every frame of
-    positions (T, V, 3), bit for bit the values stretch_summary gives: one face_stretch a frame
-    (stretch_summary's worst faces need a second), the surface of chunk frames lifted at once
-    (each column of a sparse product is summed alone)."""
+    positions (T, V, 3), bit for bit the values stretch_summary gives: the parametrization's terms
+    once, one map_stretch a frame without the L-infinity stretch (stretch_summary computes
+    face_stretch twice), the surface of chunk frames lifted at once (each column of a sparse
+    product is summed alone)."""
     n_frames, n_vertices = positions.shape[:2]
-    area2 = np.abs(signed_areas(chart.uv, chart.faces))
+    terms = ParamTerms.of(chart.uv, chart.faces)
+    area2 = np.abs(terms.area2)
     out = np.empty(n_frames)
     for start in range(0, n_frames, chunk):
         block = positions[start:start + chunk]
         verts = (chart.lift @ block.transpose(1, 0, 2).reshape(n_vertices, -1)).reshape(-1, len(block), 3)
         for k in range(len(block)):
-            l2, _, area3 = face_stretch(chart.uv, np.ascontiguousarray(verts[:, k]), chart.faces)
+            l2, _, area3 = map_stretch(terms, np.ascontiguousarray(verts[:, k]))
             out[start + k] = normalized_l2(l2, area3, area2)
     return out
 
