@@ -45,7 +45,7 @@ def test_an_exponential_in_an_integer_knob_stops_when_values_repeat():
 def test_probes_stay_inside_the_bracket_away_from_its_ends():
     for tried in ([], [(0.0, 10.0)], [(0.0, 10.0), (1.0, 12.0)], [(2.0, 9.0), (3.0, 8.0)]):
         x = next_probe(1.0, 5.0, tried, 11.0)
-        assert 1.4 - 1e-12 <= x <= 4.6 + 1e-12
+        assert 1.04 - 1e-12 <= x <= 4.96 + 1e-12
 
 
 def test_a_biased_estimate_takes_one_pass_and_one_correction():
@@ -106,6 +106,8 @@ def test_pack_lands_within_5_percent_from_a_sample(tmp_path, long_sphere, preset
     assert sampled and ("33x33 proxy" in sampled[0]) == preset.startswith("wavelet")
     passes = sum(1 for line in log if "final pass at" in line or "corrected to" in line)
     assert 1 <= passes <= 2 and sum("estimated at" in line for line in log) <= 6
+    if preset.startswith("wavelet"):  # the proxy's share and overhead: the final pass lands, no correction
+        assert passes == 1
     real = (tmp_path / "x.mkv").stat().st_size * 8 / (anim.n_vertices * anim.n_frames)
     assert abs(real / target - 1) <= 0.05, f"{preset}: {real:.3f} bpv for a target of {target}"
     assert any(line.startswith("time: setup") for line in log)

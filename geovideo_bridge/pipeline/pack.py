@@ -304,8 +304,17 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             frames = rate_sample(anim.n_frames, codec, plan)
             estimate = None
             if frames is not None:
-                extra = len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
-                estimate = sample_estimate(codes, frames, anim.fps, codec, track, extra, clock, sampled)
+                def overhead(coded: Coded | None, p: Plan) -> int:
+                    """The bytes of the file besides a whole coded track (or without one: the sideband
+                    of I-frames and the attachments)."""
+                    if coded is None:
+                        return len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
+                    proxy = atomic.temp(".proxy.mkv")
+                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base, coded, p), out_path),
+                              attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
+                    return os.path.getsize(proxy) - coded_bytes(coded)
+
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled)
                 side = (size - 1) // proxy_step(size) + 1
                 scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
                 say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
@@ -341,34 +350,37 @@ def coded_bytes(coded: Coded) -> int:
     return sum(map(len, coded.track)) if isinstance(coded.track, list) else os.path.getsize(coded.track)
 
 
-def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path, extra: int,
-                    clock: dict, runs: dict[str, dict]) -> Callable[[Plan], float]:
-    """The rate search's estimate of a whole file's bytes: extra (sideband and attachments) plus
-    the bytes of the sample frames (coding/sequence.rate_sample) coded at full size, times the
-    ratio of the whole sequence's bytes to the sample's in a proxy, coded once with the first
-    probe's settings: every frame at every proxy_step-th pixel (a sixteenth of the pixels at 257;
-    how the bytes share out over the frames hardly depends on the image size or the knob), or
-    the ratio of the frame counts where coding/sequence.proxy_scales says no.
-    codes: uint16 (T, N, N, 3); clock["sample"] adds up the seconds; runs[plan_key(plan)]
-    receives the sample's coded GOPs (Coded.runs), for the final pass to take."""
+def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path,
+                    overhead: Callable[[Coded | None, Plan], int], clock: dict,
+                    runs: dict[str, dict]) -> Callable[[Plan], float]:
+    """The rate search's estimate of a whole file's bytes: the bytes of the sample frames
+    (coding/sequence.rate_sample) coded at full size, times the ratio of the whole sequence's bytes
+    to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
+    frame at every proxy_step-th pixel (a sixteenth of the pixels at 257; how the bytes share out
+    over the frames hardly depends on the image size or the knob), coded once with the first
+    probe's settings; its file gives the rest too (sideband with the affine maps, container,
+    attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
+    that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
+    clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
+    (Coded.runs), for the final pass to take."""
     n_frames, size = codes.shape[:2]
     k = proxy_step(size) if proxy_scales(codec) else 1
-    ratio: list[float] = []
+    model: list[float] = []  # [ratio, bytes besides the track]
 
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
-        if not ratio and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
+        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
             small = codes[:, ::k, ::k]
             proxy = encode_sequence(lambda i: small[i].astype(np.float64), n_frames, small.shape[1], fps, codec, p)
             share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
-            ratio.append(coded_bytes(proxy) / max(share, 1))
-        elif not ratio:
-            ratio.append(n_frames / len(frames))
+            model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
+        elif not model:
+            model[:] = [n_frames / len(frames), overhead(None, p)]
         coded = encode_sequence(lambda i: codes[i].astype(np.float64), n_frames, size, fps, codec, p, track,
                                 frames=frames)
         runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
-        return extra + coded_bytes(coded) * ratio[0]
+        return model[1] + coded_bytes(coded) * model[0]
     return estimate
 
 

@@ -23,6 +23,7 @@ from ..coding.sequence import Plan
 from ..errors import GvbError
 
 SETTLE = 0.02   # a probe this close to the target (relative) ends a search
+LANDED = 0.03   # a final pass this close to the target needs no correction (--bpv promises 5 %)
 
 
 def quality_knob(codec_name: str) -> Quality:
@@ -37,23 +38,22 @@ def next_probe(a: float, b: float, tried: list[tuple[float, float]], log_target:
                slope: float | None = None) -> float:
     """The next knob value (in search units) inside the bracket (a, b): where the line through the
     two tried points nearest the target, log bytes against the knob, meets log_target (file size
-    follows a power law of a quantizer step, near enough), kept at least a tenth of the bracket
-    from its ends; the middle while no point is known, and while one is, the middle or (given a
-    slope guess, d log bytes / d knob) where the line of that slope through it meets log_target
-    (a hundredth of the bracket from its ends).
+    follows a power law of a quantizer step, near enough), kept at least a hundredth of the
+    bracket from its ends; the middle while no point is known, and while one is, the middle or
+    (given a slope guess, d log bytes / d knob) where the line of that slope through it meets
+    log_target.
     tried: (knob, log bytes)."""
     if not tried or (len(tried) < 2 and slope is None):
         return (a + b) / 2
     lo, hi = min(a, b), max(a, b)
     if len(tried) == 1:
         (x0, y0), = tried
-        margin = 0.01 * (hi - lo)  # a guess of the slope: wherever it aims
         x = x0 + (log_target - y0) / slope
     else:
-        margin = 0.1 * (hi - lo)
         x = crossing(tried, log_target)
     if x is None:
         return (a + b) / 2
+    margin = 0.01 * (hi - lo)
     return float(np.clip(x, lo + margin, hi - margin))
 
 
@@ -125,7 +125,7 @@ def search_rate(write, plan: Plan, knob: Quality, target_bytes: float, settings:
     write(plan) -> (bytes, ...) codes the whole file; estimate(plan) -> bytes, if given, estimates
     them from a sample. Without estimate every probe is a pass (probe_knob). With it the probes
     run on the estimate, then one pass at the knob it chose (``final``); when that misses the
-    target by more than SETTLE, one more pass at the knob where the estimate, scaled to agree with
+    target by more than LANDED, one more pass at the knob where the estimate, scaled to agree with
     the pass, meets the target. The plan returned is the one of the pass closest to the target
     (a caller that keeps each pass's file need not code it again). settings: unused (kept for
     callers).
@@ -140,7 +140,7 @@ def search_rate(write, plan: Plan, knob: Quality, target_bytes: float, settings:
             f"({100 * (b1 / target_bytes - 1):+.1f}% off the target)")
         passes = [(q1, b1, plan1)]
         q2 = corrected(sample, knob, q1, est1, b1, target_bytes)
-        if abs(b1 - target_bytes) > SETTLE * target_bytes and q2 is not None and q2 != q1:
+        if abs(b1 - target_bytes) > LANDED * target_bytes and q2 is not None and q2 != q1:
             plan2 = replace(plan, options={**plan.options, knob.option: q2})
             b2 = write(plan2)[0]
             say(f"rate search: corrected to {knob.option} = {q2:.4g}: {b2} bytes "
