@@ -12,6 +12,12 @@ sequence many ways does, at --size (gvb pack chooses a size itself when it is no
 and the bundled sphere sample. The files each tree writes are compared byte for byte. The
 `ffmpeg -f null` row times the bundled ffmpeg alone decoding the x265 file (what an x265 unpack
 is measured against, in the same run); --unpack-only times the unpacks alone.
+
+    python benchmarks/commands.py --tree /work/main --tree . --only pcow crane --packs bpv --rate-log
+
+--packs runs only the packs whose label holds one of the words (no unpacks); --rate-log prints, per
+tree, what the last run of each --bpv pack said of its rate search (passes over the whole
+sequence, probes on a sample, the bits per vertex it landed on, its time split).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import re
 import resource
 import statistics
 import subprocess
@@ -60,15 +67,28 @@ def inputs() -> list[tuple[str, str]]:
     return found
 
 
+def rate_log(text: str) -> str:
+    """What a pack's log says of its rate search: passes over the whole sequence (probes that
+    "give" bytes, the final pass and its correction), probes on a sample, the bits per vertex it
+    landed on and its time split (trees that print one)."""
+    full = sum(text.count(k) for k in (" gives ", "final pass at", "corrected to"))
+    sample = text.count("is estimated at")
+    bpv = re.search(r"([\d.]+) bits per vertex", text)
+    split = re.search(r"time: (.*)", text)
+    return (f"{full} passes, {sample} sample probes, {bpv.group(1) if bpv else '?'} bpv"
+            + (f"; {split.group(1)}" if split else ""))
+
+
 def cpu_of_children() -> float:
     """User + system CPU seconds of the finished child processes so far."""
     use = resource.getrusage(resource.RUSAGE_CHILDREN)
     return use.ru_utime + use.ru_stime
 
 
-def run(tree: Path, command: str, cpu: list | None = None) -> float:
+def run(tree: Path, command: str, cpu: list | None = None, log: list | None = None) -> float:
     """Wall seconds of one `gvb ...` command run with tree's package first on the path (or of the
-    bundled ffmpeg alone, for an `ffmpeg ...` command: the same for every tree)."""
+    bundled ffmpeg alone, for an `ffmpeg ...` command: the same for every tree); cpu receives its
+    CPU seconds; with log, the command runs without -q and log receives its stdout and stderr."""
     argv = command.split()
     if argv[0] == "ffmpeg":
         import imageio_ffmpeg
@@ -82,7 +102,7 @@ def run(tree: Path, command: str, cpu: list | None = None) -> float:
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0, c0 = time.perf_counter(), cpu_of_children()
-    quiet = ["-q"] if argv[1] in ("pack", "unpack") else []
+    quiet = ["-q"] if argv[1] in ("pack", "unpack") and log is None else []
     # -P: the working folder does not go before PYTHONPATH, so the tree's package is the one imported
     proc = subprocess.run([sys.executable, "-P", "-c", code, *argv[1:], *quiet], env=env, capture_output=True,
                           text=True)
@@ -91,6 +111,8 @@ def run(tree: Path, command: str, cpu: list | None = None) -> float:
         cpu.append(cpu_of_children() - c0)
     if proc.returncode != 0:
         raise SystemExit(f"{tree}: {command} failed: {proc.stderr.strip().splitlines()[-1:]}")
+    if log is not None:
+        log.append(proc.stdout + proc.stderr)
     return seconds
 
 
@@ -106,6 +128,9 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", help="input names to run (sphere, pcow, horse-gallop, crane)")
     ap.add_argument("--unpack-only", action="store_true",
                     help="time the unpacks only (each pack runs once per tree, to make their files)")
+    ap.add_argument("--packs", nargs="*", help="pack labels to run (substrings, e.g. 'wavelet --bpv'); no unpacks")
+    ap.add_argument("--rate-log", action="store_true",
+                    help="packs log their rate search: passes, sample probes, bpv and time split per tree")
     args = ap.parse_args()
     trees = [t.resolve() for t in (args.tree or [ROOT])]
     print(f"# {os.cpu_count()} cores, Python {sys.version.split()[0]}, size {args.size}, median of {args.repeat}")
@@ -122,15 +147,19 @@ def main() -> int:
                 run(tree, f"gvb chart {path} --size {args.size} -o {chart}")
             written: dict[tuple[int, str], str] = {}
             jobs = [(label, cmd, None) for label, cmd in PACKS] + [(label, cmd, src) for label, src, cmd in UNPACKS]
+            if args.packs is not None:
+                jobs = [j for j in jobs if j[2] is None and any(p in j[0] for p in args.packs)]
             for label, cmd, src in jobs:
                 times: list[list[float]] = [[] for _ in trees]
                 cpus: list[list[float]] = [[] for _ in trees]
+                logs: list[list[str]] = [[] for _ in trees]
                 for r in range(1 if src is None and args.unpack_only else args.repeat):
                     for k, tree in enumerate(trees):
                         out = f"{tmp}/{name}-{k}-{abs(hash((label, src))) % 10**8}-{r}"
                         file = written.get((k, src or ""), "")
+                        log = logs[k] if args.rate_log and src is None and "--bpv" in cmd else None
                         times[k].append(run(tree, cmd.format(**{"in": path, "chart": charts[k], "out": out, "size": args.size,
-                                                                "file": file}), cpus[k]))
+                                                                "file": file}), cpus[k], log))
                         if src is None:
                             written[(k, label)] = out + ".mkv"
                 medians = [statistics.median(t) for t in times]
@@ -145,6 +174,9 @@ def main() -> int:
                 if src is None and args.unpack_only:
                     cells = "(one run each, not timed)"
                 print(f"{name:<13} {what:<40} {cells}{same}", flush=True)
+                for k, texts in enumerate(logs):
+                    if texts:
+                        print(f"{'':<13} [{k}] {rate_log(texts[-1])}", flush=True)
     return 0
 
 

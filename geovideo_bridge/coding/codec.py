@@ -22,7 +22,9 @@ RESIDUAL_OFFSET = 32768
 class Quality:
     """The option that trades bytes for error, for a rate search: ``option`` goes from ``low`` to
     ``high``; ``better`` names the end that gives more bytes ("low" or "high"); ``log``: bisect
-    log(value); ``integer``: the codec rounds a real value to the nearest integer."""
+    log(value); ``integer``: the codec rounds a real value to the nearest integer; ``slope``: a
+    first guess of d log(bytes) / d knob (per unit of log(value) for a log knob), which aims the
+    search's second probe (None: the middle of the bracket)."""
 
     option: str
     low: float
@@ -30,6 +32,7 @@ class Quality:
     better: str
     log: bool = False
     integer: bool = False
+    slope: float | None = None
 
 
 class Codec(ABC):
@@ -64,9 +67,11 @@ class FrameCodec(Codec):
     """One self-contained block per image, in a block track."""
 
     @abstractmethod
-    def encode(self, payload: np.ndarray, is_residual: bool, options: dict) -> tuple[bytes, np.ndarray]:
+    def encode(self, payload: np.ndarray, is_residual: bool, options: dict,
+               reconstruct: bool = True) -> tuple[bytes, np.ndarray | None]:
         """(block, reconstruction) for a float64 (N, N, 3) payload in code units (signed when
-        is_residual); the reconstruction is exactly what ``decode`` gives for the block."""
+        is_residual); the reconstruction is exactly what ``decode`` gives for the block (None
+        when not reconstruct: no frame refers to this one)."""
 
     @abstractmethod
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:

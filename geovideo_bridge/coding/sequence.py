@@ -18,7 +18,7 @@ from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
@@ -55,6 +55,7 @@ class Coded:
     maps: dict[int, list[int]]
     track: list[bytes] | Path
     transform: temporal.TemporalCoded | None = None
+    runs: dict[int, list] = field(default_factory=dict)  # frame codecs: GOP start -> its (spec, maps, block)
 
     @property
     def keyframes(self) -> list[bool]:
@@ -77,6 +78,39 @@ def structure(n_frames: int, codec: Codec, plan: Plan) -> list[FrameSpec]:
     return [FrameSpec(t, "I") for t in range(n_frames)]
 
 
+STREAM_SEGMENT = 16   # frames of one sampled segment of a stream codec's sequence
+SAMPLE_SHARE = 8      # a rate sample holds about 1 / SAMPLE_SHARE of the frames, at least 2 runs
+
+
+def rate_sample(n_frames: int, codec: Codec, plan: Plan) -> list[int] | None:
+    """Display indices of a sample for a rate estimate: whole runs that code the same alone as in
+    the whole sequence, spread evenly over it, about 1 / SAMPLE_SHARE of the frames and at least
+    two runs; None when that would be half the sequence or more.
+
+    A run is a closed GOP of a predicting frame codec (its P and B frames included, all of gop
+    frames: concatenated, such runs get the same frame structure, hence the same blocks), one frame
+    of an I-frame-only frame codec, and a segment of STREAM_SEGMENT consecutive frames for a
+    stream codec (which predicts with its own GOPs; a segment's first frame becomes an I-frame).
+    """
+    if plan.temporal is not None:
+        return None  # a temporal transform's bases come from the whole segment: no sample codes alone
+    length = (plan.gop if predicts(codec, plan) else 1) if isinstance(codec, FrameCodec) else STREAM_SEGMENT
+    runs = n_frames // length
+    count = max(2, -(-n_frames // (SAMPLE_SHARE * length)))
+    if 2 * count * length > n_frames or count > runs:
+        return None
+    picks = [int((i + 0.5) * runs / count) for i in range(count)]
+    return [r * length + t for r in picks for t in range(length)]
+
+
+def proxy_scales(codec: Codec) -> bool:
+    """Whether the share of a sequence's bytes that a rate sample holds can be measured on a
+    smaller proxy of the sequence: yes for frame codecs (a sampled run codes alone as in the whole
+    sequence, at any image size); no for stream codecs, where a sample's segments start with
+    I-frames whose weight changes with the image size (on x265 the proxy was 5-8 % off)."""
+    return isinstance(codec, FrameCodec)
+
+
 def last_uses(order: list[tuple[int, tuple | list]]) -> dict[int, int]:
     """Frame index -> the last position in the coding order of a frame that references it."""
     last: dict[int, int] = {}
@@ -97,7 +131,8 @@ def keep_references(recon: dict, index: int, rec: np.ndarray, last_use: dict[int
 def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, fps: float,
                     codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    recon_out: dict[int, np.ndarray] | None = None, regions: Regions | None = None) -> Coded:
+                    recon_out: dict[int, np.ndarray] | None = None, regions: Regions | None = None,
+                    frames: Collection[int] | None = None, reuse: dict[int, list] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Frame codecs code closed GOPs on two threads
@@ -106,6 +141,12 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
     must reproduce bit for bit). codes_of must be safe to call from two threads. regions: the
     charts whose own maps predict them, needed (and used) when plan.affine is "chart".
+
+    frames (a rate sample, rate_sample): code only the GOPs (stream codecs: the frames) that start
+    at these frames, the rest as if absent (a stream codec codes them as one stream). reuse: GOP
+    start -> that GOP as coded by an earlier call with the same plan (Coded.runs), taken as it is
+    (frame codecs: a GOP codes the same alone); ignored with recon_out. A temporal transform codes
+    the whole sequence (frames and reuse do not apply: rate_sample gives none for it).
     """
     if plan.temporal is not None:
         coded = temporal.encode(codes_of, n_frames, size, codec, plan.options, plan.temporal, plan.lossless,
@@ -115,7 +156,18 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     if plan.affine == "chart" and regions is None:
         raise ValueError("one affine map per chart needs the charts (regions)")
     regions = regions if plan.affine == "chart" else None
+    reuse = reuse if recon_out is None else None
     specs = structure(n_frames, codec, plan)
+    runs = [[]]
+    for spec in specs:
+        if spec.kind == "I" and runs[-1]:
+            runs.append([])
+        runs[-1].append(spec)
+    if frames is not None:
+        starts = set(frames)
+        runs = [run for run in runs if run[0].index in starts]
+    specs = [spec for run in runs for spec in run]
+    n_frames = len(specs)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
     lock = threading.Lock()
@@ -134,13 +186,14 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
             block = None
-            if blocks:
-                block, decoded = codec.encode(payload, pred is not None, plan.options)
+            if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
+                needed = recon_out is not None or last_use.get(spec.index, -1) > k
+                block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
             else:
                 decoded = payload  # lossless stream: the decoder gets exactly this back
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
             out.append((spec, [q for m in maps for q in m], block))
-            rec = decoded if pred is None else pred + decoded
+            rec = None if decoded is None else decoded if pred is None else pred + decoded
             keep_references(recon, spec.index, rec, last_use, k)
             if recon_out is not None:
                 recon_out[spec.index] = rec
@@ -150,22 +203,22 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     progress(done[0], n_frames)
 
     results: list = []
+    coded_runs: dict[int, list] = {}
     if blocks:
-        gops = [[]]
-        for spec in specs:
-            if spec.kind == "I" and gops[-1]:
-                gops.append([])
-            gops[-1].append(spec)
-        outs = [[] for _ in gops]
+        reuse = reuse or {}
+        outs = [list(reuse.get(run[0].index, [])) for run in runs]
+        done[0] = sum(map(len, outs))
+        todo = [(run, out) for run, out in zip(runs, outs) if not out]
         with ThreadPoolExecutor(2) as pool:  # numpy and the entropy coder release the GIL often enough
-            list(pool.map(lambda g: list(code_frames(*g)), zip(gops, outs)))
+            list(pool.map(lambda g: list(code_frames(*g)), todo))
         results = [r for out in outs for r in out]
+        coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
         track = [block for _, _, block in results]
     else:
         codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
         track = track_path
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
-                 track=track)
+                 track=track, runs=coded_runs)
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

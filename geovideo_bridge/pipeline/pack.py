@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -15,10 +16,11 @@ from ..animation import Animation
 from ..atomic import AtomicOutput
 from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import chart_weld, load_chart
+from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.predict import Regions, chart_regions
-from ..coding.sequence import Coded, Plan, encode_sequence, predicts
+from ..coding.sequence import Coded, Plan, encode_sequence, predicts, proxy_scales, rate_sample
 from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
                                   Quantization, Seams, Sideband, Temporal, check, encode_sideband, json_bytes,
@@ -115,15 +117,35 @@ def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
 def frames_stretch(chart: Chart, positions: np.ndarray, every: bool = False) -> dict:
     """Mean L2 stretch of the chart in every frame of positions (T, V, 3), summarized: mean, worst
     and the worst frame (and with every, "per_frame": the T values)."""
-    per_frame = np.array([x["mean_l2_stretch"] for x in stretch_summary(chart, positions)])
+    per_frame = frames_mean_l2(chart, positions)
     out = {"mean": float(per_frame.mean()), "worst": float(per_frame.max()), "worst_frame": int(per_frame.argmax())}
     return {**out, "per_frame": per_frame} if every else out
 
 
+def frames_mean_l2(chart: Chart, positions: np.ndarray, chunk: int = 16) -> np.ndarray:
+    """(T,) the chart's mean L2 stretch (chart/stretch.py mean_l2_stretch) in every frame of
+    positions (T, V, 3), bit for bit the values stretch_summary gives: the parametrization's terms
+    once, one map_stretch a frame without the L-infinity stretch (stretch_summary computes
+    face_stretch twice), the surface of chunk frames lifted at once (each column of a sparse
+    product is summed alone)."""
+    n_frames, n_vertices = positions.shape[:2]
+    terms = ParamTerms.of(chart.uv, chart.faces)
+    area2 = np.abs(terms.area2)
+    out = np.empty(n_frames)
+    for start in range(0, n_frames, chunk):
+        block = positions[start:start + chunk]
+        verts = (chart.lift @ block.transpose(1, 0, 2).reshape(n_vertices, -1)).reshape(-1, len(block), 3)
+        for k in range(len(block)):
+            l2, _, area3 = map_stretch(terms, np.ascontiguousarray(verts[:, k]))
+            out[start + k] = normalized_l2(l2, area3, area2)
+    return out
+
+
 @dataclass
 class PackResult:
-    """What pack made. seconds: repair (weld, repair, parts), chart, setup (sampling, seams),
-    rate_search (the extra passes of --bpv), encode (the final coding pass with the container);
+    """What pack made. seconds: repair (weld, repair, parts), chart, setup (sampling, seams, the
+    quantized codes of every frame), rate_search (--bpv: the probes on a sample and the passes before the last), encode
+    (the last coding pass, with the container);
     atlas: the charts it coded on; prepared: the welded, repaired input (repair.prepare)."""
 
     path: Path
@@ -334,8 +356,10 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
     base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
 
+    codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+
     def codes_of(t: int) -> np.ndarray:
-        return quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits).astype(np.float64)
+        return codes[t].astype(np.float64)
 
     # several charts and affine prediction: one map per chart is tried as well as one per frame
     regions = chart_regions(size, atlas.rects) if len(atlas.charts) > 1 and predicts(codec, plan) else None
@@ -344,36 +368,141 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     atomic = AtomicOutput(out_path)
     with atomic:
         track = Path(atomic.temp(".video.mkv"))
+        passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # options -> (file, ...) of every pass
+        clock = {"sample": 0.0, "pass": 0.0}  # seconds on the rate sample; of the latest pass
+
+        sampled: dict[str, dict] = {}  # options -> the GOPs a rate sample coded with them
 
         def write(p: Plan, bar: Progress | None = None,
                   recon: dict[int, np.ndarray] | None = None) -> tuple[int, Sideband, Coded]:
-            coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
-                                    recon_out=recon, regions=regions)
-            sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
-            write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
-                      codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
-            return os.path.getsize(atomic.tmp), sideband, coded
+            """Code the sequence with p (once per plan: a pass is kept and its file put back when asked
+            again), or, with recon, code it again to receive the encoder's reconstruction."""
+            key = plan_key(p)
+            if key not in passes or recon is not None:
+                t = time.perf_counter()
+                coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
+                                        recon_out=recon, regions=regions, reuse=sampled.get(key))
+                sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
+                write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
+                          codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
+                passes[key] = (Path(atomic.tmp).read_bytes(), sideband, coded)
+                clock["pass"] = time.perf_counter() - t
+            data, sideband, coded = passes[key]
+            if Path(atomic.tmp).read_bytes() != data:
+                Path(atomic.tmp).write_bytes(data)  # an earlier pass came closer to the target
+            return len(data), sideband, coded
 
-        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame
+        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame, codes
         target = None if overrides.get("bpv") is None else overrides["bpv"] * prep.n_welded * anim.n_frames / 8
+        if target is not None:
+            # the sample codes without the charts' own maps: one map per chart searches on whole passes
+            frames = rate_sample(anim.n_frames, codec, plan) if plan.affine == "frame" else None
+            estimate = None
+            if frames is not None:
+                def overhead(coded: Coded | None, p: Plan) -> int:
+                    """The bytes of the file besides a whole coded track (or without one: the sideband
+                    of I-frames and the attachments)."""
+                    if coded is None:
+                        return len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
+                    proxy = atomic.temp(".proxy.mkv")
+                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base, coded, p), out_path),
+                              attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
+                    return os.path.getsize(proxy) - coded_bytes(coded)
+
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled)
+                side = (size - 1) // proxy_step(size) + 1
+                scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
+                say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
+                    f"{scaled}, then a final pass")
+            plan = search_rate(lambda p: write(p, progress), plan, quality_knob(settings["codec"]), target, settings,
+                               say, estimate=estimate)
 
         def searched(p: Plan, to: float | None) -> Plan:
-            return p if to is None else search_rate(write, p, quality_knob(settings["codec"]), to, settings, say)
+            return p if to is None else search_rate(lambda q: write(q, progress), p, quality_knob(settings["codec"]),
+                                                    to, settings, say)
 
-        plan = searched(plan, target)
         if regions is not None and overrides.get("affine") is None:
             plan = choose_affine(write, plan, searched, coding_error(codes_of, chart_mask(size, atlas.rects)),
                                  plan.lossless, target, regions, say)
-        t2 = time.perf_counter()
         nbytes, sideband, coded = write(plan, progress)
-        t_encode = time.perf_counter() - t2
+        t_final = clock["pass"]
+        t_search = time.perf_counter() - t1 - t_setup - t_final
+        say(f"time: setup {t_setup:.2f} s, rate search {t_search:.2f} s ({clock['sample']:.2f} s on the sample, "
+            f"{len(passes) - 1} more passes), final pass {t_final:.2f} s "
+            f"({anim.n_frames / max(t_final, 1e-9):.1f} frames/s)")
         if settings.get("lossless"):
             verify_lossless(atomic.tmp, sideband, codes_of, out_path)
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"repair": t_repair, "chart": t_chart, "setup": t_setup,
-                               "rate_search": t2 - t1 - t_setup, "encode": t_encode}, atlas=atlas, prepared=prep)
+                               "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep)
+
+
+PROXY_SIDE = 33   # the smallest image side of the rate sample's proxy (a quarter of the side, or half, or none)
+
+
+def proxy_step(size: int) -> int:
+    """Every how many pixels the rate proxy keeps: 4, or 2 where that would leave fewer than
+    PROXY_SIDE, or 1 (no proxy)."""
+    return next(k for k in (4, 2, 1) if k == 1 or (size - 1) // k + 1 >= PROXY_SIDE)
+
+
+def coded_bytes(coded: Coded) -> int:
+    """The bytes of a coded track: its blocks, or its video file."""
+    return sum(map(len, coded.track)) if isinstance(coded.track, list) else os.path.getsize(coded.track)
+
+
+def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path,
+                    overhead: Callable[[Coded | None, Plan], int], clock: dict,
+                    runs: dict[str, dict]) -> Callable[[Plan], float]:
+    """The rate search's estimate of a whole file's bytes: the bytes of the sample frames
+    (coding/sequence.rate_sample) coded at full size, times the ratio of the whole sequence's bytes
+    to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
+    frame at every proxy_step-th pixel (a sixteenth of the pixels at 257; how the bytes share out
+    over the frames hardly depends on the image size or the knob), coded once with the first
+    probe's settings; its file gives the rest too (sideband with the affine maps, container,
+    attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
+    that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
+    clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
+    (Coded.runs), for the final pass to take."""
+    n_frames, size = codes.shape[:2]
+    k = proxy_step(size) if proxy_scales(codec) else 1
+    model: list[float] = []  # [ratio, bytes besides the track]
+
+    def estimate(p: Plan) -> float:
+        t = time.perf_counter()
+        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
+            small = codes[:, ::k, ::k]
+            proxy = encode_sequence(lambda i: small[i].astype(np.float64), n_frames, small.shape[1], fps, codec, p)
+            share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
+            model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
+        elif not model:
+            model[:] = [n_frames / len(frames), overhead(None, p)]
+        coded = encode_sequence(lambda i: codes[i].astype(np.float64), n_frames, size, fps, codec, p, track,
+                                frames=frames)
+        runs[plan_key(p)] = coded.runs
+        clock["sample"] += time.perf_counter() - t
+        return model[1] + coded_bytes(coded) * model[0]
+    return estimate
+
+
+def plan_key(plan: Plan) -> str:
+    """A plan's codec options and affine kind as a key (the rate search's passes differ in nothing else)."""
+    return repr((plan.affine, sorted(plan.options.items())))
+
+
+def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
+    """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
+    sampling (N*N, V) @ positions[t], quantized in the sequence's box; frames on two threads."""
+    out = np.empty((positions.shape[0], size, size, 3), dtype=np.uint16)
+
+    def fill(t: int) -> None:
+        out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
+
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(fill, range(positions.shape[0])))
+    return out
 
 
 def has_texture_layout(anim: Animation) -> bool:
