@@ -57,7 +57,8 @@ def _chart_options(args):
 
     cut = args.cut or ("frame" if args.cut_frame is not None else "global")  # --cut-frame K implies --cut frame
     return ChartOptions(cut=cut, cut_frame=args.cut_frame if args.cut_frame is not None else 0,
-                        cut_frames=args.cut_frames, param=args.param, param_frame=args.param_frame)
+                        cut_frames=args.cut_frames, param=args.param, param_frame=args.param_frame,
+                        param_frames=args.param_frames)
 
 
 def _describe_chart(info: dict, seconds: float | None = None) -> str:
@@ -66,6 +67,14 @@ def _describe_chart(info: dict, seconds: float | None = None) -> str:
     return (f"cut {info['cut']}{judged}: {info['cut_steps']} growth steps, {info['segments']} boundary segments; "
             f"param {info['param']}: mean L2 stretch {info['mean_l2_stretch']:.3f}, "
             f"worst face {info['max_l2_stretch']:.3g}" + ("" if seconds is None else f"; {seconds:.2f} s"))
+
+
+def _param_frames(chart: dict) -> str:
+    """Which frames the interior map was judged on, as gvb info words it."""
+    frames = chart.get("param_frames")
+    if not frames:
+        return f"frame {chart.get('param_frame', 0)}"
+    return f"{len(frames)} frames ({', '.join(map(str, frames))})"
 
 
 def _overrides(args) -> dict:
@@ -270,7 +279,7 @@ def cmd_info(args) -> int:
     if c:
         every = c.get("stretch_all_frames", {})
         lines.append(f"chart:       cut {c.get('cut')} ({c.get('cut_steps')} growth steps, {c.get('cut_edges')} cut edges), "
-                     f"param {c.get('param')} on frame {c.get('param_frame', 0)}")  # levels: see below
+                     f"param {c.get('param')} on {_param_frames(c)}")  # levels: see below
         lines.append(f"stretch:     mean L2 {c.get('mean_l2_stretch', float('nan')):.3f} on the reference frame, "
                      f"{every.get('mean', float('nan')):.3f} over all frames (worst frame {every.get('worst_frame')}: "
                      f"{every.get('worst', float('nan')):.3f}); worst face L2 {c.get('max_l2_stretch', float('nan')):.3g}")
@@ -416,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--param", choices=["stretch", "floater"], default="stretch",
                          help="interior: stretch-minimizing (default) or Floater's mean-value map")
         sp_.add_argument("--param-frame", type=int, default=0, help="reference frame of the parametrization")
+        sp_.add_argument("--param-frames", type=int, default=1, metavar="K",
+                         help="minimize the interior stretch over K evenly spaced frames at once (default 1: "
+                              "--param-frame alone)")
         sp_.add_argument("-q", "--quiet", action="store_true")
 
     def limit_args(sp_):

@@ -174,3 +174,39 @@ def test_small_loops_get_three_units():
     keep_loops_open(segments, {2: 0, 7: 0, 8: 0})
     units = allocate_lengths(segments, 16)
     assert units[1] >= 3 and units[0] == units[2] and sum(units) == 16
+
+
+def test_stretch_into_several_frames_is_the_frames_mean_metric():
+    """face_stretch of the K frames side by side (scaled by 1/sqrt(K)) gives l2^2 = the frames' mean l2^2."""
+    from geovideo_bridge.chart.chart import param_signal
+    from geovideo_bridge.chart.stretch import triangle_areas
+
+    anim = sphere_with_fingers(frames=4, grow_at=((2, 3),))
+    chart = build_chart(anim, 32)
+    frames = np.arange(4)
+    signal, mean = param_signal(chart.lift, anim.positions, frames)
+    assert signal.shape == (chart.lift.shape[0], 12)
+    each = np.stack([face_stretch(chart.uv, chart.lift @ anim.positions[f], chart.faces)[0] for f in frames])
+    joint = face_stretch(chart.uv, signal, chart.faces)[0]
+    assert np.allclose(joint ** 2, (each ** 2).mean(axis=0))
+    e1, e2 = np.random.default_rng(0).normal(size=(2, 50, 3))
+    assert np.allclose(triangle_areas(np.concatenate([e1, 0 * e1], 1), np.concatenate([e2, 0 * e2], 1)),
+                       triangle_areas(e1, e2))
+    assert np.allclose(mean, np.mean([chart.lift @ anim.positions[f] for f in frames], axis=0))
+
+
+def test_param_frames_lowers_the_worst_frames_stretch():
+    """A finger that is out only in the later frames: frame 0's map stretches it badly; judging the map on
+    all frames lowers the worst frame's stretch. One frame (the default) is today's map, bit for bit."""
+    anim = sphere_with_fingers(frames=4, grow_at=((2, 3),))
+    one = build_chart(anim, 32, ChartOptions(param_frames=1))
+    worst = {k: max(s["mean_l2_stretch"] for s in stretch_summary(build_chart(anim, 32, ChartOptions(param_frames=k)),
+                                                                   anim.positions)) for k in (1, 4)}
+    assert worst[4] < 0.9 * worst[1]
+    assert "param_frames" not in one.info
+    assert build_chart(anim, 32, ChartOptions(param_frames=4)).info["param_frames"] == [0, 1, 2, 3]
+    verts = one.lift @ anim.positions[0]  # today's algorithm, called directly on frame 0
+    uv, _ = stretch_minimize(verts, one.faces, mean_value_weights(verts, one.faces), one.loop, one.uv[one.loop])
+    assert np.array_equal(uv, one.uv)
+    with pytest.raises(GvbError, match="--param-frames"):
+        build_chart(anim, 32, ChartOptions(param_frames=0))

@@ -55,7 +55,9 @@ class ChartOptions:
                  "minimal" (a topologically sufficient cut, no growth).
     cut_frames:  at most this many evenly spaced frames judge the global cut.
     param:       "stretch" (iteratively reweighted, stretch-minimizing) or "floater".
-    param_frame: the reference frame of the interior parametrization.
+    param_frame: the reference frame of the interior parametrization (when param_frames is 1).
+    param_frames: K; above 1 the interior map minimizes stretch into all K evenly spaced frames at
+                 once (the paper's 3N-dimensional signal, section 4.2), not into param_frame alone.
     iterations:  at most this many reweighted solves of the stretch minimization.
     rotations:   boundary shifts tried to place the square's corners well (1: no search).
     """
@@ -65,6 +67,7 @@ class ChartOptions:
     cut_frames: int = 8
     param: str = "stretch"
     param_frame: int = 0
+    param_frames: int = 1
     iterations: int = 10
     rotations: int = 4
 
@@ -166,9 +169,12 @@ def square_mesh(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, pos
 
 
 def parametrize(verts: np.ndarray, faces: np.ndarray, loop: np.ndarray, boundary_uv: np.ndarray, method: str,
-                iterations: int) -> tuple[np.ndarray, list[float]]:
-    """Interior map with the boundary fixed: (uv (V, 2), mean L2 stretch of each iterate)."""
-    weights = mean_value_weights(verts, faces)
+                iterations: int, weight_verts: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
+    """Interior map with the boundary fixed: (uv (V, 2), mean L2 stretch of each iterate).
+
+    verts (V, D): the signal whose stretch is minimized (see param_signal); weight_verts (V, 3):
+    the positions of Floater's starting weights (default verts)."""
+    weights = mean_value_weights(verts if weight_verts is None else weight_verts, faces)
     if method == "stretch":
         return stretch_minimize(verts, faces, weights, loop, boundary_uv, iterations)
     uv = solve_fixed_boundary(weights, loop, boundary_uv)
@@ -187,10 +193,32 @@ def best_rotation(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, p
     scores = []
     for r in candidates:
         faces, lift, lp, ps, _ = square_mesh(cut_faces, source, loop, (pos + r) % (4 * grid), grid, anim.n_vertices)
-        verts = lift @ anim.positions[options.param_frame]
-        _, history = parametrize(verts, faces, lp, perimeter_to_uv(ps, grid), "stretch", 2)
+        verts, mean = param_signal(lift, anim.positions, param_frames(anim.n_frames, options))
+        _, history = parametrize(verts, faces, lp, perimeter_to_uv(ps, grid), "stretch", 2, mean)
         scores.append(min(history))
     return int(candidates[int(np.argmin(scores))])
+
+
+def param_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
+    """Indices of the frames the interior map is judged on: [param_frame], or param_frames evenly spaced."""
+    if options.param_frames == 1:
+        return np.array([options.param_frame])
+    k = min(n_frames, options.param_frames)
+    return np.unique(np.linspace(0, n_frames - 1, k).round().astype(int))
+
+
+def param_signal(lift: sp.csr_matrix, positions: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The signal a chart's interior map is judged on, and the mean positions of its frames.
+
+    lift (Vc, V), positions (T, V, 3), frames (K,). Returns ((Vc, 3K) the K frames' cut-mesh positions
+    side by side scaled by 1/sqrt(K), so that the metric tensor is the frames' mean; (Vc, 3) their mean).
+    One frame gives its own positions twice, unscaled.
+    """
+    if len(frames) == 1:
+        verts = lift @ positions[frames[0]]
+        return verts, verts
+    each = np.stack([lift @ positions[f] for f in frames], axis=1)  # (Vc, K, 3)
+    return each.reshape(len(each), -1) / np.sqrt(len(frames)), each.mean(axis=1)
 
 
 def cut_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
@@ -211,6 +239,8 @@ def check_options(options: ChartOptions, n_frames: int) -> None:
             raise GvbError(f"{name} {frame} is outside the animation's frames 0..{n_frames - 1}")
     if options.cut_frames < 1:
         raise GvbError("--cut-frames must be at least 1")
+    if options.param_frames < 1:
+        raise GvbError("--param-frames must be at least 1")
 
 
 @dataclass
@@ -314,8 +344,10 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
             seg.start = (seg.start + rotation) % (4 * grid)
         pos = (pos + rotation) % (4 * grid)
     cut_faces, lift, loop, pos, n_split = square_mesh(cut_faces, source, loop, pos, grid, anim.n_vertices)
-    verts = lift @ anim.positions[options.param_frame]
-    uv, history = parametrize(verts, cut_faces, loop, perimeter_to_uv(pos, grid), options.param, options.iterations)
+    judges = param_frames(anim.n_frames, options)
+    verts, mean = param_signal(lift, anim.positions, judges)
+    uv, history = parametrize(verts, cut_faces, loop, perimeter_to_uv(pos, grid), options.param, options.iterations,
+                              mean)
     area = signed_areas(uv, cut_faces)
     if not (area > 0).all():
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
@@ -327,6 +359,7 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
         **cut.info,
         "param": options.param,
         "param_frame": options.param_frame,
+        **({"param_frames": judges.tolist()} if len(judges) > 1 else {}),  # absent: files as before
         "param_history": [round(h, 6) for h in history],
         "grid": grid,
         "boundary_rotation": rotation,

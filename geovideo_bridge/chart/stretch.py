@@ -15,9 +15,10 @@ def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-face stretch of the piecewise-linear map uv -> verts.
 
-    uv: (V, 2) parameter positions; verts: (V, 3) or (T, V, 3) surface positions; faces: (F, 3).
+    uv: (V, 2) parameter positions; verts: (V, D) or (T, V, D) surface positions (D = 3, or 3K for K
+    frames' positions side by side); faces: (F, 3).
     Returns (l2, linf, area3d), each (F,) or (T, F): the root-mean-square and the largest singular
-    value of the Jacobian (undersampling), and the face's surface area. Faces with no
+    value of the Jacobian (undersampling), and the face's surface area in R^D. Faces with no
     parametric area get infinite stretch.
     """
     p = uv[faces]  # (F, 3, 2)
@@ -38,8 +39,17 @@ def face_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> tuple[
     flat = ~(area2 > 0)
     l2 = np.where(flat, np.inf, l2)
     linf = np.where(flat, np.inf, linf)
-    area3 = 0.5 * np.linalg.norm(np.cross(q[..., 1, :] - q[..., 0, :], q[..., 2, :] - q[..., 0, :]), axis=-1)
-    return l2, linf, area3
+    return l2, linf, triangle_areas(q[..., 1, :] - q[..., 0, :], q[..., 2, :] - q[..., 0, :])
+
+
+def triangle_areas(e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """(...,) areas of the triangles spanned by edge vectors e1, e2 (..., D): the cross product for
+    D = 3, else Lagrange's identity 0.5 sqrt(|e1|^2 |e2|^2 - (e1.e2)^2)."""
+    if e1.shape[-1] == 3:
+        return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=-1)
+    dot = np.einsum("...i,...i->...", e1, e2)
+    gram = np.einsum("...i,...i->...", e1, e1) * np.einsum("...i,...i->...", e2, e2) - dot * dot
+    return 0.5 * np.sqrt(np.maximum(gram, 0))
 
 
 def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -36,7 +36,8 @@ def stretch_minimize(verts: np.ndarray, faces: np.ndarray, weights: sp.csr_matri
                      patience: int = 2) -> tuple[np.ndarray, list[float]]:
     """Reweighted solves from Floater's weights with the boundary fixed.
 
-    verts (V, 3) reference-frame positions, faces (F, 3), weights (V, V) positive Floater weights,
+    verts (V, D) the signal the map is judged against (D = 3: one reference frame; 3K: K frames side
+    by side, see chart.param_signal), faces (F, 3), weights (V, V) positive Floater weights,
     boundary (B,) ids with boundary_uv (B, 2). At most `iterations` solves; stops early once
     `patience` solves in a row improve the best mean stretch by less than 0.5%; a solve that makes
     it worse is discarded and the next one steps from the best weights with half the power.

@@ -77,6 +77,7 @@ def chart_summary(atlas: Atlas, anim: Animation) -> dict:
     every = weights @ np.array([p["per_frame"] for p in per])
     first = atlas.charts[0].chart.info
     return {"cut": first.get("cut"), "param": first.get("param"), "param_frame": first.get("param_frame", 0),
+            **({"param_frames": first["param_frames"]} if "param_frames" in first else {}),
             "parts": len(atlas.charts), "lod_levels": atlas.levels,
             "cut_steps": int(sum(c.chart.info.get("cut_steps", 0) for c in atlas.charts)),
             "cut_edges": int(sum(c.chart.info.get("cut_edges", 0) for c in atlas.charts)),
