@@ -381,6 +381,21 @@ def test_info_text(capsys, packed_cli):
     assert re.search(r"^codec:\s+ffv1 ffv1 yuv444p16le \(lossless, preset ffv1-lossless\)$", out, re.MULTILINE), out
 
 
+def test_param_frames_shows_in_info_and_a_bad_count_fails(tmp_path, capsys, packed_cli):
+    frames = packed_cli["dir"] / "frames"
+    rc, out, _ = run_gvb(capsys, "info", str(packed_cli["mkv"]))
+    assert re.search(r"^chart:.*param stretch on frame 0$", out, re.MULTILINE), out
+    mkv = tmp_path / "k3.mkv"
+    rc, _, err = run_gvb(capsys, "pack", str(frames), "-o", str(mkv), "--size", "65", "--param-frames", "3", "-q")
+    assert rc == 0, err
+    rc, out, _ = run_gvb(capsys, "info", str(mkv))
+    assert re.search(r"^chart:.*param stretch on 3 frames \(0, 2, 3\)$", out, re.MULTILINE), out
+    rc, _, err = run_gvb(capsys, "pack", str(frames), "-o", str(tmp_path / "bad.mkv"), "--param-frames", "0",
+                         "-q")
+    assert rc == 2 and not (tmp_path / "bad.mkv").exists()
+    assert err == "gvb: error: --param-frames must be at least 1\n"  # an option, like --cut-frames: no file named
+
+
 def test_info_json(capsys, packed_cli):
     mkv = packed_cli["mkv"]
     rc, out, _ = run_gvb(capsys, "info", "--json", str(mkv))
