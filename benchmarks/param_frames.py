@@ -4,8 +4,9 @@
 
 Every row is a whole `gvb pack` (ffv1-lossless, the size gvb chooses), K = 1 and each K of --k
 interleaved in each round:
-- AnimatedMorphSphere with --keep-connectivity, unpacked with --original-connectivity to GLB: the
-  KG error (Karni & Gotsman, % over all frames, on the input's own vertices; benchmarks/gltf_samples.py).
+- the glTF samples (AnimatedMorphSphere, RiggedFigure, MorphStressTest) with --keep-connectivity,
+  unpacked with --original-connectivity to GLB: the KG error (Karni & Gotsman, % over all frames, on
+  the input's own vertices; benchmarks/gltf_samples.py).
 - pcow, horse-gallop: worst and mean remeshing PSNR over --frames evenly spaced frames
   (benchmarks/multipart.py's measure: symmetric RMS surface distance, PSNR on the bounding-box diagonal).
 Each row also gives the chart's mean L2 stretch over all frames and its worst frame (gvb info's
@@ -28,14 +29,15 @@ from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.pipeline import file_info
 
-INPUTS = {"AnimatedMorphSphere": GLTF / "AnimatedMorphSphere.gltf", "pcow": SHARED / "pcow.npz",
+OWN_MESH = ("AnimatedMorphSphere", "RiggedFigure", "MorphStressTest")  # the glTF samples: KG on their own mesh
+INPUTS = {**{name: GLTF / f"{name}.gltf" for name in OWN_MESH}, "pcow": SHARED / "pcow.npz",
           "horse-gallop": SHARED / "horse-gallop"}
 
 
 def one_run(name: str, k: int, work: Path, frames: int) -> str:
     src_path = INPUTS[name]
     out = work / f"{name}-k{k}.mkv"
-    own = name == "AnimatedMorphSphere"
+    own = name in OWN_MESH
     _, log = gvb("pack", str(src_path), "-o", str(out), "-q", "--force", "--param-frames", str(k),
                  *(["--keep-connectivity"] if own else []))
     chart_s = float(re.search(r"chart ([0-9.]+) s", log).group(1))

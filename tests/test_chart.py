@@ -184,7 +184,7 @@ def test_stretch_into_several_frames_is_the_frames_mean_metric():
     anim = sphere_with_fingers(frames=4, grow_at=((2, 3),))
     chart = build_chart(anim, 32)
     frames = np.arange(4)
-    signal, mean = param_signal(chart.lift, anim.positions, frames)
+    signal = param_signal(chart.lift, anim.positions, frames)
     assert signal.shape == (chart.lift.shape[0], 12)
     each = np.stack([face_stretch(chart.uv, chart.lift @ anim.positions[f], chart.faces)[0] for f in frames])
     joint = face_stretch(chart.uv, signal, chart.faces)[0]
@@ -192,7 +192,6 @@ def test_stretch_into_several_frames_is_the_frames_mean_metric():
     e1, e2 = np.random.default_rng(0).normal(size=(2, 50, 3))
     assert np.allclose(triangle_areas(np.concatenate([e1, 0 * e1], 1), np.concatenate([e2, 0 * e2], 1)),
                        triangle_areas(e1, e2))
-    assert np.allclose(mean, np.mean([chart.lift @ anim.positions[f] for f in frames], axis=0))
 
 
 def test_param_frames_lowers_the_worst_frames_stretch():

@@ -55,7 +55,8 @@ class ChartOptions:
                  "minimal" (a topologically sufficient cut, no growth).
     cut_frames:  at most this many evenly spaced frames judge the global cut.
     param:       "stretch" (iteratively reweighted, stretch-minimizing) or "floater".
-    param_frame: the reference frame of the interior parametrization (when param_frames is 1).
+    param_frame: the reference frame of the interior parametrization (with param_frames above 1,
+                 of its starting Floater weights only).
     param_frames: K; above 1 the interior map minimizes stretch into all K evenly spaced frames at
                  once (the paper's 3N-dimensional signal, section 4.2), not into param_frame alone.
     iterations:  at most this many reweighted solves of the stretch minimization.
@@ -169,12 +170,14 @@ def square_mesh(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, pos
 
 
 def parametrize(verts: np.ndarray, faces: np.ndarray, loop: np.ndarray, boundary_uv: np.ndarray, method: str,
-                iterations: int, weight_verts: np.ndarray | None = None) -> tuple[np.ndarray, list[float]]:
+                iterations: int, weight_verts: np.ndarray) -> tuple[np.ndarray, list[float]]:
     """Interior map with the boundary fixed: (uv (V, 2), mean L2 stretch of each iterate).
 
     verts (V, D): the signal whose stretch is minimized (see param_signal); weight_verts (V, 3):
-    the positions of Floater's starting weights (default verts)."""
-    weights = mean_value_weights(verts if weight_verts is None else weight_verts, faces)
+    the positions of Floater's starting weights, the reference frame's (with several frames, the
+    frames' mean can be a much worse start: pcow's Floater map stretches 41.6 from it, 6.4 from
+    frame 0)."""
+    weights = mean_value_weights(weight_verts, faces)
     if method == "stretch":
         return stretch_minimize(verts, faces, weights, loop, boundary_uv, iterations)
     uv = solve_fixed_boundary(weights, loop, boundary_uv)
@@ -193,8 +196,9 @@ def best_rotation(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, p
     scores = []
     for r in candidates:
         faces, lift, lp, ps, _ = square_mesh(cut_faces, source, loop, (pos + r) % (4 * grid), grid, anim.n_vertices)
-        verts, mean = param_signal(lift, anim.positions, param_frames(anim.n_frames, options))
-        _, history = parametrize(verts, faces, lp, perimeter_to_uv(ps, grid), "stretch", 2, mean)
+        verts = param_signal(lift, anim.positions, param_frames(anim.n_frames, options))
+        _, history = parametrize(verts, faces, lp, perimeter_to_uv(ps, grid), "stretch", 2,
+                                 lift @ anim.positions[options.param_frame])
         scores.append(min(history))
     return int(candidates[int(np.argmin(scores))])
 
@@ -207,18 +211,16 @@ def param_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
     return np.unique(np.linspace(0, n_frames - 1, k).round().astype(int))
 
 
-def param_signal(lift: sp.csr_matrix, positions: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The signal a chart's interior map is judged on, and the mean positions of its frames.
+def param_signal(lift: sp.csr_matrix, positions: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """The signal a chart's interior map is judged on: lift (Vc, V), positions (T, V, 3), frames (K,).
 
-    lift (Vc, V), positions (T, V, 3), frames (K,). Returns ((Vc, 3K) the K frames' cut-mesh positions
-    side by side scaled by 1/sqrt(K), so that the metric tensor is the frames' mean; (Vc, 3) their mean).
-    One frame gives its own positions twice, unscaled.
+    Returns (Vc, 3K): the K frames' cut-mesh positions side by side, scaled by 1/sqrt(K) so that each
+    face's metric tensor is the frames' mean (one frame: its positions as they are).
     """
     if len(frames) == 1:
-        verts = lift @ positions[frames[0]]
-        return verts, verts
+        return lift @ positions[frames[0]]
     each = np.stack([lift @ positions[f] for f in frames], axis=1)  # (Vc, K, 3)
-    return each.reshape(len(each), -1) / np.sqrt(len(frames)), each.mean(axis=1)
+    return each.reshape(len(each), -1) / np.sqrt(len(frames))
 
 
 def cut_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
@@ -345,9 +347,9 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
         pos = (pos + rotation) % (4 * grid)
     cut_faces, lift, loop, pos, n_split = square_mesh(cut_faces, source, loop, pos, grid, anim.n_vertices)
     judges = param_frames(anim.n_frames, options)
-    verts, mean = param_signal(lift, anim.positions, judges)
+    verts = param_signal(lift, anim.positions, judges)
     uv, history = parametrize(verts, cut_faces, loop, perimeter_to_uv(pos, grid), options.param, options.iterations,
-                              mean)
+                              lift @ anim.positions[options.param_frame])
     area = signed_areas(uv, cut_faces)
     if not (area > 0).all():
         raise GvbError(f"internal error: the parametrization flipped {int((area <= 0).sum())} of "
