@@ -4,7 +4,7 @@
 
 Each input is welded and repaired (geovideo_bridge.repair.prepare), packed losslessly (ffv1-lossless)
 at each size, unpacked, and compared with the prepared input (symmetric RMS surface distance,
-benchmarks/common.frame_errors, on evenly spaced frames). Prints one row per input: vertices,
+benchmarks/common.frame_errors_of, on evenly spaced frames). Prints one row per input: vertices,
 samples per vertex and worst-frame PSNR at each size, and the size repair.choose_size picks.
 """
 
@@ -14,8 +14,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from common import SHARED, animations, eval_frames, frame_errors
+from common import SHARED, animations, frame_errors_of
 
+from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.pipeline import pack, unpack
 from geovideo_bridge.repair import choose_size, prepare
 
@@ -40,7 +41,7 @@ def main() -> int:
                 pack(a, out, preset="ffv1-lossless", size=n)
                 d = unpack(out, frames=[int(t) for t in frames])
                 decoded = dict(zip(d.frames, d.positions))  # display index -> (M, 3)
-                _, psnr = frame_errors(a, decoded, d.faces, frames)
+                _, psnr = frame_errors_of(a, decoded, d.faces, frames)
                 row += f"{n * n / prep.n_welded:>10.1f}{psnr.min():>6.1f}"
             print(row + f"  {choose_size(prep.n_welded, prep.parts.count)[0]}", flush=True)
     return 0
