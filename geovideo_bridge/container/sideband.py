@@ -917,9 +917,9 @@ def decode_sideband(header: bytes | dict, arrays: bytes | None, path, codecs: Co
 
 
 def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = None) -> Sideband:
-    """``sb`` unchanged but for its version (the one it is written as, written_version) when it is
-    a valid sideband that reads back as written (GvbError ``"<path>: sideband: ..."`` otherwise):
-    what a writer calls before encode_sideband."""
+    """``sb`` when it is a valid sideband that reads back as written (GvbError ``"<path>: sideband:
+    ..."`` otherwise), as a copy with the version it is written as (written_version) where its own
+    differs: what a writer calls before encode_sideband."""
     ctx = _Context(limits or _LIMITS.get(), codecs)
 
     def header_and_relations() -> None:  # first: the arrays can only hold valid types, border pixels, maps
@@ -933,7 +933,8 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
     if changed is not None:
         raise GvbError(f"sideband: {changed} does not read back as written (JSON keeps no tuples or "
                        "non-string keys)", path)
-    return dataclasses.replace(sb, version=written_version(sb))
+    version = written_version(sb)
+    return sb if sb.version == version else dataclasses.replace(sb, version=version)
 
 
 def written_version(sb: Sideband) -> int:
