@@ -194,7 +194,8 @@ def choose_affine(write, plan: Plan, searched: Callable[[Plan, float | None], Pl
     per chart of regions: both coded, the one that codes better kept, and said with the figures.
 
     Lossless: the fewer bytes. Lossy: the smaller error at the same file size (at most 2 % more
-    bytes, the rate search's tolerance): with a target both are searched to it; without one, per
+    bytes than the target, or than per frame's file without one: the rate search's tolerance): with
+    a target both are searched to it; without one, per
     chart is searched to the bytes per frame gives at the plan's quality setting and, when it wins
     there, kept at that setting (its curve is the lower one). write(plan, recon=...) -> (bytes, ...); searched(plan, target bytes or None) -> plan.
     """
@@ -210,7 +211,9 @@ def choose_affine(write, plan: Plan, searched: Callable[[Plan, float | None], Pl
     else:
         probe = searched(chart, target if target is not None else b_f)
         b_c, e_c = measured(probe)
-        win = e_c < e_f and b_c <= 1.02 * b_f  # at most the rate search's 2 % more bytes
+        # at most the rate search's 2 % more bytes than the target (both were searched to it) or, without
+        # one, than per frame's file
+        win = e_c < e_f and b_c <= 1.02 * (b_f if target is None else max(b_f, target))
         why = "smaller error at " + ("the target rate" if target is not None else f"the {b_f} bytes of per frame")
         chart = probe if target is not None else chart
     say(f"affine: per {'chart' if win else 'frame'} ({why if win else 'one map per chart codes no better'}): "
