@@ -446,9 +446,10 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("--param", choices=["stretch", "floater"], default="stretch",
                          help="interior: stretch-minimizing (default) or Floater's mean-value map")
         sp_.add_argument("--param-frame", type=int, default=0, help="reference frame of the parametrization")
-        sp_.add_argument("--param-frames", type=int, default=1, metavar="K",
-                         help="minimize the interior stretch over K evenly spaced frames at once (default 1: "
-                              "--param-frame alone)")
+        sp_.add_argument("--param-frames", type=int, default=None, metavar="K",
+                         help="minimize the interior stretch over K evenly spaced frames at once (1: "
+                              "--param-frame alone; default: 1 unless that map stretches a frame more than 3x "
+                              "the reference frame, then 8)")
         sp_.add_argument("-q", "--quiet", action="store_true")
 
     def limit_args(sp_):

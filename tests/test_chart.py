@@ -8,7 +8,8 @@ import trimesh
 
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.boundary import Segment, allocate_lengths, keep_loops_open
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, stretch_summary
+from geovideo_bridge.chart.chart import (AUTO_STRETCH_RATIO, ChartOptions, build_chart, chart_grid, frames_stretch_ratio,
+                                         stretch_summary)
 from geovideo_bridge.chart.cut import grow_cut, initial_cut
 from geovideo_bridge.chart.floater import mean_value_weights, solve_fixed_boundary
 from geovideo_bridge.chart.stretch import face_stretch, mean_l2_stretch, signed_areas
@@ -209,3 +210,31 @@ def test_param_frames_lowers_the_worst_frames_stretch():
     assert np.array_equal(uv, one.uv)
     with pytest.raises(GvbError, match="--param-frames"):
         build_chart(anim, 32, ChartOptions(param_frames=0))
+
+
+def growing_cap(frames: int = 4, amp: float = 16.0) -> Animation:
+    """A sphere whose cap above z = 0.3 stretches to 1 + amp times its height by the last frame
+    (thinning to keep its volume): frame 0's map stretches the last frames over 3x. (T, 642, 3)."""
+    base = trimesh.creation.icosphere(subdivisions=3)
+    out = []
+    for t in range(frames):
+        v, s = base.vertices.copy(), 1 + amp * t / (frames - 1)
+        cap = v[:, 2] > 0.3
+        v[cap, 2] = 0.3 + (v[cap, 2] - 0.3) * s
+        v[cap, :2] /= np.sqrt(s)
+        out.append(v)
+    return Animation(positions=np.array(out), faces=base.faces.astype(np.int32), fps=24.0)
+
+
+def test_param_frames_auto_judges_several_frames_only_when_one_frame_stretches_the_others():
+    strong, mild = growing_cap(), sphere_with_fingers(frames=4, grow_at=((2, 3),))
+    one = build_chart(strong, 32, ChartOptions(param_frames=1))
+    assert frames_stretch_ratio(one, strong, ChartOptions()) > AUTO_STRETCH_RATIO
+    auto = build_chart(strong, 32)
+    assert auto.info["param_frames"] == [0, 1, 2, 3] and "stretched a frame" in auto.info["param_frames_why"]
+    worst = [max(s["mean_l2_stretch"] for s in stretch_summary(c, strong.positions)) for c in (one, auto)]
+    assert worst[1] < 0.8 * worst[0]
+    # below the ratio: the one-frame map, bit for bit, and nothing added to the chart info
+    plain, auto = build_chart(mild, 32, ChartOptions(param_frames=1)), build_chart(mild, 32)
+    assert frames_stretch_ratio(plain, mild, ChartOptions()) < AUTO_STRETCH_RATIO
+    assert np.array_equal(plain.uv, auto.uv) and plain.info == auto.info

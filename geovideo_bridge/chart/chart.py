@@ -59,6 +59,8 @@ class ChartOptions:
                  of its starting Floater weights only).
     param_frames: K; above 1 the interior map minimizes stretch into all K evenly spaced frames at
                  once (the paper's 3N-dimensional signal, section 4.2), not into param_frame alone.
+                 None (auto): param_frame alone, unless that map stretches some frame more than
+                 AUTO_STRETCH_RATIO times the reference frame; then AUTO_PARAM_FRAMES frames.
     iterations:  at most this many reweighted solves of the stretch minimization.
     rotations:   boundary shifts tried to place the square's corners well (1: no search).
     """
@@ -68,7 +70,7 @@ class ChartOptions:
     cut_frames: int = 8
     param: str = "stretch"
     param_frame: int = 0
-    param_frames: int = 1
+    param_frames: int | None = None
     iterations: int = 10
     rotations: int = 4
 
@@ -203,9 +205,18 @@ def best_rotation(cut_faces: np.ndarray, source: np.ndarray, loop: np.ndarray, p
     return int(candidates[int(np.argmin(scores))])
 
 
+# Auto param_frames, calibrated on the shared sequences (worst-frame / reference-frame mean L2 stretch
+# of the one-frame map, 16 frames): AnimatedMorphSphere 4.86 (8 frames: own-mesh KG 2.2 % -> 0.89 %);
+# face-poses 2.36, horse-gallop 2.01 (8 frames: -0.3 dB), pcow 1.27 (-1.0 dB), crane 1.06, RiggedFigure
+# 1.00 keep one frame.
+AUTO_STRETCH_RATIO = 3.0
+AUTO_PARAM_FRAMES = 8
+AUTO_JUDGED_FRAMES = 16
+
+
 def param_frames(n_frames: int, options: ChartOptions) -> np.ndarray:
     """Indices of the frames the interior map is judged on: [param_frame], or param_frames evenly spaced."""
-    if options.param_frames == 1:
+    if options.param_frames in (None, 1):
         return np.array([options.param_frame])
     k = min(n_frames, options.param_frames)
     return np.unique(np.linspace(0, n_frames - 1, k).round().astype(int))
@@ -241,7 +252,7 @@ def check_options(options: ChartOptions, n_frames: int) -> None:
             raise GvbError(f"{name} {frame} is outside the animation's frames 0..{n_frames - 1}")
     if options.cut_frames < 1:
         raise GvbError("--cut-frames must be at least 1")
-    if options.param_frames < 1:
+    if options.param_frames is not None and options.param_frames < 1:
         raise GvbError("--param-frames must be at least 1")
 
 
@@ -342,6 +353,7 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
     cut serves several grids). G doubles up to max_grid (default G) while the segments do not fit.
     rotation: the boundary shift in grid units (0 <= r < G) instead of best_rotation's search."""
     t1 = time.perf_counter()
+    asked, asked_rotation = grid, rotation
     segments = [dataclasses.replace(seg) for seg in cut.segments]
     cut_faces, source, loop = cut.cut_faces, cut.source, cut.loop
     requested, top = grid, max(grid, max_grid or grid)
@@ -383,7 +395,22 @@ def chart_on_grid(anim: Animation, cut: ChartCut, grid: int, options: ChartOptio
         "split_vertices": n_split,
         **stretch_summary(chart, anim.positions[[options.param_frame]])[0],
     }
+    ratio = frames_stretch_ratio(chart, anim, options) if options.param_frames is None else 1.0
+    if ratio > AUTO_STRETCH_RATIO:
+        several = dataclasses.replace(options, param_frames=AUTO_PARAM_FRAMES)
+        chart = chart_on_grid(anim, cut, asked, several, max_grid, asked_rotation)
+        chart.info["param_frames_why"] = (f"the one-frame map stretched a frame {ratio:.2f}x its reference "
+                                          f"frame (> {AUTO_STRETCH_RATIO})")
     return chart
+
+
+def frames_stretch_ratio(chart: Chart, anim: Animation, options: ChartOptions) -> float:
+    """The worst of AUTO_JUDGED_FRAMES evenly spaced frames' mean L2 stretch over the reference
+    frame's, for chart's map (1: every frame as stretched as the reference)."""
+    frames = np.unique(np.linspace(0, anim.n_frames - 1, AUTO_JUDGED_FRAMES).round().astype(int))
+    ref = chart.info["mean_l2_stretch"]
+    worst = max(s["mean_l2_stretch"] for s in stretch_summary(chart, anim.positions[frames]))
+    return float(worst / ref) if ref > 0 and np.isfinite(worst) else 1.0
 
 
 def stretch_summary(chart: Chart, frames: np.ndarray) -> list[dict]:
