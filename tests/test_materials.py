@@ -5,8 +5,6 @@ runs) and USD (GeomSubsets), and resampled into the geometry image's one texture
 from __future__ import annotations
 
 import dataclasses
-import json
-import subprocess
 
 import numpy as np
 import pytest
@@ -22,7 +20,7 @@ from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import pack, unpack
 from geovideo_bridge.samples import moving_parts
 
-from test_original_mesh import VALIDATE_JS, _validator
+from test_original_mesh import _validator, validate_glb
 
 RED, BLUE = (255, 0, 0), (0, 0, 255)
 
@@ -156,9 +154,5 @@ def test_gltf_samples_come_back_as_their_own_glb(shared_data, tmp_path, name):
         _same_materials(back, src)
     assert kg_error(frames.positions, back.positions) < 1.5  # RiggedFigure 1.25 at the chosen 129: benchmarks/gltf_samples.py
     if _validator() is not None:
-        script = tmp_path / "validate.js"
-        script.write_text(VALIDATE_JS)
-        run = subprocess.run(["node", str(script), str(_validator()), str(out)], capture_output=True, text=True,
-                             timeout=120)
-        report = json.loads(run.stdout)
+        report = validate_glb(out, tmp_path)
         assert report["errors"] == 0, report["messages"]

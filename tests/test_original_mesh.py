@@ -218,15 +218,20 @@ def _validator() -> Path | None:
     return None
 
 
+def validate_glb(glb: Path, tmp_path: Path) -> dict:
+    """The Khronos glTF validator's report on glb: {"errors": count, "messages": codes}."""
+    script = tmp_path / "validate.js"
+    script.write_text(VALIDATE_JS)
+    run = subprocess.run(["node", str(script), str(_validator()), str(glb)], capture_output=True, text=True,
+                         timeout=120)
+    return json.loads(run.stdout)
+
+
 @pytest.mark.skipif(_validator() is None, reason="node and the gltf-validator npm package are not installed")
 def test_the_khronos_validator_finds_no_errors(sphere_file, tmp_path):
     anim, path = sphere_file
     d = unpack(path, original_connectivity=True)
     out = write_animation(tmp_path / "own.glb", d.faces, d.positions, d.uv, d.faces_uv, "glb", d.fps,
                           texture=d.texture_file, colors=d.colors, material=d.material)[0]
-    script = tmp_path / "validate.js"
-    script.write_text(VALIDATE_JS)
-    run = subprocess.run(["node", str(script), str(_validator()), str(out)], capture_output=True, text=True,
-                         timeout=120)
-    report = json.loads(run.stdout)
+    report = validate_glb(out, tmp_path)
     assert report["errors"] == 0, report["messages"]
