@@ -17,7 +17,7 @@ import argparse
 import time
 
 import numpy as np
-from common import SHARED, animations
+from common import SHARED, animations, closed_parts_watertight
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors
 from geovideo_bridge.gim import atlas as at
@@ -26,20 +26,6 @@ from geovideo_bridge.gim.seams import seam_closer
 from geovideo_bridge.repair import prepare
 
 INPUTS = [("chickenCrossing.npz", 257), ("gltf/MorphStressTest.gltf", 129), ("gltf/MorphStressTest.gltf", 257)]
-
-
-def watertight_levels(atlas: at.Atlas, closed: np.ndarray, groups: list[list[int]]) -> bool:
-    """True when every closed part's chart meshes to a closed surface at every level."""
-    labels = at.chart_labels(atlas.size, atlas.rects).ravel()
-    for level in range(atlas.levels + 1):
-        mesh = at.atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)
-        face_chart = labels[mesh.vertex_pixels[mesh.faces[:, 0]]]
-        for k in np.flatnonzero(closed):
-            f = mesh.faces[face_chart == k]
-            edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-            if not (np.unique(edges, axis=0, return_counts=True)[1] == 2).all():
-                return False
-    return True
 
 
 def rectpack_squares(sides: np.ndarray, bin_side: int):
@@ -112,7 +98,7 @@ def main() -> int:
         print(f"{name:<18}{size:>5}{parts.count:>6}{int(parts.closed.sum()):>7}{atlas.levels:>3}"
               f"{f'{sides.min()}-{sides.max()}':>9}{100 * at.packing_efficiency(size, atlas.rects):>7.1f}"
               f"{versus:>11}{build:>8.1f}{psnr.min():>9.1f}{psnr.mean():>8.1f}  "
-              f"{'yes' if watertight_levels(atlas, parts.closed, groups) else 'NO'}", flush=True)
+              f"{'yes' if closed_parts_watertight(atlas, parts.closed) else 'NO'}", flush=True)
     return 0
 
 

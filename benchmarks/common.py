@@ -49,3 +49,21 @@ def frame_errors_of(anim: Animation, positions, faces: np.ndarray, frames: list[
     original: the measure of `gvb compare` (compare/measure.py)."""
     e = frame_errors(anim, list(frames), ((positions[t], faces) for t in frames))
     return np.array(e["rms_pct"]), np.array(e["psnr"])
+
+
+def closed_parts_watertight(atlas, closed: np.ndarray) -> bool:
+    """True when every closed part (its charts together) meshes to a closed surface at every level."""
+    from geovideo_bridge.gim import atlas as at
+
+    groups = at.atlas_seam_groups(atlas)
+    labels = at.chart_labels(atlas.size, atlas.rects).ravel()
+    part_of = np.array([c.part for c in atlas.charts])
+    for level in range(atlas.levels + 1):
+        mesh = at.atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)
+        face_part = part_of[labels[mesh.vertex_pixels[mesh.faces[:, 0]]]]
+        for p in np.flatnonzero(closed):
+            f = mesh.faces[face_part == p]
+            edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+            if not (np.unique(edges, axis=0, return_counts=True)[1] == 2).all():
+                return False
+    return True

@@ -23,7 +23,7 @@ import argparse
 import time
 
 import numpy as np
-from common import SHARED, animations
+from common import SHARED, animations, closed_parts_watertight
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors
 from geovideo_bridge.gim import atlas as at
@@ -34,22 +34,6 @@ from geovideo_bridge.samples import bending_torus, limbed_figure
 
 INPUTS = ["pcow.npz", "crane.npz", "horse-gallop", "face-poses.npz", "chickenCrossing.npz",
           "gltf/AnimatedMorphSphere.gltf", "gltf/MorphStressTest.gltf", "gltf/RiggedFigure.gltf"]
-
-
-def closed_parts_watertight(atlas: at.Atlas, closed: np.ndarray) -> bool:
-    """True when every closed part (its charts together) meshes to a closed surface at every level."""
-    groups = at.atlas_seam_groups(atlas)
-    labels = at.chart_labels(atlas.size, atlas.rects).ravel()
-    part_of = np.array([c.part for c in atlas.charts])
-    for level in range(atlas.levels + 1):
-        mesh = at.atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)
-        face_part = part_of[labels[mesh.vertex_pixels[mesh.faces[:, 0]]]]
-        for p in np.flatnonzero(closed):
-            f = mesh.faces[face_part == p]
-            edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-            if not (np.unique(edges, axis=0, return_counts=True)[1] == 2).all():
-                return False
-    return True
 
 
 def lossless_psnr(atlas: at.Atlas, anim, frames: list[int]) -> np.ndarray:
