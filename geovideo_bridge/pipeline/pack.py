@@ -372,7 +372,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     atomic = AtomicOutput(out_path)
     with atomic:
         track = Path(atomic.temp(".video.mkv"))
-        passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # options -> (file, ...) of every pass
+        passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
+        on_disk = [""]  # the plan_key whose file atomic.tmp holds
         clock = {"sample": 0.0, "pass": 0.0}  # seconds on the rate sample; of the latest pass
 
         sampled: dict[str, dict] = {}  # options -> the GOPs a rate sample coded with them
@@ -389,11 +390,12 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
-                passes[key] = (Path(atomic.tmp).read_bytes(), sideband, coded)
+                passes[key], on_disk[0] = (Path(atomic.tmp).read_bytes(), sideband, coded), key
                 clock["pass"] = time.perf_counter() - t
             data, sideband, coded = passes[key]
-            if Path(atomic.tmp).read_bytes() != data:
+            if on_disk[0] != key:
                 Path(atomic.tmp).write_bytes(data)  # an earlier pass came closer to the target
+                on_disk[0] = key
             return len(data), sideband, coded
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame, codes
