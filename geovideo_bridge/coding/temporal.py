@@ -223,25 +223,23 @@ class Segment:
 # ---------------------------------------------------------------- one segment
 
 
-# codes_of -> (first, stop, frames, principal components) of the segment analysed last: the rate
-# search codes the same frames at several steps, and only the coding depends on the step
+# codes_of -> {(first, stop): principal components} of every segment analysed: the rate search codes
+# the same frames at several steps, and only the coding depends on the step (the frames themselves
+# are rebuilt from codes_of, so the cache holds only the small analyses)
 _ANALYSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int) -> tuple:
-    """(frames (T, D) float32, mean, eigenvalues, eigenvectors) of frames first..stop-1, from the
-    last call's if it was the same (one segment kept per codes_of, freed with it)."""
-    last = _ANALYSED.get(codes_of)
-    if last is not None and last[:2] == (first, stop):
-        return last[2]
-    _ANALYSED.pop(codes_of, None)
+    """(frames (T, D) float32, mean, eigenvalues, eigenvectors) of frames first..stop-1; the
+    analysis from an earlier call's for the same codes_of and segment (freed with codes_of)."""
     x = frame_matrix(codes_of, range(first, stop))
-    found = (x, *principal_components(x, size))
     try:
-        _ANALYSED[codes_of] = (first, stop, found)
+        known = _ANALYSED.setdefault(codes_of, {})
     except TypeError:  # not weakly referable: no cache
-        pass
-    return found
+        known = {}
+    if (first, stop) not in known:
+        known[(first, stop)] = principal_components(x, size)
+    return (x, *known[(first, stop)])
 
 
 def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, plan: TemporalPlan,
