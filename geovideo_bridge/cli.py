@@ -22,6 +22,7 @@ def progress_bar(desc: str, quiet: bool, unit: str = "frame"):
         return
     from tqdm import tqdm
 
+    tqdm.monitor_interval = 0  # no monitor thread: pack forks its coding workers only with no other thread alive
     bar = tqdm(desc=desc, unit=unit, leave=False, dynamic_ncols=True)
 
     def update(done: int, total: int) -> None:

@@ -2,7 +2,7 @@
 
 Stages, low to high; a module may import its own stage and the stages below it:
 
-    0  errors, atomic, animation, ffmpeg, presets, samples, metrics, extras   (base tools)
+    0  errors, atomic, animation, ffmpeg, presets, samples, metrics, extras, forked   (base tools)
     1  formats
     2  chart
     3  gim | repair
@@ -25,7 +25,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "geovideo_bridge"
 STAGES = {
-    **dict.fromkeys(("errors", "atomic", "animation", "ffmpeg", "presets", "samples", "metrics", "extras"), 0),
+    **dict.fromkeys(("errors", "atomic", "animation", "ffmpeg", "presets", "samples", "metrics", "extras",
+                      "forked"), 0),
     "formats": 1, "chart": 2, "gim": 3, "repair": 3, "container": 4, "coding": 4, "pipeline": 5, "compare": 6,
     "view": 6, "batch": 6, "cli": 7, "": 8,
 }

@@ -13,7 +13,6 @@ Lossy stream codecs use their own inter prediction instead. All images are in co
 
 from __future__ import annotations
 
-import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -23,6 +22,7 @@ from typing import Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
+from ..forked import fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from . import temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
@@ -135,8 +135,9 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     frames: Collection[int] | None = None, reuse: dict[int, list] | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
-    Stream codecs write their track to track_path. Frame codecs code closed GOPs on two threads
-    (each GOP depends on nothing before it). Returns the coding order (a P/B frame whose 16-bit
+    Stream codecs write their track to track_path. Frame codecs code closed GOPs (each depends on
+    nothing before it) on this process and a forked child (forked.fork_map; on two threads where
+    it cannot fork, or with recon_out); progress then moves a GOP at a time. Returns the coding order (a P/B frame whose 16-bit
     residual would overflow is coded as an I-frame), the quantized maps, and the blocks.
     recon_out, if given, receives the encoder's reconstruction of every frame (what the decoder
     must reproduce bit for bit). codes_of must be safe to call from two threads. regions: the
@@ -170,7 +171,6 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     n_frames = len(specs)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
-    lock = threading.Lock()
 
     def code_frames(run: list[FrameSpec], out: list) -> Iterator[np.ndarray]:
         """Code one run of frames that refers only to itself; out collects (spec, maps, block)."""
@@ -197,20 +197,33 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             keep_references(recon, spec.index, rec, last_use, k)
             if recon_out is not None:
                 recon_out[spec.index] = rec
-            if progress:
-                with lock:
-                    done[0] += 1
-                    progress(done[0], n_frames)
+            if progress and not blocks:
+                done[0] += 1
+                progress(done[0], n_frames)
 
     results: list = []
     coded_runs: dict[int, list] = {}
     if blocks:
         reuse = reuse or {}
         outs = [list(reuse.get(run[0].index, [])) for run in runs]
-        done[0] = sum(map(len, outs))
-        todo = [(run, out) for run, out in zip(runs, outs) if not out]
-        with ThreadPoolExecutor(2) as pool:  # numpy and the entropy coder release the GIL often enough
-            list(pool.map(lambda g: list(code_frames(*g)), todo))
+        todo = [k for k, out in enumerate(outs) if not out]
+        before = sum(map(len, outs))
+        per_run = (n_frames - before) / max(len(todo), 1)
+
+        def coded_run(k: int) -> list:
+            out: list = []
+            list(code_frames(runs[k], out))
+            return out
+
+        def gops_done(count: int) -> None:
+            if progress:
+                progress(before + round(count * per_run), n_frames)
+
+        # closed GOPs on this process and a forked child (forked.py; on threads where it cannot fork, and
+        # when recon_out, which the child could not fill, is asked for)
+        mapped = (fork_map if recon_out is None else thread_map)(coded_run, todo, gops_done)
+        for k, out in zip(todo, mapped):
+            outs[k] = out
         results = [r for out in outs for r in out]
         coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
         track = [block for _, _, block in results]

@@ -7,8 +7,8 @@ import numpy as np
 
 def sequence_bbox(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(min (3,), max (3,)) over all frames of positions (T, V, 3)."""
-    flat = positions.reshape(-1, 3)
-    return flat.min(axis=0), flat.max(axis=0)
+    flat = positions.reshape(positions.shape[0], -1)  # per-column extremes first: contiguous, fast
+    return flat.min(axis=0).reshape(-1, 3).min(axis=0), flat.max(axis=0).reshape(-1, 3).max(axis=0)
 
 
 def _scale(lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
@@ -18,8 +18,11 @@ def _scale(lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
 
 def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
     """Geometry image (..., 3) float in model units -> uint16 codes in [0, 2^bits - 1]."""
-    q = np.rint((image - np.asarray(lo)) * _scale(lo, hi, bits))
-    return np.clip(q, 0, (1 << bits) - 1).astype(np.uint16)
+    q = np.subtract(image, np.asarray(lo), dtype=np.float64)  # in place from here: one temporary
+    q *= _scale(lo, hi, bits)
+    np.rint(q, out=q)
+    np.clip(q, 0, (1 << bits) - 1, out=q)
+    return q.astype(np.uint16)
 
 
 def dequantize(codes: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:

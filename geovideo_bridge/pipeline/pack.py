@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -27,6 +26,7 @@ from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Co
                                   to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
+from ..forked import fork_map, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
                          atlas_vertex_places, build_atlas, chart_mask, packing_efficiency, single_atlas,
@@ -128,18 +128,18 @@ def frames_mean_l2(chart: Chart, positions: np.ndarray, chunk: int = 16) -> np.n
     positions (T, V, 3), bit for bit the values stretch_summary gives: the parametrization's terms
     once, one map_stretch a frame without the L-infinity stretch (stretch_summary computes
     face_stretch twice), the surface of chunk frames lifted at once (each column of a sparse
-    product is summed alone)."""
+    product is summed alone); runs of chunk frames on this process and a forked child (forked.py)."""
     n_frames, n_vertices = positions.shape[:2]
     terms = ParamTerms.of(chart.uv, chart.faces)
     area2 = np.abs(terms.area2)
-    out = np.empty(n_frames)
-    for start in range(0, n_frames, chunk):
+
+    def run(start: int) -> list[float]:
         block = positions[start:start + chunk]
         verts = (chart.lift @ block.transpose(1, 0, 2).reshape(n_vertices, -1)).reshape(-1, len(block), 3)
-        for k in range(len(block)):
-            l2, _, area3 = map_stretch(terms, np.ascontiguousarray(verts[:, k]))
-            out[start + k] = normalized_l2(l2, area3, area2)
-    return out
+        return [normalized_l2(*map_stretch(terms, np.ascontiguousarray(verts[:, k]))[::2], area2)
+                for k in range(len(block))]
+
+    return np.array([v for values in fork_map(run, range(0, n_frames, chunk)) for v in values], dtype=np.float64)
 
 
 @dataclass
@@ -500,15 +500,20 @@ def plan_key(plan: Plan) -> str:
 
 def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
     """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
-    sampling (N*N, V) @ positions[t], quantized in the sequence's box; frames on two threads."""
-    out = np.empty((positions.shape[0], size, size, 3), dtype=np.uint16)
+    sampling (N*N, V) @ positions[t], quantized in the sequence's box; runs of frames on this
+    process and a forked child (forked.py), written into shared memory."""
+    n = positions.shape[0]
+    out = shared_zeros((n, size, size, 3), np.uint16)
 
-    def fill(t: int) -> None:
-        out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
+    def fill(frames: range) -> None:
+        for t in frames:
+            out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
 
-    with ThreadPoolExecutor(2) as pool:
-        list(pool.map(fill, range(positions.shape[0])))
+    fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
     return out
+
+
+CODES_RUN = 8  # frames a worker of sequence_codes takes at a time
 
 
 def has_texture_layout(anim: Animation) -> bool:

@@ -1,0 +1,170 @@
+"""Work split over this process and one forked child: both cores without the GIL between them.
+
+pack's coding passes run the wavelet coder frame after frame in Python with many small numpy
+calls; on two threads they hold the GIL most of the time (two threads coded pcow 1.14x faster
+than one, for 1.3x the CPU). A forked child shares every array the parent made (copy on write),
+takes independent items (closed GOPs, frames) from the same queue, and sends its results back
+pickled when it is done.
+
+    fork_map(fn, items, progress=None) -> [fn(item) for item in items]
+    thread_map(fn, items, progress=None) -> the same on two threads (what fork_map falls back to)
+    shared_zeros(shape, dtype) -> an array that a forked child's writes reach
+
+Forking needs Linux, two usable cores and no other thread in this process (a lock held by another
+thread at the fork would stay held in the child); elsewhere ``fork_map`` runs ``fn`` on
+``fallback`` threads, as before. The child ignores the signal handlers of the parent (SIGINT,
+SIGTERM kill it), runs no clean-up of the parent's (``os._exit``), and is killed and reaped when the
+parent stops early. An error in the child comes back and is raised in the parent; a child that
+dies without a word leaves its items to the parent.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import pickle
+import signal
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Sequence, TypeVar
+
+import numpy as np
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+ENABLED = True  # tests and benchmarks switch forking off to compare
+
+
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def can_fork() -> bool:
+    """Whether fork_map forks: Linux, two usable cores, no other thread alive, enabled."""
+    return (ENABLED and sys.platform.startswith("linux") and usable_cores() >= 2
+            and threading.active_count() == 1)
+
+
+def shared_zeros(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A zeroed array in anonymous shared memory (MAP_SHARED): what a child forked after it was
+    made writes into it, this process reads."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    buf = mmap.mmap(-1, max(nbytes, 1), flags=mmap.MAP_SHARED | mmap.MAP_ANONYMOUS)
+    return np.frombuffer(buf, dtype=dtype, count=int(np.prod(shape))).reshape(shape)
+
+
+def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int], None] | None = None,
+             fallback: int = 2) -> list[R]:
+    """[fn(item) for item in items], the items shared out between this process and a forked
+    child, each taking the next one left (so an uneven load evens out); results pickled back.
+
+    progress(k), if given, is called in this process after each of its items with k = items done
+    by both. Without fork (can_fork), fn runs on ``fallback`` threads. fn's results must pickle.
+    """
+    items = list(items)
+    if len(items) < 2 or not can_fork():
+        return thread_map(fn, items, progress, fallback)
+    counter = shared_zeros((2,), np.int64)  # [next item to take, items done]
+    lock = _fork_lock()
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: take items, send {index: result} (or the error), leave without clean-up
+        status = 1
+        try:
+            os.close(read)
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, signal.SIG_DFL)
+            done: dict[int, R] = {}
+            try:
+                for k in _taken(counter, lock, len(items)):
+                    done[k] = fn(items[k])
+                    with lock:
+                        counter[1] += 1
+                message = (True, done)
+            except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
+                message = (False, err)
+            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(write, "wb") as pipe:
+                pipe.write(data)
+            status = 0
+        finally:
+            os._exit(status)
+    os.close(write)
+    mine: dict[int, R] = {}
+    finished = False
+    try:
+        for k in _taken(counter, lock, len(items)):
+            mine[k] = fn(items[k])
+            with lock:
+                counter[1] += 1
+                done_now = int(counter[1])
+            if progress:
+                progress(done_now)
+        with os.fdopen(read, "rb") as pipe:
+            data = pipe.read()
+        os.waitpid(pid, 0)
+        finished = True
+    finally:
+        if not finished:
+            _stop(pid)
+            try:
+                os.close(read)
+            except OSError:
+                pass
+    theirs: dict[int, R] = {}
+    if data:
+        ok, payload = pickle.loads(data)
+        if not ok:
+            raise payload
+        theirs = payload
+    for k in range(len(items)):  # a child that died silently: its items are done here
+        if k not in mine and k not in theirs:
+            mine[k] = fn(items[k])
+    if progress:
+        progress(len(items))
+    return [mine[k] if k in mine else theirs[k] for k in range(len(items))]
+
+
+def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int], None] | None = None,
+               threads: int = 2) -> list[R]:
+    """[fn(item) for item in items] on ``threads`` threads; progress(k) after the k-th result, in order."""
+    out: list[R] = []
+    with ThreadPoolExecutor(threads) as pool:
+        for r in pool.map(fn, items):
+            out.append(r)
+            if progress:
+                progress(len(out))
+    return out
+
+
+def _fork_lock():
+    import multiprocessing
+
+    return multiprocessing.get_context("fork").Lock()
+
+
+def _taken(counter: np.ndarray, lock, n: int):
+    """The indices this process takes, one at a time, from the shared counter."""
+    while True:
+        with lock:
+            k = int(counter[0])
+            counter[0] = k + 1
+        if k >= n:
+            return
+        yield k
+
+
+def _stop(pid: int) -> None:
+    """Kill and reap the child."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    except (ProcessLookupError, ChildProcessError):
+        pass
