@@ -47,13 +47,7 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
     input has them, uv / faces_uv / texture / colors.
     Raises GvbError with a one-line message naming the offending file.
     """
-    from .gltf import read_gltf
-    from .mdd import read_mdd
-    from .npz import read_npz
-    from .objattr import mesh_attributes
-    from .objply import MESH_SUFFIXES, find_frames, is_glob, read_sequence
-    from .pc2 import read_pc2
-
+    # each reader imported where it is needed: the OBJ / PLY one loads trimesh (0.16 s), which an npz does not need
     p = Path(path)
     if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise GvbError(f"fps must be a positive number, got {fps:g}", path)
@@ -61,6 +55,12 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
     if animation is not None and suffix not in GLTF_SUFFIXES:
         raise GvbError("--animation applies to glTF / GLB files only", path)
     rate = 30.0 if fps is None else float(fps)
+    if suffix == ".npz" and p.exists():
+        from .npz import read_npz
+
+        return read_npz(p, fps)
+    from .objply import MESH_SUFFIXES, find_frames, is_glob, read_sequence
+
     if not p.exists():
         if is_glob(path):
             frames = find_frames(path)
@@ -68,9 +68,9 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
         raise GvbError("does not exist", path)
     if p.is_dir():
         return read_sequence(find_frames(p), rate, source=p, progress=progress)
-    if suffix == ".npz":
-        return read_npz(p, fps)
     if suffix in GLTF_SUFFIXES:
+        from .gltf import read_gltf
+
         return read_gltf(p, fps, animation, progress)
     if suffix in USD_SUFFIXES:
         require("usd", "reading USD", p)
@@ -78,6 +78,10 @@ def load_animation(path: str | Path, base: str | Path | None = None, fps: float 
 
         return read_usd(p, fps, progress)
     if suffix in (".pc2", ".mdd"):
+        from .mdd import read_mdd
+        from .objattr import mesh_attributes
+        from .pc2 import read_pc2
+
         anim = read_pc2(p, base, rate) if suffix == ".pc2" else read_mdd(p, base, fps)
         return dataclasses.replace(anim, **mesh_attributes(Path(base), anim.faces))
     if suffix in MESH_SUFFIXES:

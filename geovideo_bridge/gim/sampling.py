@@ -44,9 +44,16 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -
         det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
         l1 = ((x - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (y - a[:, 1])) / det
         l2 = ((b[:, 0] - a[:, 0]) * (y - a[:, 1]) - (x - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
-        bary = np.stack([1 - l1 - l2, l1, l2], axis=1)
-        score = bary.min(axis=1)
+        l0 = 1 - l1 - l2
+        score = np.minimum(np.minimum(l0, l1), l2)
         pix = y * size + x
+        # a pixel inside a triangle of the chunk takes one of those (score >= 0): the others go before the sort
+        inside = score >= 0
+        covered = np.zeros(n_pix, dtype=bool)
+        covered[pix[inside]] = True
+        keep = np.flatnonzero(inside | ~covered[pix])
+        tri, pix, score = tri[keep], pix[keep], score[keep]
+        bary = np.stack([l0[keep], l1[keep], l2[keep]], axis=1)
         order = np.lexsort((score, pix))  # per pixel, the best candidate comes last
         last = np.r_[pix[order][1:] != pix[order][:-1], True]
         sel = order[last]
