@@ -47,22 +47,35 @@ class ParamTerms:
 
 def map_stretch(terms: ParamTerms, verts: np.ndarray, linf: bool = False):
     """face_stretch's (l2, linf, area3d) for the parametrization of terms (ParamTerms.of) and
-    verts (V, D) or (T, V, D); linf is None unless asked for."""
-    q = verts[..., terms.faces, :]  # (..., F, 3, D)
+    verts (V, D) or (T, V, D); linf is None unless asked for. The corners are gathered one by one
+    into contiguous (..., F, D) arrays and worked on in place (the same operations in the same
+    order as on strided views of a (..., F, 3, D) gather, so the same bits, a third less time)."""
+    f = terms.faces
+    q0, q1, q2 = (verts[..., f[:, k], :] for k in range(3))  # (..., F, D) each
     dt, ds, inv = terms.dt, terms.ds, terms.inv
     with np.errstate(divide="ignore", invalid="ignore"):
-        ss = (q[..., 0, :] * dt[0] + q[..., 1, :] * dt[1] + q[..., 2, :] * dt[2]) * inv
-        st = (q[..., 0, :] * ds[0] + q[..., 1, :] * ds[1] + q[..., 2, :] * ds[2]) * inv
+        ss = q0 * dt[0]
+        ss += q1 * dt[1]
+        ss += q2 * dt[2]
+        ss *= inv
+        st = q0 * ds[0]
+        st += q1 * ds[1]
+        st += q2 * ds[2]
+        st *= inv
         a = np.einsum("...i,...i->...", ss, ss)
         c = np.einsum("...i,...i->...", st, st)
-        l2 = np.sqrt((a + c) / 2)
+        l2 = a + c
+        l2 /= 2
+        np.sqrt(l2, out=l2)
         big = None
         if linf:
             b = np.einsum("...i,...i->...", ss, st)
             big = np.sqrt(np.maximum((a + c + np.sqrt((a - c) ** 2 + 4 * b * b)) / 2, 0))
-    l2 = np.where(terms.flat, np.inf, l2)
-    big = None if big is None else np.where(terms.flat, np.inf, big)
-    return l2, big, triangle_areas(q[..., 1, :] - q[..., 0, :], q[..., 2, :] - q[..., 0, :])
+            big[..., terms.flat] = np.inf
+    l2[..., terms.flat] = np.inf
+    q1 -= q0
+    q2 -= q0
+    return l2, big, triangle_areas(q1, q2)
 
 
 def triangle_areas(e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
