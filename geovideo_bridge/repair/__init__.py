@@ -69,8 +69,9 @@ def prepare(anim: Animation, weld_tolerance: float | None = DEFAULT_TOLERANCE) -
     if not len(r.faces):
         raise GvbError(f"no faces left once the {anim.n_faces} faces that repeat a vertex or another face "
                        "are dropped", anim.source)
-    repaired = dataclasses.replace(
-        welded, faces=r.faces, positions=welded.positions[:, r.source_vertex],
+    identity = len(r.source_vertex) == welded.n_vertices and bool((r.source_vertex == np.arange(welded.n_vertices)).all())
+    repaired = dataclasses.replace(  # the positions not copied when every vertex stays where it was
+        welded, faces=r.faces, positions=welded.positions if identity else welded.positions[:, r.source_vertex],
         faces_uv=None if welded.faces_uv is None else welded.faces_uv[r.kept_faces],
         face_materials=None if welded.face_materials is None else welded.face_materials[r.kept_faces],
         colors=None if welded.colors is None else welded.colors[r.source_vertex])

@@ -45,12 +45,13 @@ def mesh_parts(faces: np.ndarray, vertices: np.ndarray) -> Parts:
     _, first, labels = np.unique(raw, return_index=True, return_inverse=True)
     labels = np.argsort(np.argsort(first))[labels.ravel()]  # number parts by their first face
     n = int(labels.max()) + 1
-    corners = np.repeat(labels, 3)
-    used = np.unique(np.stack([corners, faces.ravel()], axis=1), axis=0)
+    # the distinct (part, vertex) pairs, as one int64 key each (faster than np.unique over rows)
+    n_vertices = int(faces.max()) + 1
+    used_part = np.unique(np.repeat(labels.astype(np.int64), 3) * n_vertices + faces.ravel()) // n_vertices
     tri = vertices[faces]
     face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     topo = edge_topology(faces)
     open_face = (topo.edge_faces[topo.face_edges] == 1).any(axis=1)
-    return Parts(labels=labels.astype(np.int64), n_vertices=np.bincount(used[:, 0], minlength=n),
+    return Parts(labels=labels.astype(np.int64), n_vertices=np.bincount(used_part, minlength=n),
                  n_faces=np.bincount(labels, minlength=n), area=np.bincount(labels, face_area, minlength=n),
                  closed=np.bincount(labels, open_face, minlength=n) == 0)

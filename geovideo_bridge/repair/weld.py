@@ -127,8 +127,9 @@ def weld(anim: Animation, relative: float = DEFAULT_TOLERANCE) -> Weld:
     faces = labels[anim.faces]
     keep = np.flatnonzero((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
                           & (faces[:, 2] != faces[:, 0]))
+    same = n_out == anim.n_vertices  # nothing merged: rep is every vertex in order, the positions stay as they are
     welded = dataclasses.replace(
-        anim, faces=faces[keep], positions=anim.positions[:, rep],
+        anim, faces=faces[keep], positions=anim.positions if same else anim.positions[:, rep],
         faces_uv=None if anim.faces_uv is None else anim.faces_uv[keep],
         face_materials=None if anim.face_materials is None else anim.face_materials[keep],
         colors=None if anim.colors is None else anim.colors[rep])
