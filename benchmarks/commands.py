@@ -11,7 +11,8 @@ per input and tree and passed to every pack with --chart, as a user coding one
 sequence many ways does, at --size (gvb pack chooses a size itself when it is not given; one chart per tree: chart files need not be readable across versions). Inputs: pcow, horse-gallop and crane from ../shared/data (skipped when absent)
 and the bundled sphere sample. The files each tree writes are compared byte for byte. The
 `ffmpeg -f null` row times the bundled ffmpeg alone decoding the x265 file (what an x265 unpack
-is measured against, in the same run); --unpack-only times the unpacks alone.
+is measured against, in the same run); --unpack-only times the unpacks alone. The trees' bytecode is
+cached in a temporary folder (PYCACHE), as an installed package's is, whatever PYTHONDONTWRITEBYTECODE says.
 
     python benchmarks/commands.py --tree /work/main --tree . --only pcow crane --packs bpv --rate-log
 
@@ -35,6 +36,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# the trees' bytecode is cached here (outside the trees), as an installed package has its own: where
+# PYTHONDONTWRITEBYTECODE is set, every command would otherwise compile the package again (0.1-0.2 s)
+PYCACHE = str(Path(tempfile.gettempdir()) / "gvb-commands-pycache")
 SHARED = ROOT.parent / "shared" / "data"
 
 # (label, input name, command template); {in} input, {chart} its chart, {out} an output path
@@ -100,7 +104,8 @@ def run(tree: Path, command: str, cpu: list | None = None, log: list | None = No
         return time.perf_counter() - t0
     assert argv[0] == "gvb"
     code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONPYCACHEPREFIX": PYCACHE}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0, c0 = time.perf_counter(), cpu_of_children()
     quiet = ["-q"] if argv[1] in ("pack", "unpack") and log is None else []
     # -P: the working folder does not go before PYTHONPATH, so the tree's package is the one imported

@@ -118,16 +118,21 @@ def _describe_atlas(info: dict, seconds: float | None = None) -> str:
 
 
 def cmd_pack(args) -> int:
-    from .pipeline import pack
+    from concurrent.futures import ThreadPoolExecutor
 
     from .atomic import refuse_overwrite
-    from .pipeline import sidecar_path
 
     refuse_overwrite(args.output, args.force)
-    if args.sidecar:
-        refuse_overwrite(sidecar_path(Path(args.output)), args.force)
     say = _say(args.quiet)
-    anim = _read_input(args, say)
+    # the input is read on a thread while the pack stage is imported (0.4 s): zlib and numpy's copies release
+    # the GIL; the thread has ended before pack starts (which forks its coding workers only without threads)
+    with ThreadPoolExecutor(1) as reader:
+        reading = reader.submit(_read_input, args, say)
+        from .pipeline import pack, sidecar_path
+
+        if args.sidecar:
+            refuse_overwrite(sidecar_path(Path(args.output)), args.force)
+        anim = reading.result()
     with progress_bar("encoding", args.quiet) as bar:
         result = pack(anim, args.output, preset=args.preset_file or args.preset, size=args.size, chart=args.chart,
                       chart_options=_chart_options(args), levels=args.lod_levels, sidecar=args.sidecar,
