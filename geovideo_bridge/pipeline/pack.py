@@ -541,13 +541,14 @@ def static_attachments(anim: Animation, prep: Prepared, atlas: Atlas, sampling, 
     does not change over time: texture, vertex colours, the input anim's own layout (gim/original.py:
     faces, each input vertex's place through the weld map, corner UVs, colours, material, its
     texture file)."""
-    from ..formats.texture import png_bytes
-    from ..gim import texture
-
     files, listed = [], {}
     size, welded = atlas.size, prep.anim
     textures, face_texture = input_textures(welded)
-    if any(t is not None for t in textures) and welded.uv is not None and welded.faces_uv is not None:
+    textured = any(t is not None for t in textures) and welded.uv is not None and welded.faces_uv is not None
+    if textured or welded.colors is not None:
+        from ..formats.texture import png_bytes  # PIL: only for a texture or colours
+        from ..gim import texture
+    if textured:
         r = texture_resolution([t for t in textures if t is not None], size)
         image = texture.resample_atlas_texture(atlas, prep.parts.labels, welded.faces, welded.uv, welded.faces_uv,
                                                textures, r, face_texture)
