@@ -10,8 +10,10 @@ by wrapping the functions that do the work: affine prediction (fit and apply), t
 transform forward (analysis) and inverse (the encoder's reconstruction, for closed-loop prediction),
 context classes, zero-tree flags, the entropy coder's model fitting (Writer.group) and ANS coding
 (Writer.payload), the rest of the wavelet encoder (its own quantization loop) as the remainder, and
-the container (write_gvb). The pass runs on one thread (pack's GOP pool replaced), so the CPU
-seconds of each stage add up (process CPU time: the codes of every frame are made on two threads); the machine's other load shows in wall time, not in CPU time.
+the container (write_gvb). The pass runs on one thread (pack's GOP pool or fork replaced), so the CPU
+seconds of each stage add up (process CPU time; a tree that forks, forked.py, runs every stage in this
+process on one thread; an older tree makes the codes of every frame on two threads); the machine's other
+load shows in wall time, not in CPU time.
 """
 
 from __future__ import annotations
@@ -92,6 +94,11 @@ def main() -> int:
     print(f"# {args.input}, preset {args.preset}, quality {args.quality:g}, size {args.size}; imports "
           f"{time.perf_counter() - t0:.2f} s wall")
 
+    try:  # a tree that forks (forked.py): every stage in this process, on one thread, so its CPU time adds up
+        forked = importlib.import_module("geovideo_bridge.forked")
+        forked.ENABLED, forked.ThreadPoolExecutor = False, OneThread
+    except ImportError:
+        pass
     anim = stage("read input", load_animation, args.input)
     prep = stage("weld and repair", prepare, anim, DEFAULT_TOLERANCE)
     chart = stage("load chart", load_chart, args.chart, prep.anim)
@@ -111,7 +118,8 @@ def main() -> int:
     settings = load_preset(args.preset)
     codec = get_codec(settings["codec"])
     plan = pack_module.coding_plan(settings, {"quality": args.quality})
-    sequence.ThreadPoolExecutor = OneThread
+    if hasattr(sequence, "ThreadPoolExecutor"):  # a tree whose GOPs go to a thread pool
+        sequence.ThreadPoolExecutor = OneThread
     timed(sequence, "choose_maps", "pass: affine fit")
     timed(sequence, "predict", "pass: affine prediction")
     timed(wavelet_transform.Plan, "forward", "pass: wavelet forward")
