@@ -16,16 +16,16 @@ needs_fork = pytest.mark.skipif(not forked.can_fork(), reason="forking needs Lin
 
 
 def test_results_in_order_and_shared_memory():
-    out = forked.shared_zeros((20, 3), np.int64)
+    out = forked.shared_zeros((30, 3), np.int64)
 
     def fn(k):
         out[k] = k * 10
         time.sleep(0.01)  # long enough for the child to take some
         return k, os.getpid()
 
-    results = forked.fork_map(fn, range(20))
-    assert [k for k, _ in results] == list(range(20))
-    assert (out[:, 0] == np.arange(20) * 10).all()  # the child's writes reach the parent
+    results = forked.fork_map(fn, range(30))
+    assert [k for k, _ in results] == list(range(30))
+    assert (out[:, 0] == np.arange(30) * 10).all()  # the child's writes reach the parent
     if forked.can_fork():
         assert len({pid for _, pid in results}) == 2  # both processes took items
 
@@ -63,3 +63,22 @@ def test_threads_when_disabled(monkeypatch):
     assert forked.fork_map(lambda k: (k, os.getpid()), range(6), progress=seen.append) == \
         [(k, os.getpid()) for k in range(6)]
     assert seen == list(range(1, 7))
+
+
+def test_forked_gops_code_the_same_blocks_as_threads(monkeypatch):
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import Plan, encode_sequence
+
+    n, size = 12, 33
+    y, x = np.mgrid[0:size, 0:size] / (size - 1)
+    frames = [np.stack([x + 0.05 * np.sin(t / 3), y, 0.3 * np.cos(2 * x + t / 5) + y * y], axis=-1) * 40000 + 9000
+              for t in range(n)]
+    plan = Plan(gop=4, options={"step": 40.0})
+
+    def coded():
+        c = encode_sequence(lambda t: frames[t], n, size, 30.0, get_codec("wavelet"), plan)
+        return c.track, [s.index for s in c.specs], c.maps
+
+    forked_run = coded()
+    monkeypatch.setattr(forked, "ENABLED", False)
+    assert forked_run == coded()
