@@ -18,8 +18,11 @@ def _scale(lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
 
 def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
     """Geometry image (..., 3) float in model units -> uint16 codes in [0, 2^bits - 1]."""
-    q = np.subtract(image, np.asarray(lo), dtype=np.float64)  # in place from here: one temporary
-    q *= _scale(lo, hi, bits)
+    q = np.empty(np.shape(image), dtype=np.float64)  # channel by channel: a (3,) operand broadcast over the
+    lo, scale = np.asarray(lo, dtype=np.float64), _scale(lo, hi, bits)  # last axis runs 3 at a time, 3x slower
+    for c in range(3):
+        np.subtract(image[..., c], lo[c], out=q[..., c])
+        q[..., c] *= scale[c]
     np.rint(q, out=q)
     np.clip(q, 0, (1 << bits) - 1, out=q)
     return q.astype(np.uint16)
