@@ -13,24 +13,12 @@ import importlib
 import resource
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-
-class OneThread:
-    """Stands in for forked.py's ThreadPoolExecutor(2): map in the calling thread."""
-
-    def __init__(self, *_):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *_):
-        return False
-
-    def map(self, fn, items):
-        return map(fn, items)
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # python -P leaves the script's folder off the path
+from pack_stages import OneThread  # noqa: E402 - map in the calling thread
 
 
 def cpu() -> float:
