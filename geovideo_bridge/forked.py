@@ -53,8 +53,11 @@ def can_fork() -> bool:
 
 def shared_zeros(shape: tuple[int, ...], dtype) -> np.ndarray:
     """A zeroed array in anonymous shared memory (MAP_SHARED): what a child forked after it was
-    made writes into it, this process reads."""
+    made writes into it, this process reads (a plain array where the platform has no such memory: no fork
+    there either)."""
     dtype = np.dtype(dtype)
+    if not hasattr(mmap, "MAP_SHARED"):  # Windows
+        return np.zeros(shape, dtype=dtype)
     nbytes = int(np.prod(shape)) * dtype.itemsize
     buf = mmap.mmap(-1, max(nbytes, 1), flags=mmap.MAP_SHARED | mmap.MAP_ANONYMOUS)
     return np.frombuffer(buf, dtype=dtype, count=int(np.prod(shape))).reshape(shape)
