@@ -89,20 +89,22 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
     """The prediction (N, N, 3) in code units of A (3, 4) applied to a reference image in code units.
 
     Element-wise, in a fixed order: the same bits on every machine (and in any memory layout:
-    ((a0 u0 + a1 u1) + a2 u2) + a3, computed in place, channel by channel).
+    ((a0 u0 + a1 u1) + a2 u2) + a3 on u = (code - CENTRE) / CENTRE, times CENTRE, plus CENTRE,
+    channel by channel). CENTRE is a power of two, so scaling by it commutes with rounding: the
+    same bits come from d = code - CENTRE as ((a0 d0 + a1 d1) + a2 d2) + a3 CENTRE, plus CENTRE,
+    two passes fewer over the image.
     """
-    u = to_unit(ref_codes)
-    out = np.empty_like(u)
-    term = np.empty(u.shape[:-1])
+    d = ref_codes - CENTRE
+    out = np.empty_like(d)
+    term = np.empty(d.shape[:-1])
     for i in range(3):
         o = out[..., i]
-        np.multiply(u[..., 0], a[i, 0], out=o)
+        np.multiply(d[..., 0], a[i, 0], out=o)
         for j in (1, 2):
-            np.multiply(u[..., j], a[i, j], out=term)
+            np.multiply(d[..., j], a[i, j], out=term)
             o += term
-        o += a[i, 3]
-    out *= CENTRE
-    out += CENTRE
+        o += a[i, 3] * CENTRE
+        o += CENTRE
     return out
 
 
