@@ -21,6 +21,7 @@ from geovideo_bridge.container.sideband import (Codec, Coding, Image, Limits, Me
 from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.gim.atlas import chart_mask
+from geovideo_bridge.gim.levels import level_groups
 from geovideo_bridge.pipeline import file_info, pack, read_header, unpack
 from geovideo_bridge.pipeline.pack import coded_sideband
 from geovideo_bridge.samples import deforming_sphere, moving_parts
@@ -188,7 +189,7 @@ def test_per_chart_lossy_lands_on_the_rate_and_keeps_seams_closed_and_parts_wate
     for level in range(3):
         d = unpack(path, level=level, keep_images=True)
         assert pieces(d.faces) == (2, 2), level
-        for g in sb.seams.groups:
+        for g in level_groups(sb.seams.groups, sb.image.size, level):  # in the level's image
             flat = d.images.reshape(4, -1, 3)[:, list(g)]
             assert np.array_equal(flat, np.repeat(flat[:, :1], len(g), axis=1))
 

@@ -15,6 +15,7 @@ from geovideo_bridge.cli import main
 from geovideo_bridge.coding import CODECS
 from geovideo_bridge.container.sideband import check
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.gim.levels import level_groups
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, levels_of, pack, read_header, unpack
 from geovideo_bridge.repair import mesh_parts
@@ -70,7 +71,7 @@ def test_every_closed_part_is_watertight_at_every_level_after_lossy_coding(tmp_p
         assert pieces(d.faces) == (len(meshes), n_closed), level  # one grid mesh for every frame
         assert np.isfinite(d.positions).all()
         # seams closed: every seam group's pixels hold one position after lossy decoding
-        for g in sb.seams.groups:
+        for g in level_groups(sb.seams.groups, sb.image.size, level):  # in the level's image
             flat = d.images.reshape(FRAMES, -1, 3)[:, list(g)]
             assert np.array_equal(flat, np.repeat(flat[:, :1], len(g), axis=1))
 

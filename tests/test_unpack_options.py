@@ -14,6 +14,7 @@ import trimesh
 from geovideo_bridge import cli
 from geovideo_bridge.container import ebml
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.gim.levels import level_pixels
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, pack, unpack
 from geovideo_bridge.samples import bending_torus, deforming_sphere, textured_sheet
@@ -80,6 +81,23 @@ def test_coarse_level_vertices_are_the_fine_level_pixels(packed):
     r, c = np.divmod(pixels, SIZE)
     assert np.all(r % 2 == 0) and np.all(c % 2 == 0)
     assert np.array_equal(coarse.positions[0], fine.images[0].reshape(-1, 3)[pixels])
+
+
+def test_a_coarse_level_of_a_lossless_file_is_exactly_its_pixels_and_of_a_wavelet_file_close(packed):
+    """Predicted at the level's size: every 2^L-th pixel exactly for the lossless FFV1 file; for
+    the wavelet file (its finest bands left out) close to them, well within the level's own
+    remeshing error (the torus' samples at level 1 lie about 1/33 of the box apart)."""
+    for name in ("ffv1-affine", "wavelet-pb"):
+        anim, path = packed[name]
+        fine = unpack(path, frames="0:8", keep_images=True)
+        coarse = unpack(path, level=1, frames="0:8", keep_images=True)
+        step_pixels = fine.images[:, ::2, ::2].reshape(8, -1, 3)[:, level_pixels(coarse.grid.vertex_pixels, SIZE, 1)]
+        assert coarse.images.shape == (8, (SIZE - 1) // 2 + 1, (SIZE - 1) // 2 + 1, 3)
+        if name == "ffv1-affine":
+            assert np.array_equal(coarse.positions, step_pixels)
+        else:
+            box = np.ptp(anim.positions.reshape(-1, 3), axis=0).max()
+            assert 0 < np.sqrt(np.mean((coarse.positions - step_pixels) ** 2)) < 1e-3 * box
 
 
 @pytest.mark.parametrize("name", ["wavelet-pb", "ffv1-affine"])

@@ -145,6 +145,47 @@ def test_lifting_equals_pywt(wavelet):
         assert len(windows) == 1, (key, windows)
 
 
+@pytest.mark.parametrize("wavelet", W.WAVELETS)
+@pytest.mark.parametrize("level", [1, 2, 3])
+def test_coarse_samples_are_the_synthesis_without_the_finest_bands(wavelet, level):
+    """A level of detail from the coarse bands alone: every 2^L-th sample of the image whose L
+    finest levels of bands are zero, as the full inverse transform gives it."""
+    n, levels = 65, 4
+    plan = T.Plan(wavelet, n, levels)
+    ll, flats = plan.forward(np.random.default_rng(2).normal(0, 1000, (3, n, n)))
+    zero = [np.zeros_like(f) for f in flats[:level]] + flats[level:]
+    full = plan.inverse(ll, zero)[:, ::1 << level, ::1 << level]
+    got = T.coarse_samples(plan.inverse(ll, flats[level:], finest=level), wavelet, level)
+    assert got.shape == full.shape and np.abs(got - full).max() < 1e-9 * np.abs(full).max()
+
+
+def test_a_level_of_detail_decodes_the_coarse_bands_alone(image):
+    """decode_frame at level L stops before the L finest levels of bands (the payload's prefix):
+    at level 1 the full decode's every other pixel within a step away from the border (where the
+    symmetric extension folds the surface and the finest bands are not small); coarser levels
+    within a small fraction of the image's range (the torus curves a lot between their samples)."""
+    step = 16.0
+    data = W.encode_frame(image, step)
+    full = W.decode_frame(data, 129)
+    span = np.ptp(image)
+    for level in (1, 2, 3, 7):
+        got = W.decode_frame(data, 129, level=level)
+        n = (129 - 1) // (1 << level) + 1
+        assert got.shape == (n, n, 3)
+        diff = got - full[::1 << level, ::1 << level]
+        if level == 1:
+            assert np.abs(diff[3:-3, 3:-3]).max() < step
+        if level <= 3:
+            assert np.sqrt(np.mean(diff ** 2)) < 0.005 * span
+    assert np.array_equal(W.decode_frame(data, 129, level=0), full)
+    with pytest.raises(GvbError, match="wavelet level"):
+        W.decode_frame(data, 129, level=8)   # 2^8 does not divide 128
+    damaged = bytearray(data)
+    damaged[len(data) // 2] ^= 0xFF
+    with pytest.raises(GvbError):
+        W.decode_frame(bytes(damaged), 129, level=1)   # the checksum covers the whole block
+
+
 def test_levels_option(image):
     for levels in (0, 1, 3, W.max_levels(129)):
         data, rec = W.encode_frame_with_reconstruction(image, 16.0, {"levels": levels})

@@ -78,6 +78,13 @@ class FrameCodec(Codec):
         """The float64 (size, size, 3) payload of a block, in code units; GvbError (naming path)
         for a damaged one."""
 
+    def decode_level(self, data: bytes, size: int, is_residual: bool, level: int, path=None) -> np.ndarray:
+        """The payload (n, n, 3) at level of detail L, n = (size - 1) / 2^L + 1: every 2^L-th row
+        and column of decode's (a codec that can stop before its finest bands gives its own
+        approximation of them)."""
+        step = 1 << level
+        return self.decode(data, size, is_residual, path)[::step, ::step]
+
 
 class StreamCodec(Codec):
     """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples at ``depth``

@@ -242,42 +242,51 @@ def stored_span(sideband, needed: set[int]) -> tuple[int, int]:
     return (at[0], at[-1] + 1) if at else (0, 0)
 
 
-def decode_track(codec: Codec, track, sideband, path,
-                 wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = None,
+                 level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) of the wanted frames (default all),
     in display order, reading only the stored frames they need (from the I-frame of their GOP).
+    level: a level of detail L, every frame (n, n, 3), n = (N - 1) / 2^L + 1, decoded and
+    predicted at that size (FrameCodec.decode_level: the wavelet coder leaves out its L finest
+    levels of bands; every other codec gives every 2^L-th row and column of its frames, exactly,
+    as the prediction is pixel by pixel).
 
     track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
     ``samples(first, stop, pix_fmt, width, height)`` (uint16 at the codec's depth, of its
     ``picture(size)``); stop None: to the end. A temporal transform's segments: coding/temporal.py.
     """
     if sideband.temporal is not None:
-        yield from temporal.decode(codec, track, sideband, path, wanted)
+        yield from temporal.decode(codec, track, sideband, path, wanted, level)
         return
-    size = sideband.image.size
+    size, step = sideband.image.size, 1 << level
     order, types = sideband.coding.order, sideband.frame_types
     first, stop = stored_span(sideband, frames_needed(sideband, range(sideband.frames) if wanted is None
                                                       else wanted))
     end = None if stop == len(order) else stop
     if isinstance(codec, FrameCodec):
-        stored = ((lambda b=block, f=f: codec.decode(b, size, types[f] != "I", path))
+        decode = codec.decode if level == 0 else \
+            (lambda b, n, residual, path: codec.decode_level(b, n, residual, level, path))
+        stored = ((lambda b=block, f=f: decode(b, size, types[f] != "I", path))
                   for f, block in zip(order[first:stop], track.blocks(first, end)))
     else:
         samples = track.samples(first, end, codec.pix_fmt, *codec.picture(size))
-        stored = ((lambda x=x, f=f: codec.from_samples(x, size).astype(np.float64, order="K")
+        stored = ((lambda x=x, f=f: codec.from_samples(x, size)[::step, ::step].astype(np.float64, order="K")
                    - (0 if types[f] == "I" else RESIDUAL_OFFSET))
                   for f, x in zip(order[first:stop], samples))
-    yield from decode_sequence(stored, sideband, path, wanted)
+    yield from decode_sequence(stored, sideband, path, wanted, level)
 
 
-def affine_regions(sideband) -> Regions | None:
+def affine_regions(sideband, level: int = 0) -> Regions | None:
     """The charts of a file coded with one affine map per chart (sideband coding.affine "chart"),
-    None for one map per frame."""
+    in its images at a level of detail; None for one map per frame."""
     if sideband.coding.affine != "chart":
         return None
+    from ..gim.atlas import level_rects
+    from ..gim.levels import level_size
+
     size = sideband.image.size
     rects = [[0, 0, size]] if sideband.atlas is None else sideband.atlas.rects
-    return chart_regions(size, rects)
+    return chart_regions(level_size(size, level), level_rects(rects, level))
 
 
 def reference_maps(sideband, index: int) -> list[list[int]]:
@@ -288,20 +297,25 @@ def reference_maps(sideband, index: int) -> list[list[int]]:
     return [list(transforms[step * k:step * (k + 1)]) for k in range(len(refs))]
 
 
-DECODE_THREADS = 2  # the frames' payloads decode on two threads (numpy releases the GIL) while the caller predicts
+DECODE_THREADS = 2  # frames decode and are predicted on two threads (numpy releases the GIL) while the caller outputs
 
 
 def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed: set[int],
-                  threads: int = DECODE_THREADS) -> Iterator[tuple[int, np.ndarray | None]]:
+                  threads: int = DECODE_THREADS, jobs: dict | None = None) -> Iterator[tuple[int, np.ndarray | None]]:
     """(display index, its decoded payload, or None if not needed) for each (index, decode) of
-    ``stored``, in order. The decodes run on ``threads`` worker threads, up to twice as many
-    frames ahead of the caller (which predicts and outputs the earlier ones meanwhile); an error
-    comes out at its frame, as it would decoding one frame after the other."""
+    ``stored``, in order. The decodes run on ``threads`` worker threads, in order, up to twice as
+    many frames ahead of the caller (which outputs the earlier ones meanwhile); an error comes out
+    at its frame, as it would decoding one frame after the other. jobs, if given, receives each
+    submitted frame's Future (index -> Future) before any later frame is submitted: a decode may
+    wait for an earlier frame's result (they start in order, so it is running or done)."""
     pending: deque = deque()
     with ThreadPoolExecutor(threads) as pool:
         try:
             for index, load in stored:
-                pending.append((index, pool.submit(load) if index in needed else None))
+                job = pool.submit(load) if index in needed else None
+                if jobs is not None and job is not None:
+                    jobs[index] = job
+                pending.append((index, job))
                 if len(pending) > 2 * threads:
                     index, job = pending.popleft()
                     yield index, None if job is None else job.result()
@@ -315,40 +329,54 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
 
 
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,
-                    wanted: Iterable[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
-    """(display index, reconstructed codes (N, N, 3) float64) in display order.
+                    wanted: Iterable[int] | None = None, level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstructed codes (N, N, 3) float64) in display order; at a level of
+    detail the payloads and the frames are that level's (n, n, 3) images.
 
     payloads: for every stored frame of stored_span(sideband, frames_needed(sideband, wanted)), in
     coding order, a function that decodes it (float64; residual frames with any stored offset
     already removed). Frames in the span that no wanted frame needs are not decoded. wanted:
     display indices to return (default all); e.g. every non-B frame for half the frame rate.
+    A P or B frame is predicted from its references on the worker thread that decoded its payload
+    (decoded_ahead), as soon as those are reconstructed.
     """
     coding = sideband.coding
     types = sideband.frame_types
     n = sideband.frames
-    regions = affine_regions(sideband)
+    regions = affine_regions(sideband, level)
     wanted = sorted(set(range(n) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
     span = coding.order[first:stop]
     last_use = last_uses([(f, coding.references[f] if f in needed else ()) for f in span])
-    recon: dict[int, np.ndarray] = {}
+    jobs: dict = {}  # display index -> Future of its reconstruction, while a later frame may need it
+
+    def reconstruct(index: int, load: Callable[[], np.ndarray]) -> Callable[[], np.ndarray]:
+        if types[index] == "I":
+            return load
+        spec = FrameSpec(index, types[index], tuple(coding.references[index]))
+
+        def run() -> np.ndarray:
+            payload = load()
+            refs = {r: jobs[r].result() for r in spec.refs}
+            pred = predict(spec, refs, reference_maps(sideband, index), coding.affine_bits, regions)
+            np.rint(pred, out=pred)
+            pred += payload
+            return pred  # np.rint(prediction) + payload
+
+        return run
+
     ready: dict[int, np.ndarray] = {}
     want = set(wanted)
     next_out = 0
     count = 0
-    for index, rec in decoded_ahead(zip(span, payloads), needed):
+    stored = ((index, reconstruct(index, load)) for index, load in zip(span, payloads))
+    for index, rec in decoded_ahead(stored, needed, jobs=jobs):
         count += 1
-        if index in needed:
-            if types[index] != "I":
-                spec = FrameSpec(index, types[index], tuple(coding.references[index]))
-                pred = predict(spec, recon, reference_maps(sideband, index), coding.affine_bits, regions)
-                np.rint(pred, out=pred)
-                pred += rec
-                rec = pred  # np.rint(prediction) + payload
-            keep_references(recon, index, rec, last_use, count - 1)
-            if index in want:
-                ready[index] = rec
+        for old in [i for i in jobs if last_use.get(i, -1) <= count - 1]:
+            del jobs[old]  # no frame after this one refers to it
+        if index in want:
+            ready[index] = rec
         while next_out < len(wanted) and wanted[next_out] in ready:
             yield wanted[next_out], ready.pop(wanted[next_out])
             next_out += 1

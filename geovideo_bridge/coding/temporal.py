@@ -273,9 +273,10 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
 
 
 def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, components: int,
-                   path=None) -> Segment:
+                   path=None, level: int = 0) -> Segment:
     """The Segment of a block, which must hold ``frames`` frames and ``components`` bases (as the
-    sideband says); GvbError naming path for a damaged one."""
+    sideband says), its mean and bases decoded at a level of detail (FrameCodec.decode_level: the
+    frames are then (n, n, 3), n = (size - 1) / 2^level + 1); GvbError naming path for a damaged one."""
     body = unframe_block(data, MAGIC, "temporal segment", path)
     try:
         r = ByteReader(body)
@@ -289,10 +290,10 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
         orders = list(r.take(k))
         if any(o > 2 for o in orders) or not np.isfinite(steps).all():
             raise ValueError("bad coefficient steps or orders")
-        mean = codec.decode(r.chunk(), size, False, path).ravel()
+        mean = codec.decode_level(r.chunk(), size, False, level, path).ravel()
         bases = np.empty((k, mean.size), np.float32)
         for j in range(k):
-            bases[j] = codec.decode(r.chunk(), size, True, path).ravel()
+            bases[j] = codec.decode_level(r.chunk(), size, True, level, path).ravel()
         ints = np.empty((t, k), np.int64)
         for j, o in enumerate(orders):
             ints[:, j] = time_codes(decode_symbols(r, t), o)
@@ -300,7 +301,7 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
             raise ValueError("trailing bytes")
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
-    return Segment(size, mean, bases, ints * steps)
+    return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps)
 
 
 # ---------------------------------------------------------------- the sequence
@@ -347,11 +348,12 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     return TemporalCoded(blocks, keys, starts, ks, segment_length(n_frames, size, plan.segment))
 
 
-def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = None
+def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = None, level: int = 0
            ) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) of the wanted frames (default all),
     in display order, reading only the blocks of the segments they fall in, one segment's bases
-    in memory at a time. track: a block track (``blocks(first, stop)``)."""
+    in memory at a time; at a level of detail L, (n, n, 3) frames from the mean and bases decoded
+    at that level. track: a block track (``blocks(first, stop)``)."""
     temporal, n, size = sideband.temporal, sideband.frames, sideband.image.size
     wanted = sorted(set(range(n) if wanted is None else wanted))
     starts = list(temporal.segments)
@@ -363,6 +365,6 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
         block = next(iter(track.blocks(a, a + 1)), None)
         if block is None:
             raise GvbError(f"the track ends before frame {a} (truncated or damaged file)", path)
-        seg = decode_segment(block, codec, size, b - a, k, path)
+        seg = decode_segment(block, codec, size, b - a, k, path, level)
         for t, image in seg.frames(t - a for t in mine):
             yield a + t, image

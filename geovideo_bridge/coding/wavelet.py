@@ -58,7 +58,7 @@ from ..errors import GvbError
 from .codec import FrameCodec, Quality
 from .options import merge_options
 from .wavelet_entropy import N_CLASSES, Reader, Writer, ZeroTrees, any_child, block_error, context_classes, traverse
-from .wavelet_transform import LIFTING, Plan, default_levels, max_levels
+from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, max_levels
 
 MAGIC = b"GVW1"
 VERSION = 1
@@ -285,24 +285,34 @@ def _synthesize(plan: _Plan, step32: float, qa: np.ndarray, flats) -> np.ndarray
     """The float64 (N, N, 3) image, a view of channel planes (3, N, N) in memory: the last inverse
     step writes straight into them (contiguous rows), and the prediction and the mesh read them
     plane by plane."""
-    ll = (qa.astype(np.float64) * (step32 * plan.ll_scale)).astype(_work_dtype(step32))
     planes = np.empty((3, plan.size, plan.size), dtype=np.float64)
-    plan.transform.inverse(ll, flats, out=planes)
+    plan.transform.inverse(_ll_values(plan, step32, qa), flats, out=planes)
     return planes.transpose(1, 2, 0)
+
+
+def _ll_values(plan: _Plan, step32: float, qa: np.ndarray) -> np.ndarray:
+    """The LL band (3, n, n) in the transform's dtype from its quantized values."""
+    return (qa.astype(np.float64) * (step32 * plan.ll_scale)).astype(_work_dtype(step32))
 
 
 # ---------------------------------------------------------------------------------------------
 # Decoder
 # ---------------------------------------------------------------------------------------------
 
-def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
-    """Decode one block into a float64 (size, size, 3) frame.
+def decode_frame(data: bytes, size: int, path=None, level: int = 0) -> np.ndarray:
+    """Decode one block into a float64 (size, size, 3) frame, or at a level of detail L >= 1
+    into the (n, n, 3) frame, n = (size - 1) / 2^L + 1, that the synthesis gives on every 2^L-th
+    row and column with the L finest levels of bands left out (they are not even entropy-decoded:
+    wavelet_transform.coarse_samples).
 
     Raises GvbError (naming ``path``) for a block that is empty, truncated, corrupted, not a
     wavelet block, or for another frame size; allocates only what ``size`` implies."""
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not MIN_SIZE <= size <= MAX_SIZE:
         raise GvbError(f"wavelet frame size {size!r} must be an integer in {MIN_SIZE}..{MAX_SIZE}", path)
     size = int(size)
+    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or level < 0 \
+            or (size - 1) % (1 << int(level)):
+        raise GvbError(f"wavelet level {level!r} must be an integer L >= 0 with 2^L dividing {size - 1}", path)
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise GvbError(f"wavelet block is {type(data).__name__}, expected bytes", path)
     data = bytes(data)
@@ -331,7 +341,7 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
     if not (math.isfinite(step32) and MIN_STEP <= step32 <= MAX_STEP):
         raise block_error(f"bad step {step32!r}", n, path)
     try:
-        return _decode_body(data, size, levels, WAVELET_IDS[wid], float(step32), path)
+        return _decode_body(data, size, levels, WAVELET_IDS[wid], float(step32), path, int(level))
     except GvbError:
         raise
     except (ValueError, IndexError, OverflowError, TypeError, RuntimeError) as err:
@@ -340,30 +350,39 @@ def decode_frame(data: bytes, size: int, path=None) -> np.ndarray:
         raise block_error(f"corrupted ({err})", n, path) from None
 
 
-def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path) -> np.ndarray:
+def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path, level: int = 0) -> np.ndarray:
     plan = _plan(wname, size, levels)
+    finest = min(level, levels)         # the finest transform level decoded
     r = Reader(data, _HEADER.size, len(data) - 4, path)
     count = 3 * plan.transform.ll_shape[0] * plan.transform.ll_shape[1]
     m, neg, _ = r.group([count], False)
     qa = _ll_undpcm(np.where(neg, -m, m).reshape((3,) + plan.transform.ll_shape))
     # the magnitudes of the levels with children (the finest level's are never read back)
-    dense = [None if k == 0 else np.zeros(plan.nsyms[k], dtype=np.int32) for k in range(levels)]
-    flats = [np.zeros(plan.nsyms[k], dtype=_work_dtype(step32)) for k in range(levels)]
-
+    dense = [None if k == finest else np.zeros(plan.nsyms[k], dtype=np.int32) for k in range(levels)]
     dt = _work_dtype(step32)
+    flats = [None] * finest + [np.zeros(plan.nsyms[k], dtype=dt) for k in range(finest, levels)]
 
     def visit(k, positions, groups):
         m, neg, flags = r.group(groups, k > 0)
-        if k > 0:
+        if k > finest:
             dense[k][positions] = m
         flats[k][positions] = _values(m, neg, dt)
         return flags
 
-    traverse(plan.trees, visit, dense)
-    r.finish()
-    for k in range(levels):
+    traverse(plan.trees, visit, dense, finest=finest)
+    if finest == 0:
+        r.finish()                      # a partial decode leaves the finer levels' data unread
+    for k in range(finest, levels):
         _scale_bands(plan, k, flats[k], step32)
-    return _synthesize(plan, step32, qa, flats)
+    if level == 0:
+        return _synthesize(plan, step32, qa, flats)
+    a = plan.transform.inverse(_ll_values(plan, step32, qa), flats[finest:], finest=finest)
+    n = (size - 1) // (1 << level) + 1
+    planes = np.empty((3, n, n), dtype=np.float64)
+    step = 1 << (level - finest)        # levels beyond the transform's: every 2^(L - levels)-th sample
+    coarse_samples(a, wname, finest, out=planes) if step == 1 else \
+        np.copyto(planes, coarse_samples(a, wname, finest)[:, ::step, ::step])
+    return planes.transpose(1, 2, 0)
 
 
 class Wavelet(FrameCodec):
@@ -384,6 +403,10 @@ class Wavelet(FrameCodec):
 
     def decode(self, data: bytes, size: int, is_residual: bool, path=None) -> np.ndarray:
         return decode_frame(data, size, path)
+
+    def decode_level(self, data: bytes, size: int, is_residual: bool, level: int, path=None) -> np.ndarray:
+        """Only the bands a level needs (decode_frame): not the level-0 frame's pixels, but close."""
+        return decode_frame(data, size, path, level)
 
 
 CODEC = Wavelet()

@@ -232,14 +232,16 @@ class ZeroTrees:
             self.parent_of[k - 1] = parent_of
 
 
-def traverse(trees: ZeroTrees, visit, dense, classes=None) -> None:
+def traverse(trees: ZeroTrees, visit, dense, classes=None, finest: int = 0) -> None:
     """Walk the levels coarse to fine along the zero trees. visit(k, positions, groups) codes
     level k's coefficients at `positions` (in that order; `groups` = symbols per model) and
     returns their "all descendants zero" flags (None at level 0), in that order;
     dense[k] must then hold the level's magnitudes (zero where not coded); classes[k], if
-    given, their context classes (else computed from dense[k])."""
+    given, their context classes (else computed from dense[k]). finest: stop after that level
+    (a decoder that needs no finer one: every group of a level comes before the finer levels'
+    groups in every stream, so the payload's prefix decodes alone)."""
     parents = parent_cls_all = None  # set at the end of each level for the next, finer one
-    for k in range(trees.levels - 1, -1, -1):
+    for k in range(trees.levels - 1, finest - 1, -1):
         if k == trees.levels - 1:
             positions = np.arange(trees.nsyms[k])
             groups = [trees.nsyms[k]]
@@ -248,7 +250,7 @@ def traverse(trees: ZeroTrees, visit, dense, classes=None) -> None:
                 return
             positions, groups = _children_in_order(trees, k + 1, parents, parent_cls_all[parents])
         flags = visit(k, positions, groups)
-        if k > 0:
+        if k > finest:
             parents = positions[flags == 0]
             if parents.size:
                 parent_cls_all = classes[k] if classes is not None else context_classes(trees, k, dense[k])

@@ -3,6 +3,8 @@
     plan = Plan(wavelet, size, levels)        # wavelet: a name in LIFTING
     ll, flats = plan.forward(x)               # x (C, N, N) -> LL (C, n, n), flats[k] (nsyms[k],)
     x = plan.inverse(ll, flats)               # back to (C, N, N)
+    a = plan.inverse(ll, flats[1:], finest=1) # the level-1 approximation (C, n1, n1), finest bands unused
+    y = coarse_samples(a, wavelet, 1)         # ~ x[:, ::2, ::2]: the synthesis with zero finest bands
 
 Mallat's 2D DWT, level by level, with a biorthogonal wavelet given by its lifting factorization
 (LIFTING: ``bior4.4`` = CDF 9/7, ``bior2.2`` = LeGall 5/3, scaled and signed like PyWavelets'
@@ -16,6 +18,7 @@ horizontally high), HL, HH are kept as one flat vector, each band (C, rows, cols
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -89,20 +92,21 @@ class Plan:
             flats.append(flat)
         return a, flats
 
-    def inverse(self, ll: np.ndarray, details, out: np.ndarray | None = None) -> np.ndarray:
-        """details[k] = (LH, HL, HH) arrays or a flat vector; the image (C, N, N) is written
-        into out (any layout and dtype) if given."""
+    def inverse(self, ll: np.ndarray, details, out: np.ndarray | None = None, finest: int = 0) -> np.ndarray:
+        """details[k] = (LH, HL, HH) arrays or a flat vector, for k = finest .. levels - 1 (so
+        details[k - finest]); the approximation at level `finest` (C, lengths[finest] a side; the
+        image (C, N, N) for 0) is written into out (any layout and dtype) if given."""
         a = ll
-        if self.levels == 0:
+        if self.levels == finest:
             if out is None:
                 return a
             out[...] = a
             return out
-        for k in range(self.levels - 1, -1, -1):
-            d = details[k]
+        for k in range(self.levels - 1, finest - 1, -1):
+            d = details[k - finest]
             if isinstance(d, np.ndarray):
                 d = self.bands(k, d)
-            a = inverse_level(a, *d, self.wavelet, out=out if k == 0 else None)
+            a = inverse_level(a, *d, self.wavelet, out=out if k == finest else None)
         return a
 
     def _gains(self) -> tuple[float, list[tuple[float, float, float]]]:
@@ -129,6 +133,49 @@ class Plan:
                 row.append(energy(zero_ll, [tuple(t) for t in d]))
             gains.append(tuple(row))
         return gain_ll, gains
+
+
+@lru_cache(maxsize=16)
+def level_taps(wavelet: str, levels: int) -> np.ndarray:
+    """Symmetric taps h (2r + 1,) float64 with x[::2^L] = h * a (along one axis, whole-sample
+    symmetric extension of a) for the synthesis x of a level-L approximation a whose L finer
+    levels of detail are zero: the synthesis scaling function at integers (3 taps at L = 1 for
+    CDF 9/7, 5 beyond; one for LeGall 5/3, whose synthesis interpolates linearly), computed from
+    the lifting itself on an impulse."""
+    steps, ks, kd = LIFTING[wavelet]
+    n = 8 * 2 + 1                                    # an impulse at 8 of 17 samples: no boundary in reach
+    a = np.zeros((1, n, 1))
+    a[0, n // 2, 0] = 1.0
+    for _ in range(levels):
+        a = _lift_inverse(a, np.zeros((1, a.shape[1] - 1, 1)), steps, ks, kd)
+    h = a[0, ::1 << levels, 0]
+    keep = np.flatnonzero(np.abs(h) > 1e-12 * np.abs(h).max())
+    r = max(n // 2 - keep[0], keep[-1] - n // 2)
+    return h[n // 2 - r:n // 2 + r + 1].copy()
+
+
+def coarse_samples(a: np.ndarray, wavelet: str, levels: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Every 2^L-th row and column (C, n, n) of the synthesis of the level-L approximation a
+    (C, n, n), any layout, whose L finer levels of detail are zero (level_taps, rows then
+    columns, whole-sample symmetric at the ends, in a's dtype; written into out if given): a
+    level of detail without its finest bands."""
+    h = level_taps(wavelet, levels).astype(a.dtype)
+    r = len(h) // 2
+    if r == 0:
+        return np.multiply(a, h[0] * h[0], out=out)   # both axes
+    for axis in (-2, -1):
+        acc = a * h[r]
+        n = a.shape[axis]
+        for k in range(1, r + 1):
+            acc[_along(axis, k, None)] += h[r + k] * a[_along(axis, None, n - k)]        # a[i - k]
+            acc[_along(axis, None, n - k)] += h[r + k] * a[_along(axis, k, None)]        # a[i + k]
+            acc[_along(axis, None, k)] += h[r + k] * a[_along(axis, k, 0, -1)]           # a[k - i], mirrored
+            acc[_along(axis, n - k, None)] += h[r + k] * a[_along(axis, n - 2, n - 2 - k, -1)]  # past the end
+        a = acc
+    if out is None:
+        return a
+    out[...] = a
+    return out
 
 
 def forward_level(x: np.ndarray, wavelet: str, dtype=None):

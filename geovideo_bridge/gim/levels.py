@@ -33,6 +33,23 @@ def max_level(size: int, cut_pixels: Iterable[int]) -> int:
     return level
 
 
+def level_pixels(pixels, size: int, level: int) -> np.ndarray:
+    """Flat pixel ids (K,) of the N x N image -> the flat ids in the level-L image (n x n) of
+    those on its grid (rows and columns multiples of 2^L), in order; the others are left out."""
+    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
+    on = (r % (1 << level) == 0) & (c % (1 << level) == 0)
+    return (r[on] >> level) * level_size(size, level) + (c[on] >> level)
+
+
+def level_groups(groups, size: int, level: int) -> list[list[int]]:
+    """Seam groups (flat ids in the N x N image) at level L: each group's members on the level's
+    grid, as ids in its n x n image, where at least two are (the seam mates of a grid pixel are
+    grid pixels, so a group lies on the grid or off it as a whole)."""
+    if level == 0:
+        return [list(g) for g in groups]
+    return [g.tolist() for g in (level_pixels(g, size, level) for g in groups) if len(g) >= 2]
+
+
 def decimate(image: np.ndarray, level: int) -> np.ndarray:
     """(N, N, C) -> (N', N', C): every 2^L-th row and column."""
     step = 1 << level

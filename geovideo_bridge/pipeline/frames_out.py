@@ -33,23 +33,12 @@ from ..container.sideband import (Codec as CodecPart, Coding, CutNode, Image, Se
                                   to_json)
 from ..errors import GvbError
 from ..formats.images import IMAGE_FORMATS, frame_name, write_image
-from ..gim.levels import decimate, level_size
+from ..gim.levels import level_groups, level_pixels, level_size
 from .frames import select_frames
 from .unpack import decode_codes, decode_images, levels_of, open_packed
 
 SIDEBAND_FILE = "sideband.json"
 EXTERNAL = CodecPart(name="external", lossless=True, preset="external")
-
-
-def _level_pixels(pixels, size: int, level: int) -> tuple[int, ...]:
-    """Flat pixel ids of the N x N image that lie on the level-L grid, as ids of that grid."""
-    step, side = 1 << level, level_size(size, level)
-    out = []
-    for p in pixels:
-        r, c = divmod(p, size)
-        if r % step == 0 and c % step == 0:
-            out.append((r // step) * side + c // step)
-    return tuple(out)
 
 
 def level_sideband(sb: Sideband, level: int) -> Sideband:
@@ -58,8 +47,8 @@ def level_sideband(sb: Sideband, level: int) -> Sideband:
     if level == 0:
         return sb
     size = sb.image.size
-    groups = tuple(g for g in (_level_pixels(g, size, level) for g in sb.seams.groups) if len(g) >= 2)
-    nodes = tuple(CutNode(pixels=_level_pixels(n.pixels, size, level)) for n in sb.cut_nodes)
+    groups = tuple(tuple(g) for g in level_groups(sb.seams.groups, size, level))
+    nodes = tuple(CutNode(pixels=tuple(level_pixels(n.pixels, size, level).tolist())) for n in sb.cut_nodes)
     return dataclasses.replace(sb, image=Image(size=level_size(size, level)), seams=Seams(groups=groups),
                                cut_nodes=nodes, attachments={k: v for k, v in sb.attachments.items() if k == "texture"})
 
@@ -150,7 +139,7 @@ def write_frames(path, out_dir, fmt: str = "png16", level: int = 0, frames=None,
         wanted, out_sb = list(sb.coding.order), dataclasses.replace(sb, codec=EXTERNAL)
     else:
         wanted, fps = select_frames(sb, frames, False, path)
-        items = (decode_images if positions else decode_codes)(file, sb, wanted)
+        items = decode_images(file, sb, wanted, level=level) if positions else decode_codes(file, sb, wanted, level)
         out_sb = level_sideband(intra_sideband(sb, wanted, fps), level)
     check(out_sb, path, CODECS)
     top = (1 << 16) - 1
@@ -161,7 +150,7 @@ def write_frames(path, out_dir, fmt: str = "png16", level: int = 0, frames=None,
             offset = RESIDUAL_OFFSET if residual and kinds[t] != "I" else 0
             if not positions and not residual:
                 image = np.clip(image, 0, (1 << sb.quantization.bits) - 1)
-            write_image(tmp / name, _pixels(decimate(image, level), fmt, offset, top, name, path), fmt)
+            write_image(tmp / name, _pixels(image, fmt, offset, top, name, path), fmt)
             names.append(name)
             if progress:
                 progress(k + 1, len(wanted))

@@ -16,7 +16,7 @@ from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
 from ..errors import GvbError
 from ..gim.gridmesh import GridMesh, grid_mesh
-from ..gim.levels import decimate, level_size, max_level
+from ..gim.levels import decimate, level_groups, level_pixels, level_size, max_level
 from ..gim.quantize import dequantize
 from ..gim.seams import closed_vertices, seam_closer
 from .frames import select_frames
@@ -67,7 +67,8 @@ class Decoded:
     own faces with original connectivity; uv (U, 2) in [0, 1] with faces_uv (F, 3), or None;
     fps: the decoded frames' rate (the file's, divided by a frame step); texture (H, W, C) uint8
     and colors (M, C) float64 in [0, 1] when the file has them; grid: the grid mesh (None with
-    original connectivity); images: (T', N, N, 3) float64 seam-closed geometry images if kept;
+    original connectivity); images: (T', n, n, 3) float64 seam-closed geometry images at the
+    decoded level if kept;
     with original connectivity, texture_file (formats.texture.ImageFile): the input's texture file
     byte for byte, and material: its material's name (None when absent); for an input with
     several materials, materials (animation.Material each) and face_materials (F,) instead.
@@ -91,22 +92,25 @@ class Decoded:
 
 
 def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
-                 wanted: list[int] | None = None) -> Iterator[tuple[int, np.ndarray]]:
+                 wanted: list[int] | None = None, level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
     all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
-    stored frames those need: from the I-frame that starts their GOP."""
+    stored frames those need: from the I-frame that starts their GOP. level: a level of detail L,
+    decoded at its size (n, n, 3), n = (N - 1) / 2^L + 1 (coding/sequence.py decode_track: the
+    wavelet coder stops before its L finest levels of bands; the other codecs give every 2^L-th
+    row and column exactly)."""
     file = source if isinstance(source, GvbFile) else open_gvb(source)
-    yield from decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted)
+    yield from decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted, level)
 
 
 def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = None,
-                  progress: Progress | None = None) -> Iterator[tuple[int, np.ndarray]]:
-    """(display index, dequantized seam-closed geometry image (N, N, 3) float64) for the wanted
-    frames (default all), in display order."""
+                  progress: Progress | None = None, level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, dequantized seam-closed geometry image (n, n, 3) float64 at a level of
+    detail, (N, N, 3) at level 0) for the wanted frames (default all), in display order."""
     q = sideband.quantization
-    close = seam_closer(sideband.seams.groups)
+    close = seam_closer(level_groups(sideband.seams.groups, sideband.image.size, level))
     top = (1 << q.bits) - 1
-    for t, codes in _counted(decode_codes(file, sideband, wanted), sideband, wanted, progress):
+    for t, codes in _counted(decode_codes(file, sideband, wanted, level), sideband, wanted, progress):
         yield t, close(dequantize(np.clip(codes, 0, top), q.bbox_min, q.bbox_max, q.bits))
 
 
@@ -121,10 +125,10 @@ def _counted(items: Iterator, sideband: Sideband, wanted: list[int] | None, prog
 
 @dataclass(frozen=True)
 class MeshReader:
-    """How decoded images become meshes: vertices (M, 3) of a seam-closed image, the faces, UVs,
-    colours; from_codes: vertices (M, 3) straight from a frame's decoded codes (N, N, 3), the same
-    values without building the closed image (gim/seams.py closed_vertices; None with original
-    connectivity, which samples the whole image)."""
+    """How decoded images become meshes at a level of detail: vertices (M, 3) of a seam-closed
+    image of the level (n, n, 3), the faces, UVs, colours; from_codes: vertices (M, 3) straight
+    from a frame's decoded codes (n, n, 3), the same values without building the closed image
+    (gim/seams.py closed_vertices; None with original connectivity, which samples the whole image)."""
 
     n_vertices: int
     vertices: Callable[[np.ndarray], np.ndarray]
@@ -165,12 +169,12 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
         places = orig.places / (1 << level)
         colors = orig.colors  # version 1 files: sampled from the colour image
         if colors is None and colors_img is not None:
-            colors = original.sample(decimate(colors_img, level), places)
+            colors = original.sample(decimate(colors_img, level), places)  # as the positions: at the level
         role = original.texture_role(None)
         source = ImageFile(_attachment(file, attached[role])) if role in attached else None
         materials = tuple(source_material(file, name, attached.get(original.texture_role(k)))
                           for k, name in enumerate(orig.materials)) if orig.uv is not None else ()
-        return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
+        return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(image, places),
                           faces=orig.faces, uv=orig.uv, faces_uv=orig.faces_uv, grid=None,
                           texture=None if source is None or orig.uv is None else read_image(source.data, path),
                           colors=colors, texture_file=source if orig.uv is not None else None,
@@ -179,10 +183,12 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     grid = file_grid_mesh(sideband, level)
     tex = read_image(_attachment(file, attached["texture"]), path) if "texture" in attached else None
     q = sideband.quantization
-    return MeshReader(n_vertices=len(grid.vertex_pixels), vertices=lambda image: image.reshape(-1, 3)[grid.vertex_pixels],
+    pixels = level_pixels(grid.vertex_pixels, size, level)  # in the level's image
+    return MeshReader(n_vertices=len(pixels), vertices=lambda image: image.reshape(-1, 3)[pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
-                  from_codes=closed_vertices(sideband.seams.groups, grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits))
+                  from_codes=closed_vertices(level_groups(sideband.seams.groups, size, level), pixels,
+                                             q.bbox_min, q.bbox_max, q.bits))
 
 
 def source_material(file: GvbFile, name: str | None, attachment: str | None) -> Material:
@@ -203,8 +209,8 @@ def _attachment(file: GvbFile, name: str) -> bytes:
 @dataclass
 class DecodedStream:
     """A streaming unpack: frames come one at a time from `items`, (t, vertices (M, 3), image
-    (N, N, 3), or None when iter_unpack was asked for no images), so memory stays bounded
-    whatever the length."""
+    (n, n, 3) at the level of detail, or None when iter_unpack was asked for no images), so memory
+    stays bounded whatever the length."""
 
     sideband: Sideband
     reader: MeshReader
@@ -223,10 +229,10 @@ def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, origina
     wanted, fps = select_frames(sideband, frames, skip_b, path)
     if images or reader.from_codes is None:
         items = ((t, reader.vertices(image), image if images else None)
-                 for t, image in decode_images(file, sideband, wanted, progress))
+                 for t, image in decode_images(file, sideband, wanted, progress, level))
     else:
         items = ((t, reader.from_codes(codes), None)
-                 for t, codes in _counted(decode_codes(file, sideband, wanted), sideband, wanted, progress))
+                 for t, codes in _counted(decode_codes(file, sideband, wanted, level), sideband, wanted, progress))
     return DecodedStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
 
 
@@ -234,7 +240,8 @@ def unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_con
            keep_images: bool = False, progress: Progress | None = None) -> Decoded:
     """Decode a packed file into a mesh sequence.
 
-    level: level of detail L (the image decimated by 2^L: 257 -> 129 -> 65); frames: "A:B[:STEP]",
+    level: level of detail L (every 2^L-th row and column: 257 -> 129 -> 65; the wavelet coder
+    decodes it from its coarse bands alone, see decode_codes); frames: "A:B[:STEP]",
     a slice or indices (only what they need is read and decoded); skip_b: only I and P frames;
     original_connectivity: the input's own vertices and faces (if packed with keep_connectivity).
     """

@@ -65,11 +65,10 @@ def choose_level(sideband, frames: list[int], name: str = "", budget: int = BUDG
     return next((k for k in range(top + 1) if page_estimate(frames, level_size(size, k), name) <= budget), top)
 
 
-def frame_codes(images: np.ndarray, quantization, level: int) -> np.ndarray:
-    """(T, n, n, 3) uint16 codes of seam-closed geometry images (T, N, N, 3) float64 at a level;
-    quantization: the sideband's."""
-    step = 1 << level
-    return quantize(images[:, ::step, ::step], quantization.bbox_min, quantization.bbox_max, quantization.bits)
+def frame_codes(images: np.ndarray, quantization) -> np.ndarray:
+    """(T, n, n, 3) uint16 codes of seam-closed geometry images (T, n, n, 3) float64 (a level's,
+    as unpack gives them); quantization: the sideband's."""
+    return quantize(images, quantization.bbox_min, quantization.bbox_max, quantization.bits)
 
 
 def encode_frames(codes: np.ndarray) -> str:
@@ -100,7 +99,7 @@ def build_page(path, level: int | None = None, frames=None, budget: int = BUDGET
         level = choose_level(sideband, parse_frames(frames, sideband.frames, path), Path(path).name, budget)
     decoded = unpack(path, level=level, frames=frames, keep_images=True)
     q = decoded.sideband.quantization
-    codes = frame_codes(decoded.images, q, level)
+    codes = frame_codes(decoded.images, q)
     meta = {"name": Path(path).name, "size": int(codes.shape[1]), "level": level, "frames": decoded.frames,
             "fps": float(decoded.fps), "bpv": bits_per_vertex(os.path.getsize(path), decoded.sideband),
             "bits": int(q.bits), "bbox_min": [float(x) for x in q.bbox_min],
