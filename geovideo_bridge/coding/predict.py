@@ -21,6 +21,7 @@ reproduces them bit for bit.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,9 +95,9 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
     same bits come from d = code - CENTRE as ((a0 d0 + a1 d1) + a2 d2) + a3 CENTRE, plus CENTRE,
     two passes fewer over the image.
     """
-    d = ref_codes - CENTRE
+    d = np.subtract(ref_codes, CENTRE, out=_scratch("d", ref_codes))
     out = np.empty_like(d)
-    term = np.empty(d.shape[:-1])
+    term = _scratch("term", d.shape[:-1])
     for i in range(3):
         o = out[..., i]
         np.multiply(d[..., 0], a[i, 0], out=o)
@@ -106,6 +107,25 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
         o += a[i, 3] * CENTRE
         o += CENTRE
     return out
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, like: np.ndarray | tuple) -> np.ndarray:
+    """A float64 work array shaped and laid out like ``like`` (an array, or a shape for C order),
+    kept per thread and reused: large temporaries allocated anew for every frame cost page faults
+    (on a decode that predicts on its worker threads, that doubled the system time)."""
+    shape, strides = (like, None) if isinstance(like, tuple) else (like.shape, like.strides)
+    cache = getattr(_SCRATCH, "arrays", None)
+    if cache is None:
+        cache = _SCRATCH.arrays = {}
+    a = cache.get((name, shape, strides))
+    if a is None:
+        if len(cache) >= 8:
+            cache.clear()
+        a = cache[(name, shape, strides)] = np.empty(shape) if strides is None else np.empty_like(like, np.float64)
+    return a
 
 
 @dataclass(frozen=True)

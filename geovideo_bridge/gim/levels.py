@@ -1,4 +1,5 @@
-"""Levels of detail: every 2^L-th row and column of a geometry image (paper section 4.2).
+"""Levels of detail: every 2^L-th row and column of a geometry image (paper section 4.2; the
+wavelet coder's own approximation of them from its coarse bands, coding/wavelet.py).
 
 Cut-nodes sit on multiples of 2^L for every level the chart was made for, and seam mates
 keep their distance to the cut-nodes, so the decimated boundary still pairs up: seams stay
@@ -61,8 +62,8 @@ def level_cost(size: int, seam_groups, level: int, rects: np.ndarray | None = No
 
     {"level", "size", "vertices", "triangles", "mesh_bytes", "image_bytes"}: the welded output
     mesh; the memory of one decoded frame's float64 positions (M, 3); and of the float64 geometry
-    image (N, N, 3) the decoder holds while reading it (always at full size: the codecs decode
-    every level). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
+    image (N, N, 3) the decoder holds while reading it (at full size: every codec but the wavelet
+    coder decodes every pixel before the level's are taken, so a level costs at most that). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
     side), None for one chart filling the image.
     """
     from .atlas import atlas_grid_mesh  # imports the chart stage, which unpack does not need
