@@ -8,8 +8,10 @@ size, seams closed with the level's mates) and the one it gave before (the level
 2^L-th pixel, seams closed with the full-resolution mates), both against the input: symmetric
 surface PSNR (dB) and Hausdorff distance (% of the bounding-box diagonal) on evenly spaced frames
 (compare/measure.py, the project's measure), and how far the two meshes' vertices are apart
-(RMS and max, % of the diagonal). Level 0 for reference. The speed of the same commands:
-benchmarks/decode_profile.py --levels.
+(RMS and max, % of the diagonal). Level 0 for reference. --decode-only: instead, the CPU
+milliseconds per frame of the frame codec's decode_level alone at each level (one thread, every
+stored frame, median of 3 passes; for the wavelet coder: entropy decoding, inverse transform down
+to the level and the sampling). The speed of whole commands: benchmarks/decode_profile.py --levels.
 """
 
 from __future__ import annotations
@@ -30,7 +32,10 @@ def main() -> int:
     ap.add_argument("input")
     ap.add_argument("--levels", type=int, nargs="*", default=[1, 2])
     ap.add_argument("--frames", type=int, default=6, help="evaluated frames, evenly spaced")
+    ap.add_argument("--decode-only", action="store_true", help="time the codec's decode at each level instead")
     args = ap.parse_args()
+    if args.decode_only:
+        return decode_times(args.file, [0] + args.levels)
     anim = load_animation(args.input)
     file, sb = open_packed(args.file)
     frames = eval_frames(sb.frames, args.frames)
@@ -51,6 +56,37 @@ def main() -> int:
               f"now {np.mean(e_new['psnr']):6.2f} (per frame {' '.join(f'{a:.2f}/{b:.2f}' for a, b in zip(e_old['psnr'], e_new['psnr']))}); "
               f"Hausdorff % before {max(e_old['hausdorff_pct']):.3f} now {max(e_new['hausdorff_pct']):.3f}; "
               f"now - before: rms {np.sqrt(np.mean(gap ** 2)):.4f} %, max {gap.max():.4f} % of the diagonal")
+    return 0
+
+
+def decode_times(path: str, levels: list[int]) -> int:
+    """Print the CPU ms per frame of decode_level at each level (see the module docstring)."""
+    import statistics
+    import time
+
+    from geovideo_bridge.coding import codec_of
+
+    from geovideo_bridge.coding.temporal import decode_segment
+
+    file, sb = open_packed(path)
+    codec = codec_of(sb.codec, path)
+    blocks = [(f, b) for f, b in zip(sb.coding.order, file.track.blocks(0, None)) if b]
+    if sb.temporal is not None:  # one block a segment: its mean and bases (the frames' sums not counted)
+        ends = dict(zip(sb.temporal.segments, list(sb.temporal.segments[1:]) + [sb.frames]))
+        ks = dict(zip(sb.temporal.segments, sb.temporal.components))
+        decode = lambda f, b, level: decode_segment(b, codec, sb.image.size, ends[f] - f, ks[f], path, level)
+    else:
+        decode = lambda f, b, level: codec.decode_level(b, sb.image.size, sb.frame_types[f] != "I", level, path)
+    row = []
+    for level in levels:
+        passes = []
+        for _ in range(3):
+            t0 = time.process_time()
+            for f, block in blocks:
+                decode(f, block, level)
+            passes.append((time.process_time() - t0) / sb.frames * 1e3)
+        row.append(f"level {level} {statistics.median(passes):.2f} ms")
+    print(f"{path} ({sb.codec.preset}, {len(blocks)} blocks): decode per frame, CPU: {', '.join(row)}")
     return 0
 
 
