@@ -184,3 +184,18 @@ def test_gvb_compare_runs_the_transform(tmp_path):
     run = next(r for r in json.loads((out / "results.json").read_text())["runs"] if r["family"] == "wavelet-pca")
     assert run["status"] == "ok" and run["params"]["segments"] == [0] and run["params"]["k"][0] >= 1
     assert abs(run["bpv"] / 8 - 1) <= 0.05
+
+
+def test_gvb_frames_writes_a_range_of_a_transform_file(packed, tmp_path):
+    """gvb frames --frames on a transform file: its images are I-frames with no temporal part left,
+    and they are the same frames' codes as a full decode."""
+    from geovideo_bridge.pipeline.frames_out import write_frames
+    from geovideo_bridge.formats.images import read_image
+
+    _, pca = packed
+    write_frames(pca.path, tmp_path / "f", "png16", frames="2:5")
+    side = json.loads((tmp_path / "f" / "sideband.json").read_text())
+    assert side["frames"] == 3 and side.get("temporal") is None
+    full = dict(decode_codes(pca.path, open_packed(pca.path)[1]))
+    for k, t in enumerate(range(2, 5)):
+        assert np.array_equal(read_image(sorted((tmp_path / "f").glob("frame_*"))[k])[0], np.clip(np.rint(full[t]), 0, 65535))

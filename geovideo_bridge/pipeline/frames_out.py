@@ -54,9 +54,10 @@ def level_sideband(sb: Sideband, level: int) -> Sideband:
 
 
 def intra_sideband(sb: Sideband, frames: list[int], fps: float) -> Sideband:
-    """The sideband of the chosen frames as a sequence of I-frames at ``fps``."""
+    """The sideband of the chosen frames as a sequence of I-frames at ``fps`` (each image whole:
+    no temporal transform left)."""
     n = len(frames)
-    return dataclasses.replace(sb, codec=EXTERNAL, frames=n, fps=fps, frame_types="I" * n,
+    return dataclasses.replace(sb, codec=EXTERNAL, frames=n, fps=fps, frame_types="I" * n, temporal=None,
                                coding=Coding(order=tuple(range(n)), affine_bits=sb.coding.affine_bits,
                                              references=((),) * n, transforms=((),) * n))
 
