@@ -187,15 +187,51 @@ def cmd_chart(args) -> int:
     return 0
 
 
+def _start_decode(args) -> None:
+    """For a whole video track (a stream codec's file, every frame), start ffmpeg now, before
+    numpy and the decoder's modules are imported, so that it decodes meanwhile; OpenBLAS then
+    starts one thread, not one a core (its start costs 0.08 CPU-s at import, which ffmpeg uses
+    better; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
+    regular path reports what is wrong with it."""
+    import os
+
+    from .container.blocktrack import BLOCK_CODEC_PREFIX, MatroskaFile
+    from .ffmpeg import start_decode
+
+    if args.frames is not None or args.skip_b or args.original_connectivity:
+        return
+    try:
+        f = MatroskaFile(args.input)
+        f.close()
+    except GvbError:
+        return
+    if f.codec_id.startswith(BLOCK_CODEC_PREFIX):
+        return
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    start_decode(args.input)
+
+
 def cmd_unpack(args) -> int:
     from .atomic import refuse_overwrite
-    from .formats import FrameStream, output_target, write_animation
-    from .pipeline import iter_unpack
+    from .ffmpeg import stop_started
+    from .formats import output_target
 
     refuse_overwrite(output_target(args.output, args.format), args.force,
                      f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
+    _start_decode(args)
+    try:
+        return _unpack(args)
+    finally:
+        stop_started()
+
+
+def _unpack(args) -> int:
+    from .formats import FrameStream, write_animation
+    from .pipeline import iter_unpack
+
     stream = iter_unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
-                         original_connectivity=args.original_connectivity, images=False)
+                         original_connectivity=args.original_connectivity, images=False,
+                         dtype="float32" if args.format == "npz" else "float64")  # npz positions are float32
     r = stream.reader
     # frames go from the decoder to the writer one at a time (obj, ply, pc2, mdd): bounded memory
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
@@ -453,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("-q", "--quiet", action="store_true")
 
     def limit_args(sp_):
-        from .container.sideband import Limits
+        from .container.limits import Limits
 
         sp_.add_argument("--max-image-size", type=_whole, default=Limits.max_image_size, metavar="N",
                          help=f"refuse files of larger images (default {Limits.max_image_size})")
@@ -622,7 +658,7 @@ def _sigterm_raises():
 
 def _limits(args):
     """The sideband limits of --max-image-size / --max-frames in effect for the command."""
-    from .container.sideband import Limits, limits_in_effect
+    from .container.limits import Limits, limits_in_effect
 
     if not hasattr(args, "max_image_size"):
         return limits_in_effect(None)

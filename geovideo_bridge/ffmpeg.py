@@ -1,21 +1,24 @@
 """Running ffmpeg: the executable (argument lists only, never a shell string) and PyAV's probe.
 
 Shared by the stream codecs (coding/) and the video track (container/): planar 16-bit frames
-in and out of ffmpeg's rawvideo pipe, the bit-exact flags, a probe of a file's video stream.
-stderr goes to an anonymous temporary file (no pipe to drain, so no deadlock while we stream
-stdin or stdout); on failure its first non-empty line (the cause) becomes the GvbError message.
+in and out of ffmpeg's rawvideo pipe, the bit-exact flags, a probe of a file's video stream, and
+a whole track decoded in its own pixel format (YUV4MPEG, whose header names it: no probe) on a
+thread into reused buffers (``Y4mReader``), which ``start_decode`` can start before the rest of
+gvb (numpy included) is imported. stderr goes to an anonymous temporary file (no pipe to drain, so
+no deadlock while we stream stdin or stdout); on failure its first non-empty line (the cause)
+becomes the GvbError message. This module imports numpy only where a function needs it.
 """
 from __future__ import annotations
 
 import math
 import numbers
 import os
+import queue
 import re
 import subprocess
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator, Sequence
-
-import numpy as np
 
 from .atomic import AtomicOutput
 from .errors import GvbError
@@ -146,6 +149,8 @@ def planar_bytes(frames: Iterable, size: int, out_path, count: list, convert=Non
     (3, size, size) order for yuv444p* (plane k = channel k: no colour conversion), convert
     mapping a frame to the codec's samples first (e.g. to 12 bits); tiled: convert gives the
     whole planar picture itself (a codec's own layout). count[0] counts the frames."""
+    import numpy as np
+
     for i, frame in enumerate(frames):
         frame = np.asarray(frame)
         if frame.shape != (size, size, 3) or frame.dtype.kind != "u" or frame.dtype.itemsize != 2:
@@ -187,7 +192,7 @@ def probe(path) -> dict:
     return info
 
 
-def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size: int, fps: float, out_path,
+def encode_stream(codec_args: Sequence[str], frames: Iterable, size: int, fps: float, out_path,
                   pix_fmt: str, convert=None, expect: dict | None = None,
                   picture: tuple[int, int] | None = None, muxer: str = "matroska") -> None:
     """Run ffmpeg on the planar frames (uint16 (size, size, 3) each, streamed; ``convert`` maps
@@ -222,11 +227,13 @@ def encode_stream(codec_args: Sequence[str], frames: Iterable[np.ndarray], size:
                 raise GvbError(f"encoder wrote {info['frames']} of {count[0]} frames", out_path)
 
 
-def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> Iterator[np.ndarray]:
+def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> Iterator:
     """The frames of the first video track of ``path``, decoded by ffmpeg to ``pix_fmt`` (planar,
     2 bytes a sample), one at a time, at the codec's depth: for 4:4:4 uint16 (height, size, 3)
     views of the planes (plane k = channel k), for 4:2:0 (``subsampled``) the luma plane, uint16
     (height, size). height None: size."""
+    import numpy as np
+
     height = size if height is None else height
     # passthrough: every decoded frame once, also those ffmpeg would drop for a timestamp before
     # the first keyframe's (VVC's leading pictures)
@@ -236,6 +243,167 @@ def decode_stream(path, size: int, pix_fmt: str, height: int | None = None) -> I
             yield np.frombuffer(buf, dtype="<u2", count=size * height).reshape(height, size)
         else:
             yield np.frombuffer(buf, dtype="<u2").reshape(3, height, size).transpose(1, 2, 0)
+
+
+# YUV4MPEG colour-space tags of the 2-byte-a-sample planar formats ffmpeg's muxer writes as they are
+Y4M_FORMATS = {"444p10": "yuv444p10le", "444p12": "yuv444p12le", "444p16": "yuv444p16le",
+               "420p10": "yuv420p10le", "420p12": "yuv420p12le", "420p16": "yuv420p16le"}
+Y4M_FRAME = b"FRAME\n"
+AHEAD_BYTES = 64 << 20  # decoded pictures a Y4mReader holds before ffmpeg waits for the reader
+
+
+class Y4mReader:
+    """ffmpeg decoding the first video track of ``path`` to YUV4MPEG on a pipe, in the track's
+    own pixel format (never converted: the muxer refuses a format it cannot carry), read on a
+    thread into frame buffers, at most AHEAD_BYTES of them waiting.
+
+    ``header()``: (width, height, pix_fmt) from the stream header, pix_fmt None for a format
+    outside Y4M_FORMATS or a track ffmpeg cannot decode (ffmpeg is then stopped). ``buffers()``
+    yields each picture as a bytearray: Y4M_FRAME, then its planes (2 bytes a sample, little
+    endian: ``picture_bytes``); handing one back with ``release`` reuses it for a later picture,
+    so a reader that does so allocates no memory per frame. GvbError (naming path) for a failed
+    or truncated decode; ``close`` stops ffmpeg at any time.
+    """
+
+    def __init__(self, path):
+        self.path = path
+        self._err = tempfile.TemporaryFile()
+        self._proc = _popen(["-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
+                             "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"], None, subprocess.PIPE, self._err)
+        try:  # fewer, larger reads (the kernel's limit for an unprivileged process is 1 MiB)
+            import fcntl
+
+            fcntl.fcntl(self._proc.stdout.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
+        except (ImportError, AttributeError, OSError):
+            pass
+        self._ready: queue.Queue = queue.Queue()
+        self._free: queue.Queue = queue.Queue()
+        self._room = threading.Semaphore(0)
+        self._head = threading.Event()
+        self._stop = False
+        self._header: tuple = (0, 0, None)
+        self._failure: str | None = None
+        self._thread = threading.Thread(target=self._read, name="gvb-y4m", daemon=True)
+        self._thread.start()
+
+    def header(self) -> tuple[int, int, str | None]:
+        self._head.wait()
+        return self._header
+
+    def _read(self) -> None:
+        src = self._proc.stdout
+        try:
+            line = src.readline(256)
+            fields = line.split() if line.endswith(b"\n") else []
+            if fields[:1] == [b"YUV4MPEG2"]:
+                tags = {f[:1]: f[1:].decode("ascii", "replace") for f in fields[1:]}
+                fmt = Y4M_FORMATS.get(tags.get(b"C", ""))
+                width, height = int(tags.get(b"W", 0)), int(tags.get(b"H", 0))
+                self._header = (width, height, fmt if width > 0 and height > 0 else None)
+            self._head.set()
+            if self._header[2] is None:
+                return
+            n = len(Y4M_FRAME) + picture_bytes(self._header[2], width, height)
+            for _ in range(max(2, AHEAD_BYTES // n)):
+                self._room.release()
+            while not self._stop:
+                self._room.acquire()
+                if self._stop:
+                    break
+                try:
+                    buf = self._free.get_nowait()
+                except queue.Empty:
+                    buf = bytearray(n)
+                got, view = 0, memoryview(buf)
+                while got < n:
+                    k = src.readinto(view[got:])
+                    if not k:
+                        break
+                    got += k
+                if got == 0:
+                    break
+                if got < n or buf[:len(Y4M_FRAME)] != Y4M_FRAME:
+                    self._failure = f"truncated output from ffmpeg ({got} of {n} bytes)"
+                    break
+                self._ready.put(buf)
+        except (OSError, ValueError) as err:  # the pipe closed under us (close), or a damaged header
+            self._failure = f"cannot read ffmpeg's output ({err})"
+        finally:
+            self._head.set()
+            self._ready.put(None)
+
+    def buffers(self) -> Iterator[bytearray]:
+        """The decoded pictures in stored order (see the class); GvbError at the end if ffmpeg failed."""
+        if self.header()[2] is None:
+            raise GvbError(f"ffmpeg cannot decode the track as it is: {_first_error(self._err)}", self.path)
+        while True:
+            buf = self._ready.get()
+            if buf is None:
+                break
+            self._room.release()
+            yield buf
+        rc = self._proc.wait()
+        if self._failure is not None and not self._stop:
+            raise GvbError(f"{self._failure}: {_first_error(self._err)}", self.path)
+        if rc != 0:
+            raise GvbError(f"ffmpeg failed: {_first_error(self._err)}", self.path)
+
+    def release(self, buf: bytearray) -> None:
+        self._free.put(buf)
+
+    def close(self) -> None:
+        """Stop ffmpeg (if still running) and the reading thread; idempotent."""
+        self._stop = True
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
+        self._room.release()
+        self._thread.join()
+        self._proc.stdout.close()
+        self._err.close()
+
+
+_STARTED: dict[str, Y4mReader] = {}
+
+
+def start_decode(path) -> None:
+    """Start decoding ``path``'s video track now (a Y4mReader), for the ``decode_track`` call that
+    comes later in this process (track_reader): ffmpeg decodes while Python imports and sets up."""
+    key = os.path.realpath(path)
+    if key not in _STARTED:
+        _STARTED[key] = Y4mReader(path)
+
+
+def stop_started() -> None:
+    """Stop the decodes start_decode began that no one took."""
+    while _STARTED:
+        _STARTED.popitem()[1].close()
+
+
+def track_reader(path, size: int, height: int, pix_fmt: str) -> Y4mReader | None:
+    """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any),
+    when it is ``size`` x ``height`` pictures of ``pix_fmt`` as they are; else None (stopped)."""
+    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path)
+    if reader.header() != (size, height, pix_fmt):
+        reader.close()
+        return None
+    return reader
+
+
+def reader_frames(reader: Y4mReader, size: int, height: int) -> Iterator:
+    """decode_stream's frames from a track_reader (which is closed at the end, or when the
+    generator is), each in a buffer of its own."""
+    import numpy as np
+
+    subsampled_ = subsampled(reader.header()[2])
+    try:
+        for buf in reader.buffers():
+            if subsampled_:
+                yield np.frombuffer(buf, dtype="<u2", count=size * height, offset=len(Y4M_FRAME)).reshape(height, size)
+            else:
+                yield np.frombuffer(buf, dtype="<u2", offset=len(Y4M_FRAME)).reshape(3, height, size).transpose(1, 2, 0)
+    finally:
+        reader.close()
 
 
 def keyframe_args(keyint: int | None) -> list[str]:

@@ -96,3 +96,9 @@ class StreamCodec(Codec):
         planes, or a tiled picture's luma plane (``VideoTrack.samples``); size: N, which a tiled
         layout needs (None: the picture's own tile side)."""
         return samples
+
+    def sample_codes(self) -> np.ndarray | None:
+        """uint16 (65536,): the code unit each sample value stands for, when from_samples maps
+        planar 4:4:4 samples one by one (a table lookup then decodes them: gim/lookup.py); None
+        for a codec whose samples need more (a tiled picture, reordered planes)."""
+        return None

@@ -75,5 +75,8 @@ class TwelveBitCodec(StreamCodec):
     def from_samples(self, samples: np.ndarray, size: int | None = None) -> np.ndarray:
         return from_12bit(samples)
 
+    def sample_codes(self) -> np.ndarray:
+        return from_12bit(np.arange(1 << 16, dtype=np.uint16))
+
     def round_to_depth(self, codes: np.ndarray) -> np.ndarray:
         return round_to_depth(codes)

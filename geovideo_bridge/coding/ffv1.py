@@ -37,6 +37,9 @@ class Ffv1(StreamCodec):
     depth = 16
     lossless = True
 
+    def sample_codes(self) -> np.ndarray:
+        return np.arange(1 << 16, dtype=np.uint16)  # the samples are the codes
+
     def encode(self, frames: Iterable[np.ndarray], size: int, fps: float, out_path,
                options: dict | None = None) -> None:
         """Encode ``frames`` (uint16 (size, size, 3) arrays, streamed one at a time) into a

@@ -33,14 +33,13 @@ import dataclasses
 import json
 import math
 import zlib
-from contextlib import contextmanager
-from contextvars import ContextVar
 from dataclasses import dataclass, field, fields
-from typing import Any, Callable, Collection, Iterator
+from typing import Any, Callable, Collection
 
 import numpy as np
 
 from ..errors import GvbError
+from .limits import Limits, current_limits, limits_in_effect  # noqa: F401 (limits_in_effect: read here by callers)
 
 FORMAT_NAME = "geovideo-bridge"
 FORMAT_VERSION = 3  # the newest version this gvb reads and writes
@@ -52,34 +51,6 @@ AFFINE_BOUND = 2.0  # affine coefficients are quantized over [-2, 2] (coding/pre
 STREAM_RESIDUAL_OFFSET = 32768  # a stream track stores P/B residuals + this (coding/sequence.py); not stored
 ARRAYS_NAME, ARRAYS_MIME = "gvb-sideband.bin", "application/octet-stream"
 _REFERENCE_COUNT = {"I": 0, "P": 1, "B": 2}  # references a frame of each type has
-
-
-@dataclass(frozen=True)
-class Limits:
-    """The most a file may ask the decoder to allocate: image side N (N x N x 3 samples a frame)
-    and frame count."""
-
-    max_image_size: int = 2049
-    max_frames: int = 1_000_000
-
-    def __post_init__(self):
-        for name in ("max_image_size", "max_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise GvbError(f"limit {name} = {v!r} must be a whole number >= 1")
-
-
-_LIMITS: ContextVar[Limits] = ContextVar("gvb_sideband_limits", default=Limits())
-
-
-@contextmanager
-def limits_in_effect(limits: Limits | None) -> Iterator[None]:
-    """Within the block, reading without explicit limits uses ``limits`` (None: the defaults)."""
-    token = _LIMITS.set(limits or Limits())
-    try:
-        yield
-    finally:
-        _LIMITS.reset(token)
 
 
 class _Bad(Exception):
@@ -712,7 +683,7 @@ class Sideband:
     @classmethod
     def from_v1(cls, sideband: dict, path, codecs: Collection[str], limits: Limits | None = None) -> "Sideband":
         """The typed sideband of a version-1 JSON object, checked as strictly as version 1 always was."""
-        return _bad_to_error(lambda: _from_v1(sideband, _Context(limits or _LIMITS.get(), codecs, 1)), path)
+        return _bad_to_error(lambda: _from_v1(sideband, _Context(limits or current_limits(), codecs, 1)), path)
 
 
 # Version-1 keys that version 2 dropped: still checked when reading version 1, then forgotten.
@@ -967,7 +938,7 @@ def decode_sideband(header: bytes | dict, arrays: bytes | None, path, codecs: Co
     unknown extra JSON keys are ignored, so files of this version with more optional keys still open.
     """
     obj = parse_header(header, path) if isinstance(header, (bytes, bytearray)) else header
-    ctx = _Context(limits or _LIMITS.get(), codecs)
+    ctx = _Context(limits or current_limits(), codecs)
 
     def run() -> Sideband:
         ctx.version = _header_fields(obj, ctx)
@@ -980,7 +951,7 @@ def check(sb: Sideband, path, codecs: Collection[str], limits: Limits | None = N
     """``sb`` when it is a valid sideband that reads back as written (GvbError ``"<path>: sideband:
     ..."`` otherwise), as a copy with the version it is written as (written_version) where its own
     differs: what a writer calls before encode_sideband."""
-    ctx = _Context(limits or _LIMITS.get(), codecs)
+    ctx = _Context(limits or current_limits(), codecs)
 
     def header_and_relations() -> None:  # first: the arrays can only hold valid types, border pixels, maps
         _read(Sideband, json.loads(_dumps(_write(sb, sb), FORMAT_VERSION)), "", ctx)

@@ -1,7 +1,9 @@
 """A video track that ffmpeg decodes (FFV1, HEVC, AV1, VP9, VVC): all of it through the ffmpeg
 binary's pipe, a range of it with PyAV.
 
-A full decode pipes the whole track through the ffmpeg binary; a short range instead seeks
+A full decode pipes the whole track through the ffmpeg binary (as YUV4MPEG in the track's own
+pixel format, whose header says what it is; a format YUV4MPEG does not carry: rawvideo, after
+PyAV's probe of the file); a short range instead seeks
 with the file's Cues to the codec keyframe at or before the first stored frame wanted and
 decodes from there, so it reads only that part of the file. Both use libavcodec's bit-exact
 decoders, so a frame comes out the same either way.
@@ -15,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..ffmpeg import decode_stream, probe, subsampled
+from ..ffmpeg import decode_stream, probe, reader_frames, subsampled, track_reader
 from . import ebml
 
 
@@ -46,6 +48,11 @@ class VideoTrack:
             self._info = {k: v for k, v in probe(self.path).items() if k not in ("codec_id", "profile")}
         return self._info
 
+    def reader(self, pix_fmt: str, size: int, height: int | None = None):
+        """An ffmpeg.Y4mReader of the whole track when it is size x height (None: size) pictures
+        of ``pix_fmt`` as they are, which YUV4MPEG carries (no probe needed); else None."""
+        return track_reader(self.path, size, size if height is None else height, pix_fmt)
+
     def samples(self, first: int, stop: int | None, pix_fmt: str, size: int,
                 height: int | None = None) -> Iterator[np.ndarray]:
         """uint16 samples at the codec's depth of stored frames first <= k < stop (None: to the
@@ -57,6 +64,9 @@ class VideoTrack:
         if (size, height) != (self.size, self.height):
             raise GvbError(f"video is {self.size}x{self.height}, expected {size}x{height}", self.path)
         if first == 0 and stop is None:
+            reader = self.reader(pix_fmt, size, height)
+            if reader is not None:
+                return reader_frames(reader, size, height)
             info = self.info()
             if not reads_exactly(info["pix_fmt"], pix_fmt):
                 raise GvbError(f"video is {info['codec']} {info['pix_fmt']}, expected {pix_fmt}", self.path)

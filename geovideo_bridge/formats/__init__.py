@@ -13,14 +13,16 @@ import importlib
 import math
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-import numpy as np
-
-from ..animation import Animation
 from ..errors import GvbError
 from ..extras import require
 from .frames import FrameStream
+
+if TYPE_CHECKING:  # numpy is imported by the functions that need it: gvb's parser (and unpack's early start) need none
+    import numpy as np
+
+    from ..animation import Animation
 
 OUTPUT_FORMATS = ("obj", "ply", "npz", "glb", "usd", "pc2", "mdd", "vat")
 VAT_FORMATS = ("png16", "exr-half", "exr-float")  # --format vat: the position texture
@@ -154,6 +156,8 @@ def write_animation(out: str | Path, faces: np.ndarray, positions: np.ndarray,
     The file names of the one-file formats follow output_target(out, fmt). Output is written
     under temporary names and renamed at the end.
     """
+    import numpy as np
+
     out = Path(out)
     if vat_format is not None and fmt != "vat":
         raise GvbError("--vat-format applies to --format vat only", out)

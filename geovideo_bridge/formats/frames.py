@@ -7,9 +7,10 @@ array with np.asarray.
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 
 class FrameStream:
@@ -34,6 +35,8 @@ class FrameStream:
             return self._last
         if t != self._at + 1 or not 0 <= t < self.shape[0]:
             raise IndexError(f"frame {t} requested after frame {self._at}: a FrameStream is read in order")
+        import numpy as np
+
         frame = np.asarray(next(self._frames))
         if frame.shape != self.shape[1:]:
             raise ValueError(f"frame {t} has shape {frame.shape}, expected {self.shape[1:]}")
@@ -47,5 +50,7 @@ class FrameStream:
             yield self[t]
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        import numpy as np
+
         out = np.stack(list(self))
         return out if dtype is None else out.astype(dtype)

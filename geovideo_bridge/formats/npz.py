@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import queue
+import threading
 import zipfile
 from pathlib import Path
 
@@ -84,12 +86,40 @@ def write_npz(out: Path, faces: np.ndarray, positions, uv: np.ndarray | None,
     return out
 
 
+WRITE_AHEAD = 8  # frames waiting for the writing thread
+
+
 def _write_frames(member, frames) -> None:
-    """A float32 (T, N, 3) .npy of frames (N, 3) that come one at a time (frames.shape: (T, N, 3))."""
+    """A float32 (T, N, 3) .npy of frames (N, 3) that come one at a time (frames.shape: (T, N, 3)).
+    A thread writes them (the zip's CRC and the file write release the GIL) while the caller's
+    thread makes the next ones; float32 frames go in as they are (so a frame must not change once
+    the iterator has moved past it), others are cast first."""
     shape = tuple(int(n) for n in frames.shape)
     np.lib.format.write_array_header_1_0(member, {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")),
                                                   "fortran_order": False, "shape": shape})
-    buf = np.empty(shape[1:], dtype="<f4")
-    for frame in frames:
-        buf[...] = frame
-        member.write(buf.data)
+    todo: queue.Queue = queue.Queue(WRITE_AHEAD)
+    failed: list[BaseException] = []
+
+    def write() -> None:
+        while (frame := todo.get()) is not None:
+            if not failed:
+                try:
+                    member.write(frame.data)
+                except BaseException as err:  # reported in the caller's thread
+                    failed.append(err)
+
+    writer = threading.Thread(target=write, name="gvb-npz", daemon=True)
+    writer.start()
+    try:
+        for frame in frames:
+            if failed:
+                break
+            frame = np.asarray(frame)
+            if frame.shape != shape[1:]:
+                raise ValueError(f"a frame of shape {frame.shape}, expected {shape[1:]}")
+            todo.put(np.ascontiguousarray(frame, dtype="<f4"))
+    finally:
+        todo.put(None)
+        writer.join()
+    if failed:
+        raise failed[0]

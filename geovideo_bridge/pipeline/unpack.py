@@ -11,12 +11,16 @@ import numpy as np
 
 from ..animation import Material
 from ..coding import CODECS, codec_of
+from ..coding.codec import StreamCodec
 from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
+from ..container.video import VideoTrack
 from ..errors import GvbError
+from ..ffmpeg import Y4M_FRAME
 from ..gim.gridmesh import GridMesh, grid_mesh
 from ..gim.levels import decimate, level_size, max_level
+from ..gim.lookup import sample_vertices
 from ..gim.quantize import dequantize
 from ..gim.seams import closed_vertices, seam_closer
 from .frames import select_frames
@@ -213,15 +217,60 @@ class DecodedStream:
     items: Iterator[tuple[int, np.ndarray, np.ndarray]]
 
 
+def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, wanted: list[int],
+                     dtype=np.float64) -> Iterator[tuple[int, np.ndarray]] | None:
+    """(display index, grid mesh vertices (M, 3) ``dtype``) of every frame, looked up from the
+    samples ffmpeg decodes (gim/lookup.py: reused buffers, no float64 image, the same values as
+    ``reader.from_codes``), when the file allows it: a stream codec whose samples map one by one
+    to codes, every frame an I-frame in display order (no affine prediction), all of them
+    wanted, the track as it is in YUV4MPEG (ffmpeg.Y4mReader). Else None."""
+    codec = codec_of(sideband.codec, file.path)
+    n, size = sideband.frames, sideband.image.size
+    if (not isinstance(codec, StreamCodec) or not isinstance(file.track, VideoTrack) or reader.grid is None
+            or sideband.temporal is not None or wanted != list(range(n)) or sideband.frame_types != "I" * n
+            or tuple(sideband.coding.order) != tuple(range(n)) or codec.picture(size) != (size, size)):
+        return None
+    codes_of = codec.sample_codes()
+    samples = None if codes_of is None else file.track.reader(codec.pix_fmt, size)
+    if samples is None:
+        return None
+    q = sideband.quantization
+    vertices = sample_vertices(sideband.seams.groups, reader.grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits,
+                               codes_of, dtype)
+
+    def items():
+        count = 0
+        try:
+            for buf in samples.buffers():
+                if count == n:
+                    break  # frames past the sideband's count are not read, as decode_sequence does
+                out = vertices(np.frombuffer(buf, dtype="<u2", offset=len(Y4M_FRAME)).reshape(3, size * size))
+                samples.release(buf)
+                yield count, out
+                count += 1
+        finally:
+            samples.close()
+        if count != n:
+            raise GvbError(f"the track has {count} frames, the sideband says {n} (truncated or damaged file)",
+                           file.path)
+
+    return items()
+
+
 def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, original_connectivity: bool = False,
-                progress: Progress | None = None, images: bool = True) -> DecodedStream:
+                progress: Progress | None = None, images: bool = True, dtype=np.float64) -> DecodedStream:
     """unpack's options, frames decoded lazily (see DecodedStream). images: also give each frame's
     seam-closed image (False: None instead, and the grid mesh's vertices come from the decoded
-    codes without the whole closed image: the same values, faster)."""
+    codes without the whole closed image: the same values, faster; for a stream codec's file
+    without prediction, looked up from the samples: sampled_vertices). dtype: of the looked-up
+    vertices (float32: what an npz holds, cast once per sample value); the other paths give float64."""
     file, sideband = open_packed(path)
     reader = mesh_reader(file, sideband, level, original_connectivity)
     wanted, fps = select_frames(sideband, frames, skip_b, path)
-    if images or reader.from_codes is None:
+    looked_up = None if images else sampled_vertices(file, sideband, reader, wanted, dtype)
+    if looked_up is not None:
+        items = ((t, vertices, None) for t, vertices in _counted(looked_up, sideband, wanted, progress))
+    elif images or reader.from_codes is None:
         items = ((t, reader.vertices(image), image if images else None)
                  for t, image in decode_images(file, sideband, wanted, progress))
     else:

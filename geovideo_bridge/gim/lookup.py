@@ -1,0 +1,67 @@
+"""A grid mesh's vertices straight from a stream codec's decoded samples, by table lookup.
+
+A sample value s (uint16, planar 4:4:4) stands for the code ``codes_of[s]`` (16-bit code units),
+so every dequantized coordinate is one of 65536 values per channel: computed once in float64 with
+the very operations of gim/seams.py ``closed_vertices`` (clip to the code range, times the step,
+plus the base) and cast to the output dtype, a frame's vertices are two gathers (the mesh pixels'
+samples, then their values). Seam mates still get the float64 mean of their members, summed in
+the same order: the vertices are bit for bit closed_vertices' (cast to dtype).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .quantize import dequantize_terms
+
+
+def sample_vertices(groups, pixels: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int, codes_of: np.ndarray,
+                    dtype=np.float64) -> Callable[[np.ndarray], np.ndarray]:
+    """vertices(planes) -> (M, 3) ``dtype`` model units for planes uint16 (3, N * N), a frame's
+    samples channel by channel: closed_vertices(groups, pixels, lo, hi, bits) of the codes
+    ``codes_of[planes]`` (codes_of: uint16 (65536,), the code of each sample value). pixels (M,)
+    flat ids into the N x N image. Each call returns a new array (one scratch index array is
+    reused: call it from one thread at a time)."""
+    pixels = np.asarray(pixels, dtype=np.intp)
+    codes_of = np.asarray(codes_of)
+    span = len(codes_of)
+    base, inv = dequantize_terms(lo, hi, bits)
+    codes = np.clip(codes_of.astype(np.float64), 0, (1 << bits) - 1)
+    values = np.empty((3, span))
+    for c in range(3):
+        np.multiply(codes, inv[c], out=values[c])
+        values[c] += base[c]                                                 # lo + code * inv, as closed_vertices
+    table = values.astype(dtype).reshape(-1)                                 # channel c's value of s at c * span + s
+    m = len(pixels)
+    channels = np.arange(3, dtype=np.intp)
+    offsets = np.tile(channels * span, m)                                    # (3 M,) channel c's part of the table
+    scratch = np.empty(3 * m, dtype=np.intp)
+    samples_at: dict[int, np.ndarray] = {}                                   # image pixels -> (3 M,) sample of vertex k, channel c
+    if groups:
+        members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
+        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+        count = np.bincount(label, minlength=len(groups))
+        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
+        group_of[members] = label  # a pixel in several groups takes the last, as closed_vertices does
+        where = group_of[pixels]
+        seam_rows = np.flatnonzero(where >= 0)
+        seam_group = where[seam_rows]
+
+    def vertices(planes: np.ndarray) -> np.ndarray:
+        n_pixels = planes.shape[-1]
+        flat = planes.reshape(-1)
+        at = samples_at.get(n_pixels)
+        if at is None:
+            at = samples_at[n_pixels] = (pixels[:, None] + channels * n_pixels).reshape(-1)
+        np.add(flat.take(at, mode="clip"), offsets, out=scratch)
+        out = table.take(scratch, mode="clip").reshape(m, 3)
+        if groups:
+            for c in range(3):
+                member_values = values[c].take(flat[c * n_pixels + members])
+                mean = np.bincount(label, member_values, len(groups)) / count
+                out[seam_rows, c] = mean[seam_group]
+        return out
+
+    return vertices
