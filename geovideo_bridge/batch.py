@@ -4,7 +4,9 @@ Paths go to the workers, not arrays: each task reads its own input and writes it
 (atomically, as `gvb pack` does). Per input, a survey task reads it and keys its connectivity
 (faces, vertex count, chart options, size, levels); the first input of each key in input order
 gets a chart task that builds the chart from its frames and saves it in DIR/.charts/KEY.npz; the
-pack tasks of every input with that key depend on it and load it. So each output is the file that
+pack tasks of every input with that key depend on it and load it. On a local cluster the first
+input's survey and chart run in the client instead, while the cluster starts (seconds of worker
+processes importing Dask, which would otherwise come before the batch's longest serial step). So each output is the file that
 `gvb pack INPUT --chart DIR/.charts/KEY.npz` (same options) writes. Every task catches its own
 failure: a bad input becomes a "failed" row with its one-line message, and the others go on.
 """
@@ -17,7 +19,9 @@ import json
 import logging
 import os
 import re
+import threading
 import time
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -160,14 +164,15 @@ def survey(path: str, opts: BatchOptions) -> str:
     return chart_key(read(path, opts), opts)
 
 
-def make_chart(path: str, opts: BatchOptions, chart_path: str) -> str:
+def make_chart(path: str, opts: BatchOptions, chart_path: str, anim=None) -> str:
     """Build the chart from the input's welded frames as `gvb pack` does and save it; returns
-    chart_path, or "" for an input of several parts (each of its kind is charted by pack itself)."""
+    chart_path, or "" for an input of several parts (each of its kind is charted by pack itself).
+    anim: the input already read (None: read it)."""
     from .chart.chart import build_chart, chart_grid
     from .chart.io import save_chart
     from .pipeline import image_size, prepare_input
 
-    prep = prepare_input(read(path, opts), opts.weld_tolerance, lambda msg: None)
+    prep = prepare_input(read(path, opts) if anim is None else anim, opts.weld_tolerance, lambda msg: None)
     if prep.parts.count > 1:
         return ""
     size = image_size(prep, opts.size, lambda msg: None)
@@ -176,6 +181,15 @@ def make_chart(path: str, opts: BatchOptions, chart_path: str) -> str:
                         max_grid=size - 1 if opts.levels is None else None)
     save_chart(chart, prep.anim, chart_path, weld=opts.weld_tolerance)
     return chart_path
+
+
+def survey_and_chart(path: str, opts: BatchOptions, charts_dir: Path) -> tuple[str, Outcome]:
+    """(chart key, the guarded make_chart) of one input, read once: what the client computes for
+    the first input while a local cluster starts (its chart is the batch's critical path)."""
+    anim = read(path, opts)
+    key = chart_key(anim, opts)
+    charts_dir.mkdir(exist_ok=True)
+    return key, guarded(make_chart, path, opts, str(charts_dir / f"{key}.npz"), anim)
 
 
 def pack_input(path: str, opts: BatchOptions, chart: Outcome, out: str) -> Row:
@@ -233,10 +247,13 @@ def result_of(future) -> Outcome:
 
 
 def run_batch(client, inputs: list[str], outs: list[Path], opts: BatchOptions,
-              say: Callable[[str], None] | None = None, progress: Progress | None = None) -> list[Row]:
+              say: Callable[[str], None] | None = None, progress: Progress | None = None,
+              first: Future | None = None) -> list[Row]:
     """Pack inputs[k] into outs[k] on the client's cluster; the summary rows in input order.
 
-    say(line) for each chart started and each input finished; progress(done, total) after each input.
+    say(line) for each chart started and each input finished; progress(done, total) after each
+    input. first: the guarded survey_and_chart of inputs[0], computed outside the cluster (a
+    concurrent.futures.Future), instead of its survey and chart tasks.
     """
     from distributed import as_completed
 
@@ -279,9 +296,20 @@ def run_batch(client, inputs: list[str], outs: list[Path], opts: BatchOptions,
             submit_pack(k, Outcome(opts.chart), str(opts.chart))
     else:
         for k, path in enumerate(inputs):
+            if k == 0 and first is not None:
+                continue
             f = client.submit(guarded, survey, path, opts, pure=False)
             tags[f] = ("survey", k, "")
             finished.add(f)
+        if first is not None:  # the workers survey the others meanwhile
+            found = first.result()
+            if found.message is None:
+                key, chart = found.value
+                charts[key] = (chart, f"{CHARTS}/{key}.npz")
+                say(f"chart {key}: computed from {inputs[0]}")
+                found = Outcome(key)
+            place(0, found)
+            next_k = 1
     for f in finished:
         kind, k, chart_name = tags.pop(f)
         found = result_of(f)
@@ -296,6 +324,20 @@ def run_batch(client, inputs: list[str], outs: list[Path], opts: BatchOptions,
             found.value.chart = found.value.chart or chart_name  # an input of several parts: "(own atlas)"
             done(k, found.value)
     return rows
+
+
+def _on_thread(fn: Callable, *args) -> Future:
+    """fn(*args) started on a daemon thread (an interrupt does not wait for it); its Future."""
+    future: Future = Future()
+
+    def run() -> None:
+        try:
+            future.set_result(fn(*args))
+        except BaseException as err:  # noqa: BLE001 - handed to whoever waits for the result
+            future.set_exception(err)
+
+    threading.Thread(target=run, name="gvb-first-chart", daemon=True).start()
+    return future
 
 
 def write_summary(rows: list[Row], path: Path) -> None:
@@ -338,10 +380,14 @@ def batch(inputs: list[str], out_dir, opts: BatchOptions, workers: int | None = 
         opts = replace(opts, **{k: os.path.abspath(getattr(opts, k)) for k in ("chart", "base") if getattr(opts, k)})
     before = temporaries(out_dir)
     n = min(workers or default_workers(), len(inputs))
+    # a local cluster takes seconds to start (processes that import Dask): the client charts the
+    # first input meanwhile, on a thread, so that the packs waiting for that chart start sooner
+    first = None if scheduler or opts.chart else _on_thread(guarded, survey_and_chart, inputs[0], opts,
+                                                            out_dir / CHARTS)
     try:
         with dask_client(n, scheduler) as client:
             say(f"{len(inputs)} inputs on " + (f"the cluster at {scheduler}" if scheduler else f"{n} worker processes"))
-            rows = run_batch(client, inputs, outs, opts, say, progress)
+            rows = run_batch(client, inputs, outs, opts, say, progress, first)
     except BaseException:
         for p in temporaries(out_dir) - before:  # the workers stopped mid-write
             p.unlink(missing_ok=True)
