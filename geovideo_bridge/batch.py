@@ -17,6 +17,7 @@ import csv
 import hashlib
 import json
 import logging
+import multiprocessing
 import os
 import re
 import threading
@@ -231,11 +232,20 @@ def dask_client(workers: int, scheduler: str | None = None) -> Iterator:
             yield client
         return
     # Dask's workers trim malloc's heap at every free of more than 64 KiB: gvb frees and reallocates
-    # frame-sized arrays all the time, and spent as long in the kernel as in numpy with it
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
-            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                         silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
-        yield client
+    # frame-sized arrays all the time, and spent as long in the kernel as in numpy with it.
+    # The worker processes fork from one server process that imported Dask and gvb's pack stack
+    # once, instead of each starting a fresh interpreter that imports them again (spawn)
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                          "distributed.worker.multiprocessing-method": method}):
+        if method == "forkserver":
+            from distributed.utils import get_mp_context
+
+            get_mp_context().set_forkserver_preload(["distributed", "geovideo_bridge.batch",
+                                                     "geovideo_bridge.pipeline.pack"])
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            yield client
 
 
 def result_of(future) -> Outcome:

@@ -12,7 +12,6 @@ import numpy as np
 from ..animation import Material
 from ..coding import CODECS, codec_of
 from ..coding.codec import StreamCodec
-from ..coding.sequence import decode_track
 from ..container.sideband import Limits, Sideband, decode_sideband
 from ..container.track import GvbFile, check_track, open_gvb
 from ..container.video import VideoTrack
@@ -99,6 +98,8 @@ def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
     """(display index, reconstructed codes (N, N, 3) float64) for the `wanted` frames (default
     all) of a packed file (parsed, or its path), in display order. Reads and decodes only the
     stored frames those need: from the I-frame that starts their GOP."""
+    from ..coding.sequence import decode_track  # prediction and temporal transforms: not for the looked-up path
+
     file = source if isinstance(source, GvbFile) else open_gvb(source)
     yield from decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted)
 

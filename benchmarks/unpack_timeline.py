@@ -1,0 +1,91 @@
+"""When `gvb unpack FILE -o OUT.npz --format npz` does what, for a stream codec's file: one fresh
+interpreter per run, marks in wall and CPU seconds (all the process's threads; ffmpeg apart) at
+the CLI's import, ffmpeg's start, the decoder's imports, the setup, the first frame and the file written.
+
+    python benchmarks/unpack_timeline.py FILE.mkv [--repeat 5]
+
+Runs this checkout (the marks wrap functions of this tree: pipeline/unpack.py sampled_vertices,
+ffmpeg.Y4mReader); prints the median of each mark. With bytecode cached (PYTHONPYCACHEPREFIX
+outside the tree), as an installed package runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import sys, time
+T0 = time.perf_counter()
+marks = []
+def mark(name):
+    marks.append((name, time.perf_counter() - T0, time.process_time()))
+import geovideo_bridge.cli as cli
+mark("cli imported")
+import geovideo_bridge.ffmpeg as ff
+start = ff.Y4mReader.__init__
+def init(self, path):
+    start(self, path)
+    mark("ffmpeg started")
+ff.Y4mReader.__init__ = init
+unpack = cli._unpack
+def wrapped(args):
+    import importlib
+    up = importlib.import_module("geovideo_bridge.pipeline.unpack")
+    mark("decoder imported")
+    looked_up = up.sampled_vertices
+    def timed(*a, **k):
+        frames = looked_up(*a, **k)
+        mark("set up")
+        if frames is None:
+            return None
+        def each():
+            for k, item in enumerate(frames):
+                if k == 0:
+                    mark("first frame")
+                yield item
+        return each()
+    up.sampled_vertices = timed
+    return unpack(args)
+cli._unpack = wrapped
+cli.main(sys.argv[1:])
+mark("written")
+for name, wall, cpu in marks:
+    print(f"{name}\t{wall}\t{cpu}")
+"""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("file")
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    runs: dict[str, list[tuple[float, float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONPYCACHEPREFIX": os.environ.get(
+            "PYTHONPYCACHEPREFIX", f"{tempfile.gettempdir()}/gvb-pycache")}
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        for r in range(args.repeat + 1):  # the first run writes the bytecode: not counted
+            out = subprocess.run([sys.executable, "-P", "-c", CHILD, "unpack", args.file, "-o", f"{tmp}/{r}.npz",
+                                  "--format", "npz", "-q"], env=env, capture_output=True, text=True, check=True).stdout
+            for line in out.splitlines():
+                if line.count("\t") != 2:
+                    continue  # gvb's own line
+                name, wall, cpu = line.split("\t")
+                if r:
+                    runs.setdefault(name, []).append((float(wall), float(cpu)))
+    print(f"# {os.cpu_count()} cores; {args.file}; median of {args.repeat}: wall s, CPU s of gvb's process")
+    for name, values in runs.items():
+        print(f"{name:<16} {statistics.median(w for w, _ in values):6.3f}  cpu {statistics.median(c for _, c in values):6.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
