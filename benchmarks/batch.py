@@ -7,6 +7,7 @@
 
 Each `gvb batch CLIPS -o DIR --size 257 -p wavelet --bpv 4 --workers N` runs in a fresh interpreter
 (imports, cluster start and the charts included), with the CPU seconds of all its processes (the
+script adopts the orphans, so a forkserver's workers count too; the
 same for 1 and 2 workers when parallelism costs nothing: on a busy machine the wall-time ratio
 drops below the CPU ratio, which stays honest); the two runs' outputs are compared byte for byte,
 and one clip is packed alone with `gvb pack --chart` to check it gives the batch's file. Target
@@ -48,6 +49,27 @@ def write_clips(folder: Path, which: str) -> list[str]:
     return paths
 
 
+def subreaper() -> None:
+    """Become the parent of this process's orphaned descendants (Linux), so that their CPU time
+    counts in RUSAGE_CHILDREN: a forkserver that gvb batch leaves behind, and the worker processes
+    it forked and reaped."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+    except (OSError, AttributeError):
+        pass
+
+
+def reap_orphans() -> None:
+    """Wait for every remaining child (the orphans this subreaper adopted)."""
+    while True:
+        try:
+            os.wait()
+        except ChildProcessError:
+            return
+
+
 def gvb(*argv: str, tree: Path = ROOT) -> tuple[float, float]:
     """(wall seconds, CPU seconds of it and its worker processes) of one `gvb ...` command in a fresh
     interpreter, with tree's package first on the path; SystemExit when it fails."""
@@ -57,6 +79,7 @@ def gvb(*argv: str, tree: Path = ROOT) -> tuple[float, float]:
     proc = subprocess.run([sys.executable, "-P", "-c", code, *argv], capture_output=True, text=True,
                           env={**os.environ, "PYTHONPATH": str(tree)})
     seconds = time.perf_counter() - t0
+    reap_orphans()
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"gvb {' '.join(argv[:2])} ... failed: {proc.stderr.strip().splitlines()[-3:]}")
@@ -69,6 +92,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--tree", action="append", type=Path, help="checkout to time (repeatable; default this one)")
     args = ap.parse_args()
+    subreaper()
     trees = [t.resolve() for t in (args.tree or [ROOT])]
     missing = [name for name, _ in SETS[args.set] if not (SHARED / f"{name}.npz").exists()]
     if missing:
