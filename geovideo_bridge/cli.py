@@ -190,8 +190,8 @@ def cmd_chart(args) -> int:
 def _start_decode(args) -> None:
     """For a whole video track (a stream codec's file, every frame), start ffmpeg now, before
     numpy and the decoder's modules are imported, so that it decodes meanwhile; OpenBLAS then
-    starts one thread, not one a core (its start costs 0.08 CPU-s at import, which ffmpeg uses
-    better; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
+    starts one thread, not one a core (its threads spin at numpy's import, on the core ffmpeg
+    needs; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
     regular path reports what is wrong with it."""
     import os
 
