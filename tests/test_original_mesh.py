@@ -21,6 +21,7 @@ from geovideo_bridge.formats.texture import png_bytes
 from geovideo_bridge.gim import original
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import pack, unpack
+from geovideo_bridge.pipeline.unpack import open_packed
 from geovideo_bridge.repair import prepare
 from geovideo_bridge.samples import deforming_sphere
 
@@ -235,3 +236,31 @@ def test_the_khronos_validator_finds_no_errors(sphere_file, tmp_path):
                           texture=d.texture_file, colors=d.colors, material=d.material)[0]
     report = validate_glb(out, tmp_path)
     assert report["errors"] == 0, report["messages"]
+
+
+def test_corner_places_round_trip_and_older_layouts_have_none():
+    rng = np.random.default_rng(4)
+    faces, places = rng.integers(0, 30, (20, 3)), rng.random((30, 2)) * 64
+    corners = places[faces].copy()
+    corners[3, 1] = [10.0, 20.0]  # a vertex on the cut: this face's triangle uses its other copy
+    corners[7] = np.nan  # a face the cut split: no chart triangle
+    back = original.decode(original.encode(original.Original(faces, places, corners=corners), 65), 65, "x.mkv")
+    assert np.array_equal(np.isnan(back.corners), np.isnan(corners))
+    assert np.nanmax(np.abs(back.corners - corners)) <= 0.5 * 64 / 65535 + 1e-12
+    assert original.decode(original.encode(original.Original(faces, places), 65), 65, "x.mkv").corners is None
+
+
+@pytest.mark.parametrize("preset", [None, "wavelet-pb"])
+def test_own_vertices_are_read_by_least_squares_over_their_triangles(tmp_path, preset):
+    """Each pixel inside a chart triangle is a barycentric mix of its corners: a lossless image
+    gives the vertices back to the 16-bit quantization, far closer than interpolating the image at
+    each vertex's place; a lossy one no worse; every level of detail reads too."""
+    anim = deforming_sphere(frames=3)
+    path = tmp_path / "own.mkv"
+    pack(anim, path, size=65, levels=1, keep_connectivity=True, **({"preset": preset} if preset else {}))
+    d = unpack(path, original_connectivity=True, keep_images=True)
+    orig = original.decode(open_packed(path)[0].attachments[original.ATTACHMENT], 65, path)
+    bilinear = np.stack([original.sample(image, orig.places) for image in d.images])
+    ls, bi = kg_error(anim.positions, d.positions), kg_error(anim.positions, bilinear)
+    assert ls < (0.05 * bi if preset is None else bi)
+    assert unpack(path, original_connectivity=True, level=1).positions.shape == anim.positions.shape

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from ..animation import Animation
 from ..chart.boundary import lay_out
 from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
-                           default_lod_levels, pixel_scale)
+                           default_lod_levels, pixel_scale, side_scale)
 from ..errors import GvbError
 from .gridmesh import GridMesh, grid_mesh_pixels
 from .original import vertex_places
@@ -484,6 +484,22 @@ def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:
     if np.isnan(places).any():
         raise ValueError(f"{int(np.isnan(places[:, 0]).sum())} vertices are in no chart")
     return places
+
+
+def atlas_triangles(atlas: Atlas) -> tuple[np.ndarray, np.ndarray]:
+    """The charts' triangles whose corners are all copies of mesh vertices (no split-triangle
+    point): (welded (K, 3) int64 mesh vertex ids, places (K, 3, 2) float64 (column, row) pixels of
+    each corner in the image, the copy that triangle uses: on a cut, not always the vertex's place)."""
+    welded, places = [], []
+    for c in atlas.charts:
+        lift = c.chart.lift.tocsr()
+        single = np.diff(lift.indptr) == 1  # a copy of one mesh vertex (as original.vertex_places)
+        source = np.full(lift.shape[0], -1, dtype=np.int64)
+        source[single] = lift.indices[lift.indptr[:-1][single]]
+        faces = c.chart.faces[(source[c.chart.faces] >= 0).all(axis=1)]
+        welded.append(c.vertices[source[faces]])
+        places.append(c.chart.uv[faces] * side_scale(c.chart, c.side) + [c.col, c.row])
+    return np.concatenate(welded), np.concatenate(places)
 
 
 def vertex_error(atlas: Atlas, anim: Animation, frames: np.ndarray) -> float:

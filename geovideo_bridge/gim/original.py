@@ -6,8 +6,12 @@ layout: the faces, each vertex's place, the per-corner texture coordinates, the 
 and the material's name (or, for an input with several materials, their names and each face's
 material), exactly as they came; the input's texture image (each material's) goes beside it as
 its own attachment, the file it was read from byte for byte. Unpacking reads each vertex from the
-decoded image by interpolating on the grid's own triangles, so the result has the input's
-vertices (same count, same order), faces, UVs, texture and colours.
+decoded image, so the result has the input's vertices (same count, same order), faces, UVs,
+texture and colours. Each pixel inside a chart triangle is the barycentric combination of its
+corners (gim/sampling.py), so where the file stores each face's triangle in the image (CORN/CPLC/
+NOTR below) the vertices are read by least squares over those pixels (vertex_reader: exact up to
+quantization for a lossless image, averaging the noise of a lossy one); older files are read by
+interpolating on the grid's own triangles at each vertex's place.
 
 Attachment format (little-endian), version 2: a header (magic, version, vertices V, faces F,
 image side N), then sections of (tag, dtype, flags, rows, columns, deflated length) and their
@@ -18,6 +22,10 @@ COLR (V, C) uint8 or uint16 (k / 255, k / 65535), float32 or float64, whichever 
 exactly; MATL the material's name in UTF-8. Version 3 (written only for several materials) adds
 MATS, the materials' names in UTF-8, each ended by a NUL (an empty name: none), and FMAT (F,)
 uint8 or uint16, each face's material. Versions 1 (places and faces only) and 2 still read.
+Optional in versions 2 and 3 (readers that predate them skip them and read bilinearly): CORN
+(K,) int32 deltas of the corners (3 f + k) whose place in the chart triangle of face f is not its
+vertex's (a vertex on a cut has a place on each side), CPLC (K, 2) uint16 those places on PLAC's
+grid, NOTR (M,) int32 deltas of the faces that are no chart triangle (split by the cut, degenerate).
 """
 
 from __future__ import annotations
@@ -25,12 +33,16 @@ from __future__ import annotations
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..animation import Animation, Material
 from ..chart.chart import Chart, side_scale
 from ..errors import GvbError
+from .levels import decimate
+from .sampling import triangle_pixels
 
 ATTACHMENT = "gvb-connectivity.bin"
 SOURCE_TEXTURE = "gvb-source-texture"  # + .png or .jpg: the input's own texture file (-K: material K's)
@@ -50,7 +62,9 @@ class Original:
     """The input's layout. faces (F, 3) int64; places (V, 2) float64 (column, row) pixels;
     uv (U, 2) float64 (OBJ convention) with faces_uv (F, 3) int64, or None; colors (V, C)
     float64 in [0, 1] or None; material: its name or None; with several materials, their
-    names (each str or None) in materials and face_materials (F,) int64 into them."""
+    names (each str or None) in materials and face_materials (F,) int64 into them; corners
+    (F, 3, 2) float64 (column, row) pixels of each face's corners in its chart triangle, NaN for a
+    face that is none, or None (not stored: read bilinearly)."""
 
     faces: np.ndarray
     places: np.ndarray
@@ -60,6 +74,7 @@ class Original:
     material: str | None = None
     materials: tuple[str | None, ...] = ()
     face_materials: np.ndarray | None = None
+    corners: np.ndarray | None = None
 
 
 def vertex_places(chart: Chart, n_vertices: int, size: int) -> np.ndarray:
@@ -89,21 +104,51 @@ def input_places(places: np.ndarray, vertex_map: np.ndarray) -> np.ndarray:
     return out
 
 
+def face_corner_places(welded: np.ndarray, places: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3, 2) float64 place of every corner of faces (F, 3) (mesh vertex ids) in the chart
+    triangle on the same three vertices, NaN for a face with none. welded (K, 3), places (K, 3, 2):
+    the charts' triangles (gim/atlas.py atlas_triangles)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    out = np.full((len(faces), 3, 2), np.nan)
+    if not len(welded) or not len(faces):
+        return out
+    n = int(max(welded.max(), faces.max())) + 1
+
+    def keyed(tris):  # (key of the sorted triple, the sorting order, the sorted triple)
+        order = np.argsort(tris, axis=1, kind="stable")
+        s = np.take_along_axis(tris, order, axis=1)
+        return (s[:, 0] * n + s[:, 1]) * n + s[:, 2], order, s
+    k_tri, o_tri, s_tri = keyed(np.asarray(welded, dtype=np.int64))
+    k_face, o_face, s_face = keyed(faces)
+    by_key = np.argsort(k_tri, kind="stable")
+    at = np.clip(np.searchsorted(k_tri[by_key], k_face), 0, len(k_tri) - 1)
+    tri = by_key[at]
+    found = (k_tri[tri] == k_face) & (s_face[:, 0] < s_face[:, 1]) & (s_face[:, 1] < s_face[:, 2])
+    f, t = np.flatnonzero(found), tri[found]
+    sorted_places = np.take_along_axis(places[t], o_tri[t][:, :, None], axis=1)  # corners by vertex id
+    back = out[f]
+    np.put_along_axis(back, o_face[f][:, :, None], sorted_places, axis=1)
+    out[f] = back
+    return out
+
+
 def texture_role(k: int | None) -> str:
     """The sideband role of the input's texture file: of its one material (k None), of material k."""
     return TEXTURE_ROLE if k is None else f"{TEXTURE_ROLE}_{k}"
 
 
-def attachments(source: Animation, places: np.ndarray, size: int) -> tuple[list[tuple[str, str, bytes]], dict]:
+def attachments(source: Animation, places: np.ndarray, size: int, corners: np.ndarray | None = None
+                ) -> tuple[list[tuple[str, str, bytes]], dict]:
     """([(name, MIME, bytes)], role -> name) storing `source`'s layout with its vertices at
-    places (V, 2): role "connectivity", and "source_texture" (formats.texture.material_image's file) when it has a
+    places (V, 2) and its faces' corners at corners (F, 3, 2) (face_corner_places, or None): role
+    "connectivity", and "source_texture" (formats.texture.material_image's file) when it has a
     texture; with several materials, "source_texture_K" for each material K with a texture."""
     several = bool(source.materials)
     orig = Original(faces=source.faces, places=places, uv=source.uv,
                     faces_uv=source.faces_uv if source.uv is not None else None,
                     colors=source.colors, material=source.material,
                     materials=tuple(m.name for m in source.materials),
-                    face_materials=source.face_materials if several else None)
+                    face_materials=source.face_materials if several else None, corners=corners)
     files, listed = [(ATTACHMENT, MIME, encode(orig, size))], {"connectivity": ATTACHMENT}
     own = source.materials if several else (Material(source.material, source.texture, source.texture_file),)
     from ..formats.texture import material_image  # PIL: pack's, not unpack's
@@ -119,8 +164,14 @@ def attachments(source: Animation, places: np.ndarray, size: int) -> tuple[list[
 
 def encode(orig: Original, size: int) -> bytes:
     """The attachment's bytes (format in the module docstring)."""
-    q = np.rint(orig.places / (size - 1) * 65535).clip(0, 65535).astype("<u2")
+    q = _grid(orig.places, size)
     sections = [_section(b"PLAC", q), _section(b"FACE", _deltas(orig.faces))]
+    if orig.corners is not None:
+        flat = np.isnan(orig.corners).any(axis=(1, 2))
+        qc = _grid(np.nan_to_num(orig.corners), size).reshape(-1, 2)
+        moved = np.flatnonzero((qc != q[np.asarray(orig.faces).ravel()]).any(axis=1) & ~np.repeat(flat, 3))
+        sections += [_section(b"CORN", _deltas(moved)), _section(b"CPLC", qc[moved]),
+                     _section(b"NOTR", _deltas(np.flatnonzero(flat)))]
     if orig.uv is not None:
         uv, flags = _exact_uv(np.asarray(orig.uv, dtype=np.float64))
         sections += [_section(b"UV  ", uv, flags), _section(b"FUV ", _deltas(orig.faces_uv))]
@@ -135,6 +186,11 @@ def encode(orig: Original, size: int) -> bytes:
                      _section(b"FMAT", np.asarray(orig.face_materials).astype(dtype))]
     head = _HEADER.pack(MAGIC, VERSION if orig.materials else 2, len(orig.places), len(orig.faces), size)
     return head + b"".join(sections)
+
+
+def _grid(places: np.ndarray, size: int) -> np.ndarray:
+    """Places (..., 2) pixels on the 16-bit grid over an N x N image, uint16."""
+    return np.rint(np.asarray(places) / (size - 1) * 65535).clip(0, 65535).astype("<u2")
 
 
 def decode(data: bytes, size: int, path) -> Original:
@@ -195,7 +251,25 @@ def _layout(found: dict, nv: int, nf: int, size: int) -> Original:
     material = None if name is None else name.tobytes().decode("utf-8")
     materials, face_materials = _materials(get(b"MATS")[0], get(b"FMAT", (nf,))[0])
     return Original(faces=faces, places=q.astype(np.float64) / 65535 * (size - 1), uv=uv, faces_uv=faces_uv,
-                    colors=colors, material=material, materials=materials, face_materials=face_materials)
+                    colors=colors, material=material, materials=materials, face_materials=face_materials,
+                    corners=_corners(get, q, faces, size))
+
+
+def _corners(get, q: np.ndarray, faces: np.ndarray, size: int) -> np.ndarray | None:
+    """The faces' corner places (F, 3, 2) from the CORN, CPLC and NOTR sections, None without them."""
+    moved, _ = get(b"CORN")
+    if moved is None:
+        return None
+    at, _ = get(b"CPLC", (len(moved), 2))
+    notr, _ = get(b"NOTR")
+    if at is None or notr is None or notr.ndim != 1 or at.dtype != np.dtype("<u2"):
+        raise ValueError("corner places without their corners or faces")
+    nf = len(faces)
+    corners = q[faces.ravel()].copy()
+    corners[_undelta_flat(moved, 3 * nf, "corner")] = at
+    out = corners.astype(np.float64).reshape(nf, 3, 2) / 65535 * (size - 1)
+    out[_undelta_flat(notr, nf, "face")] = np.nan
+    return out
 
 
 def _materials(names: np.ndarray | None, faces: np.ndarray | None) -> tuple[tuple[str | None, ...], np.ndarray | None]:
@@ -246,16 +320,21 @@ def _read_v1(data: bytes, nv: int, nf: int) -> dict:
 
 
 def _deltas(indices: np.ndarray) -> np.ndarray:
-    """(F, 3) indices -> (3F,) int32 differences of the flattened list (small numbers deflate well)."""
+    """(F, 3) or (K,) indices -> (3F,) or (K,) int32 differences of the flattened list (small numbers deflate well)."""
     f = np.asarray(indices, dtype=np.int64).ravel()
     return np.diff(np.concatenate([[0], f])).astype("<i4")
 
 
 def _undelta(deltas: np.ndarray, nf: int, n: int, what: str) -> np.ndarray:
-    if deltas.dtype != np.dtype("<i4"):
+    return _undelta_flat(deltas, n, what).reshape(nf, 3)
+
+
+def _undelta_flat(deltas: np.ndarray, n: int, what: str) -> np.ndarray:
+    """(K,) int64 indices in [0, n) from _deltas's (K,) int32 differences; ValueError otherwise."""
+    if deltas.dtype != np.dtype("<i4") or deltas.ndim != 1:
         raise ValueError(f"{what} indices must be int32")
-    out = np.cumsum(deltas.astype(np.int64)).reshape(nf, 3)
-    if nf and (out.min() < 0 or out.max() >= n):
+    out = np.cumsum(deltas.astype(np.int64))
+    if len(out) and (out.min() < 0 or out.max() >= n):
         raise ValueError(f"a {what} index is out of range")
     return out
 
@@ -290,6 +369,58 @@ def _inflate(data: bytes, expected: int) -> bytes:
     if len(out) != expected or d.unconsumed_tail or not d.eof:
         raise ValueError(f"expected {expected} bytes")
     return out
+
+
+# weight of the bilinear read in vertex_reader's least squares (a pixel at a vertex weighs 1): small
+# for a lossless image (it only settles vertices no pixel sees), larger for a lossy one, where a
+# vertex few pixels see would take their noise (benchmarks/gltf_samples.py --readers)
+REGULARIZER = {True: 1e-3, False: 1.0}
+
+
+def vertex_reader(orig: Original, size: int, level: int = 0, lossless: bool = True
+                  ) -> Callable[[np.ndarray], np.ndarray]:
+    """image (N, N, C) seam-closed at full size -> (V, C) the input's vertices, read at a level of detail.
+
+    With corner places (orig.corners): V = argmin ||A V - P||^2 + w ||V - B P||^2, A (pixels, V)
+    the barycentric weights of the level's pixels inside each face's chart triangle, B the
+    bilinear read at each vertex's place (sample), P the image, w = REGULARIZER[lossless];
+    vertices at one place (welded copies) are one unknown. The normal matrix is factorized once
+    here, each image costs one sparse product and solve. Without corner places: B P alone.
+    """
+    from scipy.sparse.linalg import splu
+
+    step = 1 << level
+    if orig.corners is None:
+        places = orig.places / step
+        return lambda image: sample(decimate(image, level), places)
+    n = (size - 1) // step + 1
+    ok = ~np.isnan(orig.corners).any(axis=(1, 2))
+    # vertices at one place are one surface point (split vertices welded): one unknown
+    spots, point = np.unique(orig.places, axis=0, return_inverse=True)
+    point = point.ravel()
+    faces = point[np.asarray(orig.faces, dtype=np.int64)[ok]]
+    rows, cols, vals, pixels = [], [], [], []
+    with np.errstate(divide="ignore", invalid="ignore"):  # a triangle of no area sees no pixel
+        for tri, pix, bary in triangle_pixels(orig.corners[ok] / step, n):
+            inside = np.flatnonzero(bary.min(axis=1) >= -1e-9)
+            first = sum(len(x) for x in pixels)
+            rows.append(np.repeat(np.arange(first, first + len(inside)), 3))
+            cols.append(faces[tri[inside]].ravel())
+            vals.append(bary[inside].ravel())
+            pixels.append(pix[inside])
+    pixels = np.concatenate(pixels) if pixels else np.zeros(0, dtype=np.int64)
+    a = sp.csr_matrix((np.concatenate(vals) if vals else [], (np.concatenate(rows) if rows else [],
+                       np.concatenate(cols) if cols else [])), shape=(len(pixels), len(spots)))
+    at = a.T.tocsr()
+    weight = REGULARIZER[bool(lossless)]
+    lu = splu((at @ a + weight * sp.identity(len(spots))).tocsc())
+    spots = spots / step
+
+    def read(image: np.ndarray) -> np.ndarray:
+        level_image = decimate(image, level)
+        flat = level_image.reshape(n * n, -1)
+        return lu.solve(at @ flat[pixels] + weight * sample(level_image, spots))[point]
+    return read
 
 
 def sample(image: np.ndarray, places: np.ndarray) -> np.ndarray:

@@ -15,22 +15,16 @@ from ..chart.boundary import perimeter_pixels
 from ..chart.chart import Chart, side_scale
 
 
-def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """Triangle and barycentric weights for every pixel of an N x N grid.
+def triangle_pixels(p: np.ndarray, size: int, chunk: int = 4096):
+    """Every (triangle, pixel) pair of an N x N grid whose pixel lies in the triangle's bounding box.
 
-    uv: (V, 2) pixel coordinates (u = column, v = row); faces: (F, 3); size: N.
-    Returns (tri (N*N,) int64, bary (N*N, 3) float64). Each pixel takes the triangle it lies most
-    inside (largest smallest barycentric coordinate), so pixels on shared edges are never
-    empty; a pixel a hair outside every triangle gets the nearest one's clamped weights.
+    p: (F, 3, 2) triangle corners in pixel coordinates (column, row). Yields, chunk by chunk of
+    triangles, (tri (K,) int64, pix (K,) int64 = row * N + column, bary (K, 3) float64 barycentric
+    coordinates of the pixel, negative outside the triangle).
     """
-    n_pix = size * size
-    best_tri = np.full(n_pix, -1, dtype=np.int64)
-    best_score = np.full(n_pix, -np.inf)
-    best_bary = np.zeros((n_pix, 3))
-    p = uv[faces]  # (F, 3, 2)
     lo = np.clip(np.floor(p.min(axis=1)).astype(np.int64), 0, size - 1)
     hi = np.clip(np.ceil(p.max(axis=1)).astype(np.int64), 0, size - 1)
-    for c0 in range(0, len(faces), chunk):
+    for c0 in range(0, len(p), chunk):
         sl = slice(c0, c0 + chunk)
         w = hi[sl, 0] - lo[sl, 0] + 1
         h = hi[sl, 1] - lo[sl, 1] + 1
@@ -44,9 +38,23 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -
         det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
         l1 = ((x - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (y - a[:, 1])) / det
         l2 = ((b[:, 0] - a[:, 0]) * (y - a[:, 1]) - (x - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
-        bary = np.stack([1 - l1 - l2, l1, l2], axis=1)
+        yield tri, y * size + x, np.stack([1 - l1 - l2, l1, l2], axis=1)
+
+
+def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """Triangle and barycentric weights for every pixel of an N x N grid.
+
+    uv: (V, 2) pixel coordinates (u = column, v = row); faces: (F, 3); size: N.
+    Returns (tri (N*N,) int64, bary (N*N, 3) float64). Each pixel takes the triangle it lies most
+    inside (largest smallest barycentric coordinate), so pixels on shared edges are never
+    empty; a pixel a hair outside every triangle gets the nearest one's clamped weights.
+    """
+    n_pix = size * size
+    best_tri = np.full(n_pix, -1, dtype=np.int64)
+    best_score = np.full(n_pix, -np.inf)
+    best_bary = np.zeros((n_pix, 3))
+    for tri, pix, bary in triangle_pixels(uv[faces], size, chunk):
         score = bary.min(axis=1)
-        pix = y * size + x
         order = np.lexsort((score, pix))  # per pixel, the best candidate comes last
         last = np.r_[pix[order][1:] != pix[order][:-1], True]
         sel = order[last]

@@ -29,8 +29,8 @@ from ..container.track import write_gvb
 from ..errors import GvbError
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
-                         atlas_vertex_places, build_atlas, chart_mask, packing_efficiency, single_atlas,
-                         surface_area)
+                         atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, packing_efficiency,
+                         single_atlas, surface_area)
 from ..gim.quantize import quantize, sequence_bbox
 from ..repair import DEFAULT_TOLERANCE, Prepared, choose_size, prepare
 from ..presets import load_preset
@@ -554,7 +554,8 @@ def static_attachments(anim: Animation, prep: Prepared, atlas: Atlas, sampling, 
         listed["colors"] = texture.COLORS_ATTACHMENT
     if keep_connectivity:
         places = original.input_places(atlas_vertex_places(atlas, welded.n_vertices), prep.vertex_map)
-        more, roles = original.attachments(anim, places, size)
+        corners = original.face_corner_places(*atlas_triangles(atlas), np.asarray(prep.vertex_map)[anim.faces])
+        more, roles = original.attachments(anim, places, size, corners)
         files, listed = files + more, {**listed, **roles}
     return files, listed
 

@@ -170,7 +170,8 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
         source = ImageFile(_attachment(file, attached[role])) if role in attached else None
         materials = tuple(source_material(file, name, attached.get(original.texture_role(k)))
                           for k, name in enumerate(orig.materials)) if orig.uv is not None else ()
-        return MeshReader(n_vertices=len(places), vertices=lambda image: original.sample(decimate(image, level), places),
+        read = original.vertex_reader(orig, size, level, sideband.codec.lossless)
+        return MeshReader(n_vertices=len(places), vertices=read,
                           faces=orig.faces, uv=orig.uv, faces_uv=orig.faces_uv, grid=None,
                           texture=None if source is None or orig.uv is None else read_image(source.data, path),
                           colors=colors, texture_file=source if orig.uv is not None else None,
