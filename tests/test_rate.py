@@ -42,6 +42,18 @@ def test_an_exponential_in_an_integer_knob_stops_when_values_repeat():
     assert abs(size_of(crf) / 1.3e5 - 1) < 0.06  # the nearest integer
 
 
+@pytest.mark.parametrize("floor", [4500.0, 3e6])
+def test_a_target_out_of_reach_is_noticed_in_a_few_passes(floor):
+    """A small input whose sideband alone outweighs the target (RiggedFigure at 4 bpv: the file
+    stops shrinking at 4,528 bytes), or a target above what the best setting gives: the search
+    stops once a probe sits at the knob's end or no longer changes the bytes (it took 15 passes)."""
+    knob = Quality(option="step", low=2.0 ** -4, high=2.0 ** 16, better="low", log=True)
+    size_of = lambda step: min(max(floor, 4e7 * step ** -1.0), 2.5e6)  # noqa: E731
+    step, tried = searched(knob, size_of, 2470.0 if floor < 1e6 else floor)
+    assert len(tried) <= 5
+    assert size_of(step) == (floor if floor < 1e6 else 2.5e6)  # the closest the knob gets
+
+
 def test_probes_stay_inside_the_bracket_away_from_its_ends():
     for tried in ([], [(0.0, 10.0)], [(0.0, 10.0), (1.0, 12.0)], [(2.0, 9.0), (3.0, 8.0)]):
         x = next_probe(1.0, 5.0, tried, 11.0)

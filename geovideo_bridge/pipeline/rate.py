@@ -87,7 +87,9 @@ class Units:
 def probe_knob(size_of: Callable[[Plan], float], plan: Plan, knob: Quality, target: float,
                say: Callable[[str], None], what: str = "gives") -> list[tuple[float, float, Plan]]:
     """Probe the knob until size_of(plan with it) is within SETTLE of target, 16 probes at most,
-    an integer knob until nothing is left between the tried values.
+    an integer knob until nothing is left between the tried values; and not past a probe that
+    shows the target out of reach: at the end of the knob's range (within a hundredth of it), or
+    giving the bytes of the probe before it (within 0.1 %), and still on the same side of the target.
 
     Bytes fall monotonically as the knob moves away from its "better" end, so the knob is kept in
     a bracket that shrinks with every probe; each probe is interpolated from the ones so far
@@ -95,6 +97,7 @@ def probe_knob(size_of: Callable[[Plan], float], plan: Plan, knob: Quality, targ
     """
     units = Units(knob)
     a, b = units.ends()
+    ends, reach = (a, b), 0.01 * abs(b - a)
     tried, out = [], []
     for _ in range(16):
         q = units.back(next_probe(a, b, tried, float(np.log(target)), knob.slope))
@@ -106,6 +109,10 @@ def probe_knob(size_of: Callable[[Plan], float], plan: Plan, knob: Quality, targ
         out.append((q, nbytes, trial))
         tried.append((units.to(q), float(np.log(max(nbytes, 1)))))
         if abs(nbytes - target) <= SETTLE * target:
+            break
+        end = ends[1] if nbytes > target else ends[0]  # the end that moves the bytes toward the target
+        flat = len(out) > 1 and abs(nbytes - out[-2][1]) <= 1e-3 * nbytes and (out[-2][1] > target) == (nbytes > target)
+        if abs(units.to(q) - end) <= reach or flat:  # search_rate says how far off the closest probe is
             break
         if nbytes > target:
             a = units.to(q)
