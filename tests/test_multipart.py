@@ -65,6 +65,9 @@ def test_every_closed_part_is_watertight_at_every_level_after_lossy_coding(tmp_p
     sb = read_header(path)
     assert sb.atlas is not None and len(sb.atlas.charts) == len(meshes) and levels_of(sb) == 2
     assert r.sideband.chart["parts"] == len(meshes)
+    per_chart = sb.chart["charts"]  # the stretch of every chart, one list per key, 4 significant digits
+    assert sorted(per_chart) == ["max_l2_stretch", "mean_l2_stretch", "worst_frame_stretch"]
+    assert all(len(v) == len(meshes) and all(float(f"{x:.4g}") == x for x in v) for v in per_chart.values())
     for level in range(3):
         d = unpack(path, level=level, keep_images=True)
         assert pieces(d.faces) == (len(meshes), n_closed), level  # one grid mesh for every frame

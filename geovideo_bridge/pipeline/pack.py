@@ -58,7 +58,7 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
-        chart=chart_summary(atlas, anim),
+        chart=stored_summary(chart_summary(atlas, anim)),
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
 
@@ -97,6 +97,23 @@ def chart_summary(atlas: Atlas, anim: Animation) -> dict:
             "charts": [{"mean_l2_stretch": float(c.chart.info["mean_l2_stretch"]),
                         "max_l2_stretch": float(c.chart.info["max_l2_stretch"]),
                         "worst_frame_stretch": p["worst"]} for c, p in zip(atlas.charts, per)]}
+
+
+def stored_summary(summary: dict, digits: int = 4) -> dict:
+    """The chart summary as the sideband holds it (informative, for gvb info): every float to
+    `digits` significant digits, and the per-chart stretch as one list per key,
+    {"mean_l2_stretch": [K], "max_l2_stretch": [K], "worst_frame_stretch": [K]}, not K objects
+    (chickenCrossing's 41 charts: 7.8 KB of JSON header before, 1 bpv files a third sideband)."""
+    def short(v):
+        if isinstance(v, float):
+            return float(f"{v:.{digits}g}")
+        if isinstance(v, dict):
+            return {k: short(x) for k, x in v.items()}
+        return [short(x) for x in v] if isinstance(v, (list, tuple)) else v
+    out = short(summary)
+    if out.get("charts"):
+        out["charts"] = {key: [c[key] for c in out["charts"]] for key in out["charts"][0]}
+    return out
 
 
 def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
