@@ -383,24 +383,35 @@ def cmd_demo(args) -> int:
     say = _say(args.quiet)
     anim = deforming_sphere()
     say(f"sample: a deforming sphere, {anim.n_frames} frames of {anim.n_vertices} vertices")
-    t0 = time.perf_counter()
-    result = pack(anim, out / "sphere.mkv", size=args.size, say=say)
-    t_pack = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    decoded = unpack(out / "sphere.mkv")
-    t_unpack = time.perf_counter() - t0
+
+    def packed(path: Path, what: str, **options):
+        """Pack and unpack the sample: (its PackResult, the decoded sequence, its figures, its error)."""
+        t0 = time.perf_counter()
+        result = pack(anim, path, size=args.size, say=say, **options)
+        t_pack = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        decoded = unpack(path)
+        t_unpack = time.perf_counter() - t0
+        errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], decoded.grid.faces,
+                                   samples=50_000) for t in range(anim.n_frames)]
+        rms = np.array([e["rms_rel"] for e in errors]) * 100
+        psnr = np.array([e["psnr"] for e in errors])
+        n = decoded.sideband.image.size
+        return result, decoded, (f"{result.path}: {result.bytes} bytes, {result.bpv:.2f} bits per vertex "
+                                 f"({t_pack:.1f} s, {what}, {n}x{n}; unpacked in {t_unpack:.1f} s)"), (
+            f"RMS surface distance mean {rms.mean():.4f}%, worst {rms.max():.4f}% of the bounding-box "
+            f"diagonal; PSNR mean {psnr.mean():.1f} dB")
+
+    _, decoded, figures, error = packed(out / "sphere.mkv", "FFV1 lossless")
     g = decoded.grid
     write_animation(out / "unpacked", g.faces, decoded.positions, g.uv, g.faces_uv, "obj", decoded.fps)
-    errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], g.faces, samples=50_000)
-              for t in range(anim.n_frames)]
-    rms = np.array([e["rms_rel"] for e in errors]) * 100
-    psnr = np.array([e["psnr"] for e in errors])
-    print(f"packed   {result.path}: {result.bytes} bytes, {result.bpv:.2f} bits per vertex "
-          f"({t_pack:.1f} s, FFV1 lossless, {args.size}x{args.size})")
-    print(f"unpacked {out / 'unpacked'}: {anim.n_frames} OBJ frames of {decoded.positions.shape[1]} vertices "
-          f"({t_unpack:.1f} s)")
-    print(f"error    RMS surface distance mean {rms.mean():.4f}%, worst {rms.max():.4f}% of the bounding-box "
-          f"diagonal; PSNR mean {psnr.mean():.1f} dB")
+    print(f"packed   {figures}")
+    print(f"unpacked {out / 'unpacked'}: {anim.n_frames} OBJ frames of {decoded.positions.shape[1]} vertices")
+    print(f"error    {error}")
+    _, _, figures, error = packed(out / f"sphere-{args.bpv:g}bpv.mkv", f"wavelet-pb --bpv {args.bpv:g}",
+                                  preset="wavelet-pb", overrides={"bpv": args.bpv})
+    print(f"lossy    {figures}")
+    print(f"error    {error}")
     return 0
 
 
@@ -571,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     de = sub.add_parser("demo", help="pack and unpack a procedural sample, print size and error")
     de.add_argument("-o", "--output", default="gvb-demo", help="folder for the demo files (default gvb-demo)")
-    de.add_argument("--size", type=int, default=257)
+    de.add_argument("--size", type=int, default=None, help="image side (default: chosen, as pack does)")
+    de.add_argument("--bpv", type=float, default=4.0, help="bits per vertex of the lossy file (default 4)")
     de.add_argument("-q", "--quiet", action="store_true")
     de.set_defaults(run=cmd_demo)
 

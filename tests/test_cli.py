@@ -498,6 +498,10 @@ def test_demo(tmp_path, capsys):
     n = read_sideband(out / "sphere.mkv")["frames"]
     assert frames == [f"frame_{k:04d}.obj" for k in range(1, n + 1)]
     assert re.search(rf"^unpacked .*: {n} OBJ frames", stdout, re.MULTILINE)
+    lossy = re.search(r"^lossy .*sphere-4bpv.mkv: \d+ bytes, ([\d.]+) bits per vertex .*wavelet-pb --bpv 4\D.*\n"
+                      r"error\s+RMS surface distance mean ([\d.]+)%", stdout, re.MULTILINE)
+    assert lossy, stdout
+    assert abs(float(lossy.group(1)) / 4 - 1) <= 0.05 and mean < float(lossy.group(2)) < 1  # the rate it was asked
 
 
 def test_saved_chart_reproduces_pack(video_codes, tmp_path, capsys, packed_cli):
