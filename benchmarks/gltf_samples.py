@@ -9,8 +9,16 @@ For each of RiggedFigure, AnimatedMorphSphere and MorphStressTest:
    `gvb unpack K.mkv -o own.glb --format glb --original-connectivity` (and `--format obj`, `usd`):
    whether the GLB has the input's vertex count, faces, corner UVs and materials (names and texture
    files), its KG error (Karni & Gotsman, % over all frames, against the input's own vertices), and
-   the validator's errors; OBJ and USD are read back and checked the same way (KG too).
-With --extra, RiggedFigure and AnimatedMorphSphere also at --size 257, and AnimatedMorphSphere with
+   the validator's errors; OBJ and USD are read back and checked the same way (KG too). Then how
+   the own vertices are read from that file: KG of the least-squares read over each face's chart
+   triangle (gim/original.py vertex_reader, what unpack does) against interpolating the image at
+   each vertex's place (original.sample, what unpack did before), the reader's set-up seconds and
+   milliseconds a frame (CPU time).
+3. The same with `-p wavelet-pb --bpv 4` (lossy).
+With --weights W,..., the least-squares read also with each regularizer weight W (original.REGULARIZER:
+how much the bilinear read counts against the pixels), for the choice of the default weights.
+With --npz, ../shared/data/pcow.npz and chickenCrossing.npz too (--keep-connectivity, lossless: the
+read comparison and the GLB unpack time). With --extra, RiggedFigure and AnimatedMorphSphere also at --size 257, and AnimatedMorphSphere with
 --param-frame 160 (why their KG misses 1 % at the chosen size: see the closing note); --only NAME
 runs the rows of one sample. The validator is the npm package gltf-validator, run with node from DIR
 (default /tmp/node_modules/gltf-validator); without it the column says "-".
@@ -31,11 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from geovideo_bridge.formats import load_animation
+from geovideo_bridge.gim import original
 from geovideo_bridge.metrics import kg_error
+from geovideo_bridge.pipeline.unpack import decode_images, open_packed
 
 ROOT = Path(__file__).resolve().parents[1]
 GLTF = ROOT.parent / "shared" / "data" / "gltf"
 SAMPLES = ("RiggedFigure", "AnimatedMorphSphere", "MorphStressTest")
+LOSSY = ["-p", "wavelet-pb", "--bpv", "4"]
 VALIDATE_JS = """const v = require(process.argv[2]); const fs = require('fs');
 v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[3])))
  .then(r => console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings})));"""
@@ -85,6 +96,46 @@ def own_mesh_checks(src, back) -> dict:
             "materials": mats, "kg": kg}
 
 
+WEIGHTS: list[float] = []  # --weights: the least-squares read also with these regularizer weights
+
+
+def read_comparison(src, packed: Path) -> str:
+    """The own vertices of a --keep-connectivity file read by least squares and bilinearly: KG of each."""
+    file, sideband = open_packed(packed)
+    orig = original.decode(file.attachments[original.ATTACHMENT], sideband.image.size, packed)
+    images = [image for _, image in decode_images(file, sideband)]
+    t0 = time.process_time()
+    read = original.vertex_reader(orig, sideband.image.size, 0, sideband.codec.lossless)
+    t1 = time.process_time()
+    ls = np.stack([read(image) for image in images])
+    t2 = time.process_time()
+    bilinear = np.stack([original.sample(image, orig.places) for image in images])
+    t3 = time.process_time()
+    chosen = original.REGULARIZER
+    others = []
+    for w in WEIGHTS:
+        original.REGULARIZER = {True: w, False: w}
+        read_w = original.vertex_reader(orig, sideband.image.size, 0, sideband.codec.lossless)
+        others.append(f"w {w:g}: {kg_error(src.positions, np.stack([read_w(image) for image in images])):.3f}")
+    original.REGULARIZER = chosen
+    return (f"read: least squares KG {kg_error(src.positions, ls):6.3f} % (set-up {t1 - t0:5.3f} s, "
+            f"{1e3 * (t2 - t1) / len(images):5.2f} ms/frame), bilinear KG {kg_error(src.positions, bilinear):6.3f} % "
+            f"({1e3 * (t3 - t2) / len(images):5.2f} ms/frame)" + (f"; KG % by weight {', '.join(others)}" if others else ""))
+
+
+def npz_sample(name: str, work: Path) -> list[str]:
+    """A research sequence with --keep-connectivity (lossless): the read comparison and the GLB unpack time."""
+    src_path = GLTF.parent / f"{name}.npz"
+    src = load_animation(src_path)
+    t_pack, log = gvb("pack", str(src_path), "-o", str(work / f"{name}.mkv"), "--keep-connectivity")
+    size = next((line.split("image size ")[1].split(" ")[0] for line in log.splitlines() if "image size " in line), "?")
+    t_unpack, _ = gvb("unpack", str(work / f"{name}.mkv"), "-o", str(work / f"{name}.glb"), "--format", "glb",
+                      "--original-connectivity", "-q")
+    return [f"{name:<34} --keep-connectivity: size {size:<9} {os.path.getsize(work / f'{name}.mkv'):>10} B  "
+            f"pack {t_pack:5.1f} s  unpack glb {t_unpack:5.1f} s",
+            f"{'':<34} {read_comparison(src, work / f'{name}.mkv')}"]
+
+
 def one_sample(name: str, extra_args: list[str], work: Path, validator: Path | None, label: str) -> list[str]:
     src_path = GLTF / f"{name}.gltf"
     src = load_animation(src_path)
@@ -108,6 +159,7 @@ def one_sample(name: str, extra_args: list[str], work: Path, validator: Path | N
                     + (f"  validator {check}" if check else ""))
         if Path(out).is_dir():
             shutil.rmtree(out)  # the OBJ frames: read, not kept
+    rows.append(f"{'':<34} {read_comparison(src, Path(f'{base}-k.mkv'))}")
     return rows
 
 
@@ -116,11 +168,14 @@ def main() -> None:
     ap.add_argument("--validator", type=Path, default=Path("/tmp/node_modules/gltf-validator"))
     ap.add_argument("--extra", action="store_true", help="also at 257, and AnimatedMorphSphere with --param-frame 160")
     ap.add_argument("--only", choices=SAMPLES, help="only this sample's rows")
+    ap.add_argument("--npz", action="store_true", help="also pcow and chickenCrossing with --keep-connectivity")
+    ap.add_argument("--weights", default="", help="comma-separated regularizer weights the read also tries")
     args = ap.parse_args()
+    WEIGHTS.extend(float(w) for w in args.weights.split(",") if w)
     validator = args.validator if args.validator.is_dir() and shutil.which("node") else None
     if not GLTF.is_dir():
         sys.exit(f"{GLTF} not found")
-    runs = [(name, [], "") for name in SAMPLES]
+    runs = [(name, [], "") for name in SAMPLES] + [(name, LOSSY, " " + " ".join(LOSSY)) for name in SAMPLES]
     if args.extra:
         runs += [("RiggedFigure", ["--size", "257"], " --size 257"),
                  ("AnimatedMorphSphere", ["--size", "257"], " --size 257"),
@@ -129,6 +184,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="gvb-gltf-") as tmp:
         for name, extra, label in runs:
             for row in one_sample(name, extra, Path(tmp), validator, label):
+                print(row, flush=True)
+        for name in ("pcow", "chickenCrossing") if args.npz else ():
+            for row in npz_sample(name, Path(tmp)):
                 print(row, flush=True)
 
 

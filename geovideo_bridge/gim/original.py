@@ -373,7 +373,7 @@ def _inflate(data: bytes, expected: int) -> bytes:
 
 # weight of the bilinear read in vertex_reader's least squares (a pixel at a vertex weighs 1): small
 # for a lossless image (it only settles vertices no pixel sees), larger for a lossy one, where a
-# vertex few pixels see would take their noise (benchmarks/gltf_samples.py --readers)
+# vertex few pixels see would take their noise (benchmarks/gltf_samples.py --weights)
 REGULARIZER = {True: 1e-3, False: 1.0}
 
 
