@@ -264,3 +264,12 @@ def test_own_vertices_are_read_by_least_squares_over_their_triangles(tmp_path, p
     ls, bi = kg_error(anim.positions, d.positions), kg_error(anim.positions, bilinear)
     assert ls < (0.05 * bi if preset is None else bi)
     assert unpack(path, original_connectivity=True, level=1).positions.shape == anim.positions.shape
+
+
+def test_face_corner_places_follow_each_face_s_own_corner_order():
+    welded = np.array([[0, 1, 2], [2, 3, 1]])  # the charts' triangles, in their own corner order
+    places = np.array([[[0, 0], [1, 0], [0, 1]], [[5, 5], [6, 6], [7, 7]]], dtype=np.float64)
+    faces = np.array([[1, 2, 0], [3, 1, 2], [0, 0, 1], [0, 3, 2]])  # rotated, rotated, degenerate, no triangle
+    got = original.face_corner_places(welded, places, faces)
+    assert np.array_equal(got[0], [[1, 0], [0, 1], [0, 0]]) and np.array_equal(got[1], [[6, 6], [7, 7], [5, 5]])
+    assert np.isnan(got[2:]).all()
