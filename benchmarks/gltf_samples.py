@@ -4,7 +4,8 @@
 
 For each of RiggedFigure, AnimatedMorphSphere and MorphStressTest:
 1. `gvb pack IN -o A.mkv` with default options, `gvb unpack A.mkv -o grid.glb --format glb`: the
-   image size gvb chose, parts, bytes, and the Khronos glTF validator's error count on the GLB.
+   image size gvb chose, parts, bytes, the rate search's passes (with --bpv), and the Khronos glTF
+   validator's error count on the GLB.
 2. `gvb pack IN -o K.mkv --keep-connectivity` (lossless, defaults otherwise), then
    `gvb unpack K.mkv -o own.glb --format glb --original-connectivity` (and `--format obj`, `usd`):
    whether the GLB has the input's vertex count, faces, corner UVs and materials (names and texture
@@ -146,9 +147,11 @@ def one_sample(name: str, extra_args: list[str], work: Path, validator: Path | N
                 "given")
     parts = next((line.split("gvb: ")[1] for line in log.splitlines() if " part" in line and "closed" in line), "?")
     t_unpack, _ = gvb("unpack", f"{base}-a.mkv", "-o", f"{base}-grid.glb", "--format", "glb", "-q")
+    probes = sum("rate search: " in line and " gives " in line for line in log.splitlines())
+    searched = f"  rate search {probes} passes" if probes else ""
     rows.append(f"{name + label:<34} default pack: size {size:<9} {parts:<24} "
                 f"{os.path.getsize(f'{base}-a.mkv'):>10} B  pack {t_pack:5.1f} s  unpack glb {t_unpack:5.1f} s  "
-                f"validator (errors/warnings) {validate(validator, Path(f'{base}-grid.glb'), work)}")
+                f"validator (errors/warnings) {validate(validator, Path(f'{base}-grid.glb'), work)}{searched}")
     t_pack, _ = gvb("pack", str(src_path), "-o", f"{base}-k.mkv", "--keep-connectivity", "-q", *extra_args)
     for fmt, out in (("glb", f"{base}-own.glb"), ("obj", f"{base}-own-obj"), ("usd", f"{base}-own.usda")):
         t_unpack, _ = gvb("unpack", f"{base}-k.mkv", "-o", out, "--format", fmt, "--original-connectivity", "-q")
