@@ -273,3 +273,13 @@ def test_face_corner_places_follow_each_face_s_own_corner_order():
     got = original.face_corner_places(welded, places, faces)
     assert np.array_equal(got[0], [[1, 0], [0, 1], [0, 0]]) and np.array_equal(got[1], [[6, 6], [7, 7], [5, 5]])
     assert np.isnan(got[2:]).all()
+
+
+def test_corner_places_that_cover_the_image_many_times_are_refused():
+    """A damaged or hostile attachment whose every triangle spans the image (the reader would visit
+    F x N^2 pixels) is one GvbError, not minutes of work."""
+    faces = np.tile([[0, 1, 2]], (200, 1))
+    places = np.array([[0.0, 0.0], [64.0, 0.0], [0.0, 64.0]])
+    data = original.encode(original.Original(faces, places, corners=places[faces]), 65)
+    with pytest.raises(GvbError, match="damaged.*cover the image"):
+        original.decode(data, 65, "bad.mkv")

@@ -52,6 +52,7 @@ MAGIC = b"GVBC"
 VERSION = 3
 _HEADER = struct.Struct("<4sBxxxIIH")  # magic, version, vertices, faces, image side
 _SECTION = struct.Struct("<4scBxIII")  # tag, dtype (struct code), flags, rows, columns, deflated bytes
+MAX_BOX_COVER = 32  # at most this many times N^2 + 4 F pixels in the faces' bounding boxes
 _DTYPES = {b"B": "<u1", b"H": "<u2", b"i": "<i4", b"f": "<f4", b"d": "<f8"}
 _CODES = {np.dtype(v): k for k, v in _DTYPES.items()}
 FLIP_V = 1
@@ -269,6 +270,12 @@ def _corners(get, q: np.ndarray, faces: np.ndarray, size: int) -> np.ndarray | N
     corners[_undelta_flat(moved, 3 * nf, "corner")] = at
     out = corners.astype(np.float64).reshape(nf, 3, 2) / 65535 * (size - 1)
     out[_undelta_flat(notr, nf, "face")] = np.nan
+    # vertex_reader visits every pixel of each triangle's bounding box: a chart's triangles tile it
+    # (the real files: 2.5-4.6 x (N^2 + 4 F)); a damaged or hostile file must not make it visit F x N^2
+    kept = out[~np.isnan(out).any(axis=(1, 2))]
+    boxes = float(np.prod(np.ceil(kept.max(axis=1)) - np.floor(kept.min(axis=1)) + 1, axis=1).sum())
+    if boxes > MAX_BOX_COVER * (size * size + 4 * nf):
+        raise ValueError(f"its triangles cover the image {boxes / (size * size):.0f} times")
     return out
 
 
