@@ -14,7 +14,8 @@ For each of RiggedFigure, AnimatedMorphSphere and MorphStressTest:
    the own vertices are read from that file: KG of the least-squares read over each face's chart
    triangle (gim/original.py vertex_reader, what unpack does) against interpolating the image at
    each vertex's place (original.sample, what unpack did before), the reader's set-up seconds and
-   milliseconds a frame (CPU time).
+   milliseconds a frame (CPU time), and the own-mesh attachment's bytes without and with the corner
+   places the least-squares read needs.
 3. The same with `-p wavelet-pb --bpv 4` (lossy).
 With --weights W,..., the least-squares read also with each regularizer weight W (original.REGULARIZER:
 how much the bilinear read counts against the pixels), for the choice of the default weights.
@@ -28,6 +29,7 @@ runs the rows of one sample. The validator is the npm package gltf-validator, ru
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -103,7 +105,9 @@ WEIGHTS: list[float] = []  # --weights: the least-squares read also with these r
 def read_comparison(src, packed: Path) -> str:
     """The own vertices of a --keep-connectivity file read by least squares and bilinearly: KG of each."""
     file, sideband = open_packed(packed)
-    orig = original.decode(file.attachments[original.ATTACHMENT], sideband.image.size, packed)
+    data = file.attachments[original.ATTACHMENT]
+    orig = original.decode(data, sideband.image.size, packed)
+    without = len(original.encode(dataclasses.replace(orig, corners=None), sideband.image.size))
     images = [image for _, image in decode_images(file, sideband)]
     t0 = time.process_time()
     read = original.vertex_reader(orig, sideband.image.size, 0, sideband.codec.lossless)
@@ -121,7 +125,8 @@ def read_comparison(src, packed: Path) -> str:
     original.REGULARIZER = chosen
     return (f"read: least squares KG {kg_error(src.positions, ls):6.3f} % (set-up {t1 - t0:5.3f} s, "
             f"{1e3 * (t2 - t1) / len(images):5.2f} ms/frame), bilinear KG {kg_error(src.positions, bilinear):6.3f} % "
-            f"({1e3 * (t3 - t2) / len(images):5.2f} ms/frame)" + (f"; KG % by weight {', '.join(others)}" if others else ""))
+            f"({1e3 * (t3 - t2) / len(images):5.2f} ms/frame); attachment {without} B + {len(data) - without} B corner places"
+            + (f"; KG % by weight {', '.join(others)}" if others else ""))
 
 
 def npz_sample(name: str, work: Path) -> list[str]:
