@@ -111,7 +111,7 @@ def stored_summary(summary: dict, digits: int = 4) -> dict:
             return {k: short(x) for k, x in v.items()}
         return [short(x) for x in v] if isinstance(v, (list, tuple)) else v
     out = short(summary)
-    if out.get("charts"):
+    if out.get("charts") and isinstance(out["charts"], list):  # (a stored summary stays as it is)
         out["charts"] = {key: [c[key] for c in out["charts"]] for key in out["charts"][0]}
     return out
 
