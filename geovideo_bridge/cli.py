@@ -193,15 +193,51 @@ def cmd_chart(args) -> int:
     return 0
 
 
+def _start_decode(args) -> None:
+    """For a whole video track (a stream codec's file, every frame), start ffmpeg now, before
+    numpy and the decoder's modules are imported, so that it decodes meanwhile; OpenBLAS then
+    starts one thread, not one a core (its threads spin at numpy's import, on the core ffmpeg
+    needs; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
+    regular path reports what is wrong with it."""
+    import os
+
+    from .container.blocktrack import BLOCK_CODEC_PREFIX, MatroskaFile
+    from .ffmpeg import start_decode
+
+    if args.frames is not None or args.skip_b or args.original_connectivity:
+        return
+    try:
+        f = MatroskaFile(args.input)
+        f.close()
+    except GvbError:
+        return
+    if f.codec_id.startswith(BLOCK_CODEC_PREFIX):
+        return
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    start_decode(args.input)
+
+
 def cmd_unpack(args) -> int:
     from .atomic import refuse_overwrite
-    from .formats import FrameStream, output_target, write_animation
-    from .pipeline import iter_unpack
+    from .ffmpeg import stop_started
+    from .formats import output_target
 
     refuse_overwrite(output_target(args.output, args.format), args.force,
                      f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
+    _start_decode(args)
+    try:
+        return _unpack(args)
+    finally:
+        stop_started()
+
+
+def _unpack(args) -> int:
+    from .formats import FrameStream, write_animation
+    from .pipeline import iter_unpack
+
     stream = iter_unpack(args.input, level=args.level, frames=args.frames, skip_b=args.skip_b,
-                         original_connectivity=args.original_connectivity, images=False)
+                         original_connectivity=args.original_connectivity, images=False,
+                         dtype="float32" if args.format == "npz" else "float64")  # npz positions are float32
     r = stream.reader
     # frames go from the decoder to the writer one at a time (obj, ply, pc2, mdd): bounded memory
     frames = FrameStream((vertices for _, vertices, _ in stream.items), len(stream.frames), r.n_vertices)
@@ -389,24 +425,35 @@ def cmd_demo(args) -> int:
     say = _say(args.quiet)
     anim = deforming_sphere()
     say(f"sample: a deforming sphere, {anim.n_frames} frames of {anim.n_vertices} vertices")
-    t0 = time.perf_counter()
-    result = pack(anim, out / "sphere.mkv", size=args.size, say=say)
-    t_pack = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    decoded = unpack(out / "sphere.mkv")
-    t_unpack = time.perf_counter() - t0
+
+    def packed(path: Path, what: str, **options):
+        """Pack and unpack the sample: (its PackResult, the decoded sequence, its figures, its error)."""
+        t0 = time.perf_counter()
+        result = pack(anim, path, size=args.size, say=say, **options)
+        t_pack = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        decoded = unpack(path)
+        t_unpack = time.perf_counter() - t0
+        errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], decoded.grid.faces,
+                                   samples=50_000) for t in range(anim.n_frames)]
+        rms = np.array([e["rms_rel"] for e in errors]) * 100
+        psnr = np.array([e["psnr"] for e in errors])
+        n = decoded.sideband.image.size
+        return result, decoded, (f"{result.path}: {result.bytes} bytes, {result.bpv:.2f} bits per vertex "
+                                 f"({t_pack:.1f} s, {what}, {n}x{n}; unpacked in {t_unpack:.1f} s)"), (
+            f"RMS surface distance mean {rms.mean():.4f}%, worst {rms.max():.4f}% of the bounding-box "
+            f"diagonal; PSNR mean {psnr.mean():.1f} dB")
+
+    _, decoded, figures, error = packed(out / "sphere.mkv", "FFV1 lossless")
     g = decoded.grid
     write_animation(out / "unpacked", g.faces, decoded.positions, g.uv, g.faces_uv, "obj", decoded.fps)
-    errors = [surface_distance(anim.positions[t], anim.faces, decoded.positions[t], g.faces, samples=50_000)
-              for t in range(anim.n_frames)]
-    rms = np.array([e["rms_rel"] for e in errors]) * 100
-    psnr = np.array([e["psnr"] for e in errors])
-    print(f"packed   {result.path}: {result.bytes} bytes, {result.bpv:.2f} bits per vertex "
-          f"({t_pack:.1f} s, FFV1 lossless, {args.size}x{args.size})")
-    print(f"unpacked {out / 'unpacked'}: {anim.n_frames} OBJ frames of {decoded.positions.shape[1]} vertices "
-          f"({t_unpack:.1f} s)")
-    print(f"error    RMS surface distance mean {rms.mean():.4f}%, worst {rms.max():.4f}% of the bounding-box "
-          f"diagonal; PSNR mean {psnr.mean():.1f} dB")
+    print(f"packed   {figures}")
+    print(f"unpacked {out / 'unpacked'}: {anim.n_frames} OBJ frames of {decoded.positions.shape[1]} vertices")
+    print(f"error    {error}")
+    _, _, figures, error = packed(out / f"sphere-{args.bpv:g}bpv.mkv", f"wavelet-pb --bpv {args.bpv:g}",
+                                  preset="wavelet-pb", overrides={"bpv": args.bpv})
+    print(f"lossy    {figures}")
+    print(f"error    {error}")
     return 0
 
 
@@ -459,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp_.add_argument("-q", "--quiet", action="store_true")
 
     def limit_args(sp_):
-        from .container.sideband import Limits
+        from .container.limits import Limits
 
         sp_.add_argument("--max-image-size", type=_whole, default=Limits.max_image_size, metavar="N",
                          help=f"refuse files of larger images (default {Limits.max_image_size})")
@@ -577,7 +624,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     de = sub.add_parser("demo", help="pack and unpack a procedural sample, print size and error")
     de.add_argument("-o", "--output", default="gvb-demo", help="folder for the demo files (default gvb-demo)")
-    de.add_argument("--size", type=int, default=257)
+    de.add_argument("--size", type=int, default=None, help="image side (default: chosen, as pack does)")
+    de.add_argument("--bpv", type=float, default=4.0, help="bits per vertex of the lossy file (default 4)")
     de.add_argument("-q", "--quiet", action="store_true")
     de.set_defaults(run=cmd_demo)
 
@@ -628,7 +676,7 @@ def _sigterm_raises():
 
 def _limits(args):
     """The sideband limits of --max-image-size / --max-frames in effect for the command."""
-    from .container.sideband import Limits, limits_in_effect
+    from .container.limits import Limits, limits_in_effect
 
     if not hasattr(args, "max_image_size"):
         return limits_in_effect(None)

@@ -15,6 +15,7 @@ from geovideo_bridge.cli import main
 from geovideo_bridge.coding import CODECS
 from geovideo_bridge.container.sideband import check
 from geovideo_bridge.errors import GvbError
+from geovideo_bridge.gim.levels import level_groups
 from geovideo_bridge.metrics import kg_error
 from geovideo_bridge.pipeline import file_info, levels_of, pack, read_header, unpack
 from geovideo_bridge.repair import mesh_parts
@@ -65,12 +66,15 @@ def test_every_closed_part_is_watertight_at_every_level_after_lossy_coding(tmp_p
     sb = read_header(path)
     assert sb.atlas is not None and len(sb.atlas.charts) == len(meshes) and levels_of(sb) == 2
     assert r.sideband.chart["parts"] == len(meshes)
+    per_chart = sb.chart["charts"]  # the stretch of every chart, one list per key, 4 significant digits
+    assert sorted(per_chart) == ["max_l2_stretch", "mean_l2_stretch", "worst_frame_stretch"]
+    assert all(len(v) == len(meshes) and all(float(f"{x:.4g}") == x for x in v) for v in per_chart.values())
     for level in range(3):
         d = unpack(path, level=level, keep_images=True)
         assert pieces(d.faces) == (len(meshes), n_closed), level  # one grid mesh for every frame
         assert np.isfinite(d.positions).all()
         # seams closed: every seam group's pixels hold one position after lossy decoding
-        for g in sb.seams.groups:
+        for g in level_groups(sb.seams.groups, sb.image.size, level):  # in the level's image
             flat = d.images.reshape(FRAMES, -1, 3)[:, list(g)]
             assert np.array_equal(flat, np.repeat(flat[:, :1], len(g), axis=1))
 

@@ -78,6 +78,13 @@ class FrameCodec(Codec):
         """The float64 (size, size, 3) payload of a block, in code units; GvbError (naming path)
         for a damaged one."""
 
+    def decode_level(self, data: bytes, size: int, is_residual: bool, level: int, path=None) -> np.ndarray:
+        """The payload (n, n, 3) at level of detail L, n = (size - 1) / 2^L + 1: every 2^L-th row
+        and column of decode's (a codec that can stop before its finest bands gives its own
+        approximation of them)."""
+        step = 1 << level
+        return self.decode(data, size, is_residual, path)[::step, ::step]
+
 
 class StreamCodec(Codec):
     """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples at ``depth``
@@ -96,3 +103,9 @@ class StreamCodec(Codec):
         planes, or a tiled picture's luma plane (``VideoTrack.samples``); size: N, which a tiled
         layout needs (None: the picture's own tile side)."""
         return samples
+
+    def sample_codes(self) -> np.ndarray | None:
+        """uint16 (65536,): the code unit each sample value stands for, when from_samples maps
+        planar 4:4:4 samples one by one (a table lookup then decodes them: gim/lookup.py); None
+        for a codec whose samples need more (a tiled picture, reordered planes)."""
+        return None

@@ -21,6 +21,7 @@ reproduces them bit for bit.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,21 +90,42 @@ def apply_affine(a: np.ndarray, ref_codes: np.ndarray) -> np.ndarray:
     """The prediction (N, N, 3) in code units of A (3, 4) applied to a reference image in code units.
 
     Element-wise, in a fixed order: the same bits on every machine (and in any memory layout:
-    ((a0 u0 + a1 u1) + a2 u2) + a3, computed in place, channel by channel).
+    ((a0 u0 + a1 u1) + a2 u2) + a3 on u = (code - CENTRE) / CENTRE, times CENTRE, plus CENTRE,
+    channel by channel). CENTRE is a power of two, so scaling by it commutes with rounding: the
+    same bits come from d = code - CENTRE as ((a0 d0 + a1 d1) + a2 d2) + a3 CENTRE, plus CENTRE,
+    two passes fewer over the image.
     """
-    u = to_unit(ref_codes)
-    out = np.empty_like(u)
-    term = np.empty(u.shape[:-1])
+    d = np.subtract(ref_codes, CENTRE, out=_scratch("d", ref_codes))
+    out = np.empty_like(d)
+    term = _scratch("term", d.shape[:-1])
     for i in range(3):
         o = out[..., i]
-        np.multiply(u[..., 0], a[i, 0], out=o)
+        np.multiply(d[..., 0], a[i, 0], out=o)
         for j in (1, 2):
-            np.multiply(u[..., j], a[i, j], out=term)
+            np.multiply(d[..., j], a[i, j], out=term)
             o += term
-        o += a[i, 3]
-    out *= CENTRE
-    out += CENTRE
+        o += a[i, 3] * CENTRE
+        o += CENTRE
     return out
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, like: np.ndarray | tuple) -> np.ndarray:
+    """A float64 work array shaped and laid out like ``like`` (an array, or a shape for C order),
+    kept per thread and reused: large temporaries allocated anew for every frame cost page faults
+    (on a decode that predicts on its worker threads, that doubled the system time)."""
+    shape, strides = (like, None) if isinstance(like, tuple) else (like.shape, like.strides)
+    cache = getattr(_SCRATCH, "arrays", None)
+    if cache is None:
+        cache = _SCRATCH.arrays = {}
+    a = cache.get((name, shape, strides))
+    if a is None:
+        if len(cache) >= 8:
+            cache.clear()
+        a = cache[(name, shape, strides)] = np.empty(shape) if strides is None else np.empty_like(like, np.float64)
+    return a
 
 
 @dataclass(frozen=True)

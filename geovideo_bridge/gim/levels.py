@@ -1,4 +1,5 @@
-"""Levels of detail: every 2^L-th row and column of a geometry image (paper section 4.2).
+"""Levels of detail: every 2^L-th row and column of a geometry image (paper section 4.2; the
+wavelet coder's own approximation of them from its coarse bands, coding/wavelet.py).
 
 Cut-nodes sit on multiples of 2^L for every level the chart was made for, and seam mates
 keep their distance to the cut-nodes, so the decimated boundary still pairs up: seams stay
@@ -33,6 +34,23 @@ def max_level(size: int, cut_pixels: Iterable[int]) -> int:
     return level
 
 
+def level_pixels(pixels, size: int, level: int) -> np.ndarray:
+    """Flat pixel ids (K,) of the N x N image -> the flat ids in the level-L image (n x n) of
+    those on its grid (rows and columns multiples of 2^L), in order; the others are left out."""
+    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
+    on = (r % (1 << level) == 0) & (c % (1 << level) == 0)
+    return (r[on] >> level) * level_size(size, level) + (c[on] >> level)
+
+
+def level_groups(groups, size: int, level: int) -> list[list[int]]:
+    """Seam groups (flat ids in the N x N image) at level L: each group's members on the level's
+    grid, as ids in its n x n image, where at least two are (the seam mates of a grid pixel are
+    grid pixels, so a group lies on the grid or off it as a whole)."""
+    if level == 0:
+        return [list(g) for g in groups]
+    return [g.tolist() for g in (level_pixels(g, size, level) for g in groups) if len(g) >= 2]
+
+
 def decimate(image: np.ndarray, level: int) -> np.ndarray:
     """(N, N, C) -> (N', N', C): every 2^L-th row and column."""
     step = 1 << level
@@ -44,8 +62,8 @@ def level_cost(size: int, seam_groups, level: int, rects: np.ndarray | None = No
 
     {"level", "size", "vertices", "triangles", "mesh_bytes", "image_bytes"}: the welded output
     mesh; the memory of one decoded frame's float64 positions (M, 3); and of the float64 geometry
-    image (N, N, 3) the decoder holds while reading it (always at full size: the codecs decode
-    every level). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
+    image (N, N, 3) the decoder holds while reading it (at full size: every codec but the wavelet
+    coder decodes every pixel before the level's are taken, so a level costs at most that). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
     side), None for one chart filling the image.
     """
     from .atlas import atlas_grid_mesh  # imports the chart stage, which unpack does not need
