@@ -55,6 +55,12 @@ def rasterize(uv: np.ndarray, faces: np.ndarray, size: int, chunk: int = 4096) -
     best_bary = np.zeros((n_pix, 3))
     for tri, pix, bary in triangle_pixels(uv[faces], size, chunk):
         score = bary.min(axis=1)
+        # a pixel inside a triangle of the chunk takes one of those (score >= 0): the others go before the sort
+        inside = score >= 0
+        covered = np.zeros(n_pix, dtype=bool)
+        covered[pix[inside]] = True
+        keep = np.flatnonzero(inside | ~covered[pix])
+        tri, pix, score, bary = tri[keep], pix[keep], score[keep], bary[keep]
         order = np.lexsort((score, pix))  # per pixel, the best candidate comes last
         last = np.r_[pix[order][1:] != pix[order][:-1], True]
         sel = order[last]

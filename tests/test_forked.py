@@ -1,0 +1,84 @@
+"""forked.py: work shared out between this process and a forked child (pack's coding passes)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from geovideo_bridge import forked
+from geovideo_bridge.errors import GvbError
+
+needs_fork = pytest.mark.skipif(not forked.can_fork(), reason="forking needs Linux, 2 cores and one thread")
+
+
+def test_results_in_order_and_shared_memory():
+    out = forked.shared_zeros((30, 3), np.int64)
+
+    def fn(k):
+        out[k] = k * 10
+        time.sleep(0.01)  # long enough for the child to take some
+        return k, os.getpid()
+
+    results = forked.fork_map(fn, range(30))
+    assert [k for k, _ in results] == list(range(30))
+    assert (out[:, 0] == np.arange(30) * 10).all()  # the child's writes reach the parent
+    if forked.can_fork():
+        assert len({pid for _, pid in results}) == 2  # both processes took items
+
+
+@needs_fork
+def test_error_in_child_is_raised_here():
+    parent = os.getpid()
+
+    def fn(k):
+        if os.getpid() != parent:
+            raise GvbError("bad frame", "x.npz")
+        time.sleep(0.01)
+        return k
+
+    with pytest.raises(GvbError, match="x.npz: bad frame"):
+        forked.fork_map(fn, range(40))
+
+
+@needs_fork
+def test_child_that_dies_leaves_its_items_to_the_parent():
+    parent = os.getpid()
+
+    def fn(k):
+        if os.getpid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(0.01)
+        return k * k
+
+    assert forked.fork_map(fn, range(10)) == [k * k for k in range(10)]
+
+
+def test_threads_when_disabled(monkeypatch):
+    monkeypatch.setattr(forked, "ENABLED", False)
+    seen = []
+    assert forked.fork_map(lambda k: (k, os.getpid()), range(6), progress=seen.append) == \
+        [(k, os.getpid()) for k in range(6)]
+    assert seen == list(range(1, 7))
+
+
+def test_forked_gops_code_the_same_blocks_as_threads(monkeypatch):
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import Plan, encode_sequence
+
+    n, size = 12, 33
+    y, x = np.mgrid[0:size, 0:size] / (size - 1)
+    frames = [np.stack([x + 0.05 * np.sin(t / 3), y, 0.3 * np.cos(2 * x + t / 5) + y * y], axis=-1) * 40000 + 9000
+              for t in range(n)]
+    plan = Plan(gop=4, options={"step": 40.0})
+
+    def coded():
+        c = encode_sequence(lambda t: frames[t], n, size, 30.0, get_codec("wavelet"), plan)
+        return c.track, [s.index for s in c.specs], c.maps
+
+    forked_run = coded()
+    monkeypatch.setattr(forked, "ENABLED", False)
+    assert forked_run == coded()
