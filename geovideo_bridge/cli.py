@@ -288,6 +288,8 @@ def cmd_info(args) -> int:
     ]
     if info["temporal"]:
         lines.insert(4, f"transform:   {_describe_temporal(info['temporal'])}")
+    if info["codec"].get("auto"):
+        lines.insert(2, f"auto:        {_describe_auto(info['codec']['auto'])}")
     if c:
         every = c.get("stretch_all_frames", {})
         lines.append(f"chart:       cut {c.get('cut')} ({c.get('cut_steps')} growth steps, {c.get('cut_edges')} cut edges), "
@@ -306,6 +308,13 @@ def cmd_info(args) -> int:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
     print("\n".join(lines))
     return 0
+
+
+def _describe_auto(a: dict) -> str:
+    """'wavelet-auto chose wavelet-pca at 257x257, the best measured at 1 bpv: wavelet-pb 257 62.1 dB (1.000 bpv), ...'."""
+    trials = ", ".join(f"{p} {n} {db:.2f} dB ({bpv:.3f} bpv)" for p, n, bpv, db in a.get("trials", []))
+    return (f"{a.get('by')} chose {a.get('chose')} at {a.get('size')}x{a.get('size')}, the best measured at "
+            f"{a.get('target_bpv')} bpv (PSNR at the input's vertices): {trials}")
 
 
 def _describe_temporal(t: dict) -> str:

@@ -132,7 +132,9 @@ def video_run(ctx: Context, job: Job) -> Run:
     settings = load_preset(job.preset)
     path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
     overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
-    result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides,
+    # a mode-choosing preset (wavelet-auto) also chooses the size, starting from the shared chart's
+    result = pack(ctx.anim, path, preset=job.preset, size=None if "auto" in settings else ctx.size,
+                  chart=ctx.chart, overrides=overrides,
                   weld_tolerance=ctx.weld_tolerance)
     t0 = time.perf_counter()  # the first may pay for imports and cold caches: the better of two passes
     decoded = unpack(path)

@@ -792,6 +792,10 @@ class BlockTrack:
         _check_span(first, stop)
         return (payload for _, payload in _blocks(self.file, first, stop))
 
+    def keyframes(self) -> list[int]:
+        """The stored indices of the keyframes (the Cues' points)."""
+        return list(_track_info(self.file)["keyframes"])
+
     def info(self) -> dict:
         """``{"codec", "width", "height", "frames", "pix_fmt", "fps"}`` (as for a video track;
         pix_fmt None), from the Cues and the last Cluster, read once."""

@@ -480,12 +480,15 @@ def _attachments(att, name: str, ctx: _Context) -> dict[str, str]:
 
 @dataclass(frozen=True, kw_only=True)
 class Codec:
-    """name: a codec of the registry; lossless, preset, options: how it was coded (gvb info, compare)."""
+    """name: a codec of the registry; lossless, preset, options: how it was coded (gvb info, compare);
+    auto: what a mode-choosing preset (wavelet-auto, pipeline/auto.py) chose and why (informative;
+    an older reader skips it)."""
 
     name: str = _json(_codec_name)
     lossless: bool = _json(_flag)
     preset: str = _json(lambda v, name, ctx: _str(v, name))
     options: dict = _json(_object, default_factory=dict)
+    auto: dict = _json(_object, default_factory=dict, since=2)
 
 
 @dataclass(frozen=True, kw_only=True)

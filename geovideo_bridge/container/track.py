@@ -95,3 +95,22 @@ def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: tu
     else:
         write_block_mkv(out_path, track, codec_id, size, fps, header, keyframes=keyframes,
                         attachments=attachments)
+
+
+def copy_with_sideband(source, out_path, sideband: tuple[bytes, bytes]) -> None:
+    """Write ``out_path`` (atomically) as the block-track file ``source`` with another ``sideband``
+    (JSON header, arrays: sideband.encode_sideband): the same blocks, keyframes and attachments."""
+    with guard(source):
+        f = MatroskaFile(source)
+        try:
+            files = f.attachments()
+        finally:
+            f.close()
+    if not f.codec_id.startswith(BLOCK_CODEC_PREFIX):
+        raise GvbError("only a block track's sideband can be replaced", source)
+    track = BlockTrack(f)
+    info = track.info()
+    keys = set(track.keyframes())
+    rest = tuple((n, m, d) for n, m, d in files if n not in (SIDEBAND_NAME, ARRAYS_NAME))
+    write_gvb(out_path, list(track.blocks()), sideband, rest, codec_id=track.codec_id, size=track.size,
+              fps=track.fps, keyframes=[k in keys for k in range(info["frames"])])

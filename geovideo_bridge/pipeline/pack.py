@@ -331,6 +331,11 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     say = say or (lambda msg: None)
     overrides = overrides or {}
     settings = load_preset(preset)
+    if "auto" in settings:  # a mode-choosing preset (wavelet-auto): every candidate through pack
+        from .auto import pack_auto
+        return pack_auto(anim, out_path, settings, pack, size, chart, levels, sidecar, overrides, say,
+                         chart_options=chart_options, keep_connectivity=keep_connectivity,
+                         weld_tolerance=weld_tolerance, progress=progress)
     codec = get_codec(settings["codec"])
     plan = coding_plan(settings, overrides)
     bits = int(settings.get("bits", 16))
