@@ -118,10 +118,13 @@ def job_name(job: Job) -> str:
 
 
 def video_params(sideband) -> dict:
-    """A geometry video's settings for the report: its codec options, and with a temporal
-    transform the components of each segment ("k") and the segments' first frames."""
-    t = sideband.temporal
+    """A geometry video's settings for the report: its codec options, with a temporal transform
+    the components of each segment ("k") and the segments' first frames, and for wavelet-auto
+    the preset and size it chose ("chose")."""
+    t, auto = sideband.temporal, sideband.codec.auto
     extra = {} if t is None else {"k": list(t.components), "segments": list(t.segments)}
+    if auto:  # what a mode-choosing preset (wavelet-auto) chose
+        extra["chose"] = f"{auto['chose']} {auto['size']}"
     return {**sideband.codec.options, **extra}
 
 

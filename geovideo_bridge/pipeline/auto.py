@@ -27,20 +27,20 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..coding import CODECS
 from ..container.sideband import check, encode_sideband
 from ..container.track import copy_with_sideband, open_gvb
 from ..errors import GvbError
-from ..gim.atlas import Atlas, atlas_sampling_matrix, atlas_vertex_places, single_atlas
-from ..gim.original import sample
-from ..gim.quantize import dequantize, quantize, sequence_bbox
+from ..gim.atlas import Atlas, atlas_sampling_matrix, chart_mask, single_atlas
 from ..presets import load_preset
 from .info import bits_per_vertex
 from .unpack import decode_images
 
 EVAL_RUNS = 3   # runs of consecutive frames measured per candidate
 RUN = 16        # frames a run (wavelet-pb's GOP: each run decodes alone)
+MEASURED = 4    # every MEASURED-th frame of the runs is measured
 SLOPE = 5.0     # dB per doubling of the rate: how a candidate's PSNR is moved to the target's bytes
 NOTE_BYTES = 160  # about what codec.auto adds to the sideband with three trials
 FLOOR_DB = 3.0  # within this of the remeshing floor, a larger image is tried (else a smaller one)
@@ -73,30 +73,47 @@ def eval_frames(n_frames: int) -> list[int]:
     return [t for s in starts for t in range(s, min(s + RUN, n_frames))]
 
 
-def vertex_psnr(images, atlas: Atlas, positions: np.ndarray) -> float:
-    """PSNR (dB) of the images {t: (N, N, 3) model units} read back at every vertex's place in the
-    atlas against positions (T, V, 3): 20 log10(bounding-box diagonal / RMS vertex distance)."""
-    places = atlas_vertex_places(atlas, positions.shape[1])
-    sq, count = 0.0, 0
-    for t, image in images:
-        sq += float(((sample(image, places) - positions[t]) ** 2).sum())
-        count += positions.shape[1]
-    lo, hi = sequence_bbox(positions)
-    rms = math.sqrt(sq / max(count, 1))
-    return 20 * math.log10(float(np.linalg.norm(hi - lo)) / max(rms, 1e-300))
+def image_normals(image: np.ndarray) -> np.ndarray:
+    """(N, N, 3) unit normals of a geometry image (N, N, 3): the cross product of its row and
+    column differences (zero where they vanish)."""
+    n = np.cross(np.gradient(image, axis=1), np.gradient(image, axis=0))
+    length = np.linalg.norm(n, axis=2, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
-def floor_psnr(atlas: Atlas, positions: np.ndarray, frames: list[int], bits: int) -> float:
-    """The remeshing floor: vertex_psnr of the uncoded (quantized) images of frames."""
-    sampling = atlas_sampling_matrix(atlas, positions.shape[1])
-    lo, hi = sequence_bbox(positions)
-    n = atlas.size
+class SurfaceMeasure:
+    """A cheap stand-in for the project's symmetric surface distance (metrics.surface_distance),
+    from the images alone, both one-sided distances point to plane: each pixel is a known point of
+    the input's surface, S @ x_t, so pixel -> input surface is n . (decoded - uncoded pixel) along
+    the uncoded image's normal, over the chart pixels (the coding error); vertex -> decoded surface
+    is n . (x - p) for the decoded pixel p nearest the vertex x, along the decoded image's normal
+    there (the remeshing error and the coding error). The RMS is the larger of the two, PSNR against the frame's bounding-box
+    diagonal, averaged over the frames (as compare.measure reports it)."""
 
-    def images():
-        for t in frames:
-            codes = quantize((sampling @ positions[t]).reshape(n, n, 3), lo, hi, bits)
-            yield t, dequantize(codes, lo, hi, bits)
-    return vertex_psnr(images(), atlas, positions)
+    def __init__(self, atlas: Atlas, positions: np.ndarray):
+        self.atlas, self.positions = atlas, positions
+        self.sampling = atlas_sampling_matrix(atlas, positions.shape[1])
+        self.mask = chart_mask(atlas.size, atlas.rects)
+
+    def psnr(self, images) -> float:
+        """Mean PSNR (dB) of the decoded images {t: (N, N, 3) model units}."""
+        n, out = self.atlas.size, []
+        for t, image in images:
+            x = self.positions[t]
+            exact = (self.sampling @ x).reshape(n, n, 3)
+            normals = image_normals(exact)
+            a = np.einsum("ij,ij->i", normals[self.mask], (image - exact)[self.mask])
+            pixels, pixel_normals = image[self.mask], image_normals(image)[self.mask]
+            near = cKDTree(pixels).query(x)[1]
+            b = np.einsum("ij,ij->i", pixel_normals[near], x - pixels[near])
+            rms = max(float(np.sqrt(np.mean(a ** 2))), float(np.sqrt(np.mean(b ** 2))), 1e-300)
+            out.append(20 * math.log10(float(np.linalg.norm(np.ptp(x, axis=0))) / rms))
+        return float(np.mean(out))
+
+    def floor(self, frames: list[int]) -> float:
+        """The remeshing floor: psnr of the uncoded images of frames."""
+        n = self.atlas.size
+        return self.psnr((t, (self.sampling @ self.positions[t]).reshape(n, n, 3)) for t in frames)
 
 
 def atlas_at(atlas: Atlas, size: int, levels: int | None) -> Atlas | None:
@@ -127,7 +144,6 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
     if not out_path.parent.is_dir():
         raise GvbError("the output folder does not exist", out_path.parent)
     t0 = time.perf_counter()
-    bits = int(settings.get("bits", 16))
     target = overrides.get("bpv")
     trials: list[Trial] = []
     reserve = NOTE_BYTES * 8 / (anim.n_vertices * anim.n_frames)  # in bits per vertex
@@ -162,12 +178,12 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             if target is None:  # no --bpv: the first candidate's rate (and note) is everyone's target
                 target = result.bpv + reserve
             positions = result.prepared.anim.positions
-            psnr = vertex_psnr(decode_images(open_gvb(path), result.sideband, state["frames"]), result.atlas,
-                               positions)
+            psnr = SurfaceMeasure(result.atlas, positions).psnr(
+                decode_images(open_gvb(path), result.sideband, state["frames"][::MEASURED]))
             score = psnr - SLOPE * math.log2((result.bpv + reserve) / target)
             out = Trial(mode, n, result, psnr, score, time.perf_counter() - t)
             say(f"auto: {mode} at {n}x{n}: {result.bpv:.3f} bpv, {psnr:.2f} dB at the vertices "
-                f"({len(state['frames'])} frames; {score:.2f} at {target:.3g} bpv), {out.seconds:.1f} s")
+                f"({len(state['frames'][::MEASURED])} frames; {score:.2f} at {target:.3g} bpv), {out.seconds:.1f} s")
             trials.append(out)
             return out
 
@@ -178,7 +194,8 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             trial(mode, first)
         best = max(trials, key=lambda r: r.score)
         if size is None:
-            floor = floor_psnr(best.result.atlas, best.result.prepared.anim.positions, state["frames"], bits)
+            floor = SurfaceMeasure(best.result.atlas, best.result.prepared.anim.positions).floor(
+                state["frames"][::MEASURED])
             up = best.psnr > floor - FLOOR_DB
             say(f"auto: {best.preset} at {first}: {best.psnr:.2f} dB, the {first}x{first} remeshing floor "
                 f"{floor:.2f} dB: {'larger' if up else 'smaller'} images may measure better")
