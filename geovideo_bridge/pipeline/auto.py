@@ -162,7 +162,10 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             t = time.perf_counter()
             path = Path(tmp) / f"{mode}-{n}.mkv"
             # the note in the sideband (codec.auto, about NOTE_BYTES) is counted out of the target
-            more = dict(overrides) if target is None else {**overrides, "bpv": target - reserve}
+            more = {k: v for k, v in overrides.items()  # --segment, --components: the transform's only
+                    if k not in ("segment", "components") or "temporal" in load_preset(mode)}
+            if target is not None:
+                more["bpv"] = target - reserve
             try:
                 result = pack(anim, path, preset=mode, size=n, chart=given, levels=levels, overrides=more,
                               say=lambda m: say(f"  [{mode} {n or 'auto'}] {m}"), **options)
