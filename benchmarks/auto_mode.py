@@ -17,13 +17,9 @@ benchmarks/results-auto-mode.txt.
 
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
 
-from geovideo_bridge.cli import main as gvb
-
-from common import SHARED, compare_arguments, existing
+from common import SHARED, compare_arguments, compared
 
 INPUTS = ("crane.npz", "pcow.npz", "horse-gallop", "face-poses.npz")
 BPVS = (0.5, 1.0, 2.0, 4.0)
@@ -53,14 +49,9 @@ def comparison(doc: dict) -> list[str]:
 def main() -> int:
     args = compare_arguments(__doc__, [str(SHARED / n) for n in INPUTS], "auto-mode-results")
     status = 0
-    for path in existing(args.inputs):
-        name = Path(path).stem
-        command = ["compare", path, "-p", ",".join(PRESETS), "--bpv", ",".join(f"{b:g}" for b in BPVS),
-                   "--eval-frames", "4", "--no-baselines", "--size", "257", "-o", str(args.out / name), "--force",
-                   "-q", *args.extra]
-        print("gvb " + " ".join(command), flush=True)
-        status |= gvb(command)
-        doc = json.loads((args.out / name / "results.json").read_text())
+    for name, doc, code in compared(args, ["-p", ",".join(PRESETS), "--bpv", ",".join(f"{b:g}" for b in BPVS),
+                                           "--eval-frames", "4", "--no-baselines", "--size", "257"]):
+        status |= code
         print(f"{name}: {doc['input']['vertices']} vertices, {doc['input']['frames']} frames; mean PSNR dB (bpv)")
         print("\n".join(comparison(doc)) + "\n", flush=True)
     return status

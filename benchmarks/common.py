@@ -44,6 +44,21 @@ def compare_arguments(description: str, inputs: list[str], out: str) -> argparse
     return args
 
 
+def compared(args: argparse.Namespace, options: list[str]) -> Iterator[tuple[str, dict, int]]:
+    """For each input of args (compare_arguments) that exists: `gvb compare INPUT *options -o
+    OUT/<name> --force -q *extra`, the command printed; yields (name, its results.json, exit status)."""
+    import json
+
+    from geovideo_bridge.cli import main as gvb
+
+    for path in existing(args.inputs):
+        name = Path(path).stem
+        command = ["compare", path, *options, "-o", str(args.out / name), "--force", "-q", *args.extra]
+        print("gvb " + " ".join(command), flush=True)
+        status = gvb(command)
+        yield name, json.loads((args.out / name / "results.json").read_text()), status
+
+
 def frame_errors_of(anim: Animation, positions, faces: np.ndarray, frames: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """(RMS % of the diagonal, PSNR dB) per evaluated frame t of positions[t] (M, 3) with faces against the
     original: the measure of `gvb compare` (compare/measure.py)."""

@@ -35,15 +35,20 @@ class GvbFile:
         return self.sideband_data, self.attachments.get(ARRAYS_NAME)
 
 
-def open_gvb(path) -> GvbFile:
-    """Parse the head of the Matroska file ``path`` once (GvbError, one line naming it, for what is
-    not one): its track, its attachments and the sideband among them (by name, else by MIME type)."""
+def _parsed(path) -> tuple[MatroskaFile, list]:
+    """(the parsed file, its attachments as (name, MIME type, bytes)), the file closed again."""
     with guard(path):
         f = MatroskaFile(path)
         try:
-            files = f.attachments()
+            return f, f.attachments()
         finally:
             f.close()
+
+
+def open_gvb(path) -> GvbFile:
+    """Parse the head of the Matroska file ``path`` once (GvbError, one line naming it, for what is
+    not one): its track, its attachments and the sideband among them (by name, else by MIME type)."""
+    f, files = _parsed(path)
     data = next((d for n, m, d in files if n == SIDEBAND_NAME), None)
     if data is None:
         data = next((d for n, m, d in files if m == SIDEBAND_MIME), None)
@@ -100,12 +105,7 @@ def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: tu
 def copy_with_sideband(source, out_path, sideband: tuple[bytes, bytes]) -> None:
     """Write ``out_path`` (atomically) as the block-track file ``source`` with another ``sideband``
     (JSON header, arrays: sideband.encode_sideband): the same blocks, keyframes and attachments."""
-    with guard(source):
-        f = MatroskaFile(source)
-        try:
-            files = f.attachments()
-        finally:
-            f.close()
+    f, files = _parsed(source)
     if not f.codec_id.startswith(BLOCK_CODEC_PREFIX):
         raise GvbError("only a block track's sideband can be replaced", source)
     track = BlockTrack(f)
