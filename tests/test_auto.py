@@ -4,6 +4,8 @@ the sideband replaced without recoding keeps every other byte; 513 works for the
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -84,3 +86,15 @@ def test_wavelet_pca_at_513(tmp_path):
     whole = unpack(r.path)
     part = unpack(r.path, frames="2:4")
     np.testing.assert_array_equal(part.positions, whole.positions[2:4])
+
+
+def test_gvb_compare_runs_wavelet_auto(tmp_path):
+    anim = deforming_sphere(frames=8)
+    src = tmp_path / "sphere.npz"
+    np.savez(src, positions=anim.positions, faces=anim.faces, fps=np.float64(anim.fps))
+    out = tmp_path / "report"
+    assert main(["compare", str(src), "-p", "wavelet-auto", "--bpv", "8", "--size", "33", "--eval-frames", "2",
+                 "--no-baselines", "-o", str(out), "-q"]) == 0
+    run = next(r for r in json.loads((out / "results.json").read_text())["runs"] if r["family"] == "wavelet-auto")
+    assert run["status"] == "ok" and run["params"]["chose"].split()[0] in ("wavelet-pb", "wavelet-pca")
+    assert abs(run["bpv"] / 8 - 1) <= 0.05
