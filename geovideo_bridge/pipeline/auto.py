@@ -148,6 +148,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
     trials: list[Trial] = []
     reserve = NOTE_BYTES * 8 / (anim.n_vertices * anim.n_frames)  # in bits per vertex
     with tempfile.TemporaryDirectory(prefix=".gvb-auto-", dir=out_path.parent) as tmp:
+        measures: dict[int, SurfaceMeasure] = {}  # size -> the measure of its atlas
         state = {"atlas": None, "frames": None}  # the first trial's atlas (reused at other sizes), measured frames
 
         def trial(mode: str, n: int | None) -> Trial | None:
@@ -181,7 +182,9 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             if target is None:  # no --bpv: the first candidate's rate (and note) is everyone's target
                 target = result.bpv + reserve
             positions = result.prepared.anim.positions
-            psnr = SurfaceMeasure(result.atlas, positions).psnr(
+            if n not in measures:
+                measures[n] = SurfaceMeasure(result.atlas, positions)
+            psnr = measures[n].psnr(
                 decode_images(open_gvb(path), result.sideband, state["frames"][::MEASURED]))
             score = psnr - SLOPE * math.log2((result.bpv + reserve) / target)
             out = Trial(mode, n, result, psnr, score, time.perf_counter() - t)
@@ -197,7 +200,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             trial(mode, first)
         best = max(trials, key=lambda r: r.score)
         if size is None:
-            floor = SurfaceMeasure(best.result.atlas, best.result.prepared.anim.positions).floor(
+            floor = measures[best.size].floor(
                 state["frames"][::MEASURED])
             up = best.psnr > floor - FLOOR_DB
             say(f"auto: {best.preset} at {first}: {best.psnr:.2f} dB, the {first}x{first} remeshing floor "
