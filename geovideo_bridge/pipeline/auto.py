@@ -13,7 +13,7 @@ Sizes: with ``--size`` only that one; else both modes at the side repair.choose_
 given atlas's: gvb compare's chart), then
 the winner at the next size up where its error is within 3 dB of that size's remeshing floor
 (the uncoded images' error: only a larger image lowers it), else the next size down, and on in
-that direction while it measures better. Without ``--bpv`` the first mode at the first size codes
+that direction while it measures better by SIZE_MARGIN. Without ``--bpv`` the first mode at the first size codes
 at the preset's step and its bytes are the other candidates' target.
 """
 
@@ -43,6 +43,9 @@ RUN = 16        # frames a run (wavelet-pb's GOP: each run decodes alone)
 MEASURED = 4    # every MEASURED-th frame of the runs is measured
 SLOPE = 5.0     # dB per doubling of the rate: how a candidate's PSNR is moved to the target's bytes
 NOTE_BYTES = 160  # about what codec.auto adds to the sideband with three trials
+SIZE_MARGIN = 0.75  # dB another image size must measure better by: the measure ranks sizes less surely
+                   # than modes (pcow, 96 frames, at 0.5 / 1 bpv: 129 measured +0.32 / +0.13 dB over 257,
+                   # gvb compare's PSNR -0.30 / -0.38)
 FLOOR_DB = 3.0  # within this of the remeshing floor, a larger image is tried (else a smaller one)
 
 
@@ -210,7 +213,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
                 say(f"auto: {first} is the {'largest' if up else 'smallest'} size")
             for n in rest:
                 got = trial(best.preset, n)
-                if got is None or got.score <= best.score:
+                if got is None or got.score <= best.score + SIZE_MARGIN:
                     break
                 best = got
         why = ("best measured at the target rate: "
