@@ -1,20 +1,19 @@
 """Rate control over modes and sizes (a preset with an ``[auto]`` table, such as wavelet-auto).
 
 Each candidate, a preset of ``modes`` at an image side of ``sizes``, is packed into a temporary
-file rate-searched to the same target and measured against the input itself: the decoded
-images, dequantized and seam-closed, read back at every vertex's place (as ``unpack
---original-connectivity`` does) over whole runs of frames (EVAL_RUNS runs of GOP frames, spread
-evenly), the RMS distance to the vertices as PSNR against the bounding-box diagonal, less
-SLOPE dB per doubling of the bytes over the target (candidates land a few percent apart). The
+file rate-searched to the same target and measured against the input itself (SurfaceMeasure: a
+point-to-plane stand-in for gvb compare's symmetric surface distance, from the decoded images and
+the uncoded ones) on every MEASURED-th frame of EVAL_RUNS whole GOPs spread evenly, as mean PSNR
+less SLOPE dB per doubling of the bytes over the target (candidates land a few percent apart). The
 best candidate's file becomes the output, an ordinary file of its preset whose sideband's
-``codec.auto`` says what was chosen, and every trial's figures.
+``codec.auto`` says what was chosen, with every trial's rate and PSNR.
 
 Sizes: with ``--size`` only that one; else both modes at the side repair.choose_size gives (or a
-given atlas's: gvb compare's chart), then
-the winner at the next size up where its error is within 3 dB of that size's remeshing floor
-(the uncoded images' error: only a larger image lowers it), else the next size down, and on in
-that direction while it measures better by SIZE_MARGIN. Without ``--bpv`` the first mode at the first size codes
-at the preset's step and its bytes are the other candidates' target.
+given atlas's: gvb compare's chart), then the winner at the next size up where its PSNR is within
+FLOOR_DB of that size's remeshing floor (the uncoded images': only a larger image lowers it), else
+at the next size down, and on in that direction while it measures SIZE_MARGIN better. Without
+``--bpv`` the first mode at the first size codes at the preset's step and its bytes are the
+other candidates' target.
 """
 
 from __future__ import annotations
@@ -90,8 +89,9 @@ class SurfaceMeasure:
     the input's surface, S @ x_t, so pixel -> input surface is n . (decoded - uncoded pixel) along
     the uncoded image's normal, over the chart pixels (the coding error); vertex -> decoded surface
     is n . (x - p) for the decoded pixel p nearest the vertex x, along the decoded image's normal
-    there (the remeshing error and the coding error). The RMS is the larger of the two, PSNR against the frame's bounding-box
-    diagonal, averaged over the frames (as compare.measure reports it)."""
+    there (the remeshing error and the coding error). The RMS is the larger of the two, PSNR
+    against the frame's bounding-box diagonal, averaged over the frames (as compare.measure
+    reports it). It reads 3-4 dB below compare's PSNR (horse-gallop) and ranks modes alike."""
 
     def __init__(self, atlas: Atlas, positions: np.ndarray):
         self.atlas, self.positions = atlas, positions
