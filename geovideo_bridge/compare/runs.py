@@ -118,10 +118,13 @@ def job_name(job: Job) -> str:
 
 
 def video_params(sideband) -> dict:
-    """A geometry video's settings for the report: its codec options, and with a temporal
-    transform the components of each segment ("k") and the segments' first frames."""
-    t = sideband.temporal
+    """A geometry video's settings for the report: its codec options, with a temporal transform
+    the components of each segment ("k") and the segments' first frames, and for wavelet-auto
+    the preset and size it chose ("chose")."""
+    t, auto = sideband.temporal, sideband.codec.auto
     extra = {} if t is None else {"k": list(t.components), "segments": list(t.segments)}
+    if auto:  # what a mode-choosing preset (wavelet-auto) chose
+        extra["chose"] = f"{auto['chose']} {auto['size']}"
     return {**sideband.codec.options, **extra}
 
 
@@ -132,7 +135,9 @@ def video_run(ctx: Context, job: Job) -> Run:
     settings = load_preset(job.preset)
     path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
     overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
-    result = pack(ctx.anim, path, preset=job.preset, size=ctx.size, chart=ctx.chart, overrides=overrides,
+    # a mode-choosing preset (wavelet-auto) also chooses the size, starting from the shared chart's
+    result = pack(ctx.anim, path, preset=job.preset, size=None if "auto" in settings else ctx.size,
+                  chart=ctx.chart, overrides=overrides,
                   weld_tolerance=ctx.weld_tolerance)
     t0 = time.perf_counter()  # the first may pay for imports and cold caches: the better of two passes
     decoded = unpack(path)
