@@ -18,6 +18,7 @@ horizontally high), HL, HH are kept as one flat vector, each band (C, rows, cols
 from __future__ import annotations
 
 import math
+import threading
 from functools import lru_cache
 
 import numpy as np
@@ -106,7 +107,7 @@ class Plan:
             d = details[k - finest]
             if isinstance(d, np.ndarray):
                 d = self.bands(k, d)
-            a = inverse_level(a, *d, self.wavelet, out=out if k == finest else None)
+            a = inverse_level(a, *d, self.wavelet, out=out if k == finest else None, scratch=k > finest)
         return a
 
     def _gains(self) -> tuple[float, list[tuple[float, float, float]]]:
@@ -146,8 +147,14 @@ def level_taps(wavelet: str, levels: int) -> np.ndarray:
     n = 8 * 2 + 1                                    # an impulse at 8 of 17 samples: no boundary in reach
     a = np.zeros((1, n, 1))
     a[0, n // 2, 0] = 1.0
-    for _ in range(levels):
-        a = _lift_inverse(a, np.zeros((1, a.shape[1] - 1, 1)), steps, ks, kd)
+    pad = 2 * len(steps)
+    for _ in range(levels):                          # the vertical pass of inverse_level, zero highpass
+        ns = a.shape[1]
+        es, ed = _extension(2 * ns - 1, pad)
+        s, d = a[:, es] * (1.0 / ks), np.zeros((1, ed.size, 1))
+        _lift_extended(s, d, steps, axis=-2)
+        a = np.empty((1, 2 * ns - 1, 1))
+        a[:, 0::2], a[:, 1::2] = s[:, pad:pad + ns], d[:, pad:pad + ns - 1]
     h = a[0, ::1 << levels, 0]
     keep = np.flatnonzero(np.abs(h) > 1e-12 * np.abs(h).max())
     r = max(n // 2 - keep[0], keep[-1] - n // 2)
@@ -190,14 +197,126 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
             hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
 
 
-def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None) -> np.ndarray:
-    """Inverse of forward_level: (C, n, n), written into out (any layout and dtype) if given."""
+def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, scratch: bool = False) -> np.ndarray:
+    """Inverse of forward_level: (C, n, n), written into out (any layout and dtype) if given, else
+    into a new array or (scratch) this thread's scratch array of that shape (_scratch), valid until
+    the next call that uses it.
+
+    Both passes lift bands extended by mirrored samples (_extension) beyond their ends, so that
+    each lifting step is three numpy calls on whole arrays with no boundary cases; the samples
+    inside are bit for bit those of lifting with mirrored neighbours at the ends."""
     steps, ks, kd = LIFTING[wavelet]
+    pad = 2 * len(steps)
+    dt = np.result_type(ll, lh, hl, hh)
+    lead, (n_lo, c_lo), n_hi, c_hi = ll.shape[:-2], ll.shape[-2:], hl.shape[-2], lh.shape[-1]
+    n, m = n_lo + n_hi, c_lo + c_hi
     # horizontal: the rows of (LL | LH) and of (HL | HH) in one pass, stacked (lo rows, then hi rows)
-    rows = _lift_inverse(np.concatenate([ll, hl], axis=-2), np.concatenate([lh, hh], axis=-2), steps, ks, kd,
-                         axis=-1, own=True)
-    n_lo = ll.shape[-2]
-    return _lift_inverse(rows[..., :n_lo, :], rows[..., n_lo:, :], steps, ks, kd, out=out, own=True)  # vertical
+    es, ed = _runs(m, pad)
+    s = _scratch("hs", lead + (n, c_lo + 2 * pad), dt)
+    d = _scratch("hd", lead + (n, c_hi + 2 * pad), dt)
+    for band, ext, buf, rows in ((ll, es, s, slice(None, n_lo)), (hl, es, s, slice(n_lo, None)),
+                                 (lh, ed, d, slice(None, n_lo)), (hh, ed, d, slice(n_lo, None))):
+        _extend(band, ext, buf[..., rows, :], -1)
+    s *= 1.0 / ks
+    d *= 1.0 / kd
+    _lift_extended(s, d, steps, axis=-1)
+    s, d = s[..., pad:pad + c_lo], d[..., pad:pad + c_hi]
+    # vertical: the lo rows and the hi rows of that result, extended and interleaved column-wise
+    es, ed = _runs(n, pad)
+    vs = _scratch("vs", lead + (n_lo + 2 * pad, m), dt)
+    vd = _scratch("vd", lead + (n_hi + 2 * pad, m), dt)
+    for half, ext, v in ((slice(None, n_lo), es, vs), (slice(n_lo, None), ed, vd)):
+        _extend(s[..., half, :], ext, v[..., 0::2], -2)
+        _extend(d[..., half, :], ext, v[..., 1::2], -2)
+    vs *= 1.0 / ks
+    vd *= 1.0 / kd
+    _lift_extended(vs, vd, steps, axis=-2)
+    x = out if out is not None else _scratch("x", lead + (n, m), dt) if scratch else np.empty(lead + (n, m), dtype=dt)
+    x[..., 0::2, :] = vs[..., pad:pad + n_lo, :]
+    x[..., 1::2, :] = vd[..., pad:pad + n_hi, :]
+    return x
+
+
+def _extend(band: np.ndarray, runs, out: np.ndarray, axis: int) -> None:
+    """out = band extended along axis (-1 or -2) as runs (_runs) says: a few slice copies."""
+    tail = () if axis == -1 else (slice(None),)
+    for dst, src in runs:
+        out[(Ellipsis, dst) + tail] = band[(Ellipsis, src) + tail]
+
+
+_SCRATCH = threading.local()
+SCRATCH_BYTES = 1 << 22                 # larger work arrays are allocated per call
+
+
+def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
+    """This thread's work array of that name, shape and dtype (uninitialized), reused from call to
+    call: numpy's fresh arrays of 0.1-1 MB cost page faults each time (the allocator hands their
+    memory back), about as much as the lifting on them."""
+    dtype = np.dtype(dtype)
+    if math.prod(shape) * dtype.itemsize > SCRATCH_BYTES:
+        return np.empty(shape, dtype=dtype)
+    bufs = getattr(_SCRATCH, "bufs", None)
+    if bufs is None:
+        bufs = _SCRATCH.bufs = {}
+    key = (name, shape, dtype.char)
+    buf = bufs.get(key)
+    if buf is None:
+        buf = bufs[key] = np.empty(shape, dtype=dtype)
+    return buf
+
+
+@lru_cache(maxsize=64)
+def _extension(n: int, pad: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into the lowpass (ceil(n/2)) and highpass (floor(n/2)) halves of a length-n signal
+    for those halves extended by pad samples at each end, whole-sample symmetric (the signal's
+    x[-i] = x[i], x[n - 1 + i] = x[n - 1 - i]): (ceil(n/2) + 2 pad,), (floor(n/2) + 2 pad,) intp."""
+    period = max(2 * n - 2, 1)
+
+    def mirror(k):
+        k = np.abs(k) % period
+        return np.where(k > n - 1, period - k, k)
+
+    i = np.arange(-pad, (n + 1) // 2 + pad)
+    j = np.arange(-pad, n // 2 + pad)
+    return mirror(2 * i) // 2, (mirror(2 * j + 1) - 1) // 2
+
+
+@lru_cache(maxsize=64)
+def _runs(n: int, pad: int) -> tuple[tuple, tuple]:
+    """_extension(n, pad) as runs of consecutive indices, for the lowpass and the highpass half:
+    ((destination slice, source slice), ...), each source a step of +1 or -1."""
+    def runs(ext):
+        out, start = [], 0
+        for k in range(1, ext.size + 1):
+            if k < ext.size and (k - start == 1 and abs(ext[k] - ext[k - 1]) == 1
+                                 or k - start > 1 and ext[k] - ext[k - 1] == ext[start + 1] - ext[start]):
+                continue
+            step = 1 if k - start == 1 else int(ext[start + 1] - ext[start])
+            stop = int(ext[k - 1]) + step
+            out.append((slice(start, k), slice(int(ext[start]), None if stop < 0 else stop, step)))
+            start = k
+        return tuple(out)
+
+    return tuple(runs(e) for e in _extension(n, pad))
+
+
+def _lift_extended(s: np.ndarray, d: np.ndarray, steps, axis: int) -> None:
+    """The inverse lifting steps, in place, on halves extended by 2 len(steps) samples at each end
+    (_extension; already divided by the scales): s[i] -= cu (d[i - 1] + d[i]), then d[i] -= cp
+    (s[i] + s[i + 1]), wherever both neighbours are in the arrays (the samples near the ends go
+    stale, one more per step, and stay outside the middle that is kept)."""
+    u = min(s.shape[axis], d.shape[axis])
+    p = min(d.shape[axis], s.shape[axis] - 1)
+    s_up, d_lo, d_hi = s[_along(axis, 1, u)], d[_along(axis, None, u - 1)], d[_along(axis, 1, u)]
+    d_pr, s_lo, s_hi = d[_along(axis, None, p)], s[_along(axis, None, p)], s[_along(axis, 1, p + 1)]
+    bu, bp = _scratch("bu", s_up.shape, s.dtype), _scratch("bp", d_pr.shape, s.dtype)
+    for cp, cu in reversed(steps):
+        np.add(d_lo, d_hi, out=bu)
+        bu *= cu
+        s_up -= bu
+        np.add(s_lo, s_hi, out=bp)
+        bp *= cp
+        d_pr -= bp
 
 
 def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
@@ -232,47 +351,6 @@ def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
     s *= ks
     d *= kd
     return s, d
-
-
-def _lift_inverse(s: np.ndarray, d: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
-                  out: np.ndarray | None = None, own: bool = False) -> np.ndarray:
-    """Inverse of _lift_forward: (s, d) -> x with ns + nd samples along axis (written into out
-    if given, any layout and dtype). own: s and d are scratch the caller no longer needs (they
-    are worked on in place instead of copied)."""
-    if own:
-        s *= 1.0 / ks
-        d *= 1.0 / kd
-    else:
-        s = s * (1.0 / ks)
-        d = d * (1.0 / kd)
-    ns, nd = s.shape[axis], d.shape[axis]
-    head, tail = _along(axis, None, -1), _along(axis, 1, None)
-    buf = np.empty_like(d)
-    for cp, cu in reversed(steps):
-        if nd > 1:
-            b = buf[head]
-            np.add(d[head], d[tail], out=b)
-            b *= cu
-            s[_along(axis, 1, nd)] -= b
-        s[_along(axis, 0, 1)] -= (2.0 * cu) * d[_along(axis, 0, 1)]
-        if ns > nd:
-            s[_along(axis, nd, nd + 1)] -= (2.0 * cu) * d[_along(axis, nd - 1, nd)]
-        if ns > nd:
-            np.add(s[head], s[tail], out=buf)
-            buf *= cp
-            d -= buf
-        else:
-            b = buf[head]
-            np.add(s[head], s[tail], out=b)
-            b *= cp
-            d[head] -= b
-            d[_along(axis, nd - 1, nd)] -= (2.0 * cp) * s[_along(axis, nd - 1, nd)]
-    shape = list(s.shape)
-    shape[axis] = ns + nd
-    x = np.empty(shape, dtype=s.dtype) if out is None else out
-    x[_along(axis, 0, None, 2)] = s
-    x[_along(axis, 1, None, 2)] = d
-    return x
 
 
 def _along(axis: int, start, stop, step=None) -> tuple:
