@@ -170,6 +170,24 @@ def coarse_samples(a: np.ndarray, wavelet: str, levels: int, out: np.ndarray | N
     r = len(h) // 2
     if r == 0:
         return np.multiply(a, h[0] * h[0], out=out)   # both axes
+    if r == 1:                                       # the 3 taps of level 1: on a mirror-extended copy
+        for axis in (-2, -1):
+            n = a.shape[axis]
+            shape = list(a.shape)
+            shape[axis] += 2
+            ext = _scratch(f"c{axis}", tuple(shape), a.dtype)
+            ext[_along(axis, 1, n + 1)] = a
+            ext[_along(axis, 0, 1)] = a[_along(axis, 1, 2)]                 # a[-1] = a[1]
+            ext[_along(axis, n + 1, n + 2)] = a[_along(axis, n - 2, n - 1)]  # a[n] = a[n - 2]
+            acc = np.multiply(a, h[1], out=_scratch(f"a{axis}", a.shape, a.dtype))
+            tmp = _scratch("t", a.shape, a.dtype)
+            acc += np.multiply(ext[_along(axis, None, n)], h[2], out=tmp)     # a[i - 1], then a[i + 1]
+            acc += np.multiply(ext[_along(axis, 2, None)], h[2], out=tmp)
+            a = acc
+        if out is None:
+            return a.copy()
+        out[...] = a
+        return out
     for axis in (-2, -1):
         acc = a * h[r]
         n = a.shape[axis]
