@@ -230,6 +230,26 @@ class ZeroTrees:
             rows, cols = np.nonzero(table >= 0)
             parent_of[table[rows, cols]] = rows
             self.parent_of[k - 1] = parent_of
+        self._box = {}
+
+    def box_tables(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """For context_classes at level k: (gather (9, R + 2, C + 2) intp, flat indices into level
+        k's vector that lay its planes (band, channel) out on a common R x C grid (R, C: the
+        largest band's), each plane's edges replicated one sample out; keep (nsyms[k],) intp, the
+        positions in the inner (9, R, C) grid of the level's coefficients, in their order)."""
+        if k not in self._box:              # computed once per level (two threads may both; the same)
+            shapes = [b.shape[1:] for b in self.bands(k, np.empty(self.nsyms[k]))]
+            rr, cc = max(r for r, _ in shapes), max(c for _, c in shapes)
+            gather = np.empty((9, rr + 2, cc + 2), dtype=np.intp)
+            keep = np.zeros((9, rr, cc), dtype=bool)
+            for o, (r, c) in enumerate(shapes):
+                i = np.clip(np.arange(-1, rr + 1), 0, r - 1)[:, None]
+                j = np.clip(np.arange(-1, cc + 1), 0, c - 1)[None, :]
+                for ch in range(3):
+                    gather[3 * o + ch] = self.offsets[k][o] + ch * r * c + i * c + j
+                    keep[3 * o + ch, :r, :c] = True
+            self._box[k] = gather, np.flatnonzero(keep)
+        return self._box[k]
 
 
 def traverse(trees: ZeroTrees, visit, dense, classes=None, finest: int = 0) -> None:
@@ -259,25 +279,17 @@ def traverse(trees: ZeroTrees, visit, dense, classes=None, finest: int = 0) -> N
 def context_classes(trees: ZeroTrees, k: int, mags: np.ndarray) -> np.ndarray:
     """Context class (uint8 (nsyms[k],), 0..N_CLASSES - 1) of every coefficient of level k as a
     parent: from 9 * (its magnitude + the mean magnitude of its 3x3 neighbourhood, edges
-    replicated), integers only."""
-    out = np.empty(trees.nsyms[k], dtype=np.uint8)
-    capped = np.minimum(mags, _MAG_CAP).astype(np.int32)
-    for o, band in enumerate(trees.bands(k, capped)):
-        _, r, c = band.shape
-        p = np.empty((3, r + 2, c + 2), dtype=np.int32)
-        p[:, 1:-1, 1:-1] = band
-        p[:, 0, 1:-1] = band[:, 0]
-        p[:, -1, 1:-1] = band[:, -1]
-        p[:, :, 0] = p[:, :, 1]
-        p[:, :, -1] = p[:, :, -2]
-        rows = p[:, :-2] + p[:, 1:-1]
-        rows += p[:, 2:]
-        box = rows[:, :, :-2] + rows[:, :, 1:-1]
-        box += rows[:, :, 2:]
-        box += 9 * band
-        np.minimum(box, CLASS_EDGES9[-1], out=box)
-        out[trees.offsets[k][o]:trees.offsets[k][o + 1]] = _CLASS_LUT[box].ravel()
-    return out
+    replicated), integers only; the level's nine planes (3 bands x 3 channels) in one stack."""
+    gather, keep = trees.box_tables(k)
+    p = np.minimum(mags, _MAG_CAP).astype(np.int32).take(gather)     # (9, R + 2, C + 2), edges replicated
+    rows = p[:, :-2] + p[:, 1:-1]
+    rows += p[:, 2:]
+    box = rows[:, :, :-2] + rows[:, :, 1:-1]
+    box += rows[:, :, 2:]
+    box += 9 * p[:, 1:-1, 1:-1]
+    box = box.take(keep)
+    np.minimum(box, CLASS_EDGES9[-1], out=box)
+    return _CLASS_LUT.take(box)
 
 
 def any_child(trees: ZeroTrees, k: int, child_flags: np.ndarray) -> np.ndarray:
