@@ -58,7 +58,7 @@ from ..errors import GvbError
 from .codec import FrameCodec, Quality
 from .options import merge_options
 from .wavelet_entropy import N_CLASSES, Reader, Writer, ZeroTrees, any_child, block_error, context_classes, traverse
-from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, max_levels
+from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, max_levels, scratch
 
 MAGIC = b"GVW1"
 VERSION = 1
@@ -358,9 +358,9 @@ def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float,
     m, neg, _ = r.group([count], False)
     qa = _ll_undpcm(np.where(neg, -m, m).reshape((3,) + plan.transform.ll_shape))
     # the magnitudes of the levels with children (the finest level's are never read back)
-    dense = [None if k == finest else np.zeros(plan.nsyms[k], dtype=np.int32) for k in range(levels)]
+    dense = [None if k <= finest else _zeros(f"dense{k}", plan.nsyms[k], np.int32) for k in range(levels)]
     dt = _work_dtype(step32)
-    flats = [None] * finest + [np.zeros(plan.nsyms[k], dtype=dt) for k in range(finest, levels)]
+    flats = [None] * finest + [_zeros(f"flat{k}", plan.nsyms[k], dt) for k in range(finest, levels)]
 
     def visit(k, positions, groups):
         m, neg, flags = r.group(groups, k > 0)
@@ -383,6 +383,14 @@ def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float,
     coarse_samples(a, wname, finest, out=planes) if step == 1 else \
         np.copyto(planes, coarse_samples(a, wname, finest)[:, ::step, ::step])
     return planes.transpose(1, 2, 0)
+
+
+def _zeros(name: str, n: int, dtype) -> np.ndarray:
+    """This thread's zeroed work vector (n,) of that name (wavelet_transform.scratch): no fresh
+    pages per frame."""
+    out = scratch(name, (n,), dtype)
+    out.fill(0)
+    return out
 
 
 class Wavelet(FrameCodec):

@@ -107,7 +107,7 @@ class Plan:
             d = details[k - finest]
             if isinstance(d, np.ndarray):
                 d = self.bands(k, d)
-            a = inverse_level(a, *d, self.wavelet, out=out if k == finest else None, scratch=k > finest)
+            a = inverse_level(a, *d, self.wavelet, out=out if k == finest else None, reuse=k > finest)
         return a
 
     def _gains(self) -> tuple[float, list[tuple[float, float, float]]]:
@@ -175,12 +175,12 @@ def coarse_samples(a: np.ndarray, wavelet: str, levels: int, out: np.ndarray | N
             n = a.shape[axis]
             shape = list(a.shape)
             shape[axis] += 2
-            ext = _scratch(f"c{axis}", tuple(shape), a.dtype)
+            ext = scratch(f"c{axis}", tuple(shape), a.dtype)
             ext[_along(axis, 1, n + 1)] = a
             ext[_along(axis, 0, 1)] = a[_along(axis, 1, 2)]                 # a[-1] = a[1]
             ext[_along(axis, n + 1, n + 2)] = a[_along(axis, n - 2, n - 1)]  # a[n] = a[n - 2]
-            acc = np.multiply(a, h[1], out=_scratch(f"a{axis}", a.shape, a.dtype))
-            tmp = _scratch("t", a.shape, a.dtype)
+            acc = np.multiply(a, h[1], out=scratch(f"a{axis}", a.shape, a.dtype))
+            tmp = scratch("t", a.shape, a.dtype)
             acc += np.multiply(ext[_along(axis, None, n)], h[2], out=tmp)     # a[i - 1], then a[i + 1]
             acc += np.multiply(ext[_along(axis, 2, None)], h[2], out=tmp)
             a = acc
@@ -215,9 +215,9 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
             hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
 
 
-def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, scratch: bool = False) -> np.ndarray:
+def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, reuse: bool = False) -> np.ndarray:
     """Inverse of forward_level: (C, n, n), written into out (any layout and dtype) if given, else
-    into a new array or (scratch) this thread's scratch array of that shape (_scratch), valid until
+    into a new array or (reuse) this thread's work array of that shape (scratch), valid until
     the next call that uses it.
 
     Both passes lift bands extended by mirrored samples (_extension) beyond their ends, so that
@@ -230,8 +230,8 @@ def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, s
     n, m = n_lo + n_hi, c_lo + c_hi
     # horizontal: the rows of (LL | LH) and of (HL | HH) in one pass, stacked (lo rows, then hi rows)
     es, ed = _runs(m, pad)
-    s = _scratch("hs", lead + (n, c_lo + 2 * pad), dt)
-    d = _scratch("hd", lead + (n, c_hi + 2 * pad), dt)
+    s = scratch("hs", lead + (n, c_lo + 2 * pad), dt)
+    d = scratch("hd", lead + (n, c_hi + 2 * pad), dt)
     for band, ext, buf, rows in ((ll, es, s, slice(None, n_lo)), (hl, es, s, slice(n_lo, None)),
                                  (lh, ed, d, slice(None, n_lo)), (hh, ed, d, slice(n_lo, None))):
         _extend(band, ext, buf[..., rows, :], -1)
@@ -241,15 +241,15 @@ def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, s
     s, d = s[..., pad:pad + c_lo], d[..., pad:pad + c_hi]
     # vertical: the lo rows and the hi rows of that result, extended and interleaved column-wise
     es, ed = _runs(n, pad)
-    vs = _scratch("vs", lead + (n_lo + 2 * pad, m), dt)
-    vd = _scratch("vd", lead + (n_hi + 2 * pad, m), dt)
+    vs = scratch("vs", lead + (n_lo + 2 * pad, m), dt)
+    vd = scratch("vd", lead + (n_hi + 2 * pad, m), dt)
     for half, ext, v in ((slice(None, n_lo), es, vs), (slice(n_lo, None), ed, vd)):
         _extend(s[..., half, :], ext, v[..., 0::2], -2)
         _extend(d[..., half, :], ext, v[..., 1::2], -2)
     vs *= 1.0 / ks
     vd *= 1.0 / kd
     _lift_extended(vs, vd, steps, axis=-2)
-    x = out if out is not None else _scratch("x", lead + (n, m), dt) if scratch else np.empty(lead + (n, m), dtype=dt)
+    x = out if out is not None else scratch("x", lead + (n, m), dt) if reuse else np.empty(lead + (n, m), dtype=dt)
     x[..., 0::2, :] = vs[..., pad:pad + n_lo, :]
     x[..., 1::2, :] = vd[..., pad:pad + n_hi, :]
     return x
@@ -264,9 +264,10 @@ def _extend(band: np.ndarray, runs, out: np.ndarray, axis: int) -> None:
 
 _SCRATCH = threading.local()
 SCRATCH_BYTES = 1 << 22                 # larger work arrays are allocated per call
+SCRATCH_COUNT = 96                      # work arrays kept per thread (a few sizes' worth)
 
 
-def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
+def scratch(name: str, shape: tuple, dtype) -> np.ndarray:
     """This thread's work array of that name, shape and dtype (uninitialized), reused from call to
     call: numpy's fresh arrays of 0.1-1 MB cost page faults each time (the allocator hands their
     memory back), about as much as the lifting on them."""
@@ -279,6 +280,8 @@ def _scratch(name: str, shape: tuple, dtype) -> np.ndarray:
     key = (name, shape, dtype.char)
     buf = bufs.get(key)
     if buf is None:
+        if len(bufs) >= SCRATCH_COUNT:  # another size: start over
+            bufs.clear()
         buf = bufs[key] = np.empty(shape, dtype=dtype)
     return buf
 
@@ -327,7 +330,7 @@ def _lift_extended(s: np.ndarray, d: np.ndarray, steps, axis: int) -> None:
     p = min(d.shape[axis], s.shape[axis] - 1)
     s_up, d_lo, d_hi = s[_along(axis, 1, u)], d[_along(axis, None, u - 1)], d[_along(axis, 1, u)]
     d_pr, s_lo, s_hi = d[_along(axis, None, p)], s[_along(axis, None, p)], s[_along(axis, 1, p + 1)]
-    bu, bp = _scratch("bu", s_up.shape, s.dtype), _scratch("bp", d_pr.shape, s.dtype)
+    bu, bp = scratch("bu", s_up.shape, s.dtype), scratch("bp", d_pr.shape, s.dtype)
     for cp, cu in reversed(steps):
         np.add(d_lo, d_hi, out=bu)
         bu *= cu
