@@ -271,18 +271,18 @@ def scratch(name: str, shape: tuple, dtype) -> np.ndarray:
     """This thread's work array of that name, shape and dtype (uninitialized), reused from call to
     call: numpy's fresh arrays of 0.1-1 MB cost page faults each time (the allocator hands their
     memory back), about as much as the lifting on them."""
-    dtype = np.dtype(dtype)
-    if math.prod(shape) * dtype.itemsize > SCRATCH_BYTES:
-        return np.empty(shape, dtype=dtype)
-    bufs = getattr(_SCRATCH, "bufs", None)
-    if bufs is None:
+    try:
+        bufs = _SCRATCH.bufs
+    except AttributeError:
         bufs = _SCRATCH.bufs = {}
-    key = (name, shape, dtype.char)
+    key = (name, shape, dtype)
     buf = bufs.get(key)
     if buf is None:
-        if len(bufs) >= SCRATCH_COUNT:  # another size: start over
-            bufs.clear()
-        buf = bufs[key] = np.empty(shape, dtype=dtype)
+        buf = np.empty(shape, dtype=dtype)
+        if buf.nbytes <= SCRATCH_BYTES:
+            if len(bufs) >= SCRATCH_COUNT:  # another size: start over
+                bufs.clear()
+            bufs[key] = buf
     return buf
 
 
