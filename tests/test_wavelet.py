@@ -131,6 +131,43 @@ def test_lifting_inverts(wavelet, n):
     assert np.abs(back - x).max() < 1e-9 * np.abs(x).max()
 
 
+def _lift_inverse_reference(s, d, wavelet):
+    """Inverse lifting along axis -2 with the mirrored neighbours written out at the ends
+    (s[-1] side: d[-1] = d[0]; past the end: d[nd] = d[nd - 1], s[ns] = s[ns - 1])."""
+    steps, ks, kd = T.LIFTING[wavelet]
+    s, d = s * (1.0 / ks), d * (1.0 / kd)
+    ns, nd = s.shape[-2], d.shape[-2]
+    for cp, cu in reversed(steps):
+        s[:, 1:nd] -= (d[:, :-1] + d[:, 1:])[:, :ns - 1] * cu
+        s[:, :1] -= (2.0 * cu) * d[:, :1]
+        if ns > nd:
+            s[:, nd:] -= (2.0 * cu) * d[:, nd - 1:]
+        m = min(nd, ns - 1)
+        d[:, :m] -= (s[:, :m] + s[:, 1:m + 1]) * cp
+        if nd == ns:
+            d[:, nd - 1:] -= (2.0 * cp) * s[:, ns - 1:]
+    x = np.empty((s.shape[0], ns + nd) + s.shape[2:], dtype=s.dtype)
+    x[:, 0::2], x[:, 1::2] = s, d
+    return x
+
+
+@pytest.mark.parametrize("wavelet", W.WAVELETS)
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_extended_lifting_is_bit_identical_to_mirrored_ends(wavelet, dtype):
+    """inverse_level lifts halves extended by mirrored samples: bit for bit the lifting with the
+    mirrored neighbours at the ends, at every length (tiny ones reflect more than once)."""
+    rng = np.random.default_rng(3)
+    for n in [2, 3, 4, 5, 6, 7, 9, 16, 17, 33]:
+        lo, hi = (n + 1) // 2, n // 2
+        ll, lh, hl, hh = (rng.normal(0, 1000, (3, r, c)).astype(dtype) for r, c in ((lo, lo), (lo, hi), (hi, lo), (hi, hi)))
+        rows = _lift_inverse_reference(np.concatenate([ll, hl], axis=-2).swapaxes(-1, -2),
+                                       np.concatenate([lh, hh], axis=-2).swapaxes(-1, -2), wavelet).swapaxes(-1, -2)
+        want = _lift_inverse_reference(rows[:, :lo], rows[:, lo:], wavelet)
+        for reuse in (False, True):
+            got = T.inverse_level(ll, lh, hl, hh, wavelet, reuse=reuse)
+            assert got.dtype == dtype and np.array_equal(got, want), (n, reuse)
+
+
 @pytest.mark.parametrize("wavelet", W.WAVELETS)
 def test_lifting_equals_pywt(wavelet):
     """The lifting computes PyWavelets' filter bank of the same name: its mode="reflect" (whole-

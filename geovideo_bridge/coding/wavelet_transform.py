@@ -147,7 +147,7 @@ def level_taps(wavelet: str, levels: int) -> np.ndarray:
     n = 8 * 2 + 1                                    # an impulse at 8 of 17 samples: no boundary in reach
     a = np.zeros((1, n, 1))
     a[0, n // 2, 0] = 1.0
-    pad = 2 * len(steps)
+    pad = len(steps)
     for _ in range(levels):                          # the vertical pass of inverse_level, zero highpass
         ns = a.shape[1]
         es, ed = _extension(2 * ns - 1, pad)
@@ -224,7 +224,7 @@ def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, r
     each lifting step is three numpy calls on whole arrays with no boundary cases; the samples
     inside are bit for bit those of lifting with mirrored neighbours at the ends."""
     steps, ks, kd = LIFTING[wavelet]
-    pad = 2 * len(steps)
+    pad = len(steps)
     dt = np.result_type(ll, lh, hl, hh)
     lead, (n_lo, c_lo), n_hi, c_hi = ll.shape[:-2], ll.shape[-2:], hl.shape[-2], lh.shape[-1]
     n, m = n_lo + n_hi, c_lo + c_hi
@@ -322,10 +322,10 @@ def _runs(n: int, pad: int) -> tuple[tuple, tuple]:
 
 
 def _lift_extended(s: np.ndarray, d: np.ndarray, steps, axis: int) -> None:
-    """The inverse lifting steps, in place, on halves extended by 2 len(steps) samples at each end
+    """The inverse lifting steps, in place, on halves extended by len(steps) samples at each end
     (_extension; already divided by the scales): s[i] -= cu (d[i - 1] + d[i]), then d[i] -= cp
-    (s[i] + s[i + 1]), wherever both neighbours are in the arrays (the samples near the ends go
-    stale, one more per step, and stay outside the middle that is kept)."""
+    (s[i] + s[i + 1]), wherever both neighbours are in the arrays (the samples at the ends go
+    stale, one more in each half per step, and stay outside the middle that is kept)."""
     u = min(s.shape[axis], d.shape[axis])
     p = min(d.shape[axis], s.shape[axis] - 1)
     s_up, d_lo, d_hi = s[_along(axis, 1, u)], d[_along(axis, None, u - 1)], d[_along(axis, 1, u)]
