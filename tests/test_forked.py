@@ -12,7 +12,14 @@ import pytest
 from geovideo_bridge import forked
 from geovideo_bridge.errors import GvbError
 
-needs_fork = pytest.mark.skipif(not forked.can_fork(), reason="forking needs Linux, 2 cores and one thread")
+
+
+@pytest.fixture
+def needs_fork():
+    """Skip unless fork_map forks now: Linux, 2 cores and no other thread alive (a thread an earlier
+    test left running turns forking off, so this is judged when the test runs, not at collection)."""
+    if not forked.can_fork():
+        pytest.skip("forking needs Linux, 2 cores and one thread")
 
 
 def test_results_in_order_and_shared_memory():
@@ -30,8 +37,7 @@ def test_results_in_order_and_shared_memory():
         assert len({pid for _, pid in results}) == 2  # both processes took items
 
 
-@needs_fork
-def test_error_in_child_is_raised_here():
+def test_error_in_child_is_raised_here(needs_fork):
     parent = os.getpid()
 
     def fn(k):
@@ -44,8 +50,7 @@ def test_error_in_child_is_raised_here():
         forked.fork_map(fn, range(40))
 
 
-@needs_fork
-def test_child_that_dies_leaves_its_items_to_the_parent():
+def test_child_that_dies_leaves_its_items_to_the_parent(needs_fork):
     parent = os.getpid()
 
     def fn(k):
