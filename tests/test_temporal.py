@@ -13,7 +13,8 @@ import pytest
 
 from geovideo_bridge.cli import main
 from geovideo_bridge.coding import get_codec
-from geovideo_bridge.coding.temporal import (Segment, TemporalPlan, component_count, decode_segment, encode_segment,
+from geovideo_bridge.coding.framing import unframe_block
+from geovideo_bridge.coding.temporal import (MAGIC, Segment, TemporalPlan, component_count, decode_segment, encode_segment,
                                              segment_starts, temporal_plan)
 from geovideo_bridge.container.sideband import Temporal, check
 from geovideo_bridge.coding import CODECS
@@ -199,3 +200,48 @@ def test_gvb_frames_writes_a_range_of_a_transform_file(packed, tmp_path):
     full = dict(decode_codes(pca.path, open_packed(pca.path)[1]))
     for k, t in enumerate(range(2, 5)):
         assert np.array_equal(read_image(sorted((tmp_path / "f").glob("frame_*"))[k])[0], np.clip(np.rint(full[t]), 0, 65535))
+
+
+def _turning(anim, frames: int = 24):
+    """anim's frames turned about z by 0.08 rad a frame and moved along x: affine motion on top."""
+    a = 0.08 * np.arange(frames)
+    rot = np.zeros((frames, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a), 1
+    moved = np.einsum("tij,tvj->tvi", rot, anim.positions[:frames]) + np.stack([0.05 * a, 0 * a, 0 * a], 1)[:, None]
+    return replace(anim, positions=moved.astype(anim.positions.dtype))
+
+
+def test_an_aligned_segment_decodes_as_the_encoder_reconstructs_it():
+    """align: a version 2 block with the maps, decoded bit for bit as the encoder's reconstruction;
+    on frames that only turn, far closer than the plain transform at the same k."""
+    n, t = 17, 12
+    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
+    surface = np.stack([u, v, 0.3 * np.sin(2 * u) * v], -1).reshape(-1, 3)
+    a = 0.1 * np.arange(t)
+    x = np.stack([32768 + 12000 * (surface @ np.array([[np.cos(b), np.sin(b), 0], [-np.sin(b), np.cos(b), 0], [0, 0, 1]]))
+                  for b in a]).reshape(t, -1).astype(np.float32)
+    codec = get_codec("wavelet")
+    errors = {}
+    for align in (False, True):
+        block, seg = encode_segment(x, n, codec, {"step": 2.0}, TemporalPlan(components=1, align=align))
+        assert unframe_block(block, MAGIC, "test")[0] == (2 if align else 1)
+        back = decode_segment(block, codec, n, t, 1)
+        ours, theirs = dict(seg.frames(range(t))), dict(back.frames([3, 7]))
+        assert all(np.array_equal(ours[i], theirs[i]) for i in theirs)
+        errors[align] = np.sqrt(np.mean((np.stack([ours[i] for i in range(t)]).reshape(t, -1) - x) ** 2))
+    assert errors[True] < 0.2 * errors[False], errors
+
+
+def test_an_aligned_file_range_decodes_as_a_full_decode(sheet, packed, tmp_path):
+    ref, _ = packed
+    preset = tmp_path / "pca-align.toml"
+    preset.write_text('codec = "wavelet"\nlossless = false\n[temporal]\ntransform = "pca"\nalign = true\n'
+                      '[wavelet]\nstep = 8.0\n')
+    out = pack(_turning(sheet), tmp_path / "a.mkv", preset=str(preset), size=SIZE, chart=ref.atlas,
+               overrides={"segment": 12})
+    full = unpack(out.path, keep_images=True)
+    part = unpack(out.path, frames="5:15:3", keep_images=True)
+    assert np.array_equal(part.images, full.images[5:15:3])
+    assert unpack(out.path, level=1, frames="13").positions.shape[1] < full.positions.shape[1]
+    with pytest.raises(GvbError, match="align"):
+        temporal_plan({"transform": "pca", "align": 1})

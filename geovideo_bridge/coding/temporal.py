@@ -13,22 +13,31 @@ column, a quarter of the work), quantized with one step in code
 units per sample (component j's step in c units is that over the rms of its decoded basis), and
 delta-coded over time (order 0, 1 or 2 per component) into one entropy-coded stream each.
 
+With ``align`` (after Alexa & Mueller 2000: take each frame's affine motion out before the
+transform), the transform codes y_t = B_t^-1(x_t) instead, B_t the least-squares affine map (12
+numbers, quantized as the P-frames' maps: coding/predict.py) with x_t ~ B_t(r), r the Procrustes
+mean of the segment (the first frame, then twice the mean of the frames aligned to it); frame t
+then decodes as B_t(y^_t) (benchmarks/results-temporal-align.txt).
+
 Frame t of a segment decodes as m^ + sum_j c^_tj b^_j (float64, in fixed batches of frames, the
-same operations in the encoder's reconstruction). Memory is bounded by one segment: its frames while
+same operations in the encoder's reconstruction; aligned, predict.apply_affine of its map on that). Memory is bounded by one segment: its frames while
 encoding (float32, at most MEMORY_BOUND bytes unless ``segment`` asks for longer segments), its
 bases while decoding.
 
 Segment block (the block of the segment's first frame; the other frames' blocks are empty),
 little-endian, framed by coding/framing.py (magic b"GVT1", CRC-32):
 
-    u8       version (1)
+    u8       version (1: frames as they are; 2: aligned, with the maps)
     u16      k, the number of basis images
     u32      T, the frames of the segment
     f32 x k  coefficient step of each component (c = integer x step)
     u8 x k   delta order over time of each component's coefficients
+    u8 x 12  version 2 only: delta order over time of each of the maps' 12 numbers
     chunk    the mean image's block (u32 length, bytes)
     chunk    k times: a basis image's block
     ...      k coefficient streams (coding/symbols.py), T integers each
+    ...      version 2 only: 12 streams of T integers, the maps' numbers (predict.quantize_affine,
+             MAP_BITS bits; row-major 3 x 4)
 
 Lossless coding is refused: the bases and the coefficients are rounded.
 """
@@ -46,10 +55,13 @@ import numpy as np
 from ..errors import GvbError
 from .codec import Codec, FrameCodec
 from .framing import frame_block, unframe_block
+from .predict import apply_affine, dequantize_affine, fit_affine, quantize_affine, to_unit
 from .symbols import ByteReader, best_order, chunk, decode_symbols, encode_symbols, time_codes, time_residuals
 
 MAGIC = b"GVT1"
-VERSION = 1
+VERSION = 1                   # written for segments without maps (the oldest that holds them)
+ALIGNED = 2                   # segments with per-frame affine maps
+MAP_BITS = 11                 # bits of each of a map's 12 numbers
 HEAD = struct.Struct("<BHI")  # version, k, T
 MEMORY_BOUND = 256 << 20      # bytes of float32 frames one segment may hold while encoding
 CHUNK = 1 << 16               # columns of the frame matrix handled at once
@@ -64,13 +76,15 @@ class TemporalPlan:
     fits); ``components``: k per segment (0: every component whose rms is above ``keep`` times the
     coding noise of the mean image, so that k follows the codec's step); ``coef_step``: the
     coefficients' step in code units per sample, relative to that noise over sqrt(k) (the k
-    components' rounding errors add up in every frame)."""
+    components' rounding errors add up in every frame); ``align``: code each frame with its affine
+    motion taken out (block version 2)."""
 
     transform: str = "pca"
     segment: int = 0
     components: int = 0
     keep: float = 0.25
     coef_step: float = 2.0
+    align: bool = False
 
 
 def temporal_plan(table: dict | None) -> TemporalPlan | None:
@@ -78,7 +92,7 @@ def temporal_plan(table: dict | None) -> TemporalPlan | None:
     GvbError for an unknown transform or key, or a bad value."""
     if not table:
         return None
-    known = {"transform", "segment", "components", "keep", "coef_step"}
+    known = {"transform", "segment", "components", "keep", "coef_step", "align"}
     extra = sorted(set(table) - known)
     if extra:
         raise GvbError(f"temporal option {extra[0]!r} is unknown (known: {', '.join(sorted(known))})")
@@ -93,6 +107,8 @@ def temporal_plan(table: dict | None) -> TemporalPlan | None:
         v = getattr(plan, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e6:
             raise GvbError(f"temporal option {name} = {v!r} must be a number > 0")
+    if not isinstance(plan.align, bool):
+        raise GvbError(f"temporal option align = {plan.align!r} must be true or false")
     return plan
 
 
@@ -142,6 +158,35 @@ def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarr
         gram += (xc @ xc.T).astype(np.float64)
     lam, u = np.linalg.eigh(gram)
     return mean, np.maximum(lam[::-1], 0.0) * (x.shape[1] / sub.shape[1]), u[:, ::-1]
+
+
+def alignment_maps(x: np.ndarray, size: int) -> np.ndarray:
+    """(T, 12) quantized affine maps B_t (predict.quantize_affine, MAP_BITS bits) with x_t ~ B_t(r)
+    for frames x (T, D) codes, fitted by least squares on every other row and column; r the first
+    frame, then twice the mean of the frames aligned to the last r (a Procrustes mean). A map whose
+    quantized linear part is near singular is the identity."""
+    sub = subsampled(x, size).reshape(len(x), -1, 3)
+    identity = quantize_affine(np.eye(3, 4), MAP_BITS)
+    ref = sub[0].astype(np.float64)
+    for _ in range(3):
+        ref_u = to_unit(ref)
+        maps = np.array([quantize_affine(fit_affine(ref_u, to_unit(f.astype(np.float64))), MAP_BITS) for f in sub])
+        for m in maps:
+            if abs(np.linalg.det(dequantize_affine(m, MAP_BITS)[:, :3])) < 1e-2:
+                m[:] = identity
+        ref = aligned_frames(sub.reshape(len(x), -1), maps).reshape(sub.shape).mean(axis=0, dtype=np.float64)
+    return maps
+
+
+def aligned_frames(x: np.ndarray, maps: np.ndarray) -> np.ndarray:
+    """(T, D) float32 B_t^-1(x_t) of frames x (T, D) codes and their maps (T, 12) (alignment_maps)."""
+    out = np.empty(x.shape, np.float32)
+    for t, (f, q) in enumerate(zip(x, maps)):
+        a = dequantize_affine(q, MAP_BITS)
+        inv = np.linalg.inv(a[:, :3])
+        out[t] = apply_affine(np.concatenate([inv, -inv @ a[:, 3:]], axis=1),
+                              f.reshape(-1, 3).astype(np.float64)).ravel()
+    return out
 
 
 def basis_images(x: np.ndarray, mean: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -196,6 +241,7 @@ class Segment:
     mean: np.ndarray
     bases: np.ndarray
     coef: np.ndarray
+    maps: np.ndarray | None = None  # (T, 12) quantized affine maps of an aligned segment
 
     def __post_init__(self):
         self.bases = np.ascontiguousarray(self.bases, np.float32)
@@ -208,7 +254,11 @@ class Segment:
         flat = np.repeat(self.mean[None], len(coef), 0)
         if len(self.bases):
             flat += coef @ self.bases
-        return flat.reshape(len(coef), self.size, self.size, 3)
+        images = flat.reshape(len(coef), self.size, self.size, 3)
+        if self.maps is not None:
+            for i, q in enumerate(self.maps[first:first + BATCH]):
+                images[i] = apply_affine(dequantize_affine(q, MAP_BITS), images[i])
+        return images
 
     def frames(self, wanted: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
         """(t, codes (N, N, 3)) of the wanted frames of the segment (sorted), batch by batch."""
@@ -229,25 +279,33 @@ class Segment:
 _ANALYSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int) -> tuple:
-    """(frames (T, D) float32, mean, eigenvalues, eigenvectors) of frames first..stop-1; the
-    analysis from an earlier call's for the same codes_of and segment (freed with codes_of)."""
+def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int,
+                     align: bool = False) -> tuple:
+    """(frames (T, D) float32, maps (T, 12) or None, mean, eigenvalues, eigenvectors) of frames
+    first..stop-1 (aligned: the frames' maps and the analysis of the aligned frames); the analysis
+    from an earlier call's for the same codes_of and segment (freed with codes_of)."""
     x = frame_matrix(codes_of, range(first, stop))
     try:
         known = _ANALYSED.setdefault(codes_of, {})
     except TypeError:  # not weakly referable: no cache
         known = {}
-    if (first, stop) not in known:
-        known[(first, stop)] = principal_components(x, size)
-    return (x, *known[(first, stop)])
+    if (first, stop, align) not in known:
+        maps = alignment_maps(x, size) if align else None
+        known[(first, stop, align)] = (maps, *principal_components(x if maps is None else aligned_frames(x, maps), size))
+    return (x, *known[(first, stop, align)])
 
 
 def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, plan: TemporalPlan,
                    analysis: tuple | None = None) -> tuple[bytes, Segment]:
     """(the segment's block, its decoded Segment) for frames x (T, D) float32 codes; analysis:
-    their (mean, eigenvalues, eigenvectors) if known (principal_components)."""
+    their (maps or None, mean, eigenvalues, eigenvectors) if known (analysed_segment)."""
     t, d = x.shape
-    mean, lam, u = analysis or principal_components(x, size)
+    if analysis is None:
+        maps = alignment_maps(x, size) if plan.align else None
+        analysis = (maps, *principal_components(x if maps is None else aligned_frames(x, maps), size))
+    maps, mean, lam, u = analysis
+    if maps is not None:
+        x = aligned_frames(x, maps)
     mean_block, mean_hat = codec.encode(mean.reshape(size, size, 3), False, options)
     mean_hat = mean_hat.ravel()
     noise = max(float(np.sqrt(np.mean((mean_hat - mean) ** 2))), 1e-3)
@@ -265,11 +323,14 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
     coef = fit_coefficients(subsampled(x, size), subsampled(mean_hat[None], size)[0], subsampled(bases, size))
     ints, steps = quantize_coefficients(coef, bases, coef_step)
     orders = [best_order(ints[:, j], (0, 1, 2)) for j in range(len(bases))]
-    body = (HEAD.pack(VERSION, len(bases), t) + steps.astype("<f4").tobytes() + bytes(orders) + chunk(mean_block)
-            + b"".join(chunk(b) for b in blocks)
-            + b"".join(encode_symbols(time_residuals(ints[:, j], o)) for j, o in enumerate(orders)))
+    streams = [ints[:, j] for j in range(len(bases))]
+    map_orders = [] if maps is None else [best_order(maps[:, i], (0, 1, 2)) for i in range(12)]
+    body = (HEAD.pack(VERSION if maps is None else ALIGNED, len(bases), t) + steps.astype("<f4").tobytes()
+            + bytes(orders) + bytes(map_orders) + chunk(mean_block) + b"".join(chunk(b) for b in blocks)
+            + b"".join(encode_symbols(time_residuals(v, o)) for v, o in zip(streams, orders))
+            + b"".join(encode_symbols(time_residuals(maps[:, i], o)) for i, o in enumerate(map_orders)))
     coef = ints * steps.astype(np.float64)
-    return frame_block(MAGIC, body), Segment(size, mean_hat, bases, coef)
+    return frame_block(MAGIC, body), Segment(size, mean_hat, bases, coef, maps)
 
 
 def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, components: int,
@@ -281,14 +342,16 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
     try:
         r = ByteReader(body)
         version, k, t = HEAD.unpack(r.take(HEAD.size))
-        if version != VERSION:
-            raise GvbError(f"temporal segment: version {version} is not supported (expected {VERSION})", path)
+        if version not in (VERSION, ALIGNED):
+            raise GvbError(f"temporal segment: version {version} is not supported (expected {VERSION} or {ALIGNED})",
+                           path)
         if (k, t) != (components, frames):
             raise GvbError(f"temporal segment holds {k} components of {t} frames, the sideband says "
                            f"{components} of {frames} (damaged file)", path)
         steps = np.frombuffer(r.take(4 * k), "<f4").astype(np.float64)
         orders = list(r.take(k))
-        if any(o > 2 for o in orders) or not np.isfinite(steps).all():
+        map_orders = list(r.take(12)) if version == ALIGNED else []
+        if any(o > 2 for o in orders + map_orders) or not np.isfinite(steps).all():
             raise ValueError("bad coefficient steps or orders")
         mean = codec.decode_level(r.chunk(), size, False, level, path).ravel()
         bases = np.empty((k, mean.size), np.float32)
@@ -297,11 +360,14 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
         ints = np.empty((t, k), np.int64)
         for j, o in enumerate(orders):
             ints[:, j] = time_codes(decode_symbols(r, t), o)
+        maps = np.empty((t, 12), np.int64) if map_orders else None
+        for i, o in enumerate(map_orders):
+            maps[:, i] = time_codes(decode_symbols(r, t), o)
         if r.pos != len(body):
             raise ValueError("trailing bytes")
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
-    return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps)
+    return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps, maps)
 
 
 # ---------------------------------------------------------------- the sequence
@@ -335,7 +401,7 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     starts = segment_starts(n_frames, size, plan.segment)
     blocks, keys, ks = [], [], []
     for a, b in zip(starts, starts[1:] + [n_frames]):
-        x, *analysis = analysed_segment(codes_of, a, b, size)
+        x, *analysis = analysed_segment(codes_of, a, b, size, plan.align)
         block, seg = encode_segment(x, size, codec, options, plan, tuple(analysis))
         blocks += [block] + [b""] * (b - a - 1)
         keys += [True] + [False] * (b - a - 1)
