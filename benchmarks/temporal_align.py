@@ -1,105 +1,85 @@
 """Does affine alignment of each frame before the temporal transform (wavelet-pca) pay? Geometry-image
-domain, one segment (the whole sequence), the coder's own pieces (coding/temporal.py, coding/predict.py).
+domain, one segment (the whole sequence), the coder's own pieces (coding/temporal.py).
 
     python benchmarks/temporal_align.py                              # crane, pcow, horse-gallop at 129
     python benchmarks/temporal_align.py --size 257 --frames 64 --inputs ../shared/data/crane.npz
 
-Per input the frames x_t (codes (N, N, 3), as pack makes them) are taken as they are ("frame") or
-aligned: a least-squares affine map B_t (predict.fit_affine on the chart pixels, quantized to 12
-numbers of 11 bits as the P-frame maps are) with x_t ~ B_t(ref), and the transform codes
-y_t = B_t^-1(x_t); the decoder gives B_t(y^_t). ref is the first frame ("first") or the mean of the
-frames aligned to the first, refined twice ("mean", a Procrustes mean).
+Per input the frames x_t (codes (N, N, 3), as pack makes them) are coded as they are ("frame") or
+aligned ("align", TemporalPlan.align: the transform codes y_t = B_t^-1(x_t), B_t the quantized
+least-squares affine map of frame t to the segment's Procrustes mean, temporal.alignment_maps).
 
 1. Energy compaction: the rms error (code units, chart pixels, in the frames' own space x) of
    keeping the mean and k principal components, k = 1, 2, 4, 8, 16, 32 (no coding).
 2. Rate-distortion: temporal.encode_segment at wavelet steps STEPS (the preset's keep and
-   coef_step); bytes = the segment's block + (aligned) 12 x 11 bits a frame; image PSNR over the
-   chart pixels, peak 65535. Then the aligned variants' PSNR at the plain transform's bytes
-   (linear in log bytes between the measured steps). Results in benchmarks/results-temporal-align.txt.
+   coef_step); bytes = the segment's block (the maps in it); image PSNR over the chart pixels, peak
+   65535. Then "align"'s PSNR at "frame"'s bytes (linear in log bytes between the measured steps).
+   Results in benchmarks/results-temporal-align.txt.
+
+With --compare BPV,...: instead, on the mesh, `gvb compare INPUT -p wavelet-pca,wavelet-pca-align --bpv
+BPV,... --size N --eval-frames 4 --no-baselines` (wavelet-pca-align: the preset with align = true, written
+to --out) and one line per run: bpv, mean PSNR (dB), k.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
+from geovideo_bridge.cli import main as gvb
 from geovideo_bridge.coding import get_codec
-from geovideo_bridge.coding.predict import dequantize_affine, fit_affine, quantize_affine, to_unit
-from geovideo_bridge.coding.temporal import TemporalPlan, encode_segment, principal_components
+from geovideo_bridge.coding.predict import apply_affine, dequantize_affine
+from geovideo_bridge.coding.temporal import (MAP_BITS, TemporalPlan, aligned_frames, alignment_maps, encode_segment,
+                                             principal_components)
 from geovideo_bridge.gim.atlas import atlas_sampling_matrix, build_atlas, chart_mask
 from geovideo_bridge.gim.quantize import sequence_bbox
 from geovideo_bridge.pipeline.pack import prepare_input, sequence_codes
 from geovideo_bridge.repair import DEFAULT_TOLERANCE
 
-from common import SHARED, animations
+from common import SHARED, animations, existing
 
 INPUTS = ("crane.npz", "pcow.npz", "horse-gallop")
 KS = (1, 2, 4, 8, 16, 32)
 STEPS = (256.0, 64.0, 16.0, 4.0)
-MAP_BYTES = 12 * 11 / 8
-CENTRE = 32768.0
-
-
-def inverse(a: np.ndarray) -> np.ndarray:
-    """(3, 4) the inverse of the affine map a (3, 4) in unit coordinates."""
-    m = np.linalg.inv(a[:, :3])
-    return np.concatenate([m, -m @ a[:, 3:]], axis=1)
-
-
-def apply(a: np.ndarray, codes: np.ndarray) -> np.ndarray:
-    """(..., 3) codes of the map a (3, 4) applied to codes (..., 3) (float64)."""
-    return (to_unit(codes) @ a[:, :3].T + a[:, 3]) * CENTRE + CENTRE
-
-
-def aligned(x: np.ndarray, mask: np.ndarray, ref: str) -> tuple[np.ndarray, np.ndarray]:
-    """(y (T, N, N, 3) float32 aligned frames, maps (T, 3, 4) dequantized) of frames x (T, N, N, 3):
-    x_t = maps_t(y_t); maps fitted on every other chart pixel to the first frame, then (ref "mean")
-    twice to the mean of the aligned frames."""
-    sub = mask[::2, ::2]
-    target = x[0].astype(np.float64)
-    for _ in range(1 if ref == "first" else 3):
-        ref_u = to_unit(target[::2, ::2][sub])
-        maps = np.array([dequantize_affine(quantize_affine(fit_affine(ref_u, to_unit(f[::2, ::2][sub].astype(np.float64)))))
-                         for f in x])
-        y = np.stack([apply(inverse(a), f.astype(np.float64)) for a, f in zip(maps, x)]).astype(np.float32)
-        target = y.mean(axis=0, dtype=np.float64)
-    return y, maps
 
 
 def unaligned(images: np.ndarray, maps: np.ndarray | None) -> np.ndarray:
     """(T, N, N, 3) the frames' own space of images (T, N, N, 3) (maps None: as they are)."""
-    return images if maps is None else np.stack([apply(a, f) for a, f in zip(maps, images)])
+    if maps is None:
+        return images
+    return np.stack([apply_affine(dequantize_affine(q, MAP_BITS), f.astype(np.float64)) for q, f in zip(maps, images)])
 
 
 def rms(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a[:, mask] - b[:, mask]) ** 2)))
 
 
-def compaction(y: np.ndarray, maps, x: np.ndarray, mask: np.ndarray, size: int) -> list[float]:
-    """rms error (code units) in x's space of mean + k components of y, for k in KS."""
-    flat = y.reshape(len(y), -1)
+def compaction(x: np.ndarray, maps, mask: np.ndarray, size: int) -> list[float]:
+    """rms error (code units) in x's space of mean + k components of the (aligned) frames, for k in KS."""
+    flat = x.reshape(len(x), -1) if maps is None else aligned_frames(x.reshape(len(x), -1), maps)
     mean, _, u = principal_components(flat, size)
     centred = flat.astype(np.float64) - mean
     out = []
     for k in KS:
-        k = min(k, len(y) - 1)
+        k = min(k, len(x) - 1)
         basis = np.linalg.qr(centred.T @ u[:, :k])[0]       # (D, k) orthonormal
         approx = (mean + (centred @ basis) @ basis.T).reshape(x.shape)
         out.append(rms(unaligned(approx, maps), x, mask))
     return out
 
 
-def coded(y: np.ndarray, maps, x: np.ndarray, mask: np.ndarray, size: int, step: float) -> tuple[float, float, int, float]:
+def coded(x: np.ndarray, align: bool, mask: np.ndarray, size: int, step: float) -> tuple[float, float, int, float]:
     """(bytes, PSNR dB, k, CPU seconds) of the temporal transform at a wavelet step."""
     t0 = time.process_time()
-    block, seg = encode_segment(y.reshape(len(y), -1), size, get_codec("wavelet"), {"step": step}, TemporalPlan())
-    recon = np.concatenate([seg.batch(f) for f in range(0, len(y), 16)])
+    block, seg = encode_segment(x.reshape(len(x), -1), size, get_codec("wavelet"), {"step": step},
+                                TemporalPlan(align=align))
+    recon = np.concatenate([seg.batch(f) for f in range(0, len(x), 16)])
     seconds = time.process_time() - t0
-    nbytes = len(block) + (0 if maps is None else MAP_BYTES * len(y))
-    return nbytes, 20 * math.log10(65535 / rms(unaligned(recon, maps), x, mask)), len(seg.bases), seconds
+    return len(block), 20 * math.log10(65535 / rms(recon, x, mask)), len(seg.bases), seconds
 
 
 def at_bytes(curve: list[tuple[float, float]], nbytes: float) -> float | None:
@@ -110,12 +90,38 @@ def at_bytes(curve: list[tuple[float, float]], nbytes: float) -> float | None:
     return float(np.interp(math.log(nbytes), np.log(b), p))
 
 
+def mesh_compare(inputs: list[str], size: int, bpvs: str, out: Path) -> int:
+    """gvb compare of wavelet-pca and its align = true copy on each input; a line per run."""
+    out.mkdir(parents=True, exist_ok=True)
+    preset = out / "wavelet-pca-align.toml"
+    preset.write_text((Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-pca.toml")
+                      .read_text().replace("[temporal]\n", "[temporal]\nalign = true\n"))
+    status = 0
+    for path in existing(inputs):
+        name = Path(path).stem
+        command = ["compare", path, "-p", f"wavelet-pca,{preset}", "--bpv", bpvs, "--size", str(size),
+                   "--eval-frames", "4", "--no-baselines", "-o", str(out / name), "--force", "-q"]
+        print("gvb " + " ".join(command), flush=True)
+        status |= gvb(command)
+        doc = json.loads((out / name / "results.json").read_text())
+        for r in sorted(doc["runs"], key=lambda r: (r["family"], r["bpv"] or 0)):
+            if r["status"] == "ok":
+                print(f"  {r['family']:20s} {r['bpv']:6.3f} bpv {r['psnr_mean']:6.2f} dB "
+                      f"(worst {r['psnr_worst']:6.2f}) k={r['params'].get('k')} encode {r.get('encode_s') or 0:.0f} s")
+        print(flush=True)
+    return status
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--inputs", nargs="*", default=[str(SHARED / n) for n in INPUTS])
     ap.add_argument("--size", type=int, default=129)
     ap.add_argument("--frames", type=int, default=0, help="the first this many frames (0: all)")
+    ap.add_argument("--compare", help="BPV,...: gvb compare on the mesh instead (see above)")
+    ap.add_argument("--out", type=Path, default=Path("temporal-align-results"), help="folder for --compare")
     args = ap.parse_args()
+    if args.compare:
+        return mesh_compare(args.inputs, args.size, args.compare, args.out)
     for name, anim in animations(args.inputs):
         prep = prepare_input(anim, DEFAULT_TOLERANCE, lambda m: None)
         atlas = build_atlas(prep.anim, prep.parts.labels, args.size)
@@ -129,16 +135,16 @@ def main() -> int:
               f"{len(atlas.charts)} charts", flush=True)
         print(f"  {'variant':8s} rms error (code units) of mean + k components, k = " + " ".join(f"{k:>7d}" for k in KS))
         curves = {}
-        for variant in ("frame", "first", "mean"):
-            y, maps = (x, None) if variant == "frame" else aligned(x, mask, variant)
-            print(f"  {variant:8s} {'':52s}" + " ".join(f"{e:7.1f}" for e in compaction(y, maps, x, mask, args.size)),
+        for variant in ("frame", "align"):
+            maps = alignment_maps(x.reshape(len(x), -1), args.size) if variant == "align" else None
+            print(f"  {variant:8s} {'':52s}" + " ".join(f"{e:7.1f}" for e in compaction(x, maps, mask, args.size)),
                   flush=True)
-            curves[variant] = [coded(y, maps, x, mask, args.size, s) for s in STEPS]
+            curves[variant] = [coded(x, variant == "align", mask, args.size, s) for s in STEPS]
         for variant, runs in curves.items():
             print(f"  {variant:8s} coded: " + "; ".join(f"step {s:g}: {b / 1024:.1f} KiB = {8 * b / vertices:.3f} bpv "
                                                    f"{p:.2f} dB k={k} ({c:.0f} s)"
                                                    for s, (b, p, k, c) in zip(STEPS, runs)))
-        for variant in ("first", "mean"):
+        for variant in ("align",):
             line = []
             for b, p, _, _ in curves["frame"]:
                 q = at_bytes([(r[0], r[1]) for r in curves[variant]], b)
