@@ -6,7 +6,8 @@ domain, one segment (the whole sequence), the coder's own pieces (coding/tempora
 
 Per input the frames x_t (codes (N, N, 3), as pack makes them) are coded as they are ("frame") or
 aligned ("align", TemporalPlan.align: the transform codes y_t = B_t^-1(x_t), B_t the quantized
-least-squares affine map of frame t to the segment's Procrustes mean, temporal.alignment_maps).
+least-squares affine map of frame t to the segment's Procrustes mean, temporal.alignment_maps), or
+aligned by a rotation and translation only ("rigid": least squares, Kabsch; the same 12 numbers).
 
 1. Energy compaction: the rms error (code units, chart pixels, in the frames' own space x) of
    keeping the mean and k principal components, k = 1, 2, 4, 8, 16, 32 (no coding).
@@ -32,9 +33,9 @@ import numpy as np
 
 from geovideo_bridge.cli import main as gvb
 from geovideo_bridge.coding import get_codec
-from geovideo_bridge.coding.predict import apply_affine, dequantize_affine
-from geovideo_bridge.coding.temporal import (MAP_BITS, TemporalPlan, aligned_frames, alignment_maps, encode_segment,
-                                             principal_components)
+from geovideo_bridge.coding.predict import apply_affine, dequantize_affine, fit_affine
+from geovideo_bridge.coding.temporal import MAP_BITS, TemporalPlan, aligned_frames, alignment_maps, encode_segment
+from geovideo_bridge.coding.temporal import principal_components
 from geovideo_bridge.gim.atlas import atlas_sampling_matrix, build_atlas, chart_mask
 from geovideo_bridge.gim.quantize import sequence_bbox
 from geovideo_bridge.pipeline.pack import prepare_input, sequence_codes
@@ -45,6 +46,14 @@ from common import SHARED, animations, existing
 INPUTS = ("crane.npz", "pcow.npz", "horse-gallop")
 KS = (1, 2, 4, 8, 16, 32)
 STEPS = (256.0, 64.0, 16.0, 4.0)
+
+
+def rigid(ref: np.ndarray, cur: np.ndarray) -> np.ndarray:
+    """(3, 4) the least-squares rotation and translation with cur ~ R ref + t (M, 3) (Kabsch)."""
+    rc, cc = ref.mean(axis=0), cur.mean(axis=0)
+    u, _, vt = np.linalg.svd((cur - cc).T @ (ref - rc))
+    r = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return np.concatenate([r, (cc - r @ rc)[:, None]], axis=1)
 
 
 def unaligned(images: np.ndarray, maps: np.ndarray | None) -> np.ndarray:
@@ -72,11 +81,13 @@ def compaction(x: np.ndarray, maps, mask: np.ndarray, size: int) -> list[float]:
     return out
 
 
-def coded(x: np.ndarray, align: bool, mask: np.ndarray, size: int, step: float) -> tuple[float, float, int, float]:
-    """(bytes, PSNR dB, k, CPU seconds) of the temporal transform at a wavelet step."""
+def coded(x: np.ndarray, maps, mask: np.ndarray, size: int, step: float) -> tuple[float, float, int, float]:
+    """(bytes, PSNR dB, k, CPU seconds) of the temporal transform at a wavelet step, with the maps
+    (T, 12) or none."""
     t0 = time.process_time()
-    block, seg = encode_segment(x.reshape(len(x), -1), size, get_codec("wavelet"), {"step": step},
-                                TemporalPlan(align=align))
+    flat = x.reshape(len(x), -1)
+    analysis = (maps, *principal_components(flat if maps is None else aligned_frames(flat, maps), size))
+    block, seg = encode_segment(flat, size, get_codec("wavelet"), {"step": step}, TemporalPlan(), analysis)
     recon = np.concatenate([seg.batch(f) for f in range(0, len(x), 16)])
     seconds = time.process_time() - t0
     return len(block), 20 * math.log10(65535 / rms(recon, x, mask)), len(seg.bases), seconds
@@ -135,16 +146,17 @@ def main() -> int:
               f"{len(atlas.charts)} charts", flush=True)
         print(f"  {'variant':8s} rms error (code units) of mean + k components, k = " + " ".join(f"{k:>7d}" for k in KS))
         curves = {}
-        for variant in ("frame", "align"):
-            maps = alignment_maps(x.reshape(len(x), -1), args.size) if variant == "align" else None
+        for variant in ("frame", "align", "rigid"):
+            maps = None if variant == "frame" else alignment_maps(x.reshape(len(x), -1), args.size,
+                                                                  rigid if variant == "rigid" else fit_affine)
             print(f"  {variant:8s} {'':52s}" + " ".join(f"{e:7.1f}" for e in compaction(x, maps, mask, args.size)),
                   flush=True)
-            curves[variant] = [coded(x, variant == "align", mask, args.size, s) for s in STEPS]
+            curves[variant] = [coded(x, maps, mask, args.size, s) for s in STEPS]
         for variant, runs in curves.items():
             print(f"  {variant:8s} coded: " + "; ".join(f"step {s:g}: {b / 1024:.1f} KiB = {8 * b / vertices:.3f} bpv "
                                                    f"{p:.2f} dB k={k} ({c:.0f} s)"
                                                    for s, (b, p, k, c) in zip(STEPS, runs)))
-        for variant in ("align",):
+        for variant in ("align", "rigid"):
             line = []
             for b, p, _, _ in curves["frame"]:
                 q = at_bytes([(r[0], r[1]) for r in curves[variant]], b)

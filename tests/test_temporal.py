@@ -232,16 +232,27 @@ def test_an_aligned_segment_decodes_as_the_encoder_reconstructs_it():
     assert errors[True] < 0.2 * errors[False], errors
 
 
+def _align_preset(folder, align: str) -> str:
+    path = folder / f"pca-align-{align.strip(chr(34))}.toml"
+    path.write_text(f'codec = "wavelet"\nlossless = false\n[temporal]\ntransform = "pca"\nalign = {align}\n'
+                    '[wavelet]\nstep = 8.0\n')
+    return str(path)
+
+
 def test_an_aligned_file_range_decodes_as_a_full_decode(sheet, packed, tmp_path):
+    """align = true: a range decode equals a full decode; "auto" keeps the smaller block of each
+    segment (here no larger than either way's file)."""
     ref, _ = packed
-    preset = tmp_path / "pca-align.toml"
-    preset.write_text('codec = "wavelet"\nlossless = false\n[temporal]\ntransform = "pca"\nalign = true\n'
-                      '[wavelet]\nstep = 8.0\n')
-    out = pack(_turning(sheet), tmp_path / "a.mkv", preset=str(preset), size=SIZE, chart=ref.atlas,
-               overrides={"segment": 12})
-    full = unpack(out.path, keep_images=True)
-    part = unpack(out.path, frames="5:15:3", keep_images=True)
+    sizes = {}
+    for align in ("false", "true", '"auto"'):
+        out = pack(_turning(sheet), tmp_path / f"{align}.mkv", preset=_align_preset(tmp_path, align), size=SIZE,
+                   chart=ref.atlas, overrides={"segment": 12})
+        sizes[align] = out.path.stat().st_size
+    assert sizes['"auto"'] <= min(sizes["false"], sizes["true"]) and sizes["false"] != sizes["true"]
+    full = unpack(tmp_path / "true.mkv", keep_images=True)
+    part = unpack(tmp_path / "true.mkv", frames="5:15:3", keep_images=True)
     assert np.array_equal(part.images, full.images[5:15:3])
-    assert unpack(out.path, level=1, frames="13").positions.shape[1] < full.positions.shape[1]
+    assert unpack(tmp_path / "true.mkv", level=1, frames="13").positions.shape[1] < full.positions.shape[1]
     with pytest.raises(GvbError, match="align"):
         temporal_plan({"transform": "pca", "align": 1})
+    assert temporal_plan({"transform": "pca", "align": "auto"}).align == "auto"

@@ -77,14 +77,15 @@ class TemporalPlan:
     coding noise of the mean image, so that k follows the codec's step); ``coef_step``: the
     coefficients' step in code units per sample, relative to that noise over sqrt(k) (the k
     components' rounding errors add up in every frame); ``align``: code each frame with its affine
-    motion taken out (block version 2)."""
+    motion taken out (block version 2); "auto": code each segment both ways and keep the smaller
+    block (twice the coding work)."""
 
     transform: str = "pca"
     segment: int = 0
     components: int = 0
     keep: float = 0.25
     coef_step: float = 2.0
-    align: bool = False
+    align: bool | str = False
 
 
 def temporal_plan(table: dict | None) -> TemporalPlan | None:
@@ -107,8 +108,8 @@ def temporal_plan(table: dict | None) -> TemporalPlan | None:
         v = getattr(plan, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e6:
             raise GvbError(f"temporal option {name} = {v!r} must be a number > 0")
-    if not isinstance(plan.align, bool):
-        raise GvbError(f"temporal option align = {plan.align!r} must be true or false")
+    if not (isinstance(plan.align, bool) or plan.align == "auto"):
+        raise GvbError(f"temporal option align = {plan.align!r} must be true, false or \"auto\"")
     return plan
 
 
@@ -160,17 +161,17 @@ def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarr
     return mean, np.maximum(lam[::-1], 0.0) * (x.shape[1] / sub.shape[1]), u[:, ::-1]
 
 
-def alignment_maps(x: np.ndarray, size: int) -> np.ndarray:
+def alignment_maps(x: np.ndarray, size: int, fit: Callable = fit_affine) -> np.ndarray:
     """(T, 12) quantized affine maps B_t (predict.quantize_affine, MAP_BITS bits) with x_t ~ B_t(r)
-    for frames x (T, D) codes, fitted by least squares on every other row and column; r the first
-    frame, then twice the mean of the frames aligned to the last r (a Procrustes mean). A map whose
-    quantized linear part is near singular is the identity."""
+    for frames x (T, D) codes, fitted by least squares (fit(ref, cur) -> (3, 4) in unit coordinates)
+    on every other row and column; r the first frame, then twice the mean of the frames aligned to
+    the last r (a Procrustes mean). A map whose quantized linear part is near singular is the identity."""
     sub = subsampled(x, size).reshape(len(x), -1, 3)
     identity = quantize_affine(np.eye(3, 4), MAP_BITS)
     ref = sub[0].astype(np.float64)
     for _ in range(3):
         ref_u = to_unit(ref)
-        maps = np.array([quantize_affine(fit_affine(ref_u, to_unit(f.astype(np.float64))), MAP_BITS) for f in sub])
+        maps = np.array([quantize_affine(fit(ref_u, to_unit(f.astype(np.float64))), MAP_BITS) for f in sub])
         for m in maps:
             if abs(np.linalg.det(dequantize_affine(m, MAP_BITS)[:, :3])) < 1e-2:
                 m[:] = identity
@@ -301,7 +302,7 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
     their (maps or None, mean, eigenvalues, eigenvectors) if known (analysed_segment)."""
     t, d = x.shape
     if analysis is None:
-        maps = alignment_maps(x, size) if plan.align else None
+        maps = alignment_maps(x, size) if plan.align is True else None
         analysis = (maps, *principal_components(x if maps is None else aligned_frames(x, maps), size))
     maps, mean, lam, u = analysis
     if maps is not None:
@@ -401,8 +402,10 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     starts = segment_starts(n_frames, size, plan.segment)
     blocks, keys, ks = [], [], []
     for a, b in zip(starts, starts[1:] + [n_frames]):
-        x, *analysis = analysed_segment(codes_of, a, b, size, plan.align)
-        block, seg = encode_segment(x, size, codec, options, plan, tuple(analysis))
+        ways = (False, True) if plan.align == "auto" else (plan.align,)
+        block, seg = min((encode_segment(x, size, codec, options, plan, tuple(analysis))
+                          for x, *analysis in (analysed_segment(codes_of, a, b, size, w) for w in ways)),
+                         key=lambda coded: len(coded[0]))
         blocks += [block] + [b""] * (b - a - 1)
         keys += [True] + [False] * (b - a - 1)
         ks.append(len(seg.bases))
