@@ -1,7 +1,8 @@
 """The temporal transform (coding/temporal.py, preset wavelet-pca): principal components over time
 of the geometry images. A range decode equals the same frames of a full decode, seams are closed,
 a segment boundary leaves no jump in the error, --bpv lands within 5 %, lossless is refused in one
-line, damaged segments and sidebands are refused."""
+line, damaged segments and sidebands are refused; aligned segments (align) decode bit for bit as the
+encoder reconstructs them, and "auto" keeps the smaller way."""
 
 from __future__ import annotations
 

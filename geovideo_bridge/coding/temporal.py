@@ -20,9 +20,9 @@ mean of the segment (the first frame, then twice the mean of the frames aligned 
 then decodes as B_t(y^_t) (benchmarks/results-temporal-align.txt).
 
 Frame t of a segment decodes as m^ + sum_j c^_tj b^_j (float64, in fixed batches of frames, the
-same operations in the encoder's reconstruction; aligned, predict.apply_affine of its map on that). Memory is bounded by one segment: its frames while
-encoding (float32, at most MEMORY_BOUND bytes unless ``segment`` asks for longer segments), its
-bases while decoding.
+same operations in the encoder's reconstruction; aligned, predict.apply_affine of its map on that).
+Memory is bounded by one segment: its frames while encoding (float32, at most MEMORY_BOUND bytes
+unless ``segment`` asks for longer segments), its bases while decoding.
 
 Segment block (the block of the segment's first frame; the other frames' blocks are empty),
 little-endian, framed by coding/framing.py (magic b"GVT1", CRC-32):
@@ -324,11 +324,10 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
     coef = fit_coefficients(subsampled(x, size), subsampled(mean_hat[None], size)[0], subsampled(bases, size))
     ints, steps = quantize_coefficients(coef, bases, coef_step)
     orders = [best_order(ints[:, j], (0, 1, 2)) for j in range(len(bases))]
-    streams = [ints[:, j] for j in range(len(bases))]
     map_orders = [] if maps is None else [best_order(maps[:, i], (0, 1, 2)) for i in range(12)]
     body = (HEAD.pack(VERSION if maps is None else ALIGNED, len(bases), t) + steps.astype("<f4").tobytes()
             + bytes(orders) + bytes(map_orders) + chunk(mean_block) + b"".join(chunk(b) for b in blocks)
-            + b"".join(encode_symbols(time_residuals(v, o)) for v, o in zip(streams, orders))
+            + b"".join(encode_symbols(time_residuals(ints[:, j], o)) for j, o in enumerate(orders))
             + b"".join(encode_symbols(time_residuals(maps[:, i], o)) for i, o in enumerate(map_orders)))
     coef = ints * steps.astype(np.float64)
     return frame_block(MAGIC, body), Segment(size, mean_hat, bases, coef, maps)
