@@ -16,9 +16,9 @@ aligned by a rotation and translation only ("rigid": least squares, Kabsch; the 
    65535. Then "align"'s PSNR at "frame"'s bytes (linear in log bytes between the measured steps).
    Results in benchmarks/results-temporal-align.txt.
 
-With --compare BPV,...: instead, on the mesh, `gvb compare INPUT -p wavelet-pca,wavelet-pca-align --bpv
-BPV,... --size N --eval-frames 4 --no-baselines` (wavelet-pca-align: the preset with align = true, written
-to --out) and one line per run: bpv, mean PSNR (dB), k.
+With --compare BPV,...: instead, on the mesh, `gvb compare INPUT -p wavelet-pca,wavelet-pca-align,
+wavelet-pca-auto --bpv BPV,... --size N --eval-frames 4 --no-baselines` (the preset with align = true and
+"auto", written to --out) and one line per run: bpv, mean and worst PSNR (dB), k, encode seconds.
 """
 
 from __future__ import annotations
@@ -102,15 +102,17 @@ def at_bytes(curve: list[tuple[float, float]], nbytes: float) -> float | None:
 
 
 def mesh_compare(inputs: list[str], size: int, bpvs: str, out: Path) -> int:
-    """gvb compare of wavelet-pca and its align = true copy on each input; a line per run."""
+    """gvb compare of wavelet-pca and its align = true and "auto" copies on each input; a line per run."""
     out.mkdir(parents=True, exist_ok=True)
-    preset = out / "wavelet-pca-align.toml"
-    preset.write_text((Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-pca.toml")
-                      .read_text().replace("[temporal]\n", "[temporal]\nalign = true\n"))
+    text = (Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-pca.toml").read_text()
+    presets = []
+    for name, value in (("align", "true"), ("auto", '"auto"')):
+        presets.append(out / f"wavelet-pca-{name}.toml")
+        presets[-1].write_text(text.replace("[temporal]\n", f"[temporal]\nalign = {value}\n"))
     status = 0
     for path in existing(inputs):
         name = Path(path).stem
-        command = ["compare", path, "-p", f"wavelet-pca,{preset}", "--bpv", bpvs, "--size", str(size),
+        command = ["compare", path, "-p", ",".join(["wavelet-pca", *map(str, presets)]), "--bpv", bpvs, "--size", str(size),
                    "--eval-frames", "4", "--no-baselines", "-o", str(out / name), "--force", "-q"]
         print("gvb " + " ".join(command), flush=True)
         status |= gvb(command)
