@@ -15,11 +15,13 @@ from geovideo_bridge.errors import GvbError
 
 
 @pytest.fixture
-def needs_fork():
-    """Skip unless fork_map forks now: Linux, 2 cores and no other thread alive (a thread an earlier
-    test left running turns forking off, so this is judged when the test runs, not at collection)."""
+def needs_fork(monkeypatch):
+    """Skip unless fork_map can fork here (Linux, 2 cores). An idle thread an earlier test left
+    (Dask's offload thread after test_batch) would turn forking off: these tests' items take no
+    lock, so they fork with it alive."""
+    monkeypatch.setattr(forked.threading, "active_count", lambda: 1)
     if not forked.can_fork():
-        pytest.skip("forking needs Linux, 2 cores and one thread")
+        pytest.skip("forking needs Linux and 2 cores")
 
 
 def test_results_in_order_and_shared_memory():
@@ -87,3 +89,4 @@ def test_forked_gops_code_the_same_blocks_as_threads(monkeypatch):
     forked_run = coded()
     monkeypatch.setattr(forked, "ENABLED", False)
     assert forked_run == coded()
+
