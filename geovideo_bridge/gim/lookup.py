@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from .quantize import dequantize_terms
+from .seams import seam_rows_of
 
 
 def sample_vertices(groups, pixels: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int, codes_of: np.ndarray,
@@ -40,14 +41,7 @@ def sample_vertices(groups, pixels: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     scratch = np.empty(3 * m, dtype=np.intp)
     samples_at: dict[int, np.ndarray] = {}                                   # image pixels -> (3 M,) sample of vertex k, channel c
     if groups:
-        members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
-        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
-        count = np.bincount(label, minlength=len(groups))
-        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
-        group_of[members] = label  # a pixel in several groups takes the last, as closed_vertices does
-        where = group_of[pixels]
-        seam_rows = np.flatnonzero(where >= 0)
-        seam_group = where[seam_rows]
+        members, label, count, seam_rows, seam_group = seam_rows_of(groups, pixels)
 
     def vertices(planes: np.ndarray) -> np.ndarray:
         n_pixels = planes.shape[-1]

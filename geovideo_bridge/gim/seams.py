@@ -106,14 +106,7 @@ def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi,
     base, inv = dequantize_terms(lo, hi, bits)
     m = len(pixels)
     if groups:
-        members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
-        label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
-        count = np.bincount(label, minlength=len(groups))
-        group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
-        group_of[members] = label  # a pixel in several groups takes the last, as seam_closer's assignment does
-        where = group_of[pixels]
-        seam_rows = np.flatnonzero(where >= 0)
-        seam_group = where[seam_rows]
+        members, label, count, seam_rows, seam_group = seam_rows_of(groups, pixels)
         wanted = np.concatenate([pixels, members])
     else:
         wanted = pixels
@@ -130,6 +123,21 @@ def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi,
         return planes[:, :m].T
 
     return vertices
+
+
+def seam_rows_of(groups: Sequence[Sequence[int]], pixels: np.ndarray):
+    """Where a mesh's pixels meet the seam groups: (members (K,) flat pixel ids of every group in
+    order, label (K,) each member's group, count (G,) members per group, seam_rows (S,) the rows of
+    ``pixels`` (M,) that lie in a group, seam_group (S,) which group). A pixel in several groups takes
+    the last, as seam_closer's assignment does."""
+    members = np.concatenate([np.asarray(g, dtype=np.intp) for g in groups])
+    label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    count = np.bincount(label, minlength=len(groups))
+    group_of = np.full(int(max(members.max(), pixels.max())) + 1, -1, dtype=np.intp)
+    group_of[members] = label
+    where = group_of[pixels]
+    seam_rows = np.flatnonzero(where >= 0)
+    return members, label, count, seam_rows, where[seam_rows]
 
 
 def gather_planes(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
