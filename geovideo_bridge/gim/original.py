@@ -406,11 +406,12 @@ def vertex_reader(orig: Original, size: int, level: int = 0, lossless: bool = Tr
     point = point.ravel()
     faces = point[np.asarray(orig.faces, dtype=np.int64)[ok]]
     rows, cols, vals, pixels = [], [], [], []
+    first = 0  # rows so far
     with np.errstate(divide="ignore", invalid="ignore"):  # a triangle of no area sees no pixel
         for tri, pix, bary in triangle_pixels(orig.corners[ok] / step, n):
             inside = np.flatnonzero(bary.min(axis=1) >= -1e-9)
-            first = sum(len(x) for x in pixels)
             rows.append(np.repeat(np.arange(first, first + len(inside)), 3))
+            first += len(inside)
             cols.append(faces[tri[inside]].ravel())
             vals.append(bary[inside].ravel())
             pixels.append(pix[inside])
