@@ -23,7 +23,7 @@ def choose_size(n_vertices: int, n_parts: int = 1) -> tuple[int, str]:
     size = next((s for s in SIZES if s * s >= need), SIZES[-1])
     why = f"{size}x{size} for {n_vertices} welded vertices (about {SAMPLES_PER_VERTEX:g} samples each"
     if PART_SAMPLES * n_parts > SAMPLES_PER_VERTEX * n_vertices:
-        why = f"{size}x{size} for {n_parts} parts (at least 33x33 samples each"
+        why = f"{size}x{size} for {n_parts} part{'s' if n_parts != 1 else ''} (at least 33x33 samples each"
     if size * size < need:
         why += f"; {size} is the largest chosen"
     return size, why + ")"
