@@ -9,6 +9,11 @@ pickled when it is done.
     fork_map(fn, items, progress=None) -> [fn(item) for item in items]
     thread_map(fn, items, progress=None) -> the same on two threads (what fork_map falls back to)
     shared_zeros(shape, dtype) -> an array that a forked child's writes reach
+    fork_ahead(fill, count, shape, dtype) -> Ahead (arrays fill(k, out) for k = 0, 1, ... in order,
+        made ahead by a forked child in shared memory as the caller uses them), or None
+
+unpack's frame decode (coding/sequence.py) uses fork_ahead: the child entropy-decodes and
+synthesizes the next frames' blocks while this process predicts, closes and writes the earlier ones.
 
 Forking needs Linux, two usable cores and no other thread in this process (a lock held by another
 thread at the fork would stay held in the child); elsewhere ``fork_map`` runs ``fn`` on
@@ -23,11 +28,13 @@ from __future__ import annotations
 import mmap
 import os
 import pickle
+import select
 import signal
+import struct
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Sequence, TypeVar
+from typing import Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
 
@@ -153,15 +160,155 @@ def _fork_lock():
     return multiprocessing.get_context("fork").Lock()
 
 
-def _taken(counter: np.ndarray, lock, n: int):
-    """The indices this process takes, one at a time, from the shared counter."""
-    while True:
+AHEAD_SLOTS = 6  # items the child may hold ready in shared memory (and this process ahead of its own)
+_DONE = struct.Struct("<qq")  # the child's message: item k is in slot s
+
+
+def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple[int, ...], dtype,
+               slots: int = AHEAD_SLOTS) -> "Ahead | None":
+    """Items 0..count-1 made ahead, in order: item k is ``fill(k, out)`` writing an array ``out``
+    (shape, dtype), here or in a child forked now (it shares everything made before the call).
+
+    The child takes the next item that no one took and writes it into one of ``slots`` arrays in
+    shared memory; this process takes an item itself when the one it needs next is neither taken
+    nor ready (so it waits only while the child finishes the item it needs). Returns an Ahead
+    (iterate it, then close it; each array is valid until the next one is asked for), or None
+    where forking is not possible (can_fork) or count < 2. An error in the child, or its death,
+    leaves its items to this process, which meets the error at that item (fill raises here).
+    """
+    if count < 2 or not can_fork():
+        return None
+    import multiprocessing
+
+    ring = shared_zeros((slots,) + tuple(shape), dtype)
+    counter = shared_zeros((1,), np.int64)  # the next item no one took
+    lock = _fork_lock()
+    free = multiprocessing.get_context("fork").Semaphore(slots)
+    read, write = os.pipe()
+    parent = os.getpid()
+    pid = os.fork()
+    if pid == 0:  # the child: fill the next items into the ring, say which slot; leave without clean-up
+        status = 1
+        try:
+            os.close(read)
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, signal.SIG_DFL)
+            for m, k in enumerate(_taken(counter, lock, count)):
+                while not free.acquire(timeout=1.0):
+                    if os.getppid() != parent:  # the parent is gone
+                        return
+                fill(k, ring[m % slots])
+                os.write(write, _DONE.pack(k, m % slots))
+            status = 0
+        except BaseException:  # noqa: BLE001 - this process meets the error again at that item
+            pass
+        finally:
+            os._exit(status)
+    os.close(write)
+    return Ahead(fill, count, shape, dtype, ring, counter, lock, free, read, pid)
+
+
+class Ahead:
+    """The parent's side of fork_ahead: iterating gives item 0, 1, ... (arrays valid until the
+    next is asked for); close() (also when collected) stops and reaps the child."""
+
+    def __init__(self, fill, count, shape, dtype, ring, counter, lock, free, read, pid):
+        self._child = {"pid": pid, "read": read}  # shared with the items' generator (no cycle: __del__ runs)
+        self._items = _ahead_items(fill, count, tuple(shape), dtype, ring, counter, lock, free, self._child)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return self
+
+    def __next__(self) -> np.ndarray:
+        return next(self._items)
+
+    def close(self) -> None:
+        """Stop the child (if still running) and reap it; the items not yet given are dropped."""
+        self._items.close()
+        pid, read = self._child["pid"], self._child["read"]
+        self._child["pid"] = self._child["read"] = None
+        if pid is not None and self._child.get("done"):
+            os.waitpid(pid, 0)  # every item was given: the child leaves by itself
+        elif pid is not None:
+            _stop(pid)
+        if read is not None:
+            os.close(read)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - at interpreter exit
+            pass
+
+
+def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) -> Iterator[np.ndarray]:
+    """Ahead's items (see fork_ahead)."""
+    ready: dict[int, int] = {}         # item -> the child's slot
+    mine: dict[int, np.ndarray] = {}   # items this process made ahead
+    spare: list[np.ndarray] = []
+    pending, alive = b"", True
+    read = child["read"]
+    os.set_blocking(read, False)
+
+    def take(k: int | None) -> int | None:
+        """Take item k if no one did (None: the next one no one took); the item taken, or None."""
         with lock:
-            k = int(counter[0])
-            counter[0] = k + 1
-        if k >= n:
-            return
-        yield k
+            j = int(counter[0])
+            if j >= count or (k is not None and j != k):
+                return None
+            counter[0] = j + 1
+        return j
+
+    def local(k: int) -> np.ndarray:
+        out = spare.pop() if spare else np.empty(shape, dtype)
+        fill(k, out)
+        return out
+
+    def receive(block: bool) -> bool:
+        """Read the child's messages (waiting for one if block); False once it has exited."""
+        nonlocal pending
+        if block:
+            select.select([read], [], [])
+        try:
+            data = os.read(read, 4096)
+        except BlockingIOError:
+            return True
+        if not data:
+            return False
+        pending += data
+        whole = len(pending) - len(pending) % _DONE.size
+        for at in range(0, whole, _DONE.size):
+            k, s = _DONE.unpack_from(pending, at)
+            ready[k] = s
+        pending = pending[whole:]
+        return True
+
+    for k in range(count):
+        while True:
+            if k in mine:
+                out, slot = mine.pop(k), None
+                break
+            if k in ready:
+                slot = ready.pop(k)
+                out = ring[slot]
+                break
+            if not alive or take(k) is not None:  # the child is gone, or no one took k
+                out, slot = local(k), None
+                break
+            alive = receive(False)
+            if k in ready or not alive:
+                continue
+            j = take(None) if len(mine) < len(ring) else None  # work ahead while the child makes k
+            if j is not None:
+                mine[j] = local(j)
+            else:
+                alive = receive(True)
+        child["done"] = k == count - 1
+        yield out
+        if slot is None:
+            spare.append(out)
+        else:
+            free.release()
 
 
 def _stop(pid: int) -> None:
@@ -171,3 +318,14 @@ def _stop(pid: int) -> None:
         os.waitpid(pid, 0)
     except (ProcessLookupError, ChildProcessError):
         pass
+
+
+def _taken(counter: np.ndarray, lock, n: int):
+    """The indices this process takes, one at a time, from the shared counter."""
+    while True:
+        with lock:
+            k = int(counter[0])
+            counter[0] = k + 1
+        if k >= n:
+            return
+        yield k

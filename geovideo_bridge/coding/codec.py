@@ -85,6 +85,13 @@ class FrameCodec(Codec):
         step = 1 << level
         return self.decode(data, size, is_residual, path)[::step, ::step]
 
+    def decode_into(self, data: bytes, size: int, is_residual: bool, level: int, out: np.ndarray, path=None) -> None:
+        """decode_level's payload written into out, float64 channel planes (3, n, n) (a codec
+        that can synthesize into them needs no copy)."""
+        payload = self.decode(data, size, is_residual, path) if level == 0 else \
+            self.decode_level(data, size, is_residual, level, path)
+        np.copyto(out, payload.transpose(2, 0, 1))
+
 
 class StreamCodec(Codec):
     """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples at ``depth``

@@ -13,6 +13,7 @@ Lossy stream codecs use their own inter prediction instead. All images are in co
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -22,7 +23,7 @@ from typing import Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import fork_map, thread_map
+from ..forked import fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from . import temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
@@ -268,10 +269,13 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
     track: the file's track; a frame codec's has ``blocks(first, stop)`` (bytes), a stream codec's
     ``samples(first, stop, pix_fmt, width, height)`` (uint16 at the codec's depth, of its
     ``picture(size)``); stop None: to the end. A temporal transform's segments: coding/temporal.py.
+
+    A frame codec's blocks are read now and, where this process can fork (forked.fork_ahead),
+    decoded by a child forked now, ahead of this process, which predicts (decode_forked);
+    else on threads as they are needed (decode_sequence).
     """
     if sideband.temporal is not None:
-        yield from temporal.decode(codec, track, sideband, path, wanted, level)
-        return
+        return temporal.decode(codec, track, sideband, path, wanted, level)
     size, step = sideband.image.size, 1 << level
     order, types = sideband.coding.order, sideband.frame_types
     first, stop = stored_span(sideband, frames_needed(sideband, range(sideband.frames) if wanted is None
@@ -280,14 +284,45 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
     if isinstance(codec, FrameCodec):
         decode = codec.decode if level == 0 else \
             (lambda b, n, residual, path: codec.decode_level(b, n, residual, level, path))
+        head, rest = read_ahead(track.blocks(first, end), stop - first)
+        if len(head) == stop - first:
+            forked = decode_forked(codec, head, sideband, path, wanted, level)
+            if forked is not None:
+                return forked
         stored = ((lambda b=block, f=f: decode(b, size, types[f] != "I", path))
-                  for f, block in zip(order[first:stop], track.blocks(first, end)))
+                  for f, block in zip(order[first:stop], itertools.chain(head, rest)))
     else:
         samples = track.samples(first, end, codec.pix_fmt, *codec.picture(size))
         stored = ((lambda x=x, f=f: codec.from_samples(x, size)[::step, ::step].astype(np.float64, order="K")
                    - (0 if types[f] == "I" else RESIDUAL_OFFSET))
                   for f, x in zip(order[first:stop], samples))
-    yield from decode_sequence(stored, sideband, path, wanted, level)
+    return decode_sequence(stored, sideband, path, wanted, level)
+
+
+READ_AHEAD_BYTES = 256 << 20  # a frame codec's blocks read before decoding, at most (then one by one)
+
+
+def read_ahead(blocks: Iterator[bytes], count: int) -> tuple[list[bytes], Iterator[bytes]]:
+    """(the first ``count`` blocks of an iterator, read now, fewer past READ_AHEAD_BYTES or where
+    it ends or fails; the rest of them, read as they are iterated, where a read error is raised
+    again: at its frame, as when reading them one by one)."""
+    head: list[bytes] = []
+    total = 0
+    try:
+        while len(head) < count and total <= READ_AHEAD_BYTES:
+            block = next(blocks, None)
+            if block is None:
+                break
+            head.append(block)
+            total += len(block)
+    except GvbError as err:
+        return head, _raising(err)
+    return head, blocks
+
+
+def _raising(err: BaseException) -> Iterator:
+    raise err
+    yield  # a generator
 
 
 def affine_regions(sideband, level: int = 0) -> Regions | None:
@@ -340,6 +375,61 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
             for _, job in pending:
                 if job is not None:
                     job.cancel()
+
+
+def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted: Iterable[int] | None = None,
+                  level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
+    """decode_sequence's frames from a frame codec's blocks (those of stored_span, in coding
+    order), the blocks decoded (FrameCodec.decode_into, at the level) ahead of this process in
+    a child forked now (forked.fork_ahead: the entropy decoding and the synthesis of the next
+    frames run there while this process predicts and the caller uses the earlier ones); None
+    where it cannot fork (then decode_sequence). The same frames, bit for bit."""
+    coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
+    wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
+    needed = frames_needed(sideband, wanted)
+    first, stop = stored_span(sideband, needed)
+    items = [(f, block) for f, block in zip(coding.order[first:stop], blocks) if f in needed]
+    n = (size - 1) // (1 << level) + 1
+
+    def fill(k: int, out: np.ndarray) -> None:
+        f, block = items[k]
+        codec.decode_into(block, size, types[f] != "I", level, out, path)
+
+    ahead = fork_ahead(fill, len(items), (3, n, n), np.float64)
+    if ahead is None:
+        return None
+    return _predicted(ahead, [f for f, _ in items], sideband, wanted, level)
+
+
+def _predicted(ahead, frames: list[int], sideband, wanted: list[int], level: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(display index, reconstruction) of the wanted frames in display order, from the payloads
+    (3, n, n) that ahead gives for the stored frames ``frames`` (coding order): an I-frame's
+    copied, a P or B frame predicted from its references plus its payload."""
+    coding, types = sideband.coding, sideband.frame_types
+    regions = affine_regions(sideband, level)
+    last_use = last_uses([(f, coding.references[f]) for f in frames])
+    recon: dict[int, np.ndarray] = {}
+    ready: dict[int, np.ndarray] = {}
+    want, next_out = set(wanted), 0
+    try:
+        for k, (f, payload) in enumerate(zip(frames, ahead)):
+            payload = payload.transpose(1, 2, 0)
+            if types[f] == "I":
+                rec = np.empty((3,) + payload.shape[:2]).transpose(1, 2, 0)
+                rec[...] = payload  # out of the shared slot, which the next frame reuses
+            else:
+                spec = FrameSpec(f, types[f], tuple(coding.references[f]))
+                rec = predict(spec, recon, reference_maps(sideband, f), coding.affine_bits, regions)
+                np.rint(rec, out=rec)
+                rec += payload
+            keep_references(recon, f, rec, last_use, k)
+            if f in want:
+                ready[f] = rec
+            while next_out < len(wanted) and wanted[next_out] in ready:
+                yield wanted[next_out], ready.pop(wanted[next_out])
+                next_out += 1
+    finally:
+        ahead.close()
 
 
 def decode_sequence(payloads: Iterator[Callable[[], np.ndarray]], sideband, path,

@@ -281,11 +281,12 @@ def _reconstruct(plan: _Plan, step32: float, qa: np.ndarray, mags, negs) -> np.n
     return _synthesize(plan, step32, qa, flats)
 
 
-def _synthesize(plan: _Plan, step32: float, qa: np.ndarray, flats) -> np.ndarray:
-    """The float64 (N, N, 3) image, a view of channel planes (3, N, N) in memory: the last inverse
-    step writes straight into them (contiguous rows), and the prediction and the mesh read them
-    plane by plane."""
-    planes = np.empty((3, plan.size, plan.size), dtype=np.float64)
+def _synthesize(plan: _Plan, step32: float, qa: np.ndarray, flats, planes: np.ndarray | None = None) -> np.ndarray:
+    """The float64 (N, N, 3) image, a view of channel planes (3, N, N) in memory (``planes`` if
+    given, else new): the last inverse step writes straight into them (contiguous rows), and the
+    prediction and the mesh read them plane by plane."""
+    if planes is None:
+        planes = np.empty((3, plan.size, plan.size), dtype=np.float64)
     plan.transform.inverse(_ll_values(plan, step32, qa), flats, out=planes)
     return planes.transpose(1, 2, 0)
 
@@ -299,11 +300,12 @@ def _ll_values(plan: _Plan, step32: float, qa: np.ndarray) -> np.ndarray:
 # Decoder
 # ---------------------------------------------------------------------------------------------
 
-def decode_frame(data: bytes, size: int, path=None, level: int = 0) -> np.ndarray:
+def decode_frame(data: bytes, size: int, path=None, level: int = 0, out: np.ndarray | None = None) -> np.ndarray:
     """Decode one block into a float64 (size, size, 3) frame, or at a level of detail L >= 1
     into the (n, n, 3) frame, n = (size - 1) / 2^L + 1, that the synthesis gives on every 2^L-th
     row and column with the L finest levels of bands left out (they are not even entropy-decoded:
-    wavelet_transform.coarse_samples).
+    wavelet_transform.coarse_samples). out: float64 channel planes (3, n, n) to write it into (the
+    frame returned is then their (n, n, 3) view).
 
     Raises GvbError (naming ``path``) for a block that is empty, truncated, corrupted, not a
     wavelet block, or for another frame size; allocates only what ``size`` implies."""
@@ -341,7 +343,7 @@ def decode_frame(data: bytes, size: int, path=None, level: int = 0) -> np.ndarra
     if not (math.isfinite(step32) and MIN_STEP <= step32 <= MAX_STEP):
         raise block_error(f"bad step {step32!r}", n, path)
     try:
-        return _decode_body(data, size, levels, WAVELET_IDS[wid], float(step32), path, int(level))
+        return _decode_body(data, size, levels, WAVELET_IDS[wid], float(step32), path, int(level), out)
     except GvbError:
         raise
     except (ValueError, IndexError, OverflowError, TypeError, RuntimeError) as err:
@@ -350,7 +352,8 @@ def decode_frame(data: bytes, size: int, path=None, level: int = 0) -> np.ndarra
         raise block_error(f"corrupted ({err})", n, path) from None
 
 
-def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path, level: int = 0) -> np.ndarray:
+def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path, level: int = 0,
+                 planes: np.ndarray | None = None) -> np.ndarray:
     plan = _plan(wname, size, levels)
     finest = min(level, levels)         # the finest transform level decoded
     r = Reader(data, _HEADER.size, len(data) - 4, path)
@@ -375,10 +378,11 @@ def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float,
     for k in range(finest, levels):
         _scale_bands(plan, k, flats[k], step32)
     if level == 0:
-        return _synthesize(plan, step32, qa, flats)
+        return _synthesize(plan, step32, qa, flats, planes)
     a = plan.transform.inverse(_ll_values(plan, step32, qa), flats[finest:], finest=finest)
     n = (size - 1) // (1 << level) + 1
-    planes = np.empty((3, n, n), dtype=np.float64)
+    if planes is None:
+        planes = np.empty((3, n, n), dtype=np.float64)
     step = 1 << (level - finest)        # levels beyond the transform's: every 2^(L - levels)-th sample
     coarse_samples(a, wname, finest, out=planes) if step == 1 else \
         np.copyto(planes, coarse_samples(a, wname, finest)[:, ::step, ::step])
@@ -415,6 +419,10 @@ class Wavelet(FrameCodec):
     def decode_level(self, data: bytes, size: int, is_residual: bool, level: int, path=None) -> np.ndarray:
         """Only the bands a level needs (decode_frame): not the level-0 frame's pixels, but close."""
         return decode_frame(data, size, path, level)
+
+    def decode_into(self, data: bytes, size: int, is_residual: bool, level: int, out: np.ndarray, path=None) -> None:
+        """The synthesis written straight into out (3, n, n) float64 planes (decode_frame)."""
+        decode_frame(data, size, path, level, out)
 
 
 CODEC = Wavelet()

@@ -105,7 +105,7 @@ def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
     from ..coding.sequence import decode_track  # prediction and temporal transforms: not for the looked-up path
 
     file = source if isinstance(source, GvbFile) else open_gvb(source)
-    yield from decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted, level)
+    return decode_track(codec_of(sideband.codec, file.path), file.track, sideband, file.path, wanted, level)
 
 
 def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = None,
