@@ -178,12 +178,9 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
     """
     if count < 2 or not can_fork():
         return None
-    import multiprocessing
-
     ring = shared_zeros((slots,) + tuple(shape), dtype)
     counter = shared_zeros((1,), np.int64)  # the next item no one took
-    lock = _fork_lock()
-    free = multiprocessing.get_context("fork").Semaphore(slots)
+    lock, free = _Tokens(1), _Tokens(slots)  # (multiprocessing's would cost unpack 30-60 ms of imports)
     read, write = os.pipe()
     parent = os.getpid()
     pid = os.fork()
@@ -194,7 +191,7 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
             for s in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(s, signal.SIG_DFL)
             for m, k in enumerate(_taken(counter, lock, count)):
-                while not free.acquire(timeout=1.0):
+                while not free.take(timeout=1.0):
                     if os.getppid() != parent:  # the parent is gone
                         return
                 fill(k, ring[m % slots])
@@ -206,6 +203,38 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
             os._exit(status)
     os.close(write)
     return Ahead(fill, count, shape, dtype, ring, counter, lock, free, read, pid)
+
+
+class _Tokens:
+    """A semaphore that works across fork: a pipe holding one byte per token (a lock with one)."""
+
+    def __init__(self, n: int):
+        self._read, self._write = os.pipe()
+        os.write(self._write, b"\0" * n)
+
+    def take(self, timeout: float | None = None) -> bool:
+        """Take a token, waiting for one (at most timeout seconds: False if none came)."""
+        if timeout is not None and not select.select([self._read], [], [], timeout)[0]:
+            return False
+        os.read(self._read, 1)
+        return True
+
+    def put(self) -> None:
+        os.write(self._write, b"\0")
+
+    def __enter__(self):
+        self.take()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.put()
+
+    def __del__(self):
+        for fd in (self._read, self._write):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 class Ahead:
@@ -244,7 +273,7 @@ class Ahead:
 def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) -> Iterator[np.ndarray]:
     """Ahead's items (see fork_ahead)."""
     ready: dict[int, int] = {}         # item -> the child's slot
-    mine: dict[int, np.ndarray] = {}   # items this process made ahead
+    mine: dict[int, np.ndarray | Exception] = {}   # items this process made ahead (or their error)
     spare: list[np.ndarray] = []
     pending, alive = b"", True
     read = child["read"]
@@ -252,11 +281,17 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
 
     def take(k: int | None) -> int | None:
         """Take item k if no one did (None: the next one no one took); the item taken, or None."""
-        with lock:
+        while not lock.take(timeout=1.0):  # the child holds it for a moment, unless it died then
+            if child["pid"] is None or os.waitpid(child["pid"], os.WNOHANG)[0]:
+                child["pid"] = None  # reaped: no one else takes items now
+                lock.put()
+        try:
             j = int(counter[0])
             if j >= count or (k is not None and j != k):
                 return None
             counter[0] = j + 1
+        finally:
+            lock.put()
         return j
 
     def local(k: int) -> np.ndarray:
@@ -287,6 +322,8 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
         while True:
             if k in mine:
                 out, slot = mine.pop(k), None
+                if isinstance(out, Exception):
+                    raise out
                 break
             if k in ready:
                 slot = ready.pop(k)
@@ -300,7 +337,10 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
                 continue
             j = take(None) if len(mine) < len(ring) else None  # work ahead while the child makes k
             if j is not None:
-                mine[j] = local(j)
+                try:
+                    mine[j] = local(j)
+                except Exception as err:  # noqa: BLE001 - raised at its item, after the ones before
+                    mine[j] = err
             else:
                 alive = receive(True)
         child["done"] = k == count - 1
@@ -308,7 +348,10 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
         if slot is None:
             spare.append(out)
         else:
-            free.release()
+            free.put()
+    pid, child["pid"] = child["pid"], None
+    if pid is not None:
+        os.waitpid(pid, 0)  # the child leaves once every item is taken
 
 
 def _stop(pid: int) -> None:

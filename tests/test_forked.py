@@ -90,3 +90,94 @@ def test_forked_gops_code_the_same_blocks_as_threads(monkeypatch):
     monkeypatch.setattr(forked, "ENABLED", False)
     assert forked_run == coded()
 
+
+
+def _items(ahead) -> list:
+    """Copies of what an Ahead gives (each array is valid until the next is asked for)."""
+    return [a.copy() for a in ahead]
+
+
+def test_fork_ahead_gives_every_item_in_order_both_processes_making_them(needs_fork):
+    def fill(k, out):
+        out[0], out[1] = k, os.getpid()
+        time.sleep(0.005)
+
+    ahead = forked.fork_ahead(fill, 40, (2,), np.int64, slots=3)
+    got = _items(ahead)
+    assert [int(a[0]) for a in got] == list(range(40))
+    assert len({int(a[1]) for a in got}) == 2
+    assert ahead._child["pid"] is None  # reaped at the end
+
+
+def test_fork_ahead_error_is_met_at_its_item_here(needs_fork):
+    def fill(k, out):
+        if k == 7:
+            raise GvbError("bad block", "x.mkv")
+        out[0] = k
+        time.sleep(0.003)
+
+    ahead = forked.fork_ahead(fill, 20, (1,), np.int64)
+    seen = []
+    with pytest.raises(GvbError, match="x.mkv: bad block"):
+        for a in ahead:
+            seen.append(int(a[0]))
+    assert seen == list(range(7))
+    ahead.close()
+
+
+def test_fork_ahead_child_that_fails_or_dies_leaves_its_items_here(needs_fork):
+    parent = os.getpid()
+    for how in ("raise", "die"):
+        def fill(k, out, how=how):
+            if os.getpid() != parent and k >= 3:
+                if how == "die":
+                    os.kill(os.getpid(), signal.SIGKILL)
+                raise GvbError("only the child fails")
+            out[0] = k * k
+            time.sleep(0.003)
+
+        assert [int(a[0]) for a in forked.fork_ahead(fill, 15, (1,), np.int64)] == [k * k for k in range(15)]
+
+
+def test_fork_ahead_closed_early_stops_the_child(needs_fork):
+    ahead = forked.fork_ahead(lambda k, out: out.fill(k), 1000, (4,), np.float64, slots=2)
+    assert int(next(ahead)[0]) == 0
+    pid = ahead._child["pid"]
+    ahead.close()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # killed and reaped
+
+
+def test_fork_ahead_not_without_fork(monkeypatch):
+    monkeypatch.setattr(forked, "ENABLED", False)
+    assert forked.fork_ahead(lambda k, out: None, 10, (1,), np.int64) is None
+
+
+def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatch):
+    """decode_codes of wavelet P and B frames over two GOPs: forked (the blocks decoded ahead in a
+    child) gives the frames of the threads' path bit for bit, at levels 0 and 1, for a range too."""
+    from geovideo_bridge.samples import deforming_sphere
+    from geovideo_bridge.coding import sequence
+    from geovideo_bridge.pipeline import decode_codes, pack, read_header
+
+    path = pack(deforming_sphere(frames=20, subdivisions=2), tmp_path / "s.mkv", preset="wavelet-pb", size=33).path
+    sb = read_header(path)
+    assert "B" in sb.frame_types and sb.frame_types.count("I") == 2
+    forks = []
+    real = sequence.fork_ahead
+
+    def counted(*a, **k):
+        ahead = real(*a, **k)
+        forks.append(ahead is not None)
+        return ahead
+
+    monkeypatch.setattr(sequence, "fork_ahead", counted)
+    for level in (0, 1):
+        for wanted in (None, [5, 6, 17]):
+            got = list(decode_codes(path, sb, wanted, level))
+            with monkeypatch.context() as m:
+                m.setattr(forked, "ENABLED", False)
+                want = list(decode_codes(path, sb, wanted, level))
+            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(20)))
+            assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, want))
+    assert forks == [True] * 4  # forked (the threads when not enabled: no fork_ahead)

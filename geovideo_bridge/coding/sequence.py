@@ -23,7 +23,7 @@ from typing import Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import fork_ahead, fork_map, thread_map
+from ..forked import can_fork, fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from . import temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
@@ -395,16 +395,25 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
         f, block = items[k]
         codec.decode_into(block, size, types[f] != "I", level, out, path)
 
-    ahead = fork_ahead(fill, len(items), (3, n, n), np.float64)
+    if len(items) < 2 or not can_fork():
+        return None
+    first = np.empty((3, n, n))
+    try:
+        fill(0, first)  # here, before the fork: the child shares the codec's tables this builds
+    except GvbError:
+        return None  # decode_sequence raises it at its frame
+    ahead = fork_ahead(lambda k, out: fill(k + 1, out), len(items) - 1, (3, n, n), np.float64)
     if ahead is None:
         return None
-    return _predicted(ahead, [f for f, _ in items], sideband, wanted, level)
+    return _predicted(itertools.chain([first], ahead), ahead, [f for f, _ in items], sideband, wanted, level)
 
 
-def _predicted(ahead, frames: list[int], sideband, wanted: list[int], level: int) -> Iterator[tuple[int, np.ndarray]]:
+def _predicted(payloads: Iterator[np.ndarray], ahead, frames: list[int], sideband, wanted: list[int],
+               level: int) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, reconstruction) of the wanted frames in display order, from the payloads
-    (3, n, n) that ahead gives for the stored frames ``frames`` (coding order): an I-frame's
-    copied, a P or B frame predicted from its references plus its payload."""
+    (3, n, n) of the stored frames ``frames`` (coding order; each valid until the next is taken):
+    an I-frame's copied, a P or B frame predicted from its references plus its payload. ahead
+    (forked.Ahead) is closed at the end."""
     coding, types = sideband.coding, sideband.frame_types
     regions = affine_regions(sideband, level)
     last_use = last_uses([(f, coding.references[f]) for f in frames])
@@ -412,7 +421,7 @@ def _predicted(ahead, frames: list[int], sideband, wanted: list[int], level: int
     ready: dict[int, np.ndarray] = {}
     want, next_out = set(wanted), 0
     try:
-        for k, (f, payload) in enumerate(zip(frames, ahead)):
+        for k, (f, payload) in enumerate(zip(frames, payloads)):
             payload = payload.transpose(1, 2, 0)
             if types[f] == "I":
                 rec = np.empty((3,) + payload.shape[:2]).transpose(1, 2, 0)
