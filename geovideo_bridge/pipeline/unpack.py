@@ -109,14 +109,17 @@ def decode_codes(source: GvbFile | str | os.PathLike, sideband: Sideband,
 
 
 def decode_images(file: GvbFile, sideband: Sideband, wanted: list[int] | None = None,
-                  progress: Progress | None = None, level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+                  progress: Progress | None = None, level: int = 0,
+                  codes: Iterator[tuple[int, np.ndarray]] | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(display index, dequantized seam-closed geometry image (n, n, 3) float64 at a level of
-    detail, (N, N, 3) at level 0) for the wanted frames (default all), in display order."""
+    detail, (N, N, 3) at level 0) for the wanted frames (default all), in display order. codes:
+    decode_codes of those frames if started already (else it starts now)."""
     q = sideband.quantization
     close = seam_closer(level_groups(sideband.seams.groups, sideband.image.size, level))
     top = (1 << q.bits) - 1
-    for t, codes in _counted(decode_codes(file, sideband, wanted, level), sideband, wanted, progress):
-        yield t, close(dequantize(np.clip(codes, 0, top), q.bbox_min, q.bbox_max, q.bits))
+    codes = decode_codes(file, sideband, wanted, level) if codes is None else codes
+    return ((t, close(dequantize(np.clip(c, 0, top), q.bbox_min, q.bbox_max, q.bits)))
+            for t, c in _counted(codes, sideband, wanted, progress))
 
 
 def _counted(items: Iterator, sideband: Sideband, wanted: list[int] | None, progress: Progress | None) -> Iterator:
@@ -154,10 +157,7 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
     path = file.path
     size = sideband.image.size
-    top = levels_of(sideband)
-    if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
-        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
-                       f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
+    check_level(sideband, level, path)
     attached = sideband.attachments
     colors_img = None
     if attached:
@@ -195,6 +195,14 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
                   from_codes=closed_vertices(level_groups(sideband.seams.groups, size, level), pixels,
                                              q.bbox_min, q.bbox_max, q.bits))
+
+
+def check_level(sideband: Sideband, level, path) -> None:
+    """GvbError unless level is one of the file's levels of detail (levels_of)."""
+    top, size = levels_of(sideband), sideband.image.size
+    if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
+        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
+                       f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
 
 
 def source_material(file: GvbFile, name: str | None, attachment: str | None) -> Material:
@@ -273,17 +281,22 @@ def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, origina
     without prediction, looked up from the samples: sampled_vertices). dtype: of the looked-up
     vertices (float32: what an npz holds, cast once per sample value); the other paths give float64."""
     file, sideband = open_packed(path)
-    reader = mesh_reader(file, sideband, level, original_connectivity)
+    check_level(sideband, level, path)
     wanted, fps = select_frames(sideband, frames, skip_b, path)
-    looked_up = None if images or level else sampled_vertices(file, sideband, reader, wanted, dtype)
+    codes = None  # a frame codec's frames: decoding starts now (its forked child, while the mesh is set up)
+    if not isinstance(codec_of(sideband.codec, path), StreamCodec):
+        codes = decode_codes(file, sideband, wanted, level)
+    reader = mesh_reader(file, sideband, level, original_connectivity)
+    looked_up = None if images or level or codes is not None else \
+        sampled_vertices(file, sideband, reader, wanted, dtype)
     if looked_up is not None:
         items = ((t, vertices, None) for t, vertices in _counted(looked_up, sideband, wanted, progress))
     elif images or reader.from_codes is None:
         items = ((t, reader.vertices(image), image if images else None)
-                 for t, image in decode_images(file, sideband, wanted, progress, level))
+                 for t, image in decode_images(file, sideband, wanted, progress, level, codes))
     else:
-        items = ((t, reader.from_codes(codes), None)
-                 for t, codes in _counted(decode_codes(file, sideband, wanted, level), sideband, wanted, progress))
+        codes = decode_codes(file, sideband, wanted, level) if codes is None else codes
+        items = ((t, reader.from_codes(c), None) for t, c in _counted(codes, sideband, wanted, progress))
     return DecodedStream(sideband=sideband, reader=reader, frames=wanted, fps=fps, items=items)
 
 
