@@ -23,7 +23,7 @@ from typing import Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import can_fork, fork_ahead, fork_map, thread_map
+from ..forked import AHEAD_SLOTS, can_fork, fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from . import temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
@@ -377,6 +377,9 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
                     job.cancel()
 
 
+AHEAD_BYTES = 64 << 20  # shared memory for the payloads decoded ahead (at least two)
+
+
 def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted: Iterable[int] | None = None,
                   level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
     """decode_sequence's frames from a frame codec's blocks (those of stored_span, in coding
@@ -397,15 +400,16 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
 
     if len(items) < 2 or not can_fork():
         return None
-    first = np.empty((3, n, n))
+    head = np.empty((3, n, n))
     try:
-        fill(0, first)  # here, before the fork: the child shares the codec's tables this builds
+        fill(0, head)  # here, before the fork: the child shares the codec's tables this builds
     except GvbError:
         return None  # decode_sequence raises it at its frame
-    ahead = fork_ahead(lambda k, out: fill(k + 1, out), len(items) - 1, (3, n, n), np.float64)
+    slots = min(max(AHEAD_BYTES // head.nbytes, 2), AHEAD_SLOTS)  # 6 at 257, 2 from 1025 (25 MB each)
+    ahead = fork_ahead(lambda k, out: fill(k + 1, out), len(items) - 1, (3, n, n), np.float64, slots)
     if ahead is None:
         return None
-    return _predicted(itertools.chain([first], ahead), ahead, [f for f, _ in items], sideband, wanted, level)
+    return _predicted(itertools.chain([head], ahead), ahead, [f for f, _ in items], sideband, wanted, level)
 
 
 def _predicted(payloads: Iterator[np.ndarray], ahead, frames: list[int], sideband, wanted: list[int],
