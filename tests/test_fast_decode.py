@@ -40,6 +40,8 @@ def test_closed_vertices_are_the_closed_image_at_the_mesh_pixels():
     read = closed_vertices(groups, mesh.vertex_pixels, lo, hi, 16)
     for layout in (codes, planar(codes), codes[:, :, :]):
         assert np.array_equal(read(layout), want)
+    as32 = closed_vertices(groups, mesh.vertex_pixels, lo, hi, 16, np.float32)(planar(codes))
+    assert as32.dtype == np.float32 and as32.flags.c_contiguous and np.array_equal(as32, want.astype(np.float32))
     assert np.array_equal(closed_vertices([], mesh.vertex_pixels, lo, hi, 16)(codes),
                           dequantize(np.clip(codes, 0, 65535), lo, hi, 16).reshape(-1, 3)[mesh.vertex_pixels])
 

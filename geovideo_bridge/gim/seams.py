@@ -91,14 +91,16 @@ def seam_closer(groups: Sequence[Sequence[int]]):
     return close
 
 
-def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi, bits: int):
+def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi, bits: int, dtype=np.float64):
     """Dequantization and seam closing in one step, on the pixels a mesh reads only.
 
-    Returns a function: codes (N, N, 3) (any memory layout) -> float64 (M, 3) positions of the
-    flat pixel ids ``pixels`` (M,), bit for bit
+    Returns a function: codes (N, N, 3) (any memory layout) -> (M, 3) positions of the flat pixel
+    ids ``pixels`` (M,), bit for bit
     ``seam_closer(groups)(dequantize(clip(codes, 0, 2^bits - 1), lo, hi, bits)).reshape(-1, 3)[pixels]``:
     every step is elementwise, so it runs on the gathered pixels and the seam groups' members
-    alone (the group sums add the members in the same order), one channel plane at a time."""
+    alone (the group sums add the members in the same order), one channel plane at a time.
+    float64: a view of the channel planes; another dtype (float32: what an npz holds): a new
+    C-ordered array, cast channel by channel (4x faster than casting the view)."""
     from .quantize import dequantize_terms
 
     pixels = np.asarray(pixels, dtype=np.intp)
@@ -120,7 +122,12 @@ def closed_vertices(groups: Sequence[Sequence[int]], pixels: np.ndarray, lo, hi,
             if groups:
                 mean = np.bincount(label, planes[c, m:], len(groups)) / count
                 planes[c, seam_rows] = mean[seam_group]
-        return planes[:, :m].T
+        if np.dtype(dtype) == np.float64:
+            return planes[:, :m].T
+        out = np.empty((m, 3), dtype)
+        for c in range(3):
+            out[:, c] = planes[c, :m]
+        return out
 
     return vertices
 

@@ -153,8 +153,10 @@ class MeshReader:
     from_codes: Callable[[np.ndarray], np.ndarray] | None = None
 
 
-def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False) -> MeshReader:
-    """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
+def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False,
+                dtype=np.float64) -> MeshReader:
+    """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity;
+    dtype: of from_codes' vertices."""
     path = file.path
     size = sideband.image.size
     check_level(sideband, level, path)
@@ -194,7 +196,7 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
                   from_codes=closed_vertices(level_groups(sideband.seams.groups, size, level), pixels,
-                                             q.bbox_min, q.bbox_max, q.bits))
+                                             q.bbox_min, q.bbox_max, q.bits, dtype))
 
 
 def check_level(sideband: Sideband, level, path) -> None:
@@ -278,15 +280,16 @@ def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, origina
     """unpack's options, frames decoded lazily (see DecodedStream). images: also give each frame's
     seam-closed image (False: None instead, and the grid mesh's vertices come from the decoded
     codes without the whole closed image: the same values, faster; for a stream codec's file
-    without prediction, looked up from the samples: sampled_vertices). dtype: of the looked-up
-    vertices (float32: what an npz holds, cast once per sample value); the other paths give float64."""
+    without prediction, looked up from the samples: sampled_vertices). dtype: of the grid mesh's
+    vertices without images (float32: what an npz holds; looked up: cast once per sample value, from
+    the codes: cast per frame); the other paths give float64."""
     file, sideband = open_packed(path)
     check_level(sideband, level, path)
     wanted, fps = select_frames(sideband, frames, skip_b, path)
     codes = None  # a frame codec's frames: decoding starts now (its forked child, while the mesh is set up)
     if not isinstance(codec_of(sideband.codec, path), StreamCodec):
         codes = decode_codes(file, sideband, wanted, level)
-    reader = mesh_reader(file, sideband, level, original_connectivity)
+    reader = mesh_reader(file, sideband, level, original_connectivity, dtype)
     looked_up = None if images or level or codes is not None else \
         sampled_vertices(file, sideband, reader, wanted, dtype)
     if looked_up is not None:
