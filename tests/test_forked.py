@@ -153,16 +153,24 @@ def test_fork_ahead_not_without_fork(monkeypatch):
     assert forked.fork_ahead(lambda k, out: None, 10, (1,), np.int64) is None
 
 
-def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind", ["frame", "chart"])
+def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatch, kind):
     """decode_codes of wavelet P and B frames over two GOPs: forked (the blocks decoded ahead in a
-    child) gives the frames of the threads' path bit for bit, at levels 0 and 1, for a range too."""
+    child) gives the frames of the threads' path bit for bit, at levels 0 and 1, for a range too;
+    with one affine map per frame, and per chart (two parts)."""
     from geovideo_bridge.samples import deforming_sphere
     from geovideo_bridge.coding import sequence
     from geovideo_bridge.pipeline import decode_codes, pack, read_header
 
-    path = pack(deforming_sphere(frames=20, subdivisions=2), tmp_path / "s.mkv", preset="wavelet-pb", size=33).path
+    if kind == "frame":
+        path = pack(deforming_sphere(frames=20, subdivisions=2), tmp_path / "s.mkv", preset="wavelet-pb", size=33).path
+    else:
+        from test_chart_affine import two_parts
+
+        path = pack(two_parts(20), tmp_path / "s.mkv", preset="wavelet-pb", size=65, levels=1,
+                    overrides={"affine": "chart", "step": 40.0}).path
     sb = read_header(path)
-    assert "B" in sb.frame_types and sb.frame_types.count("I") == 2
+    assert "B" in sb.frame_types and sb.frame_types.count("I") == 2 and sb.coding.affine == kind
     forks = []
     real = sequence.fork_ahead
 
