@@ -256,10 +256,8 @@ class Ahead:
         self._items.close()
         pid, read = self._child["pid"], self._child["read"]
         self._child["pid"] = self._child["read"] = None
-        if pid is not None and self._child.get("done"):
-            os.waitpid(pid, 0)  # every item was given: the child leaves by itself
-        elif pid is not None:
-            _stop(pid)
+        if pid is not None:
+            _stop(pid)  # (with every item given it is leaving anyway)
         if read is not None:
             os.close(read)
 
@@ -343,7 +341,6 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
                     mine[j] = err
             else:
                 alive = receive(True)
-        child["done"] = k == count - 1
         yield out
         if slot is None:
             spare.append(out)
