@@ -9,7 +9,7 @@ the decoder's first frame and at the end. Printed per tree, the medians of: wall
 seconds before the first frame (start-up: imports, sideband, mesh, the first block); after it,
 the CPU of this process's main thread (prediction, seams, the npz frames' cast), of its other
 threads (the npz writer; the decode threads where it cannot fork) and of the forked child (the
-blocks it decoded; 0 without one); and an estimate for two idle cores: the start-up, then the
+blocks it decoded; 0 without one; for a stream codec's file, ffmpeg); and an estimate for two idle cores: the start-up, then the
 larger of the main thread's share and half of all the CPU after the first frame (the work split
 evenly over the two cores, nothing waiting).
 """
