@@ -1,6 +1,8 @@
 """When `gvb unpack FILE -o OUT.npz --format npz` does what, for a stream codec's file: one fresh
-interpreter per run, marks in wall and CPU seconds (all the process's threads; ffmpeg apart) at
-the CLI's import, ffmpeg's start, the decoder's imports, the setup, the first frame and the file written.
+interpreter per run, marks in wall and CPU seconds (all the process's threads; ffmpeg apart) from
+the moment the interpreter was started: the CLI's import, ffmpeg's start, the decoder's imports,
+the setup, the first frame, ffmpeg's last byte read, the file written, and the process's exit
+(wall only, seen by the parent).
 
     python benchmarks/unpack_timeline.py FILE.mkv [--repeat 5]
 
@@ -17,16 +19,17 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import sys, time
-T0 = time.perf_counter()
-marks = []
+import os, sys, time
+T0 = float(os.environ.pop("GVB_TIMELINE_SPAWN"))
+marks = [("interpreter up", time.time() - T0, time.process_time())]
 def mark(name):
-    marks.append((name, time.perf_counter() - T0, time.process_time()))
+    marks.append((name, time.time() - T0, time.process_time()))
 import geovideo_bridge.cli as cli
 mark("cli imported")
 import geovideo_bridge.ffmpeg as ff
@@ -35,6 +38,11 @@ def init(self, path):
     start(self, path)
     mark("ffmpeg started")
 ff.Y4mReader.__init__ = init
+read = ff.Y4mReader._read
+def reading(self):
+    read(self)
+    mark("ffmpeg's last byte")
+ff.Y4mReader._read = reading
 unpack = cli._unpack
 def wrapped(args):
     import importlib
@@ -57,8 +65,9 @@ def wrapped(args):
 cli._unpack = wrapped
 cli.main(sys.argv[1:])
 mark("written")
-for name, wall, cpu in marks:
+for name, wall, cpu in sorted(marks, key=lambda m: m[1]):
     print(f"{name}\t{wall}\t{cpu}")
+sys.stdout.flush()
 """
 
 
@@ -73,8 +82,11 @@ def main() -> int:
             "PYTHONPYCACHEPREFIX", f"{tempfile.gettempdir()}/gvb-pycache")}
         env.pop("PYTHONDONTWRITEBYTECODE", None)
         for r in range(args.repeat + 1):  # the first run writes the bytecode: not counted
+            spawn = time.time()
             out = subprocess.run([sys.executable, "-P", "-c", CHILD, "unpack", args.file, "-o", f"{tmp}/{r}.npz",
-                                  "--format", "npz", "-q"], env=env, capture_output=True, text=True, check=True).stdout
+                                  "--format", "npz", "-q"], env={**env, "GVB_TIMELINE_SPAWN": repr(spawn)},
+                                 capture_output=True, text=True, check=True).stdout
+            out += f"exited\t{time.time() - spawn}\tnan\n"
             for line in out.splitlines():
                 if line.count("\t") != 2:
                     continue  # gvb's own line
@@ -83,7 +95,7 @@ def main() -> int:
                     runs.setdefault(name, []).append((float(wall), float(cpu)))
     print(f"# {os.cpu_count()} cores; {args.file}; median of {args.repeat}: wall s, CPU s of gvb's process")
     for name, values in runs.items():
-        print(f"{name:<16} {statistics.median(w for w, _ in values):6.3f}  cpu {statistics.median(c for _, c in values):6.3f}")
+        print(f"{name:<18} {statistics.median(w for w, _ in values):6.3f}  cpu {statistics.median(c for _, c in values):6.3f}")
     return 0
 
 

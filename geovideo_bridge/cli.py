@@ -477,11 +477,25 @@ def _whole(text: str) -> int:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Unbuilt:
+    """The parser of a subcommand the command line does not name: its arguments are not built."""
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """gvb's parser. command: only that subcommand's arguments are built (the others are listed
+    with their help and take none), as main does for the one its command line names; argparse's
+    160 arguments cost 20 ms, before an unpack can start ffmpeg."""
     from .formats import OUTPUT_FORMATS, VAT_FORMATS
 
     p = argparse.ArgumentParser(prog="gvb", description="Animated meshes as geometry videos in Matroska files.")
     sub = p.add_subparsers(dest="command", required=True)
+
+    def add_parser(name: str, **kwargs):
+        parser = sub.add_parser(name, **kwargs)
+        return parser if command in (None, name) else _Unbuilt()
 
     def input_args(sp_, many: bool = False):
         what = "folder or glob of OBJ/PLY frames; .obj, .ply, .npz, .gltf, .glb, .usd/.usda/.usdc/.usdz; or .pc2/.mdd with --base"
@@ -545,13 +559,13 @@ def build_parser() -> argparse.ArgumentParser:
                               "unpack --original-connectivity); default: kept when the input has UVs or a texture")
         sp_.add_argument("--force", action="store_true", help="overwrite an existing output (and sidecar)")
 
-    pk = sub.add_parser("pack", help="mesh sequence -> .mkv geometry video")
+    pk = add_parser("pack", help="mesh sequence -> .mkv geometry video")
     input_args(pk)
     pk.add_argument("-o", "--output", required=True, help="output .mkv")
     pack_args(pk)
     pk.set_defaults(run=cmd_pack)
 
-    ba = sub.add_parser("batch", help="many mesh sequences -> DIR/NAME.mkv each and DIR/summary.csv, on Dask; "
+    ba = add_parser("batch", help="many mesh sequences -> DIR/NAME.mkv each and DIR/summary.csv, on Dask; "
                                       "one chart per connectivity")
     input_args(ba, many=True)
     ba.add_argument("-o", "--output", required=True, help="output folder (made if missing)")
@@ -561,13 +575,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="use the Dask cluster at ADDRESS (tcp://host:8786) instead of a local one")
     ba.set_defaults(run=cmd_batch)
 
-    ch = sub.add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
+    ch = add_parser("chart", help="compute the cut and parametrization once, save them for gvb pack --chart")
     input_args(ch)
     ch.add_argument("-o", "--output", required=True, help="output chart .npz")
     ch.add_argument("--force", action="store_true", help="overwrite an existing output")
     ch.set_defaults(run=cmd_chart)
 
-    up = sub.add_parser("unpack", help=".mkv geometry video -> mesh sequence")
+    up = add_parser("unpack", help=".mkv geometry video -> mesh sequence")
     up.add_argument("input")
     up.add_argument("-o", "--output", required=True,
                     help="output folder (obj, ply) or file (npz, glb, usd, pc2, mdd; vat: OUT.glb with its texture and JSON)")
@@ -585,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(up)
     up.set_defaults(run=cmd_unpack)
 
-    fr = sub.add_parser("frames", help=".mkv geometry video -> image sequence (16-bit codes or EXR positions) "
+    fr = add_parser("frames", help=".mkv geometry video -> image sequence (16-bit codes or EXR positions) "
                                        "and sideband.json, for an encoder outside gvb")
     fr.add_argument("input")
     fr.add_argument("-o", "--output", required=True, help="output folder: frame_00000.png ... and sideband.json")
@@ -601,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(fr)
     fr.set_defaults(run=cmd_frames)
 
-    mx = sub.add_parser("mux", help="a video coded elsewhere (stream copy) or an image sequence + sideband.json "
+    mx = add_parser("mux", help="a video coded elsewhere (stream copy) or an image sequence + sideband.json "
                                     "-> .mkv geometry video")
     mx.add_argument("input", help="a video file, or a folder or glob of the frames gvb frames wrote")
     mx.add_argument("--sideband", required=True, help="the sideband.json gvb frames wrote")
@@ -610,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(mx)
     mx.set_defaults(run=cmd_mux)
 
-    vw = sub.add_parser("view", help=".mkv geometry video -> one self-contained HTML page that plays it (WebGL2)")
+    vw = add_parser("view", help=".mkv geometry video -> one self-contained HTML page that plays it (WebGL2)")
     vw.add_argument("input")
     vw.add_argument("-o", "--output", required=True, help="output .html")
     vw.add_argument("--level", type=int, default=None,
@@ -620,10 +634,10 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(vw)
     vw.set_defaults(run=cmd_view)
 
-    pr = sub.add_parser("presets", help="list the codec presets")
+    pr = add_parser("presets", help="list the codec presets")
     pr.set_defaults(run=cmd_presets)
 
-    inf = sub.add_parser("info", help="describe a .mkv geometry video")
+    inf = add_parser("info", help="describe a .mkv geometry video")
     inf.add_argument("input", nargs="?")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
     inf.add_argument("--versions", action="store_true",
@@ -631,14 +645,14 @@ def build_parser() -> argparse.ArgumentParser:
     limit_args(inf)
     inf.set_defaults(run=cmd_info)
 
-    de = sub.add_parser("demo", help="pack and unpack a procedural sample, print size and error")
+    de = add_parser("demo", help="pack and unpack a procedural sample, print size and error")
     de.add_argument("-o", "--output", default="gvb-demo", help="folder for the demo files (default gvb-demo)")
     de.add_argument("--size", type=int, default=None, help="image side (default: chosen, as pack does)")
     de.add_argument("--bpv", type=float, default=4.0, help="bits per vertex of the lossy file (default 4)")
     de.add_argument("-q", "--quiet", action="store_true")
     de.set_defaults(run=cmd_demo)
 
-    cp = sub.add_parser("compare", help="pack with many presets and rates on one chart, measure, report in HTML")
+    cp = add_parser("compare", help="pack with many presets and rates on one chart, measure, report in HTML")
     input_args(cp)
     cp.set_defaults(size=None)  # 257, or 65 with --quick
     cp.add_argument("-o", "--output", required=True, help="output folder: report.html, results.json, results.csv")
@@ -693,8 +707,10 @@ def _limits(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    args.argv = sys.argv[1:] if argv is None else list(argv)  # for reports that record their command line
+    argv = sys.argv[1:] if argv is None else list(argv)
+    named = next((a for a in argv if not a.startswith("-")), None)  # the subcommand (gvb's own options take no value)
+    args = build_parser(named).parse_args(argv)
+    args.argv = argv  # for reports that record their command line
     try:
         with _sigterm_raises(), _limits(args):
             return args.run(args)

@@ -4,7 +4,6 @@ the bytes (`gvb info --versions`, the compare report)."""
 from __future__ import annotations
 
 import importlib.util
-import platform
 import subprocess
 
 from .errors import GvbError
@@ -51,6 +50,7 @@ def libav_versions() -> str:
 def versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:
     """Python, each installed package's version (None where missing), ffmpeg's version line and
     PyAV's libav* versions."""
+    import platform
     from importlib import metadata  # 40 ms of imports (email, zipfile...) that the other commands do not need
 
     out: dict[str, str | None] = {"python": platform.python_version()}

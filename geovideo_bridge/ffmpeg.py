@@ -10,6 +10,7 @@ becomes the GvbError message. This module imports numpy only where a function ne
 """
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import os
@@ -29,10 +30,33 @@ BITEXACT = ["-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-
 
 
 def ffmpeg_exe() -> str:
-    """Path of the ffmpeg to run: ``$GVB_FFMPEG`` if set, else imageio-ffmpeg's static build."""
-    exe = os.environ.get("GVB_FFMPEG")
-    if exe:
-        return exe
+    """Path of the ffmpeg to run: ``$GVB_FFMPEG`` if set, else imageio-ffmpeg's (``$IMAGEIO_FFMPEG_EXE``,
+    else its static build, else what its get_ffmpeg_exe finds)."""
+    exe = os.environ.get("GVB_FFMPEG") or os.environ.get("IMAGEIO_FFMPEG_EXE")
+    return exe or _bundled_ffmpeg()
+
+
+@functools.lru_cache(maxsize=1)
+def _bundled_ffmpeg() -> str:
+    """imageio-ffmpeg's static build, found without importing the package or running the binary
+    (its get_ffmpeg_exe runs ``ffmpeg -version`` first: 15-50 ms before an unpack can start ffmpeg):
+    the one executable ``ffmpeg-*`` in the package's binaries folder (a wheel holds its platform's);
+    else get_ffmpeg_exe's search (a conda or system ffmpeg)."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("imageio_ffmpeg")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        folder = os.path.join(list(spec.submodule_search_locations)[0], "binaries")
+        try:
+            found = [os.path.join(folder, name) for name in os.listdir(folder) if name.startswith("ffmpeg-")]
+        except OSError:
+            found = []
+        found = [exe for exe in found if os.path.isfile(exe) and os.access(exe, os.X_OK)]
+        if len(found) == 1:
+            return found[0]
     try:
         import imageio_ffmpeg
         return imageio_ffmpeg.get_ffmpeg_exe()
