@@ -130,7 +130,7 @@ def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
 def command_seconds(tree: Path, path: str, out: str, level: int = 0) -> tuple[float, float]:
     """(wall seconds, CPU seconds of all its threads) of `gvb unpack path -o out --format npz
     --level level`."""
-    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main())"  # as the console script runs
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0, c0 = time.perf_counter(), _children_cpu()
     subprocess.run([sys.executable, "-P", "-c", code, "unpack", path, "-o", out, "--format", "npz", "-q", "--force",

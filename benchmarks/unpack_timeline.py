@@ -63,11 +63,18 @@ def wrapped(args):
     up.sampled_vertices = timed
     return unpack(args)
 cli._unpack = wrapped
-cli.main(sys.argv[1:])
-mark("written")
-for name, wall, cpu in sorted(marks, key=lambda m: m[1]):
-    print(f"{name}\t{wall}\t{cpu}")
-sys.stdout.flush()
+def report():
+    mark("written")
+    for name, wall, cpu in sorted(marks, key=lambda m: m[1]):
+        print(f"{name}\t{wall}\t{cpu}")
+    sys.stdout.flush()
+exit_now = getattr(cli, "_exit_now", None)
+if exit_now is not None:  # the console script's end (cli.main without arguments)
+    def ending(code):
+        report()
+        exit_now(code)
+    cli._exit_now = ending
+sys.exit(cli.main() if exit_now is not None else cli.main(sys.argv[1:]) or report())
 """
 
 

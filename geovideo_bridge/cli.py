@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -199,8 +200,6 @@ def _start_decode(args) -> None:
     starts one thread, not one a core (its threads spin at numpy's import, on the core ffmpeg
     needs; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
     regular path reports what is wrong with it."""
-    import os
-
     from .container.blocktrack import BLOCK_CODEC_PREFIX, MatroskaFile
     from .ffmpeg import start_decode
 
@@ -707,10 +706,35 @@ def _limits(args):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Run one gvb command; its exit status. argv None: the process's command line (the console
+    script), and a successful unpack then ends the process itself (_exit_now)."""
+    console = argv is None
+    argv = sys.argv[1:] if console else list(argv)
     named = next((a for a in argv if not a.startswith("-")), None)  # the subcommand (gvb's own options take no value)
     args = build_parser(named).parse_args(argv)
     args.argv = argv  # for reports that record their command line
+    code = _run(args)
+    if console and code == 0 and args.run is cmd_unpack:
+        _exit_now(code)
+    return code
+
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` now, without the interpreter's teardown (30-40 ms after an
+    unpack: every module and array freed one by one), when nothing is left to do: the outputs
+    are renamed into place, ffmpeg is stopped and no other thread runs (else it returns, and
+    the process exits as usual). stdout and stderr are flushed first."""
+    if threading.active_count() != 1:
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed or broken stream: the usual exit reports it
+        return
+    os._exit(code)
+
+
+def _run(args) -> int:
     try:
         with _sigterm_raises(), _limits(args):
             return args.run(args)

@@ -76,6 +76,19 @@ def test_gvb_unpack_of_x265_writes_the_unpacked_positions_without_a_probe(x265_f
     assert (tmp_path / "again.npz").read_bytes() == ref.read_bytes()  # in process: ffmpeg started early too
 
 
+def test_gvb_unpack_as_the_console_script_ends_at_once_with_its_output_whole(x265_file, tmp_path):
+    out = tmp_path / "o.npz"
+    script = "import sys; from geovideo_bridge.cli import main; sys.exit(main())"  # as the gvb script runs
+    done = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith(f"{out}: 1 file(s), 5 frames")  # flushed before the exit
+    d = unpack(x265_file)
+    assert out.read_bytes() == write_npz(tmp_path / "ref.npz", d.faces, d.positions, d.uv, d.faces_uv, d.fps).read_bytes()
+    again = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
+                           capture_output=True, text=True)
+    assert again.returncode == 2 and "already exists" in again.stderr  # a failure exits as usual
+
+
 def test_y4m_reader_reuses_released_buffers_and_stops_ffmpeg_when_closed(x265_file, monkeypatch):
     monkeypatch.setattr(ffmpeg, "AHEAD_BYTES", 1)  # two pictures ahead at most
     reader = Y4mReader(x265_file)
