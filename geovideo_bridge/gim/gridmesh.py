@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -25,16 +26,22 @@ class GridMesh:
     faces_uv: np.ndarray
 
 
-def grid_faces(size: int) -> np.ndarray:
-    """(2 (N-1)^2, 3) triangles over flat pixel ids, every quad split along the same diagonal.
+def grid_faces(size: int, dtype=np.int64) -> np.ndarray:
+    """(2 (N-1)^2, 3) triangles over flat pixel ids, every quad split along the same diagonal:
+    first every quad's (a, a + 1, a + N + 1), then every quad's (a, a + N + 1, a + N), a = its
+    top-left pixel, quads in row-major order.
 
     Counter-clockwise in (u = column, v = row), the orientation of the chart.
     """
-    r, c = np.meshgrid(np.arange(size - 1), np.arange(size - 1), indexing="ij")
-    a = (r * size + c).ravel()
-    b, d = a + 1, a + size
-    cc = d + 1
-    return np.concatenate([np.stack([a, b, cc], 1), np.stack([a, cc, d], 1)]).astype(np.int64)
+    m = size - 1
+    a = (np.arange(m, dtype=dtype)[:, None] * size + np.arange(m, dtype=dtype)).reshape(-1)
+    out = np.empty((2, m * m, 3), dtype=dtype)  # written in place: no (F, 3) temporaries
+    out[:, :, 0] = a
+    np.add(a, 1, out=out[0, :, 1])
+    np.add(a, size + 1, out=out[0, :, 2])
+    out[1, :, 1] = out[0, :, 2]
+    np.add(a, size, out=out[1, :, 2])
+    return out.reshape(-1, 3)
 
 
 def grid_mesh(size: int, groups: Sequence[Sequence[int]], step: int = 1) -> GridMesh:
@@ -53,17 +60,25 @@ def grid_mesh_pixels(size: int, groups: list[list[int]], step: int = 1
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """grid_mesh's parts with texture coordinates as flat pixel ids: (vertex_pixels (M,), faces (F, 3),
     uv_pixels (U,), faces_uv (F, 3))."""
-    coarse = np.arange(0, size, step)
+    ids = np.int32 if size * size < 1 << 31 else np.int64  # pixel ids inside: half int64's memory traffic
+    coarse = np.arange(0, size, step, dtype=ids)
     n = len(coarse)
-    pixel_of = (coarse[:, None] * size + coarse[None, :]).ravel()  # coarse index -> flat pixel
-    rep = np.arange(size * size)
+    rep = np.arange(size * size, dtype=ids)
     grouped = np.zeros(size * size, dtype=bool)
-    for g in groups:
-        rep[np.asarray(g, dtype=np.int64)] = min(g)  # a tuple index would mean one element of an N-d array
-        grouped[np.asarray(g, dtype=np.int64)] = True
-    tri_px = pixel_of[grid_faces(n)]
+    if groups:
+        # every member's group minimum; a pixel in several groups takes its last group's, as one assignment per group would
+        members = np.fromiter(itertools.chain.from_iterable(groups), dtype=np.int64)
+        mins = np.repeat([min(g) for g in groups], [len(g) for g in groups]).astype(ids)
+        _, last = np.unique(members[::-1], return_index=True)
+        last = len(members) - 1 - last
+        rep[members[last]] = mins[last]
+        grouped[members] = True
+    tri_px = grid_faces(n, ids)
+    if step != 1:
+        tri_px = (coarse[:, None] * size + coarse[None, :]).ravel()[tri_px]  # coarse index -> flat pixel
     # only faces with a corner in a seam group can collapse or fold (the others are distinct grid triangles)
-    near = np.flatnonzero(grouped[tri_px].any(axis=1))
+    corner = grouped[tri_px]
+    near = np.flatnonzero(corner[:, 0] | corner[:, 1] | corner[:, 2])
     w = rep[tri_px[near]]
     ok = (w[:, 0] != w[:, 1]) & (w[:, 1] != w[:, 2]) & (w[:, 2] != w[:, 0])
     # where a cut ends at a corner of the square, welding folds the corner quad into two
@@ -73,16 +88,17 @@ def grid_mesh_pixels(size: int, groups: list[list[int]], step: int = 1
     keys, counts = np.unique(key[ok], return_counts=True)
     keep = np.ones(len(tri_px), dtype=bool)
     keep[near] = ok & ~np.isin(key, keys[counts > 1])
-    tri_px = tri_px[keep]
+    tri_px = np.compress(keep, tri_px, axis=0)  # 5x a boolean index of the rows
     welded = rep[tri_px]
     used, faces = _compact(welded, size * size)
     uv_pixels, faces_uv = _compact(tri_px, size * size)
-    return (used, faces.reshape(-1, 3).astype(np.int64), uv_pixels, faces_uv.reshape(-1, 3).astype(np.int64))
+    return used, faces, uv_pixels, faces_uv
 
 
 def _compact(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """np.unique(ids, return_inverse=True) for ids in 0..n-1 (the sorted ids used, each id's
-    index among them), from a mask of the n ids instead of a sort."""
-    used = np.zeros(n, dtype=bool)
-    used[ids.ravel()] = True
-    return np.flatnonzero(used), (np.cumsum(used) - 1)[ids]
+    """np.unique(ids, return_inverse=True) for ids in 0..n-1 (the sorted ids used (intp), each
+    id's index among them (int64, ids' shape)), from the counts of the n ids instead of a sort."""
+    used = np.bincount(ids.reshape(-1), minlength=n) > 0
+    rank = np.cumsum(used)
+    rank -= 1
+    return np.flatnonzero(used), rank.astype(np.int64, copy=False)[ids]
