@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import mmap
 import numbers
 import os
 import queue
@@ -276,6 +277,28 @@ Y4M_FRAME = b"FRAME\n"
 AHEAD_BYTES = 64 << 20  # decoded pictures a Y4mReader holds before ffmpeg waits for the reader
 
 
+def decode_threads() -> int:
+    """Threads of the decoder ffmpeg runs beside gvb: the cores this process may use but one (at
+    least one), so that gvb's own work (imports, set-up, the frames it reads) keeps a core. On 2
+    cores: one, where HEVC's frame threads gave the same wall time alone and took the core gvb
+    was importing numpy on."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, cores - 1)
+
+
+def _picture_buffer(n: int):
+    """n writable bytes for a picture: an anonymous private mapping, its pages made at once
+    (MAP_POPULATE: no fault per page, no zero-fill pass of bytearray's: 169 pictures of 257^2,
+    0.05 -> 0.035 CPU-s), a bytearray where mmap has no such flags."""
+    try:
+        return mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0))
+    except (AttributeError, TypeError, OSError):
+        return bytearray(n)
+
+
 class Y4mReader:
     """ffmpeg decoding the first video track of ``path`` to YUV4MPEG on a pipe, in the track's
     own pixel format (never converted: the muxer refuses a format it cannot carry), read on a
@@ -283,7 +306,7 @@ class Y4mReader:
 
     ``header()``: (width, height, pix_fmt) from the stream header, pix_fmt None for a format
     outside Y4M_FORMATS or a track ffmpeg cannot decode (ffmpeg is then stopped). ``buffers()``
-    yields each picture as a bytearray: Y4M_FRAME, then its planes (2 bytes a sample, little
+    yields each picture as a writable buffer (_picture_buffer): Y4M_FRAME, then its planes (2 bytes a sample, little
     endian: ``picture_bytes``); handing one back with ``release`` reuses it for a later picture,
     so a reader that does so allocates no memory per frame. GvbError (naming path) for a failed
     or truncated decode; ``close`` stops ffmpeg at any time.
@@ -292,7 +315,7 @@ class Y4mReader:
     def __init__(self, path):
         self.path = path
         self._err = tempfile.TemporaryFile()
-        self._proc = _popen(["-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
+        self._proc = _popen(["-threads", str(decode_threads()), "-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
                              "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"], None, subprocess.PIPE, self._err)
         try:  # fewer, larger reads (the kernel's limit for an unprivileged process is 1 MiB)
             import fcntl
@@ -337,7 +360,7 @@ class Y4mReader:
                 try:
                     buf = self._free.get_nowait()
                 except queue.Empty:
-                    buf = bytearray(n)
+                    buf = _picture_buffer(n)
                 got, view = 0, memoryview(buf)
                 while got < n:
                     k = src.readinto(view[got:])
@@ -356,7 +379,7 @@ class Y4mReader:
             self._head.set()
             self._ready.put(None)
 
-    def buffers(self) -> Iterator[bytearray]:
+    def buffers(self) -> Iterator:
         """The decoded pictures in stored order (see the class); GvbError at the end if ffmpeg failed."""
         if self.header()[2] is None:
             raise GvbError(f"ffmpeg cannot decode the track as it is: {_first_error(self._err)}", self.path)
@@ -372,7 +395,7 @@ class Y4mReader:
         if rc != 0:
             raise GvbError(f"ffmpeg failed: {_first_error(self._err)}", self.path)
 
-    def release(self, buf: bytearray) -> None:
+    def release(self, buf) -> None:
         self._free.put(buf)
 
     def close(self) -> None:
