@@ -91,13 +91,15 @@ def test_npz_frames_written_as_they_come_are_the_saved_array(tmp_path):
     uv = rng.uniform(size=(40, 2))
     whole = write_npz(tmp_path / "whole.npz", faces, positions, uv, faces, 24.0)
     streamed = write_npz(tmp_path / "streamed.npz", faces, FrameStream(iter(positions), 5, 40), uv, faces, 24.0)
+    planar = np.ascontiguousarray(positions.transpose(0, 2, 1)).transpose(0, 2, 1)  # frames in channel planes
+    transposed = write_npz(tmp_path / "planar.npz", faces, FrameStream(iter(planar), 5, 40), uv, faces, 24.0)
     np.savez(tmp_path / "savez.npz", positions=positions.astype(np.float32), faces=faces.astype(np.int32),
              fps=np.float64(24.0), uv=uv.astype(np.float32), faces_uv=faces.astype(np.int32))
     members = []
-    for path in (whole, streamed, tmp_path / "savez.npz"):
+    for path in (whole, streamed, transposed, tmp_path / "savez.npz"):
         with zipfile.ZipFile(path) as z:
             members.append([(i.filename, i.file_size, z.read(i)) for i in z.infolist()])
-    assert members[0] == members[1] == members[2]
+    assert members[0] == members[1] == members[2] == members[3]
 
 
 def test_unpack_without_images_gives_the_same_vertices(tiny):

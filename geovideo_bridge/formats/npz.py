@@ -91,9 +91,10 @@ WRITE_AHEAD = 8  # frames waiting for the writing thread
 
 def _write_frames(member, frames) -> None:
     """A float32 (T, N, 3) .npy of frames (N, 3) that come one at a time (frames.shape: (T, N, 3)).
-    A thread writes them (the zip's CRC and the file write release the GIL) while the caller's
-    thread makes the next ones; float32 frames go in as they are (so a frame must not change once
-    the iterator has moved past it), others are cast first."""
+    A thread casts them to float32 C order where they are not (a float64 or transposed frame:
+    0.3-0.5 ms a frame at 257, off the caller's thread) and writes them (the cast, the zip's CRC
+    and the file write release the GIL) while the caller's thread makes the next ones; so a frame
+    must not change once the iterator has moved past it."""
     shape = tuple(int(n) for n in frames.shape)
     np.lib.format.write_array_header_1_0(member, {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")),
                                                   "fortran_order": False, "shape": shape})
@@ -104,7 +105,7 @@ def _write_frames(member, frames) -> None:
         while (frame := todo.get()) is not None:
             if not failed:
                 try:
-                    member.write(frame.data)
+                    member.write(np.ascontiguousarray(frame, dtype="<f4").data)
                 except BaseException as err:  # reported in the caller's thread
                     failed.append(err)
 
@@ -117,7 +118,7 @@ def _write_frames(member, frames) -> None:
             frame = np.asarray(frame)
             if frame.shape != shape[1:]:
                 raise ValueError(f"a frame of shape {frame.shape}, expected {shape[1:]}")
-            todo.put(np.ascontiguousarray(frame, dtype="<f4"))
+            todo.put(frame)
     finally:
         todo.put(None)
         writer.join()
