@@ -213,7 +213,7 @@ def _start_decode(args) -> None:
     if f.codec_id.startswith(BLOCK_CODEC_PREFIX):
         return
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    start_decode(args.input)
+    start_decode(args.input, f.codec_id)
 
 
 def cmd_unpack(args) -> int:

@@ -277,11 +277,18 @@ Y4M_FRAME = b"FRAME\n"
 AHEAD_BYTES = 64 << 20  # decoded pictures a Y4mReader holds before ffmpeg waits for the reader
 
 
-def decode_threads() -> int:
-    """Threads of the decoder ffmpeg runs beside gvb: the cores this process may use but one (at
-    least one), so that gvb's own work (imports, set-up, the frames it reads) keeps a core. On 2
-    cores: one, where HEVC's frame threads gave the same wall time alone and took the core gvb
-    was importing numpy on."""
+# tracks whose decoder is light next to what gvb does with the pictures (HEVC at 257 on 2 cores: 0.25 CPU-s
+# against gvb's 0.4; its frame threads took the core gvb imports and sets up on); the others (FFV1's slices)
+# decode on every core, ffmpeg's default
+_LIGHT_DECODERS = ("V_MPEGH/ISO/HEVC",)
+
+
+def decode_threads(codec_id: str | None) -> int | None:
+    """Decoder threads for ffmpeg decoding a track of ``codec_id`` beside gvb: for a light decoder
+    the cores this process may use but one (at least one), so that gvb's own work keeps a core;
+    None (ffmpeg's choice) for the others."""
+    if codec_id not in _LIGHT_DECODERS:
+        return None
     try:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -309,13 +316,14 @@ class Y4mReader:
     yields each picture as a writable buffer (_picture_buffer): Y4M_FRAME, then its planes (2 bytes a sample, little
     endian: ``picture_bytes``); handing one back with ``release`` reuses it for a later picture,
     so a reader that does so allocates no memory per frame. GvbError (naming path) for a failed
-    or truncated decode; ``close`` stops ffmpeg at any time.
+    or truncated decode; ``close`` stops ffmpeg at any time. threads: the decoder's (None:
+    ffmpeg's default).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, threads: int | None = None):
         self.path = path
         self._err = tempfile.TemporaryFile()
-        self._proc = _popen(["-threads", str(decode_threads()), "-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
+        self._proc = _popen([*(["-threads", str(threads)] if threads else []), "-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
                              "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"], None, subprocess.PIPE, self._err)
         try:  # fewer, larger reads (the kernel's limit for an unprivileged process is 1 MiB)
             import fcntl
@@ -413,12 +421,13 @@ class Y4mReader:
 _STARTED: dict[str, Y4mReader] = {}
 
 
-def start_decode(path) -> None:
-    """Start decoding ``path``'s video track now (a Y4mReader), for the ``decode_track`` call that
-    comes later in this process (track_reader): ffmpeg decodes while Python imports and sets up."""
+def start_decode(path, codec_id: str | None = None) -> None:
+    """Start decoding ``path``'s video track (of Matroska ``codec_id``: decode_threads) now (a
+    Y4mReader), for the ``decode_track`` call that comes later in this process (track_reader):
+    ffmpeg decodes while Python imports and sets up."""
     key = os.path.realpath(path)
     if key not in _STARTED:
-        _STARTED[key] = Y4mReader(path)
+        _STARTED[key] = Y4mReader(path, decode_threads(codec_id))
 
 
 def stop_started() -> None:
@@ -427,10 +436,11 @@ def stop_started() -> None:
         _STARTED.popitem()[1].close()
 
 
-def track_reader(path, size: int, height: int, pix_fmt: str) -> Y4mReader | None:
-    """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any),
-    when it is ``size`` x ``height`` pictures of ``pix_fmt`` as they are; else None (stopped)."""
-    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path)
+def track_reader(path, size: int, height: int, pix_fmt: str, codec_id: str | None = None) -> Y4mReader | None:
+    """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any; else
+    one with decode_threads(codec_id)), when it is ``size`` x ``height`` pictures of ``pix_fmt`` as
+    they are; else None (stopped)."""
+    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path, decode_threads(codec_id))
     if reader.header() != (size, height, pix_fmt):
         reader.close()
         return None

@@ -4,6 +4,7 @@ buffers (ffmpeg.Y4mReader), ffmpeg started before the decoder's imports (`gvb un
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -87,6 +88,21 @@ def test_gvb_unpack_as_the_console_script_ends_at_once_with_its_output_whole(x26
     again = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
                            capture_output=True, text=True)
     assert again.returncode == 2 and "already exists" in again.stderr  # a failure exits as usual
+
+
+def test_hevc_decodes_on_the_cores_but_one_with_the_same_pictures(x265_file):
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert ffmpeg.decode_threads("V_MPEGH/ISO/HEVC") == max(1, cores - 1)
+    assert ffmpeg.decode_threads("V_FFV1") is None  # slices: every core, as ffmpeg chooses
+
+    def pictures(threads):
+        reader = Y4mReader(x265_file, threads)
+        try:
+            return [bytes(buf) for buf in reader.buffers()]
+        finally:
+            reader.close()
+
+    assert pictures(1) == pictures(None) == pictures(2)
 
 
 def test_y4m_reader_reuses_released_buffers_and_stops_ffmpeg_when_closed(x265_file, monkeypatch):

@@ -51,7 +51,7 @@ class VideoTrack:
     def reader(self, pix_fmt: str, size: int, height: int | None = None):
         """An ffmpeg.Y4mReader of the whole track when it is size x height (None: size) pictures
         of ``pix_fmt`` as they are, which YUV4MPEG carries (no probe needed); else None."""
-        return track_reader(self.path, size, size if height is None else height, pix_fmt)
+        return track_reader(self.path, size, size if height is None else height, pix_fmt, self.codec_id)
 
     def samples(self, first: int, stop: int | None, pix_fmt: str, size: int,
                 height: int | None = None) -> Iterator[np.ndarray]:
