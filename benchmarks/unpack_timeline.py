@@ -34,8 +34,8 @@ import geovideo_bridge.cli as cli
 mark("cli imported")
 import geovideo_bridge.ffmpeg as ff
 start = ff.Y4mReader.__init__
-def init(self, path):
-    start(self, path)
+def init(self, *args, **kwargs):
+    start(self, *args, **kwargs)
     mark("ffmpeg started")
 ff.Y4mReader.__init__ = init
 read = ff.Y4mReader._read

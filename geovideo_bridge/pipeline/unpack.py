@@ -154,10 +154,11 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity."""
     path = file.path
     size = sideband.image.size
-    top = levels_of(sideband)
-    if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
-        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
-                       f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
+    if level != 0 or not isinstance(level, int) or isinstance(level, bool):  # every file has level 0
+        top = levels_of(sideband)
+        if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
+            raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
+                           f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
     attached = sideband.attachments
     colors_img = None
     if attached:
@@ -193,8 +194,21 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     return MeshReader(n_vertices=len(pixels), vertices=lambda image: image.reshape(-1, 3)[pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
-                  from_codes=closed_vertices(level_groups(sideband.seams.groups, size, level), pixels,
-                                             q.bbox_min, q.bbox_max, q.bits))
+                  from_codes=_built_on_first_call(lambda: closed_vertices(
+                      level_groups(sideband.seams.groups, size, level), pixels, q.bbox_min, q.bbox_max, q.bits)))
+
+
+def _built_on_first_call(build: Callable[[], Callable]) -> Callable:
+    """A function that calls build()'s, built when first called (closed_vertices' set-up: not for
+    the looked-up path, which never calls it)."""
+    built: list[Callable] = []
+
+    def call(*args):
+        if not built:
+            built.append(build())
+        return built[0](*args)
+
+    return call
 
 
 def source_material(file: GvbFile, name: str | None, attachment: str | None) -> Material:
