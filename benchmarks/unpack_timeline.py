@@ -102,7 +102,8 @@ def main() -> int:
                     runs.setdefault(name, []).append((float(wall), float(cpu)))
     print(f"# {os.cpu_count()} cores; {args.file}; median of {args.repeat}: wall s, CPU s of gvb's process")
     for name, values in runs.items():
-        print(f"{name:<18} {statistics.median(w for w, _ in values):6.3f}  cpu {statistics.median(c for _, c in values):6.3f}")
+        wall, cpu = statistics.median(w for w, _ in values), statistics.median(c for _, c in values)
+        print(f"{name:<18} {wall:6.3f}  cpu {cpu:6.3f}")
     return 0
 
 

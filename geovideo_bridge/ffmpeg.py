@@ -313,18 +313,19 @@ class Y4mReader:
 
     ``header()``: (width, height, pix_fmt) from the stream header, pix_fmt None for a format
     outside Y4M_FORMATS or a track ffmpeg cannot decode (ffmpeg is then stopped). ``buffers()``
-    yields each picture as a writable buffer (_picture_buffer): Y4M_FRAME, then its planes (2 bytes a sample, little
-    endian: ``picture_bytes``); handing one back with ``release`` reuses it for a later picture,
-    so a reader that does so allocates no memory per frame. GvbError (naming path) for a failed
-    or truncated decode; ``close`` stops ffmpeg at any time. threads: the decoder's (None:
-    ffmpeg's default).
+    yields each picture as a writable buffer (_picture_buffer): Y4M_FRAME, then its planes (2
+    bytes a sample, little endian: ``picture_bytes``); handing one back with ``release`` reuses
+    it for a later picture, so a reader that does so allocates no memory per frame. GvbError
+    (naming path) for a failed or truncated decode; ``close`` stops ffmpeg at any time. threads:
+    the decoder's (None: ffmpeg's default).
     """
 
     def __init__(self, path, threads: int | None = None):
         self.path = path
         self._err = tempfile.TemporaryFile()
-        self._proc = _popen([*(["-threads", str(threads)] if threads else []), "-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
-                             "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"], None, subprocess.PIPE, self._err)
+        self._proc = _popen([*(["-threads", str(threads)] if threads else []), "-i", os.fspath(path), "-map", "0:v:0",
+                             "-fps_mode", "passthrough", "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"],
+                            None, subprocess.PIPE, self._err)
         try:  # fewer, larger reads (the kernel's limit for an unprivileged process is 1 MiB)
             import fcntl
 

@@ -84,7 +84,8 @@ def test_gvb_unpack_as_the_console_script_ends_at_once_with_its_output_whole(x26
                           capture_output=True, text=True)
     assert done.returncode == 0 and done.stdout.startswith(f"{out}: 1 file(s), 5 frames")  # flushed before the exit
     d = unpack(x265_file)
-    assert out.read_bytes() == write_npz(tmp_path / "ref.npz", d.faces, d.positions, d.uv, d.faces_uv, d.fps).read_bytes()
+    ref = write_npz(tmp_path / "ref.npz", d.faces, d.positions, d.uv, d.faces_uv, d.fps)
+    assert out.read_bytes() == ref.read_bytes()
     again = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
                            capture_output=True, text=True)
     assert again.returncode == 2 and "already exists" in again.stderr  # a failure exits as usual

@@ -66,7 +66,8 @@ def grid_mesh_pixels(size: int, groups: list[list[int]], step: int = 1
     rep = np.arange(size * size, dtype=ids)
     grouped = np.zeros(size * size, dtype=bool)
     if groups:
-        # every member's group minimum; a pixel in several groups takes its last group's, as one assignment per group would
+        # every member's group minimum; a pixel in several groups takes its last group's, as one
+        # assignment per group would
         members = np.fromiter(itertools.chain.from_iterable(groups), dtype=np.int64)
         mins = np.repeat([min(g) for g in groups], [len(g) for g in groups]).astype(ids)
         _, last = np.unique(members[::-1], return_index=True)
