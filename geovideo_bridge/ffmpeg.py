@@ -10,7 +10,9 @@ becomes the GvbError message. This module imports numpy only where a function ne
 """
 from __future__ import annotations
 
+import functools
 import math
+import mmap
 import numbers
 import os
 import queue
@@ -29,10 +31,33 @@ BITEXACT = ["-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-
 
 
 def ffmpeg_exe() -> str:
-    """Path of the ffmpeg to run: ``$GVB_FFMPEG`` if set, else imageio-ffmpeg's static build."""
-    exe = os.environ.get("GVB_FFMPEG")
-    if exe:
-        return exe
+    """Path of the ffmpeg to run: ``$GVB_FFMPEG`` if set, else imageio-ffmpeg's (``$IMAGEIO_FFMPEG_EXE``,
+    else its static build, else what its get_ffmpeg_exe finds)."""
+    exe = os.environ.get("GVB_FFMPEG") or os.environ.get("IMAGEIO_FFMPEG_EXE")
+    return exe or _bundled_ffmpeg()
+
+
+@functools.lru_cache(maxsize=1)
+def _bundled_ffmpeg() -> str:
+    """imageio-ffmpeg's static build, found without importing the package or running the binary
+    (its get_ffmpeg_exe runs ``ffmpeg -version`` first: 15-50 ms before an unpack can start ffmpeg):
+    the one executable ``ffmpeg-*`` in the package's binaries folder (a wheel holds its platform's);
+    else get_ffmpeg_exe's search (a conda or system ffmpeg)."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("imageio_ffmpeg")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        folder = os.path.join(list(spec.submodule_search_locations)[0], "binaries")
+        try:
+            found = [os.path.join(folder, name) for name in os.listdir(folder) if name.startswith("ffmpeg-")]
+        except OSError:
+            found = []
+        found = [exe for exe in found if os.path.isfile(exe) and os.access(exe, os.X_OK)]
+        if len(found) == 1:
+            return found[0]
     try:
         import imageio_ffmpeg
         return imageio_ffmpeg.get_ffmpeg_exe()
@@ -252,6 +277,35 @@ Y4M_FRAME = b"FRAME\n"
 AHEAD_BYTES = 64 << 20  # decoded pictures a Y4mReader holds before ffmpeg waits for the reader
 
 
+# tracks whose decoder is light next to what gvb does with the pictures (HEVC at 257 on 2 cores: 0.25 CPU-s
+# against gvb's 0.4; its frame threads took the core gvb imports and sets up on); the others (FFV1's slices)
+# decode on every core, ffmpeg's default
+_LIGHT_DECODERS = ("V_MPEGH/ISO/HEVC",)
+
+
+def decode_threads(codec_id: str | None) -> int | None:
+    """Decoder threads for ffmpeg decoding a track of ``codec_id`` beside gvb: for a light decoder
+    the cores this process may use but one (at least one), so that gvb's own work keeps a core;
+    None (ffmpeg's choice) for the others."""
+    if codec_id not in _LIGHT_DECODERS:
+        return None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, cores - 1)
+
+
+def _picture_buffer(n: int):
+    """n writable bytes for a picture: an anonymous private mapping, its pages made at once
+    (MAP_POPULATE: no fault per page, no zero-fill pass of bytearray's: 169 pictures of 257^2,
+    0.05 -> 0.035 CPU-s), a bytearray where mmap has no such flags."""
+    try:
+        return mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0))
+    except (AttributeError, TypeError, OSError):
+        return bytearray(n)
+
+
 class Y4mReader:
     """ffmpeg decoding the first video track of ``path`` to YUV4MPEG on a pipe, in the track's
     own pixel format (never converted: the muxer refuses a format it cannot carry), read on a
@@ -259,17 +313,19 @@ class Y4mReader:
 
     ``header()``: (width, height, pix_fmt) from the stream header, pix_fmt None for a format
     outside Y4M_FORMATS or a track ffmpeg cannot decode (ffmpeg is then stopped). ``buffers()``
-    yields each picture as a bytearray: Y4M_FRAME, then its planes (2 bytes a sample, little
-    endian: ``picture_bytes``); handing one back with ``release`` reuses it for a later picture,
-    so a reader that does so allocates no memory per frame. GvbError (naming path) for a failed
-    or truncated decode; ``close`` stops ffmpeg at any time.
+    yields each picture as a writable buffer (_picture_buffer): Y4M_FRAME, then its planes (2
+    bytes a sample, little endian: ``picture_bytes``); handing one back with ``release`` reuses
+    it for a later picture, so a reader that does so allocates no memory per frame. GvbError
+    (naming path) for a failed or truncated decode; ``close`` stops ffmpeg at any time. threads:
+    the decoder's (None: ffmpeg's default).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, threads: int | None = None):
         self.path = path
         self._err = tempfile.TemporaryFile()
-        self._proc = _popen(["-i", os.fspath(path), "-map", "0:v:0", "-fps_mode", "passthrough",
-                             "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"], None, subprocess.PIPE, self._err)
+        self._proc = _popen([*(["-threads", str(threads)] if threads else []), "-i", os.fspath(path), "-map", "0:v:0",
+                             "-fps_mode", "passthrough", "-f", "yuv4mpegpipe", "-strict", "-1", "pipe:1"],
+                            None, subprocess.PIPE, self._err)
         try:  # fewer, larger reads (the kernel's limit for an unprivileged process is 1 MiB)
             import fcntl
 
@@ -313,7 +369,7 @@ class Y4mReader:
                 try:
                     buf = self._free.get_nowait()
                 except queue.Empty:
-                    buf = bytearray(n)
+                    buf = _picture_buffer(n)
                 got, view = 0, memoryview(buf)
                 while got < n:
                     k = src.readinto(view[got:])
@@ -332,7 +388,7 @@ class Y4mReader:
             self._head.set()
             self._ready.put(None)
 
-    def buffers(self) -> Iterator[bytearray]:
+    def buffers(self) -> Iterator:
         """The decoded pictures in stored order (see the class); GvbError at the end if ffmpeg failed."""
         if self.header()[2] is None:
             raise GvbError(f"ffmpeg cannot decode the track as it is: {_first_error(self._err)}", self.path)
@@ -348,7 +404,7 @@ class Y4mReader:
         if rc != 0:
             raise GvbError(f"ffmpeg failed: {_first_error(self._err)}", self.path)
 
-    def release(self, buf: bytearray) -> None:
+    def release(self, buf) -> None:
         self._free.put(buf)
 
     def close(self) -> None:
@@ -366,12 +422,13 @@ class Y4mReader:
 _STARTED: dict[str, Y4mReader] = {}
 
 
-def start_decode(path) -> None:
-    """Start decoding ``path``'s video track now (a Y4mReader), for the ``decode_track`` call that
-    comes later in this process (track_reader): ffmpeg decodes while Python imports and sets up."""
+def start_decode(path, codec_id: str | None = None) -> None:
+    """Start decoding ``path``'s video track (of Matroska ``codec_id``: decode_threads) now (a
+    Y4mReader), for the ``decode_track`` call that comes later in this process (track_reader):
+    ffmpeg decodes while Python imports and sets up."""
     key = os.path.realpath(path)
     if key not in _STARTED:
-        _STARTED[key] = Y4mReader(path)
+        _STARTED[key] = Y4mReader(path, decode_threads(codec_id))
 
 
 def stop_started() -> None:
@@ -380,10 +437,11 @@ def stop_started() -> None:
         _STARTED.popitem()[1].close()
 
 
-def track_reader(path, size: int, height: int, pix_fmt: str) -> Y4mReader | None:
-    """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any),
-    when it is ``size`` x ``height`` pictures of ``pix_fmt`` as they are; else None (stopped)."""
-    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path)
+def track_reader(path, size: int, height: int, pix_fmt: str, codec_id: str | None = None) -> Y4mReader | None:
+    """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any; else
+    one with decode_threads(codec_id)), when it is ``size`` x ``height`` pictures of ``pix_fmt`` as
+    they are; else None (stopped)."""
+    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path, decode_threads(codec_id))
     if reader.header() != (size, height, pix_fmt):
         reader.close()
         return None

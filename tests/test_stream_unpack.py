@@ -4,6 +4,7 @@ buffers (ffmpeg.Y4mReader), ffmpeg started before the decoder's imports (`gvb un
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -74,6 +75,35 @@ def test_gvb_unpack_of_x265_writes_the_unpacked_positions_without_a_probe(x265_f
     assert out.read_bytes() == ref.read_bytes()
     assert main(["unpack", str(x265_file), "-o", str(tmp_path / "again.npz"), "--format", "npz", "-q"]) == 0
     assert (tmp_path / "again.npz").read_bytes() == ref.read_bytes()  # in process: ffmpeg started early too
+
+
+def test_gvb_unpack_as_the_console_script_ends_at_once_with_its_output_whole(x265_file, tmp_path):
+    out = tmp_path / "o.npz"
+    script = "import sys; from geovideo_bridge.cli import main; sys.exit(main())"  # as the gvb script runs
+    done = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.startswith(f"{out}: 1 file(s), 5 frames")  # flushed before the exit
+    d = unpack(x265_file)
+    ref = write_npz(tmp_path / "ref.npz", d.faces, d.positions, d.uv, d.faces_uv, d.fps)
+    assert out.read_bytes() == ref.read_bytes()
+    again = subprocess.run([sys.executable, "-c", script, "unpack", str(x265_file), "-o", str(out), "--format", "npz"],
+                           capture_output=True, text=True)
+    assert again.returncode == 2 and "already exists" in again.stderr  # a failure exits as usual
+
+
+def test_hevc_decodes_on_the_cores_but_one_with_the_same_pictures(x265_file):
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert ffmpeg.decode_threads("V_MPEGH/ISO/HEVC") == max(1, cores - 1)
+    assert ffmpeg.decode_threads("V_FFV1") is None  # slices: every core, as ffmpeg chooses
+
+    def pictures(threads):
+        reader = Y4mReader(x265_file, threads)
+        try:
+            return [bytes(buf) for buf in reader.buffers()]
+        finally:
+            reader.close()
+
+    assert pictures(1) == pictures(None) == pictures(2)
 
 
 def test_y4m_reader_reuses_released_buffers_and_stops_ffmpeg_when_closed(x265_file, monkeypatch):

@@ -195,16 +195,33 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
     return MeshReader(n_vertices=len(pixels), vertices=lambda image: image.reshape(-1, 3)[pixels],
                   faces=grid.faces, uv=grid.uv, faces_uv=grid.faces_uv, grid=grid, texture=tex,
                   colors=None if colors_img is None else colors_img.reshape(size * size, -1)[grid.vertex_pixels],
-                  from_codes=closed_vertices(level_groups(sideband.seams.groups, size, level), pixels,
-                                             q.bbox_min, q.bbox_max, q.bits, dtype))
+                  from_codes=_built_on_first_call(lambda: closed_vertices(
+                      level_groups(sideband.seams.groups, size, level), pixels, q.bbox_min, q.bbox_max, q.bits,
+                      dtype)))
 
 
 def check_level(sideband: Sideband, level, path) -> None:
-    """GvbError unless level is one of the file's levels of detail (levels_of)."""
+    """GvbError unless level is one of the file's levels of detail (levels_of; level 0 needs no scan:
+    every file has it)."""
+    if isinstance(level, int) and not isinstance(level, bool) and level == 0:
+        return
     top, size = levels_of(sideband), sideband.image.size
     if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
         raise GvbError(f"level {level!r} is not available: this file has levels 0..{top} "
                        f"({', '.join(str(level_size(size, k)) for k in range(top + 1))} pixels a side)", path)
+
+
+def _built_on_first_call(build: Callable[[], Callable]) -> Callable:
+    """A function that calls build()'s, built when first called (closed_vertices' set-up: not for
+    the looked-up path, which never calls it)."""
+    built: list[Callable] = []
+
+    def call(*args):
+        if not built:
+            built.append(build())
+        return built[0](*args)
+
+    return call
 
 
 def source_material(file: GvbFile, name: str | None, attachment: str | None) -> Material:
