@@ -16,9 +16,12 @@ aligned by a rotation and translation only ("rigid": least squares, Kabsch; the 
    65535. Then "align"'s PSNR at "frame"'s bytes (linear in log bytes between the measured steps).
    Results in benchmarks/results-temporal-align.txt.
 
-With --compare BPV,...: instead, on the mesh, `gvb compare INPUT -p wavelet-pca,wavelet-pca-align,
-wavelet-pca-auto --bpv BPV,... --size N --eval-frames 4 --no-baselines` (the preset with align = true and
-"auto", written to --out) and one line per run: bpv, mean and worst PSNR (dB), k, encode seconds.
+With --compare BPV,...: instead, on the mesh, `gvb compare INPUT -p wavelet-pca-align-off,
+wavelet-pca-align-true,wavelet-pca-align-auto,wavelet-pb --bpv BPV,... --size N --eval-frames 4 --no-baselines`
+(copies of the wavelet-pca preset with align = false, true and "auto", written to --out; --baselines NAME...:
+those inputs run with the careful PCA and Draco at 8 and 10 bits instead of --no-baselines) and one line
+per run: bpv, mean and worst PSNR (dB), k, encode seconds (rate search and final pass), decode seconds;
+then each variant's PSNR over wavelet-pb's and its encode and decode time ratios, at the same target.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -101,26 +105,41 @@ def at_bytes(curve: list[tuple[float, float]], nbytes: float) -> float | None:
     return float(np.interp(math.log(nbytes), np.log(b), p))
 
 
-def mesh_compare(inputs: list[str], size: int, bpvs: str, out: Path) -> int:
-    """gvb compare of wavelet-pca and its align = true and "auto" copies on each input; a line per run."""
+def mesh_compare(inputs: list[str], size: int, bpvs: str, out: Path, baselines: list[str]) -> int:
+    """gvb compare of wavelet-pca, its align = true and "auto" copies and wavelet-pb on each input
+    (with the careful PCA and Draco at 8 and 10 bits for the inputs named in baselines); a line per
+    run, then each variant's encode and decode time over wavelet-pb's at the same target."""
     out.mkdir(parents=True, exist_ok=True)
     text = (Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-pca.toml").read_text()
     presets = []
-    for name, value in (("align", "true"), ("auto", '"auto"')):
-        presets.append(out / f"wavelet-pca-{name}.toml")
-        presets[-1].write_text(text.replace("[temporal]\n", f"[temporal]\nalign = {value}\n"))
+    for name, value in (("off", "false"), ("true", "true"), ("auto", '"auto"')):
+        presets.append(out / f"wavelet-pca-align-{name}.toml")
+        presets[-1].write_text(re.sub(r"\nalign = [^\n]*", "", text).replace("[temporal]\n", f"[temporal]\nalign = {value}\n"))
     status = 0
     for path in existing(inputs):
         name = Path(path).stem
-        command = ["compare", path, "-p", ",".join(["wavelet-pca", *map(str, presets)]), "--bpv", bpvs, "--size", str(size),
-                   "--eval-frames", "4", "--no-baselines", "-o", str(out / name), "--force", "-q"]
+        extra = ["--draco-qbits", "8,10"] if name in baselines else ["--no-baselines"]
+        command = ["compare", path, "-p", ",".join([*map(str, presets), "wavelet-pb"]), "--bpv", bpvs, "--size", str(size),
+                   "--eval-frames", "4", *extra, "-o", str(out / name), "--force", "-q"]
         print("gvb " + " ".join(command), flush=True)
+        t0 = time.time()
         status |= gvb(command)
         doc = json.loads((out / name / "results.json").read_text())
-        for r in sorted(doc["runs"], key=lambda r: (r["family"], r["bpv"] or 0)):
-            if r["status"] == "ok":
-                print(f"  {r['family']:20s} {r['bpv']:6.3f} bpv {r['psnr_mean']:6.2f} dB "
-                      f"(worst {r['psnr_worst']:6.2f}) k={r['params'].get('k')} encode {r.get('encode_s') or 0:.0f} s")
+        runs = [r for r in doc["runs"] if r["status"] == "ok"]
+        print(f"{name}: {doc['input']['vertices']} vertices, {doc['input']['frames']} frames ({time.time() - t0:.0f} s)")
+        for r in sorted(runs, key=lambda r: (r["family"], r["bpv"] or 0)):
+            whole = (r.get("encode_s") or 0) + (r.get("search_s") or 0)
+            print(f"  {r['name'][:34]:34s} {r['bpv']:6.3f} bpv {r['psnr_mean']:6.2f} dB (worst {r['psnr_worst']:6.2f}) "
+                  f"k={r['params'].get('k')} encode {whole:.1f} s (final pass {r.get('encode_s') or 0:.1f}) "
+                  f"decode {r.get('decode_s') or 0:.2f} s")
+        pb = {r["target_bpv"]: r for r in runs if r["family"] == "wavelet-pb"}
+        for r in sorted(runs, key=lambda r: (r["family"], r["target_bpv"] or 0)):
+            w = pb.get(r.get("target_bpv"))
+            if r["family"].startswith("wavelet-pca") and w is not None:
+                print(f"  {r['family']:22s} @{r['target_bpv']:g}: {r['psnr_mean'] - w['psnr_mean']:+.2f} dB over wavelet-pb, "
+                      f"encode x{(r['encode_s'] + r['search_s']) / max(w['encode_s'] + w['search_s'], 1e-9):.2f} "
+                      f"(final pass x{r['encode_s'] / max(w['encode_s'], 1e-9):.2f}), "
+                      f"decode x{r['decode_s'] / max(w['decode_s'], 1e-9):.2f}")
         print(flush=True)
     return status
 
@@ -132,9 +151,11 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=0, help="the first this many frames (0: all)")
     ap.add_argument("--compare", help="BPV,...: gvb compare on the mesh instead (see above)")
     ap.add_argument("--out", type=Path, default=Path("temporal-align-results"), help="folder for --compare")
+    ap.add_argument("--baselines", nargs="*", default=[], help="--compare: the inputs (by name) that also get the "
+                    "careful PCA and Draco at 8 and 10 bits (the others run --no-baselines)")
     args = ap.parse_args()
     if args.compare:
-        return mesh_compare(args.inputs, args.size, args.compare, args.out)
+        return mesh_compare(args.inputs, args.size, args.compare, args.out, args.baselines)
     for name, anim in animations(args.inputs):
         prep = prepare_input(anim, DEFAULT_TOLERANCE, lambda m: None)
         atlas = build_atlas(prep.anim, prep.parts.labels, args.size)

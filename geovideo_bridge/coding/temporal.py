@@ -47,6 +47,8 @@ from __future__ import annotations
 import math
 import struct
 import weakref
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
 
@@ -66,6 +68,8 @@ HEAD = struct.Struct("<BHI")  # version, k, T
 MEMORY_BOUND = 256 << 20      # bytes of float32 frames one segment may hold while encoding
 CHUNK = 1 << 16               # columns of the frame matrix handled at once
 BATCH = 16                    # frames reconstructed (and fitted) at once: one pass over the bases
+AHEAD = 2                     # batches reconstructed ahead of the caller (on one worker thread)
+DECODE_THREADS = 2            # threads decoding a segment's mean and bases
 TRANSFORMS = ("pca",)
 
 
@@ -250,11 +254,12 @@ class Segment:
 
     def batch(self, first: int) -> np.ndarray:
         """(n, N, N, 3) float64 codes of frames first .. first + BATCH - 1 (fewer at the end); first
-        a multiple of BATCH."""
+        a multiple of BATCH: one float32 matrix product (n, k) x (k, D), added to the mean in float64."""
         coef = self.coef[first:first + BATCH]
-        flat = np.repeat(self.mean[None], len(coef), 0)
         if len(self.bases):
-            flat += coef @ self.bases
+            flat = np.add(coef @ self.bases, self.mean)
+        else:
+            flat = np.repeat(self.mean[None], len(coef), 0)
         images = flat.reshape(len(coef), self.size, self.size, 3)
         if self.maps is not None:
             for i, q in enumerate(self.maps[first:first + BATCH]):
@@ -262,13 +267,23 @@ class Segment:
         return images
 
     def frames(self, wanted: Iterable[int]) -> Iterator[tuple[int, np.ndarray]]:
-        """(t, codes (N, N, 3)) of the wanted frames of the segment (sorted), batch by batch."""
+        """(t, codes (N, N, 3)) of the wanted frames of the segment (sorted), batch by batch, the
+        next batch reconstructed on a worker thread while the caller takes this one's frames."""
         wanted = list(wanted)
-        for first in sorted({t - t % BATCH for t in wanted}):
-            images = self.batch(first)
-            for t in wanted:
-                if first <= t < first + BATCH:
-                    yield t, images[t - first]
+        firsts = sorted({t - t % BATCH for t in wanted})
+        with ThreadPoolExecutor(1) as pool:
+            ahead = deque(pool.submit(self.batch, f) for f in firsts[:AHEAD])
+            try:
+                for i, first in enumerate(firsts):
+                    images = ahead.popleft().result()
+                    if i + AHEAD < len(firsts):
+                        ahead.append(pool.submit(self.batch, firsts[i + AHEAD]))
+                    for t in wanted:
+                        if first <= t < first + BATCH:
+                            yield t, images[t - first]
+            finally:  # the caller stopped early: drop what has not started
+                for job in ahead:
+                    job.cancel()
 
 
 # ---------------------------------------------------------------- one segment
@@ -353,10 +368,7 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
         map_orders = list(r.take(12)) if version == ALIGNED else []
         if any(o > 2 for o in orders + map_orders) or not np.isfinite(steps).all():
             raise ValueError("bad coefficient steps or orders")
-        mean = codec.decode_level(r.chunk(), size, False, level, path).ravel()
-        bases = np.empty((k, mean.size), np.float32)
-        for j in range(k):
-            bases[j] = codec.decode_level(r.chunk(), size, True, level, path).ravel()
+        images = [r.chunk() for _ in range(k + 1)]  # the mean's block, then the bases'
         ints = np.empty((t, k), np.int64)
         for j, o in enumerate(orders):
             ints[:, j] = time_codes(decode_symbols(r, t), o)
@@ -365,6 +377,12 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
             maps[:, i] = time_codes(decode_symbols(r, t), o)
         if r.pos != len(body):
             raise ValueError("trailing bytes")
+        with ThreadPoolExecutor(DECODE_THREADS) as pool:  # the images decode independently, in order
+            decoded = pool.map(lambda j: codec.decode_level(images[j], size, j > 0, level, path), range(k + 1))
+            mean = next(decoded).ravel()
+            bases = np.empty((k, mean.size), np.float32)
+            for j, image in enumerate(decoded):
+                bases[j] = image.ravel()
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
     return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps, maps)
