@@ -79,6 +79,19 @@ def test_segment_block_round_trip_is_the_encoders_reconstruction():
         decode_segment(block, codec, n, t + 1, len(seg.bases))
 
 
+def test_frames_reconstructed_ahead_are_the_batches_in_order():
+    rng = np.random.default_rng(2)
+    t, n = 70, 9  # five batches: the worker thread runs ahead of the caller
+    seg = Segment(n, rng.normal(size=n * n * 3) + 32768, rng.normal(size=(4, n * n * 3)), rng.normal(size=(t, 4)))
+    whole = np.concatenate([seg.batch(f) for f in range(0, t, 16)])
+    got = list(seg.frames(range(t)))
+    assert [i for i, _ in got] == list(range(t)) and all(np.array_equal(a, whole[i]) for i, a in got)
+    assert all(np.array_equal(a, whole[i]) for i, a in seg.frames([3, 40, 69]))
+    early = seg.frames(range(t))
+    assert next(early)[0] == 0
+    early.close()  # stopping early leaves no thread behind
+
+
 def test_sideband_and_info_describe_the_segments(packed, capsys):
     _, pca = packed
     tmp = pca.sideband.temporal
