@@ -18,7 +18,7 @@ from geovideo_bridge.coding.framing import unframe_block
 from geovideo_bridge.coding.temporal import (MAGIC, Segment, TemporalPlan, component_count, decode_segment, encode_segment,
                                              segment_starts, temporal_plan)
 from geovideo_bridge.container.sideband import Temporal, check
-from geovideo_bridge.coding import CODECS
+from geovideo_bridge.coding import CODECS, temporal
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.pipeline import file_info, pack, unpack
 from geovideo_bridge.pipeline.unpack import decode_codes, open_packed
@@ -270,3 +270,26 @@ def test_an_aligned_file_range_decodes_as_a_full_decode(sheet, packed, tmp_path)
     with pytest.raises(GvbError, match="align"):
         temporal_plan({"transform": "pca", "align": 1})
     assert temporal_plan({"transform": "pca", "align": "auto"}).align == "auto"
+
+
+def test_auto_codes_both_ways_once_then_the_way_it_chose(monkeypatch):
+    """align = "auto": the first coding of a segment tries both ways, later codings of the same frames
+    (the rate search's trials, the final pass) only the way whose block was smaller."""
+    n, t = 17, 12
+    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
+    surface = np.stack([u, v, 0.3 * np.sin(2 * u) * v], -1).reshape(-1, 3)
+    turn = lambda b: np.array([[np.cos(b), np.sin(b), 0], [-np.sin(b), np.cos(b), 0], [0, 0, 1]])
+    frames = [(32768 + 12000 * (surface @ turn(0.1 * i))).reshape(n, n, 3) for i in range(t)]
+
+    def codes_of(i):  # a function, as pack's: the choice is kept per codes_of (weakly)
+        return frames[i]
+
+    calls = []
+    real = temporal.encode_segment
+    monkeypatch.setattr(temporal, "encode_segment", lambda x, *a: calls.append(a[-1][0] is not None) or real(x, *a))
+    plan = TemporalPlan(components=1, align="auto")
+    first = temporal.encode(codes_of, t, n, get_codec("wavelet"), {"step": 4.0}, plan)
+    assert calls == [False, True]
+    again = temporal.encode(codes_of, t, n, get_codec("wavelet"), {"step": 8.0}, plan)
+    assert calls[2:] == [True]  # frames that turn: the aligned block was the smaller
+    assert unframe_block(again.blocks[0], MAGIC, "test")[0] == unframe_block(first.blocks[0], MAGIC, "test")[0] == 2

@@ -82,7 +82,8 @@ class TemporalPlan:
     coefficients' step in code units per sample, relative to that noise over sqrt(k) (the k
     components' rounding errors add up in every frame); ``align``: code each frame with its affine
     motion taken out (block version 2); "auto": code each segment both ways and keep the smaller
-    block (twice the coding work)."""
+    block, the first time its frames are coded, and the way chosen then for later codings of the
+    same frames (the rate search's other trials and the final pass: _CHOSEN)."""
 
     transform: str = "pca"
     segment: int = 0
@@ -295,6 +296,13 @@ class Segment:
 _ANALYSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
+# codes_of -> {(first, stop): whether align = "auto" chose the aligned way}: the first coding of a
+# segment (the rate search's first trial) codes it both ways, the later ones (the other trials, the
+# final pass) the way whose block was smaller (at one step, the smaller way was the smaller at every
+# step measured: benchmarks/results-temporal-align.txt), so auto costs about what one way costs
+_CHOSEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int,
                      align: bool = False) -> tuple:
     """(frames (T, D) float32, maps (T, 12) or None, mean, eigenvalues, eigenvectors) of frames
@@ -417,12 +425,18 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
         raise GvbError(f"the temporal transform codes its images with a frame codec (wavelet, j2k, exr), "
                        f"not {codec.name}")
     starts = segment_starts(n_frames, size, plan.segment)
+    try:
+        chosen = _CHOSEN.setdefault(codes_of, {})
+    except TypeError:  # not weakly referable: every coding tries both ways
+        chosen = {}
     blocks, keys, ks = [], [], []
     for a, b in zip(starts, starts[1:] + [n_frames]):
-        ways = (False, True) if plan.align == "auto" else (plan.align,)
+        ways = (plan.align,) if plan.align != "auto" else (chosen[a, b],) if (a, b) in chosen else (False, True)
         block, seg = min((encode_segment(x, size, codec, options, plan, tuple(analysis))
                           for x, *analysis in (analysed_segment(codes_of, a, b, size, w) for w in ways)),
                          key=lambda coded: len(coded[0]))
+        if plan.align == "auto":
+            chosen[a, b] = seg.maps is not None
         blocks += [block] + [b""] * (b - a - 1)
         keys += [True] + [False] * (b - a - 1)
         ks.append(len(seg.bases))
