@@ -18,7 +18,7 @@ from geovideo_bridge.coding.framing import unframe_block
 from geovideo_bridge.coding.temporal import (MAGIC, Segment, TemporalPlan, component_count, decode_segment, encode_segment,
                                              segment_starts, temporal_plan)
 from geovideo_bridge.container.sideband import Temporal, check
-from geovideo_bridge.coding import CODECS
+from geovideo_bridge.coding import CODECS, temporal
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.pipeline import file_info, pack, unpack
 from geovideo_bridge.pipeline.unpack import decode_codes, open_packed
@@ -77,6 +77,19 @@ def test_segment_block_round_trip_is_the_encoders_reconstruction():
         decode_segment(block[:-3] + b"xyz", codec, n, t, len(seg.bases))
     with pytest.raises(GvbError, match="sideband says"):
         decode_segment(block, codec, n, t + 1, len(seg.bases))
+
+
+def test_frames_reconstructed_ahead_are_the_batches_in_order():
+    rng = np.random.default_rng(2)
+    t, n = 70, 9  # five batches: the worker thread runs ahead of the caller
+    seg = Segment(n, rng.normal(size=n * n * 3) + 32768, rng.normal(size=(4, n * n * 3)), rng.normal(size=(t, 4)))
+    whole = np.concatenate([seg.batch(f) for f in range(0, t, 16)])
+    got = list(seg.frames(range(t)))
+    assert [i for i, _ in got] == list(range(t)) and all(np.array_equal(a, whole[i]) for i, a in got)
+    assert all(np.array_equal(a, whole[i]) for i, a in seg.frames([3, 40, 69]))
+    early = seg.frames(range(t))
+    assert next(early)[0] == 0
+    early.close()  # stopping early leaves no thread behind
 
 
 def test_sideband_and_info_describe_the_segments(packed, capsys):
@@ -257,3 +270,26 @@ def test_an_aligned_file_range_decodes_as_a_full_decode(sheet, packed, tmp_path)
     with pytest.raises(GvbError, match="align"):
         temporal_plan({"transform": "pca", "align": 1})
     assert temporal_plan({"transform": "pca", "align": "auto"}).align == "auto"
+
+
+def test_auto_codes_both_ways_once_then_the_way_it_chose(monkeypatch):
+    """align = "auto": the first coding of a segment tries both ways, later codings of the same frames
+    (the rate search's trials, the final pass) only the way whose block was smaller."""
+    n, t = 17, 12
+    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n), indexing="ij")
+    surface = np.stack([u, v, 0.3 * np.sin(2 * u) * v], -1).reshape(-1, 3)
+    turn = lambda b: np.array([[np.cos(b), np.sin(b), 0], [-np.sin(b), np.cos(b), 0], [0, 0, 1]])
+    frames = [(32768 + 12000 * (surface @ turn(0.1 * i))).reshape(n, n, 3) for i in range(t)]
+
+    def codes_of(i):  # a function, as pack's: the choice is kept per codes_of (weakly)
+        return frames[i]
+
+    calls = []
+    real = temporal.encode_segment
+    monkeypatch.setattr(temporal, "encode_segment", lambda x, *a: calls.append(a[-1][0] is not None) or real(x, *a))
+    plan = TemporalPlan(components=1, align="auto")
+    first = temporal.encode(codes_of, t, n, get_codec("wavelet"), {"step": 4.0}, plan)
+    assert calls == [False, True]
+    again = temporal.encode(codes_of, t, n, get_codec("wavelet"), {"step": 8.0}, plan)
+    assert calls[2:] == [True]  # frames that turn: the aligned block was the smaller
+    assert unframe_block(again.blocks[0], MAGIC, "test")[0] == unframe_block(first.blocks[0], MAGIC, "test")[0] == 2
