@@ -360,12 +360,18 @@ def _describe_auto(a: dict) -> str:
 
 
 def _describe_temporal(t: dict) -> str:
-    """'pca over time, 2 segments (at most 120 frames: 0, 88), k = 41, 39 basis images'."""
+    """'pca over time, 2 segments (at most 120 frames: 0, 88), k = 41, 39 basis images'; a mixed
+    file (modes): 'pca over time, 2 segments (at most 88 frames), mixed: 0 pca k = 41, 88 I/P/B frames'."""
     n = len(t["segments"])
     starts = ", ".join(map(str, t["segments"][:8])) + (" ..." if n > 8 else "")
     ks = ", ".join(map(str, t["components"][:8])) + (" ..." if n > 8 else "")
-    return (f"{t['transform']} over time, {n} segment{'s' if n > 1 else ''} (at most {t['segment']} frames, "
-            f"starting at {starts}), k = {ks} basis images")
+    head = f"{t['transform']} over time, {n} segment{'s' if n > 1 else ''} (at most {t['segment']} frames"
+    if t.get("modes"):
+        kind = t["transform"]
+        each = [f"{a} {'I/P/B frames' if m == 'frames' else f'{kind} k = {k}'}"
+                for a, m, k in zip(t["segments"], t["modes"], t["components"])]
+        return f"{head}), mixed: {', '.join(each[:8])}{' ...' if n > 8 else ''}"
+    return f"{head}, starting at {starts}), k = {ks} basis images"
 
 
 def _sideband_bytes(b: dict, file_bytes: int) -> str:

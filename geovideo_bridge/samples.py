@@ -179,3 +179,28 @@ def limbed_figure(frames: int = 16, resolution: int = 64) -> Animation:
         moved = np.stack([rest @ pose[name][0].T + pose[name][1] for name in names], axis=1)  # (V, B, 3)
         out.append(np.einsum("vb,vbk->vk", weights, moved))
     return Animation(np.asarray(mesh.faces, dtype=np.int64), np.stack(out), 30.0, "sample:figure")
+
+
+def rigid_then_soft(frames: int = 32, subdivisions: int = 3, seed: int = 0) -> Animation:
+    """An ellipsoid (an icosphere stretched 1.6 x 1 x 0.7) that first turns and moves as a rigid body
+    (the first half of the frames: an affine map predicts each frame from the last), then deforms
+    softly with noise (the second half: twelve bumps whose heights wander at random from frame to
+    frame), as when a clip of rigid or articulated motion is followed by a soft body with the same
+    connectivity. (T, 642, 3) at 3 subdivisions."""
+    base = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = np.asarray(base.vertices, dtype=np.float64) * [1.6, 1.0, 0.7]
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(12, 3))
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    near = (((v / np.linalg.norm(v, axis=1, keepdims=True))[:, None] - centres[None]) ** 2).sum(2)
+    bumps = np.exp(-6 * near)  # (V, 12): smooth, one about each centre
+    half, out = frames // 2, []
+    heights = np.zeros(len(centres))
+    for k in range(frames):
+        if k < half:
+            turn = _rotation(2, 0.6 * k / max(half, 1)) @ _rotation(0, 0.2 * np.sin(np.pi * k / max(half, 1)))
+            out.append(v @ turn.T + [0.3 * k / max(half, 1), 0.0, 0.0])
+        else:
+            heights = 0.7 * heights + 0.12 * rng.normal(size=len(centres))
+            out.append(out[half - 1] * (1 + bumps @ heights)[:, None])
+    return Animation(np.asarray(base.faces, dtype=np.int64), np.stack(out), 30.0, "sample:rigid-then-soft")

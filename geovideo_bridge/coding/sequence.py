@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import GvbError
 from ..forked import fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
-from . import temporal
+from . import mixed, temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
 
 
@@ -41,6 +41,7 @@ class Plan:
     lossless: bool = False
     options: dict = field(default_factory=dict)
     temporal: temporal.TemporalPlan | None = None
+    mix: mixed.MixPlan | None = None  # with temporal: each segment the transform or I/P/B frames (coding/mixed.py)
 
 
 @dataclass
@@ -150,6 +151,13 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     (frame codecs: a GOP codes the same alone); ignored with recon_out. A temporal transform codes
     the whole sequence (frames and reuse do not apply: rate_sample gives none for it).
     """
+    if plan.temporal is not None and plan.mix is not None:
+        frames_plan = replace(plan, temporal=None, mix=None)
+        coded = mixed.encode(codes_of, n_frames, size, codec, plan.options, plan.temporal, plan.mix,
+                             lambda local, n, recon: encode_sequence(local, n, size, fps, codec, frames_plan,
+                                                                     recon_out=recon, regions=regions),
+                             plan.lossless, progress, recon_out)
+        return Coded(specs=coded.specs, maps=coded.maps, track=coded.blocks, transform=coded)
     if plan.temporal is not None:
         coded = temporal.encode(codes_of, n_frames, size, codec, plan.options, plan.temporal, plan.lossless,
                                 progress, recon_out)
@@ -270,7 +278,8 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
     ``picture(size)``); stop None: to the end. A temporal transform's segments: coding/temporal.py.
     """
     if sideband.temporal is not None:
-        yield from temporal.decode(codec, track, sideband, path, wanted, level)
+        yield from (temporal.decode if not sideband.temporal.modes else decode_mixed)(
+            codec, track, sideband, path, wanted, level)
         return
     size, step = sideband.image.size, 1 << level
     order, types = sideband.coding.order, sideband.frame_types
@@ -288,6 +297,21 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
                    - (0 if types[f] == "I" else RESIDUAL_OFFSET))
                   for f, x in zip(order[first:stop], samples))
     yield from decode_sequence(stored, sideband, path, wanted, level)
+
+
+def decode_mixed(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = None,
+                 level: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+    """decode_track for a mixed file (sideband temporal.modes): segment by segment, the wanted
+    frames of a transform segment by temporal.decode, of a segment of I/P/B frames by the frame
+    path (its frames refer only to its own, stored as one run); only the segments holding wanted
+    frames are read."""
+    wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
+    frames_only = replace(sideband, temporal=None)
+    for a, b, mode in sideband.temporal.spans(sideband.frames):
+        mine = [t for t in wanted if a <= t < b]
+        if mine:
+            yield from (temporal.decode(codec, track, sideband, path, mine, level) if mode == "transform"
+                        else decode_track(codec, track, frames_only, path, mine, level))
 
 
 def affine_regions(sideband, level: int = 0) -> Regions | None:

@@ -122,7 +122,8 @@ def video_params(sideband) -> dict:
     the components of each segment ("k") and the segments' first frames, and for wavelet-auto
     the preset and size it chose ("chose")."""
     t, auto = sideband.temporal, sideband.codec.auto
-    extra = {} if t is None else {"k": list(t.components), "segments": list(t.segments)}
+    extra = {} if t is None else {"k": list(t.components), "segments": list(t.segments),
+                                  **({"modes": list(t.modes)} if t.modes else {})}
     if auto:  # what a mode-choosing preset (wavelet-auto) chose
         extra["chose"] = f"{auto['chose']} {auto['size']}"
     return {**sideband.codec.options, **extra}

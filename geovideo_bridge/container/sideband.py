@@ -1,5 +1,6 @@
-"""The sideband: what a decoder needs besides the track to rebuild the meshes. Format versions 2
-and 3 (3 = 2 with one affine map per chart: ``coding.affine`` "chart"); version 1 is still read.
+"""The sideband: what a decoder needs besides the track to rebuild the meshes. Format versions 2,
+3 (3 = 2 with one affine map per chart: ``coding.affine`` "chart", or a temporal transform) and 4
+(a mixed file: ``temporal.modes``, segments of the transform and of I/P/B frames); version 1 is still read.
 A file is written as the oldest version that holds it (``written_version``), so a file with one
 map per frame is the version-2 file it always was.
 
@@ -42,7 +43,7 @@ from ..errors import GvbError
 from .limits import Limits, current_limits, limits_in_effect  # noqa: F401 (limits_in_effect: read here by callers)
 
 FORMAT_NAME = "geovideo-bridge"
-FORMAT_VERSION = 3  # the newest version this gvb reads and writes
+FORMAT_VERSION = 4  # the newest version this gvb reads and writes
 BASE_VERSION = 2  # what a file is written as unless one of its fields needs a newer version
 AFFINE_KINDS = ("frame", "chart")  # one affine map per frame, or one per chart (version 3)
 FRAME_TYPES = ("I", "P", "B")
@@ -119,11 +120,12 @@ class _Context:
 Read = Callable[[Any, str, _Context], Any]
 
 
-def _json(read: Read, since: int = 1, **kw):
+def _json(read: Read, since: int = 1, needs: Callable[[Any], int] | None = None, **kw):
     """A field stored in the JSON header from format version `since` on: read(value, field path,
     context). A field with a default may be missing (and reads as its default in older versions);
-    a file whose field differs from its default is written as version `since` at least."""
-    return field(metadata={"read": read, "since": since}, **kw)
+    a file whose field differs from its default is written as version `since` at least (or
+    needs(value), where a value's parts came in later versions)."""
+    return field(metadata={"read": read, "since": since, **({"needs": needs} if needs else {})}, **kw)
 
 
 def _nested(cls, **kw):
@@ -611,6 +613,7 @@ class Coding:
 
 
 TEMPORAL_TRANSFORMS = ("pca",)
+SEGMENT_MODES = ("transform", "frames")  # a segment of a mixed file: the transform, or I/P/B frames (version 4)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -619,12 +622,32 @@ class Temporal:
     the frames are cut into segments starting at ``segments`` (the first is 0; each at most
     ``segment`` frames long); segment i holds a mean image and ``components[i]`` basis images,
     coded by the frame codec, and its frames' coefficients, all in the block of its first frame
-    (the other frames' blocks are empty). Every frame is an I-frame with no references."""
+    (the other frames' blocks are empty); its frames are I-frames with no references.
+
+    ``modes`` (a mixed file, version 4; empty: every segment "transform"): per segment "transform"
+    or "frames", a segment of closed GOPs of I/P/B frames (coding/sequence.py) whose frames refer
+    only to frames of the segment, its first an I-frame, stored in the track as one run (its
+    positions in coding order are its own frames'); components 0."""
 
     transform: str
     segment: int
     segments: tuple[int, ...]
     components: tuple[int, ...]
+    modes: tuple[str, ...] = ()
+
+    def mode(self, i: int) -> str:
+        """Segment i's mode: "transform" or "frames"."""
+        return self.modes[i] if self.modes else "transform"
+
+    def spans(self, frames: int) -> list[tuple[int, int, str]]:
+        """(first, stop, mode) of every segment of a sequence of ``frames`` frames."""
+        starts = list(self.segments)
+        return [(a, b, self.mode(i)) for i, (a, b) in enumerate(zip(starts, starts[1:] + [frames]))]
+
+
+def _temporal_version(t: "Temporal | None") -> int:
+    """The format version a temporal part needs: 4 for a mixed file's segment modes, else 3."""
+    return 4 if t is not None and t.modes else 3
 
 
 def _temporal(v, name: str, ctx: _Context) -> Temporal:
@@ -647,7 +670,18 @@ def _temporal(v, name: str, ctx: _Context) -> Temporal:
     if len(ks) != len(starts):
         raise _Bad(f"{name}.components has {len(ks)} entries, segments {len(starts)}")
     ks = [_int(k, f"{name}.components[{i}]", 0, b - a) for i, (k, a, b) in enumerate(zip(ks, starts, ends))]
-    return Temporal(transform=transform, segment=segment, segments=tuple(starts), components=tuple(ks))
+    modes = ()
+    if ctx.version >= 4 and "modes" in v:
+        modes = _list(v["modes"], f"{name}.modes")
+        if len(modes) != len(starts):
+            raise _Bad(f"{name}.modes has {len(modes)} entries, segments {len(starts)}")
+        for i, m in enumerate(modes):
+            if m not in SEGMENT_MODES:
+                raise _Bad(f"{name}.modes[{i}] = {str(m)[:40]!r} is not one of {', '.join(SEGMENT_MODES)}")
+            if m == "frames" and ks[i]:
+                raise _Bad(f"{name}.components[{i}] = {ks[i]}: a segment of frames has no basis images")
+        modes = tuple(modes) if "frames" in modes else ()
+    return Temporal(transform=transform, segment=segment, segments=tuple(starts), components=tuple(ks), modes=modes)
 
 
 def _frames(v, name: str, ctx: _Context) -> int:
@@ -680,7 +714,7 @@ class Sideband:
     chart: dict = _json(_chart, default_factory=dict)
     attachments: dict = _json(_attachments, default_factory=dict)
     coding: Coding = _nested(Coding)
-    temporal: Temporal | None = _json(_temporal, default=None, since=3)
+    temporal: Temporal | None = _json(_temporal, default=None, since=3, needs=_temporal_version)
     version: int = field(default=FORMAT_VERSION, compare=False)
 
     @classmethod
@@ -826,8 +860,26 @@ def _relations(sb: Sideband) -> None:
             raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
                        f"{sb.atlas.levels}")
     _check_coding(sb.coding, sb.frame_types, 1 + len(rects) if sb.coding.affine == "chart" else 1)
-    if sb.temporal is not None and sb.frame_types != "I" * sb.frames:
-        raise _Bad("a temporal transform's frames must all be I-frames (no references)")
+    if sb.temporal is not None:
+        _check_segments(sb)
+
+
+def _check_segments(sb: Sideband) -> None:
+    """A temporal transform's segments: a transform segment's frames are I-frames with no
+    references; a segment of frames (a mixed file) is one run of the coding order, starting with
+    an I-frame, whose frames refer only to its own."""
+    order = sb.coding.order
+    for i, (a, b, mode) in enumerate(sb.temporal.spans(sb.frames)):
+        if mode == "transform":
+            if sb.frame_types[a:b] != "I" * (b - a):
+                raise _Bad(f"a temporal transform's frames must all be I-frames (no references; segment {i})")
+            if tuple(order[a:b]) != tuple(range(a, b)):
+                raise _Bad(f"coding.order: the frames of transform segment {i} must be stored in display order")
+            continue
+        if sorted(order[a:b]) != list(range(a, b)) or sb.frame_types[order[a]] != "I":
+            raise _Bad(f"coding.order: segment {i} (frames {a}..{b - 1}) must be stored as one run from an I-frame")
+        if any(not a <= r < b for f in range(a, b) for r in sb.coding.references[f]):
+            raise _Bad(f"coding.references: a frame of segment {i} refers to a frame outside it")
 
 
 def _check_coding(c: Coding, types: str, per_reference: int = 1) -> None:
@@ -982,7 +1034,7 @@ def written_version(sb: Sideband) -> int:
             if "nested" in f.metadata:
                 version = max(version, newest(v))
             elif "since" in f.metadata and _has_default(f) and v != _default(f):
-                version = max(version, f.metadata["since"])
+                version = max(version, f.metadata.get("needs", lambda _: f.metadata["since"])(v))
         return version
 
     return newest(sb)
@@ -1029,8 +1081,9 @@ def json_bytes(obj: dict, path=None) -> bytes:
 
 
 def _plain(v):
-    if dataclasses.is_dataclass(v):
-        return _plain(dataclasses.asdict(v))
+    if dataclasses.is_dataclass(v):  # a field at its default is left out (Temporal.modes of a file not mixed)
+        return {f.name: _plain(getattr(v, f.name)) for f in fields(v)
+                if not (_has_default(f) and getattr(v, f.name) == _default(f))}
     if isinstance(v, dict):
         return {k: _plain(x) for k, x in v.items()}
     return [_plain(x) for x in v] if isinstance(v, (tuple, list)) else v

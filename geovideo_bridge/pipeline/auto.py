@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..coding import CODECS
+from ..coding.temporal import segment_starts
 from ..container.sideband import check, encode_sideband
 from ..container.track import copy_with_sideband, open_gvb
 from ..errors import GvbError
@@ -119,6 +120,15 @@ class SurfaceMeasure:
         return self.psnr((t, (self.sampling @ self.positions[t]).reshape(n, n, 3)) for t in frames)
 
 
+def segment_count(preset: str, n_frames: int, size: int, overrides: dict) -> int:
+    """How many temporal segments preset's transform cuts n_frames frames at size into (--segment
+    from overrides, else the preset's; 1 for a preset without a transform)."""
+    table = load_preset(preset).get("temporal")
+    if not table:
+        return 1
+    return len(segment_starts(n_frames, size, overrides.get("segment") or int(table.get("segment", 0))))
+
+
 def atlas_at(atlas: Atlas, size: int, levels: int | None) -> Atlas | None:
     """The atlas of one chart at another size (its boundary grid divides it), else None."""
     if levels is not None or len(atlas.charts) != 1 or atlas.rects[0][2] != atlas.size:
@@ -182,6 +192,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             if state["atlas"] is None:
                 state["atlas"] = result.atlas
                 state["frames"] = eval_frames(result.prepared.anim.n_frames)
+                state["frames_total"] = result.prepared.anim.n_frames
             if target is None:  # no --bpv: the first candidate's rate (and note) is everyone's target
                 target = result.bpv + reserve
             positions = result.prepared.anim.positions
@@ -201,6 +212,9 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
         first = trials[0].size
         for mode in modes[1:]:
             trial(mode, first)
+        mixed = table.get("mixed")  # with several temporal segments, each segment its own mode as well
+        if mixed and segment_count(mixed, state["frames_total"], first, overrides) > 1:
+            trial(mixed, first)
         best = max(trials, key=lambda r: r.score)
         if size is None:
             floor = measures[best.size].floor(

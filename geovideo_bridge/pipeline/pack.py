@@ -20,6 +20,7 @@ from ..coding import CODECS, get_codec
 from ..coding.codec import Codec
 from ..coding.predict import Regions, chart_regions
 from ..coding.sequence import Coded, Plan, encode_sequence, predicts, proxy_scales, rate_sample
+from ..coding.mixed import mix_plan
 from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
                                   Quantization, Seams, Sideband, Temporal, check, encode_sideband, json_bytes,
@@ -126,8 +127,10 @@ def coded_sideband(base: Sideband, coded: Coded, plan: Plan) -> Sideband:
     coding = Coding(order=tuple(s.index for s in coded.specs), affine_bits=plan.affine_bits, affine=plan.affine,
                     references=tuple(refs), transforms=tuple(tuple(coded.maps.get(t, ())) for t in range(n)))
     t = coded.transform
+    modes = tuple(getattr(t, "modes", ()))  # a mixed file's (coding/mixed.py), when a segment is of frames
     part = None if t is None else Temporal(transform=plan.temporal.transform, segment=t.segment,
-                                           segments=tuple(t.starts), components=tuple(t.components))
+                                           segments=tuple(t.starts), components=tuple(t.components),
+                                           modes=modes if "frames" in modes else ())
     return replace(base, frame_types="".join(types), coding=coding, codec=replace(base.codec, options=plan.options),
                    temporal=part)
 
@@ -192,7 +195,7 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
     return Plan(gop=int(coding.get("gop", 1)), bframes=int(coding.get("bframes", 0)),
                 affine_bits=int(coding.get("affine_bits", 11)), affine=overrides.get("affine") or "frame",
                 lossless=bool(settings.get("lossless", False)), options=options,
-                temporal=temporal_plan(transform))
+                temporal=temporal_plan(transform), mix=mix_plan(settings.get("mix")))
 
 
 def coding_error(codes_of: Callable[[int], np.ndarray], mask: np.ndarray) -> Callable[[dict], float]:
