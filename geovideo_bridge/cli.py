@@ -410,6 +410,7 @@ def cmd_compare(args) -> int:
     say = _say(args.quiet)
     anim = _read_input(args, say)
     opts = CompareOptions(**settings, levels=args.lod_levels, chart=_chart_options(args), gop=args.gop,
+                          segment=args.segment,
                           jobs=args.jobs, baselines=not args.no_baselines, keep_files=args.keep_files,
                           weld_tolerance=_weld(args))
     t0 = time.perf_counter()
@@ -653,6 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--bpv", help="comma-separated target bits per vertex (default 1,2,4,8)")
     cp.add_argument("--frames", help="only the input's frames A:B[:STEP] (Python slice rules)")
     cp.add_argument("--gop", type=int, help="I-frame every N frames in every preset (default: each preset's own)")
+    cp.add_argument("--segment", type=int, metavar="W",
+                    help="at most W frames a temporal segment in the presets with a temporal transform and wavelet-auto")
     cp.add_argument("--eval-frames", type=int, help="measure the error on N evenly spaced frames (default 8)")
     cp.add_argument("--jobs", type=int, default=1,
                     help="run N jobs side by side on a local Dask cluster of N processes (the batch extra; default 1)")

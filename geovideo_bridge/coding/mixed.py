@@ -26,7 +26,8 @@ from ..forked import fork_map
 from . import temporal
 from .predict import FrameSpec
 
-RULES = ("rd", "bytes")
+RULES = ("matched", "rd", "bytes")
+ALPHA = 1.5  # the transform's error grows about as step^ALPHA (crane, pcow: 1.4-1.5)
 TRANSFORM, FRAMES = "transform", "frames"
 
 
@@ -97,26 +98,39 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     spans = list(zip(starts, starts[1:] + [n_frames]))
     step = float(options.get("step", 16.0))  # the rate search's, or the preset's (the coder's default 16)
     lam = mix.weight * step ** 2
-    t_options = options if mix.rule == "bytes" else {**options, "step": mix.transform_step * step}
     keep = recon_out is not None
 
     def segment(span: tuple[int, int]) -> tuple:
         a, b = span
         local = (lambda t: codes_of(a + t))
         ways = (False, True) if plan.align == "auto" else (plan.align,)
-        block, seg = min((temporal.encode_segment(x, size, codec, t_options, plan, tuple(analysis))
-                          for x, *analysis in (temporal.analysed_segment(codes_of, a, b, size, w) for w in ways)),
-                         key=lambda coded: len(coded[0]))
-        t_recon = dict(seg.frames(range(b - a)))
+        analyses = [tuple(x) for x in (temporal.analysed_segment(codes_of, a, b, size, w) for w in ways)]
+
+        def transform(t_step: float) -> tuple:
+            """(block, its D, its reconstruction {t: codes}, k) of the segment's transform at t_step."""
+            block, seg = min((temporal.encode_segment(x, size, codec, {**options, "step": t_step}, plan, analysis)
+                              for x, *analysis in analyses), key=lambda coded: len(coded[0]))
+            recon = dict(seg.frames(range(b - a)))
+            return block, squared_error(local, recon), recon, len(seg.bases)
+
         f_recon: dict[int, np.ndarray] = {}
         frames = encode_frames(local, b - a, f_recon)
-        cost = {TRANSFORM: (squared_error(local, t_recon), 8 * len(block)),
-                FRAMES: (squared_error(local, f_recon), 8 * sum(map(len, frames.track)) + map_bits(frames.maps))}
+        d_frames = squared_error(local, f_recon)
+        if mix.rule == "bytes":
+            tried = [transform(step)]
+        else:  # the transform where its error meets the frames' (D ~ step^ALPHA between two tries)
+            tried = [transform(mix.transform_step * step)]
+            if mix.rule == "matched" and d_frames > 0 and tried[0][1] > 0:
+                ratio = (d_frames / tried[0][1]) ** (1 / ALPHA)
+                tried.append(transform(mix.transform_step * step * float(np.clip(ratio, 0.25, 4.0))))
+        block, d_t, t_recon, k = min(tried, key=lambda got: abs(np.log(max(got[1], 1e-9) / max(d_frames, 1e-9))))
+        cost = {TRANSFORM: (d_t, 8 * len(block)),
+                FRAMES: (d_frames, 8 * sum(map(len, frames.track)) + map_bits(frames.maps))}
         score = {m: (bits if mix.rule == "bytes" else d + lam * bits) for m, (d, bits) in cost.items()}
         mode = TRANSFORM if score[TRANSFORM] <= score[FRAMES] else FRAMES
         if mode == TRANSFORM:
             out = (mode, [block] + [b""] * (b - a - 1), [FrameSpec(a + t, "I") for t in range(b - a)], {},
-                   len(seg.bases), t_recon)
+                   k, t_recon)
         else:
             specs = [FrameSpec(a + s.index, s.kind, tuple(a + r for r in s.refs)) for s in frames.specs]
             maps = {a + t: m for t, m in frames.maps.items() if m}

@@ -52,6 +52,7 @@ class CompareOptions:
     frames: str | None = None
     eval_frames: int = 8
     gop: int | None = None
+    segment: int | None = None
     jobs: int = 1
     baselines: bool = True
     draco_qbits: tuple[int, ...] = (6, 8, 10, 12, 14)
@@ -106,6 +107,8 @@ def check(opts: CompareOptions) -> None:
         raise GvbError("--jobs must be at least 1")
     if opts.gop is not None and opts.gop < 1:
         raise GvbError("--gop must be at least 1")
+    if opts.segment is not None and opts.segment < 1:
+        raise GvbError("--segment must be at least 1")
     if opts.baselines and not opts.draco_qbits:
         raise GvbError("--draco-qbits needs one or more bit counts")
 
@@ -206,7 +209,7 @@ def compare(anim: Animation, out_dir, opts: CompareOptions = CompareOptions(), c
     work = Path(tempfile.mkdtemp(prefix=".gvb-compare-", dir=out_dir))
     try:
         ctx = Context(anim, atlas, opts.size, frames, work, opts.gop, tuple(opts.bpvs), tuple(opts.draco_qbits),
-                      prep.vertex_map, opts.weld_tolerance)
+                      prep.vertex_map, opts.weld_tolerance, opts.segment)
         runs = execute(ctx, jobs, opts.jobs, progress, say)
         if opts.baselines:
             runs.append(uncoded_run(next(r for r in runs if r.family == REFERENCE), opts.size, anim.n_vertices))

@@ -108,6 +108,7 @@ class Context:
     draco_qbits: tuple[int, ...] = ()
     vertex_map: np.ndarray | None = None  # welded vertex of each input vertex (repair.prepare); None: identity
     weld_tolerance: float | None = DEFAULT_TOLERANCE  # every pack welds as the chart's mesh was (None: no weld)
+    segment: int | None = None  # --segment for the presets with a temporal transform (and wavelet-auto's)
 
 
 def job_name(job: Job) -> str:
@@ -136,6 +137,8 @@ def video_run(ctx: Context, job: Job) -> Run:
     settings = load_preset(job.preset)
     path = ctx.workdir / (re.sub(r"[^A-Za-z0-9.-]+", "_", job_name(job)) + ".mkv")
     overrides = {k: v for k, v in (("bpv", job.target_bpv), ("gop", ctx.gop)) if v is not None}
+    if ctx.segment is not None and ("temporal" in settings or "auto" in settings):
+        overrides["segment"] = ctx.segment
     # a mode-choosing preset (wavelet-auto) also chooses the size, starting from the shared chart's
     result = pack(ctx.anim, path, preset=job.preset, size=None if "auto" in settings else ctx.size,
                   chart=ctx.chart, overrides=overrides,
