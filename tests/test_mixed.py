@@ -121,3 +121,17 @@ def test_info_names_each_segments_mode(packed, capsys):
     out = capsys.readouterr().out
     assert "format version 4" in out
     assert "mixed: 0 I/P/B frames, 16 pca k = " in out
+
+
+def test_wavelet_auto_tries_the_mixed_file_with_several_segments(clip, packed, tmp_path, capsys):
+    ref, mix = packed
+    auto = pack(clip, tmp_path / "auto.mkv", preset="wavelet-auto", size=SIZE, chart=ref.atlas,
+                overrides={"bpv": mix.bpv, "segment": 16})
+    note = auto.sideband.codec.auto
+    assert [t[0] for t in note["trials"]] == ["wavelet-pb", "wavelet-pca", "wavelet-mix"]
+    assert abs(auto.bpv / mix.bpv - 1) <= 0.05
+    assert main(["info", str(auto.path)]) == 0
+    out = capsys.readouterr().out
+    assert "wavelet-mix 65" in out
+    if note["chose"] == "wavelet-mix":
+        assert "mixed: 0 " in out

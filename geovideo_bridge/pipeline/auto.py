@@ -94,9 +94,10 @@ class SurfaceMeasure:
     against the frame's bounding-box diagonal, averaged over the frames (as compare.measure
     reports it). It reads 3-4 dB below compare's PSNR (horse-gallop) and ranks modes alike."""
 
-    def __init__(self, atlas: Atlas, positions: np.ndarray):
+    def __init__(self, atlas: Atlas, positions: np.ndarray, sampling=None):
+        """sampling: the atlas's sampling matrix (N^2, V) if known (pack's)."""
         self.atlas, self.positions = atlas, positions
-        self.sampling = atlas_sampling_matrix(atlas, positions.shape[1])
+        self.sampling = atlas_sampling_matrix(atlas, positions.shape[1]) if sampling is None else sampling
         self.mask = chart_mask(atlas.size, atlas.rects)
 
     def psnr(self, images) -> float:
@@ -162,6 +163,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
     reserve = NOTE_BYTES * 8 / (anim.n_vertices * anim.n_frames)  # in bits per vertex
     with tempfile.TemporaryDirectory(prefix=".gvb-auto-", dir=out_path.parent) as tmp:
         measures: dict[int, SurfaceMeasure] = {}  # size -> the measure of its atlas
+        reuse: dict = {}  # what one candidate's pack leaves for the next (the prepared input, the latest size's codes)
         state = {"atlas": None, "frames": None}  # the first trial's atlas (reused at other sizes), measured frames
 
         def trial(mode: str, n: int | None) -> Trial | None:
@@ -182,7 +184,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
                 more["bpv"] = target - reserve
             try:
                 result = pack(anim, path, preset=mode, size=n, chart=given, levels=levels, overrides=more,
-                              say=lambda m: say(f"  [{mode} {n or 'auto'}] {m}"), **options)
+                              say=lambda m: say(f"  [{mode} {n or 'auto'}] {m}"), reuse=reuse, **options)
             except GvbError as err:
                 if not trials:
                     raise
@@ -197,7 +199,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
                 target = result.bpv + reserve
             positions = result.prepared.anim.positions
             if n not in measures:
-                measures[n] = SurfaceMeasure(result.atlas, positions)
+                measures[n] = SurfaceMeasure(result.atlas, positions, result.sampling)
             psnr = measures[n].psnr(
                 decode_images(open_gvb(path), result.sideband, state["frames"][::MEASURED]))
             score = psnr - SLOPE * math.log2((result.bpv + reserve) / target)

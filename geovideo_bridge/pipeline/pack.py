@@ -42,10 +42,11 @@ from .unpack import Progress, decode_codes
 
 def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, hi, bits: int,
                   attachments: dict | None = None, n_input_vertices: int | None = None,
-                  n_input_faces: int | None = None) -> Sideband:
+                  n_input_faces: int | None = None, chart: bool = True) -> Sideband:
     """The sideband (schema in container/sideband.py) of a packed, prepared animation before coding:
     every frame an I-frame, in display order. attachments: role -> attachment file name;
-    n_input_vertices / n_input_faces: the input's (default: the prepared animation's)."""
+    n_input_vertices / n_input_faces: the input's (default: the prepared animation's); chart:
+    the chart summary (its stretch over every frame) too (else empty: for its codec part only)."""
     anim, size, n = prep.anim, atlas.size, prep.anim.n_frames
     stored = anim.n_vertices if n_input_vertices is None else n_input_vertices
     return Sideband(
@@ -59,7 +60,7 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
-        chart=stored_summary(chart_summary(atlas, anim)),
+        chart=stored_summary(chart_summary(atlas, anim)) if chart else {},
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
 
@@ -176,6 +177,7 @@ class PackResult:
     seconds: dict
     atlas: Atlas | None = None
     prepared: Prepared | None = None
+    sampling: object = None  # the atlas's sampling matrix (N^2, V) (gim/atlas.py atlas_sampling_matrix)
 
 
 def coding_plan(settings: dict, overrides: dict) -> Plan:
@@ -326,7 +328,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
          chart: Chart | Atlas | str | os.PathLike | None = None, chart_options: ChartOptions = ChartOptions(),
          levels: int | None = None, sidecar: bool = False, overrides: dict | None = None,
          keep_connectivity: bool | None = None, weld_tolerance: float | None = DEFAULT_TOLERANCE,
-         say: Callable[[str], None] | None = None, progress: Progress | None = None) -> PackResult:
+         say: Callable[[str], None] | None = None, progress: Progress | None = None,
+         reuse: dict | None = None) -> PackResult:
     """Pack anim into out_path (.mkv): weld and repair, chart every part, pack the charts into one
     image, sample, quantize, code (with prediction), attach the sideband.
 
@@ -347,6 +350,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     input has UVs or a texture, and says what it costs. A texture (anim.uv, faces_uv, texture) and
     vertex colours go in once, resampled into the charts' parametrization. Lossless presets are
     verified by decoding. Nothing is written at out_path unless every step succeeds.
+    reuse: what an earlier pack of the same input with the same weld, chart, attachments and bits
+    left for the next (pipeline/auto.py's candidates; filled in here): the prepared input, and for
+    the latest atlas its sampling matrix, box, attachments, sideband before coding and codes.
     """
     say = say or (lambda msg: None)
     overrides = overrides or {}
@@ -363,7 +369,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     if not out_path.parent.is_dir():
         raise GvbError("the output folder does not exist", out_path.parent)
     t0 = time.perf_counter()
-    prep = prepare_input(anim, weld_tolerance, say)
+    reuse = {} if reuse is None else reuse
+    prep = reuse.get("prepared") or prepare_input(anim, weld_tolerance, say)
+    reuse["prepared"] = prep
     size = image_size(prep, size, say)
     chart_grid(size, levels)  # GvbError for a bad size or levels
     t_repair = time.perf_counter() - t0
@@ -373,19 +381,23 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             f"of the pixels, {atlas.levels} levels of detail")
     t_chart = time.perf_counter() - t0 - t_repair
     t1 = time.perf_counter()
-    positions = prep.anim.positions
-    sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
-    lo, hi = sequence_bbox(positions)
-    keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
-    attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
-    if keep and keep_connectivity is None:
-        kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
-                                                                          listed.get("source_texture")))
-        say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
-            f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
-    base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
-
-    codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+    if reuse.get("atlas") is atlas and reuse["setup"][-1] == bits:
+        sampling, attachments, base, codes, _ = reuse["setup"]
+        base = replace(base, codec=make_sideband(prep, atlas, settings, codec, *reuse["box"], bits, chart=False).codec)
+    else:
+        positions = prep.anim.positions
+        sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
+        lo, hi = sequence_bbox(positions)
+        keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
+        attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
+        if keep and keep_connectivity is None:
+            kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
+                                                                              listed.get("source_texture")))
+            say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
+                f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
+        base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
+        codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+        reuse.update(atlas=atlas, box=(lo, hi), setup=(sampling, attachments, base, codes, bits))
 
     def codes_of(t: int) -> np.ndarray:
         return codes[t].astype(np.float64)
@@ -467,7 +479,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
                       seconds={"repair": t_repair, "chart": t_chart, "setup": t_setup,
-                               "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep)
+                               "rate_search": t_search, "encode": t_final}, atlas=atlas, prepared=prep,
+                      sampling=sampling)
 
 
 PROXY_SIDE = 33   # the smallest image side of the rate sample's proxy (a quarter of the side, or half, or none)
