@@ -98,3 +98,14 @@ def test_gvb_compare_runs_wavelet_auto(tmp_path):
     run = next(r for r in json.loads((out / "results.json").read_text())["runs"] if r["family"] == "wavelet-auto")
     assert run["status"] == "ok" and run["params"]["chose"].split()[0] in ("wavelet-pb", "wavelet-pca")
     assert abs(run["bpv"] / 8 - 1) <= 0.05
+
+
+def test_a_pack_reusing_an_earlier_ones_setup_writes_the_same_bytes(sphere, chosen, tmp_path):
+    _, pb, pca = chosen
+    reuse: dict = {}
+    pack(sphere, tmp_path / "first.mkv", preset="wavelet-pb", size=SIZE, chart=pb.atlas, overrides={"bpv": 2.0},
+         reuse=reuse)
+    assert reuse["atlas"] is pb.atlas and "prepared" in reuse
+    again = pack(sphere, tmp_path / "pca.mkv", preset="wavelet-pca", size=SIZE, chart=pb.atlas,
+                 overrides={"bpv": 2.0}, reuse=reuse)
+    assert again.path.read_bytes() == pca.path.read_bytes()
