@@ -3,6 +3,7 @@
 
     python benchmarks/mixed_segments.py                              # crane, pcow, --segment 64
     python benchmarks/mixed_segments.py --inputs ../shared/data/pcow.npz -- --frames 0:128
+    python benchmarks/mixed_segments.py --inputs procedural           # samples.rigid_then_soft
 
 For each input, runs
 
@@ -13,7 +14,9 @@ where mix-RULE is wavelet-mix with ``[mix] rule = RULE`` ("matched": the transfo
 where its error meets the frames', then D + lambda R; "rd": the transform at a quarter of the
 step, D + lambda R; "bytes": both at the step, the fewer bytes), and prints per target rate each
 preset's mean PSNR (the project's measure) and bpv, the segments' modes and each pack's time
-(rate search and final pass). Results in benchmarks/results-mixed-segments.txt.
+(rate search and final pass). The input "procedural" is samples.rigid_then_soft (32 frames, 642
+vertices: 16 rigid, 16 soft and noisy), written as OUT/procedural.npz and compared at --size 65
+--segment 16 --bpv 3,5,8. Results in benchmarks/results-mixed-segments.txt.
 """
 
 from __future__ import annotations
@@ -21,10 +24,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 from common import SHARED, compare_arguments, compared
 
 INPUTS = ("crane.npz", "pcow.npz")
 BPVS = (0.5, 1.0, 2.0)
+PROCEDURAL = {"bpvs": (3.0, 5.0, 8.0), "size": "65", "segment": "16"}
 RULES = ("matched", "rd", "bytes")
 PURE = ("wavelet-pb", "wavelet-pca")
 PRESET = Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-mix.toml"
@@ -41,11 +46,11 @@ def rule_presets(out: Path) -> list[str]:
     return paths
 
 
-def comparison(doc: dict, families: list[str]) -> list[str]:
+def comparison(doc: dict, families: list[str], bpvs=BPVS) -> list[str]:
     """One line per target rate and preset: PSNR (bpv), modes, pack seconds."""
     runs = {(r["family"], r["target_bpv"]): r for r in doc["runs"] if r["status"] == "ok"}
     out = []
-    for b in BPVS:
+    for b in bpvs:
         for f in families:
             r = runs.get((f, b))
             if r is None:
@@ -64,13 +69,24 @@ def main() -> int:
     presets = rule_presets(args.out) + list(PURE)
     families = [f"mix-{r}" for r in RULES] + list(PURE)
     status = 0
-    for name, doc, code in compared(args, ["-p", ",".join(presets), "--bpv", ",".join(f"{b:g}" for b in BPVS),
-                                           "--eval-frames", "4", "--no-baselines", "--size", "257",
-                                           "--segment", "64"]):
-        status |= code
-        print(f"{name}: {doc['input']['vertices']} vertices, {doc['input']['frames']} frames; mean PSNR dB (bpv); "
-              "segments: T transform, F I/P/B frames")
-        print("\n".join(comparison(doc, families)) + "\n", flush=True)
+    real = [p for p in args.inputs if p != "procedural"]
+    runs = [(real, BPVS, "257", "64")]
+    if "procedural" in args.inputs:
+        from geovideo_bridge.samples import rigid_then_soft
+
+        anim = rigid_then_soft(32)
+        path = args.out / "procedural.npz"
+        np.savez(path, positions=anim.positions, faces=anim.faces)
+        runs.append(([str(path)], PROCEDURAL["bpvs"], PROCEDURAL["size"], PROCEDURAL["segment"]))
+    for inputs, bpvs, size, segment in runs:
+        args.inputs = inputs
+        for name, doc, code in compared(args, ["-p", ",".join(presets), "--bpv", ",".join(f"{b:g}" for b in bpvs),
+                                               "--eval-frames", "4", "--no-baselines", "--size", size,
+                                               "--segment", segment]):
+            status |= code
+            print(f"{name}: {doc['input']['vertices']} vertices, {doc['input']['frames']} frames; mean PSNR dB (bpv); "
+                  "segments: T transform, F I/P/B frames")
+            print("\n".join(comparison(doc, families, bpvs)) + "\n", flush=True)
     return status
 
 
