@@ -4,6 +4,7 @@
     python benchmarks/mixed_segments.py                              # crane, pcow, --segment 64
     python benchmarks/mixed_segments.py --inputs ../shared/data/pcow.npz -- --frames 0:128
     python benchmarks/mixed_segments.py --inputs procedural           # samples.rigid_then_soft
+    python benchmarks/mixed_segments.py --calibrate                   # the rules' constants
 
 For each input, runs
 
@@ -16,7 +17,13 @@ step, D + lambda R; "bytes": both at the step, the fewer bytes), and prints per 
 preset's mean PSNR (the project's measure) and bpv, the segments' modes and each pack's time
 (rate search and final pass). The input "procedural" is samples.rigid_then_soft (32 frames, 642
 vertices: 16 rigid, 16 soft and noisy), written as OUT/procedural.npz and compared at --size 65
---segment 16 --bpv 3,5,8. Results in benchmarks/results-mixed-segments.txt.
+--segment 16 --bpv 3,5,8.
+
+--calibrate instead packs the first 96 frames of pcow and crane at 257 with --segment 48 (two
+segments) with mix-bytes at fixed steps 6 .. 34 and prints each segment's cost both ways, {mode:
+(D code units^2, bits)}, the transform at the same step: the slopes dD/dR of each way over step^2
+give the rules' weight (the frames') and rd's transform_step (sqrt of the frames' over the
+transform's). Results in benchmarks/results-mixed-segments.txt.
 """
 
 from __future__ import annotations
@@ -64,7 +71,40 @@ def comparison(doc: dict, families: list[str], bpvs=BPVS) -> list[str]:
     return out
 
 
+def calibrate(out: Path) -> None:
+    """The per-segment costs of both ways at fixed steps (see the module docstring)."""
+    from geovideo_bridge.animation import Animation
+    from geovideo_bridge.coding import mixed
+    from geovideo_bridge.pipeline import pack
+
+    got = []
+    encode = mixed.encode
+
+    def recorded(*a, **k):
+        coded = encode(*a, **k)
+        got.append(coded.costs)
+        return coded
+
+    mixed.encode = recorded
+    preset = rule_presets(out)[RULES.index("bytes")]
+    for name in ("pcow", "crane"):
+        z = np.load(SHARED / f"{name}.npz")
+        anim = Animation(z["faces"].astype(np.int64), z["positions"][:96].astype(np.float64), 30.0, name)
+        chart = None
+        print(f"# {name}: step, per segment {{mode: (D, bits)}}")
+        for step in (6.0, 8.5, 12.0, 17.0, 24.0, 34.0):
+            r = pack(anim, out / f"calibrate-{name}.mkv", preset=preset, size=257, chart=chart,
+                     overrides={"segment": 48, "quality": step})
+            chart = r.atlas
+            print(step, [{m: (round(d), b) for m, (d, b) in c.items()} for c in got[-1]], flush=True)
+
+
 def main() -> int:
+    if "--calibrate" in sys.argv:
+        sys.argv.remove("--calibrate")
+        args = compare_arguments(__doc__, [], "mixed-segments-results")
+        calibrate(args.out)
+        return 0
     args = compare_arguments(__doc__, [str(SHARED / n) for n in INPUTS], "mixed-segments-results")
     presets = rule_presets(args.out) + list(PURE)
     families = [f"mix-{r}" for r in RULES] + list(PURE)
