@@ -5,6 +5,7 @@
     python benchmarks/mixed_segments.py --inputs ../shared/data/pcow.npz -- --frames 0:128
     python benchmarks/mixed_segments.py --inputs procedural           # samples.rigid_then_soft
     python benchmarks/mixed_segments.py --calibrate                   # the rules' constants
+    python benchmarks/mixed_segments.py --rules matched --inputs ../shared/data/crane.npz   # one rule only
 
 For each input, runs
 
@@ -42,11 +43,11 @@ PURE = ("wavelet-pb", "wavelet-pca")
 PRESET = Path(__file__).resolve().parents[1] / "geovideo_bridge" / "presets" / "wavelet-mix.toml"
 
 
-def rule_presets(out: Path) -> list[str]:
+def rule_presets(out: Path, rules=RULES) -> list[str]:
     """wavelet-mix with each rule, as OUT/mix-RULE.toml."""
     text = PRESET.read_text()
     paths = []
-    for rule in RULES:
+    for rule in rules:
         path = out / f"mix-{rule}.toml"
         path.write_text(text.replace('rule = "matched"', f'rule = "{rule}"'))
         paths.append(str(path))
@@ -105,9 +106,14 @@ def main() -> int:
         args = compare_arguments(__doc__, [], "mixed-segments-results")
         calibrate(args.out)
         return 0
+    rules = RULES
+    if "--rules" in sys.argv:
+        at = sys.argv.index("--rules")
+        rules = tuple(sys.argv[at + 1].split(","))
+        del sys.argv[at:at + 2]
     args = compare_arguments(__doc__, [str(SHARED / n) for n in INPUTS], "mixed-segments-results")
-    presets = rule_presets(args.out) + list(PURE)
-    families = [f"mix-{r}" for r in RULES] + list(PURE)
+    presets = rule_presets(args.out, rules) + list(PURE)
+    families = [f"mix-{r}" for r in rules] + list(PURE)
     status = 0
     real = [p for p in args.inputs if p != "procedural"]
     runs = [(real, BPVS, "257", "64")]
