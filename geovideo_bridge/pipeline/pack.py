@@ -370,8 +370,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
         raise GvbError("the output folder does not exist", out_path.parent)
     t0 = time.perf_counter()
     reuse = {} if reuse is None else reuse
-    prep = reuse.get("prepared") or prepare_input(anim, weld_tolerance, say)
-    reuse["prepared"] = prep
+    if reuse.get("prepared") is None:
+        reuse["prepared"] = prepare_input(anim, weld_tolerance, say)
+    prep = reuse["prepared"]
     size = image_size(prep, size, say)
     chart_grid(size, levels)  # GvbError for a bad size or levels
     t_repair = time.perf_counter() - t0
