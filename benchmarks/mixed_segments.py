@@ -18,7 +18,9 @@ step, D + lambda R; "bytes": both at the step, the fewer bytes), and prints per 
 preset's mean PSNR (the project's measure) and bpv, the segments' modes and each pack's time
 (rate search and final pass). The input "procedural" is samples.rigid_then_soft (32 frames, 642
 vertices: 16 rigid, 16 soft and noisy), written as OUT/procedural.npz and compared at --size 65
---segment 16 --bpv 3,5,8.
+--segment 16 --bpv 3,5,8, and then packed at fixed steps 4, 8, 16 by each rule and the two pure
+modes, each file's per-frame rms error (code units, dB) against the lossless codes printed as its
+mean and its jump at the segment boundary (frame 16 minus frame 15).
 
 --calibrate instead packs the first 96 frames of pcow and crane at 257 with --segment 48 (two
 segments) with mix-bytes at fixed steps 6 .. 34 and prints each segment's cost both ways, {mode:
@@ -70,6 +72,27 @@ def comparison(doc: dict, families: list[str], bpvs=BPVS) -> list[str]:
             out.append(f"{b:4g} {f:<12s} {r['psnr_mean']:7.2f} dB ({r['bpv']:.3f} bpv)  segments {short:<6s} "
                        f"pack {r['encode_s'] + r['search_s']:6.1f} s")
     return out
+
+
+def jumps(out: Path, anim, rules=RULES) -> None:
+    """Per rule and pure mode at steps 4, 8, 16: mean per-frame rms error (dB of code units) and
+    its jump at the boundary of the procedural sequence's two 16-frame segments."""
+    from geovideo_bridge.pipeline import pack
+    from geovideo_bridge.pipeline.unpack import decode_codes, open_packed
+
+    ref = pack(anim, out / "procedural-ref.mkv", preset="ffv1-lossless", size=65)
+    exact = dict(decode_codes(ref.path, open_packed(ref.path)[1]))
+    for preset, label in [*zip(rule_presets(out, rules), (f"mix-{r}" for r in rules)), *((p, p) for p in PURE)]:
+        for step in (4.0, 8.0, 16.0):
+            over = {"quality": step, **({} if preset == "wavelet-pb" else {"segment": 16})}
+            r = pack(anim, out / "procedural-step.mkv", preset=preset, size=65, chart=ref.atlas, overrides=over)
+            db = np.array([20 * np.log10(np.sqrt(np.mean((c - exact[t]) ** 2)))
+                           for t, c in decode_codes(r.path, open_packed(r.path)[1])])
+            t = r.sideband.temporal
+            modes = "F" if t is None else "".join("T" if t.mode(i) == "transform" else "F"
+                                                  for i in range(len(t.segments)))
+            print(f"{label:<12s} step {step:4g}: {r.bytes:6d} bytes, segments {modes:<3s} rms error "
+                  f"mean {db.mean():6.2f} dB, jump at frame 16 {db[16] - db[15]:+6.2f} dB", flush=True)
 
 
 def calibrate(out: Path) -> None:
@@ -133,6 +156,8 @@ def main() -> int:
             print(f"{name}: {doc['input']['vertices']} vertices, {doc['input']['frames']} frames; mean PSNR dB (bpv); "
                   "segments: T transform, F I/P/B frames")
             print("\n".join(comparison(doc, families, bpvs)) + "\n", flush=True)
+    if "procedural" in [Path(p).stem for p in runs[-1][0]]:
+        jumps(args.out, anim, rules)
     return status
 
 

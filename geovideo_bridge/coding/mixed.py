@@ -2,15 +2,21 @@
 or as closed GOPs of I/P/B frames with affine prediction (coding/sequence.py), with one frame codec
 at one step (a preset's ``[mix]`` table, e.g. wavelet-mix).
 
-Every segment is coded both ways at the plan's step and the way with the smaller cost kept:
-``rule = "rd"``: J = D + lambda R, D the squared error of the encoder's own reconstruction against
-the segment's codes (code units^2, summed over the image's samples), R its bits (the blocks, and
-for P/B frames their affine maps as the sideband packs them, estimated by zlib), lambda = ``weight``
-x step^2 (the uniform quantizer's dD/dR = -(ln 2 / 6) step^2 per sample and bit, step the image
-domain's: ``weight`` calibrates the wavelet coder's finest-band step to it;
-benchmarks/results-mixed-segments.txt); ``rule = "bytes"``: the fewer bits. The segments are
-coded on this process and a forked child (forked.fork_map). The sideband's ``temporal.modes``
-says which way each segment went (version 4).
+Every segment is coded both ways and the cheaper kept. D is the squared error of the encoder's
+own reconstruction against the segment's codes (code units^2, summed over the image's samples), R
+its bits (the blocks, and for P/B frames their affine maps as the sideband packs them, estimated by
+zlib), lambda = ``weight`` x step^2 (the frames path's measured dD/dR, 0.28-0.37 step^2 on crane and
+pcow; benchmarks/results-mixed-segments.txt). Rules (``[mix] rule``):
+
+- "matched" (the default): the frames at the step; the transform at ``transform_step`` x step, then
+  again where its error would meet the frames' (D ~ step^ALPHA), the try nearer in error kept; then
+  the smaller D + lambda R. The per-frame error stays continuous where the mode changes.
+- "rd": the transform at ``transform_step`` x step (where its own dD/dR, 5.5-5.7 step^2, meets the
+  frames'), the smaller D + lambda R (jumps of 2.8-3.3 dB where the mode changes).
+- "bytes": both at the step, the fewer bits (the transform's error is 5-10x the frames' there: 8 dB jumps).
+
+The segments are coded on this process and a forked child (forked.fork_map). The sideband's
+``temporal.modes`` says which way each segment went (version 4).
 """
 
 from __future__ import annotations
@@ -33,10 +39,10 @@ TRANSFORM, FRAMES = "transform", "frames"
 
 @dataclass(frozen=True)
 class MixPlan:
-    """How segments are chosen: ``rule`` "rd" (the smaller D + weight x step^2 x R, the transform
-    coded at ``transform_step`` x step) or "bytes" (the fewer bits, both at the step)."""
+    """How segments are chosen: ``rule`` "matched", "rd" or "bytes" (the module docstring), lambda
+    = ``weight`` x step^2, the transform's first try at ``transform_step`` x step."""
 
-    rule: str = "rd"
+    rule: str = "matched"
     weight: float = 0.3
     transform_step: float = 0.25
 
