@@ -13,7 +13,7 @@ pcow; benchmarks/results-mixed-segments.txt). Rules (``[mix] rule``):
   the smaller D + lambda R. The per-frame error stays continuous where the mode changes.
 - "rd": the transform at ``transform_step`` x step (where its own dD/dR, 5.5-5.7 step^2, meets the
   frames'), the smaller D + lambda R (jumps of 2.8-3.3 dB where the mode changes).
-- "bytes": both at the step, the fewer bits (the transform's error is 5-10x the frames' there: 8 dB jumps).
+- "bytes": both at the step, the fewer bits (the transform's error is 3.4-10x the frames' there: 8 dB jumps).
 
 The segments are coded on this process and a forked child (forked.fork_map). The sideband's
 ``temporal.modes`` says which way each segment went (version 4).
