@@ -116,11 +116,18 @@ def calibrate(out: Path) -> None:
         anim = Animation(z["faces"].astype(np.int64), z["positions"][:96].astype(np.float64), 30.0, name)
         chart = None
         print(f"# {name}: step, per segment {{mode: (D, bits)}}")
-        for step in (6.0, 8.5, 12.0, 17.0, 24.0, 34.0):
+        steps = (6.0, 8.5, 12.0, 17.0, 24.0, 34.0)
+        for step in steps:
             r = pack(anim, out / f"calibrate-{name}.mkv", preset=preset, size=257, chart=chart,
                      overrides={"segment": 48, "quality": step})
             chart = r.atlas
             print(step, [{m: (round(d), b) for m, (d, b) in c.items()} for c in got[-1]], flush=True)
+        costs = got[-len(steps):]
+        for mode in ("frames", "transform"):  # -dD/dR between neighbouring steps, over the mean step squared
+            slopes = [(b[mode][0] - a[mode][0]) / (a[mode][1] - b[mode][1]) / ((s0 + s1) / 2) ** 2
+                      for s0, s1, before, after in zip(steps, steps[1:], costs, costs[1:])
+                      for a, b in zip(before, after)]
+            print(f"# {name} {mode}: dD/dR / step^2 {min(slopes):.2f} .. {max(slopes):.2f}")
 
 
 def main() -> int:

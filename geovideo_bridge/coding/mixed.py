@@ -5,13 +5,13 @@ at one step (a preset's ``[mix]`` table, e.g. wavelet-mix).
 Every segment is coded both ways and the cheaper kept. D is the squared error of the encoder's
 own reconstruction against the segment's codes (code units^2, summed over the image's samples), R
 its bits (the blocks, and for P/B frames their affine maps as the sideband packs them, estimated by
-zlib), lambda = ``weight`` x step^2 (the frames path's measured dD/dR, 0.28-0.37 step^2 on crane and
+zlib), lambda = ``weight`` x step^2 (the frames path's measured dD/dR, 0.25-0.50 step^2 on crane and
 pcow; benchmarks/results-mixed-segments.txt). Rules (``[mix] rule``):
 
 - "matched" (the default): the frames at the step; the transform at ``transform_step`` x step, then
   again where its error would meet the frames' (D ~ step^ALPHA), the try nearer in error kept; then
   the smaller D + lambda R. The per-frame error stays continuous where the mode changes.
-- "rd": the transform at ``transform_step`` x step (where its own dD/dR, 5.5-5.7 step^2, meets the
+- "rd": the transform at ``transform_step`` x step (where its own dD/dR, 5.5-5.8 step^2, meets the
   frames'), the smaller D + lambda R (jumps of 2.8-3.3 dB where the mode changes).
 - "bytes": both at the step, the fewer bits (the transform's error is 3.4-10x the frames' there: 8 dB jumps).
 
