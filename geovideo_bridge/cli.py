@@ -359,12 +359,18 @@ def _describe_auto(a: dict) -> str:
 
 
 def _describe_temporal(t: dict) -> str:
-    """'pca over time, 2 segments (at most 120 frames: 0, 88), k = 41, 39 basis images'."""
+    """'pca over time, 2 segments (at most 120 frames: 0, 88), k = 41, 39 basis images'; a mixed
+    file (modes): 'pca over time, 2 segments (at most 88 frames), mixed: 0 pca k = 41, 88 I/P/B frames'."""
     n = len(t["segments"])
     starts = ", ".join(map(str, t["segments"][:8])) + (" ..." if n > 8 else "")
     ks = ", ".join(map(str, t["components"][:8])) + (" ..." if n > 8 else "")
-    return (f"{t['transform']} over time, {n} segment{'s' if n > 1 else ''} (at most {t['segment']} frames, "
-            f"starting at {starts}), k = {ks} basis images")
+    head = f"{t['transform']} over time, {n} segment{'s' if n > 1 else ''} (at most {t['segment']} frames"
+    if t.get("modes"):
+        kind = t["transform"]
+        each = [f"{a} {'I/P/B frames' if m == 'frames' else f'{kind} k = {k}'}"
+                for a, m, k in zip(t["segments"], t["modes"], t["components"])]
+        return f"{head}), mixed: {', '.join(each[:8])}{' ...' if n > 8 else ''}"
+    return f"{head}, starting at {starts}), k = {ks} basis images"
 
 
 def _sideband_bytes(b: dict, file_bytes: int) -> str:
@@ -403,6 +409,7 @@ def cmd_compare(args) -> int:
     say = _say(args.quiet)
     anim = _read_input(args, say)
     opts = CompareOptions(**settings, levels=args.lod_levels, chart=_chart_options(args), gop=args.gop,
+                          segment=args.segment,
                           jobs=args.jobs, baselines=not args.no_baselines, keep_files=args.keep_files,
                           weld_tolerance=_weld(args))
     t0 = time.perf_counter()
@@ -660,6 +667,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     cp.add_argument("--bpv", help="comma-separated target bits per vertex (default 1,2,4,8)")
     cp.add_argument("--frames", help="only the input's frames A:B[:STEP] (Python slice rules)")
     cp.add_argument("--gop", type=int, help="I-frame every N frames in every preset (default: each preset's own)")
+    cp.add_argument("--segment", type=int, metavar="W",
+                    help="at most W frames a temporal segment in the presets with a temporal transform and wavelet-auto")
     cp.add_argument("--eval-frames", type=int, help="measure the error on N evenly spaced frames (default 8)")
     cp.add_argument("--jobs", type=int, default=1,
                     help="run N jobs side by side on a local Dask cluster of N processes (the batch extra; default 1)")

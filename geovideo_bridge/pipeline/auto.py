@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..coding import CODECS
+from ..coding.temporal import segment_starts
 from ..container.sideband import check, encode_sideband
 from ..container.track import copy_with_sideband, open_gvb
 from ..errors import GvbError
@@ -93,9 +94,10 @@ class SurfaceMeasure:
     against the frame's bounding-box diagonal, averaged over the frames (as compare.measure
     reports it). It reads 3-4 dB below compare's PSNR (horse-gallop) and ranks modes alike."""
 
-    def __init__(self, atlas: Atlas, positions: np.ndarray):
+    def __init__(self, atlas: Atlas, positions: np.ndarray, sampling=None):
+        """sampling: the atlas's sampling matrix (N^2, V) if known (pack's)."""
         self.atlas, self.positions = atlas, positions
-        self.sampling = atlas_sampling_matrix(atlas, positions.shape[1])
+        self.sampling = atlas_sampling_matrix(atlas, positions.shape[1]) if sampling is None else sampling
         self.mask = chart_mask(atlas.size, atlas.rects)
 
     def psnr(self, images) -> float:
@@ -117,6 +119,15 @@ class SurfaceMeasure:
         """The remeshing floor: psnr of the uncoded images of frames."""
         n = self.atlas.size
         return self.psnr((t, (self.sampling @ self.positions[t]).reshape(n, n, 3)) for t in frames)
+
+
+def segment_count(preset: str, n_frames: int, size: int, overrides: dict) -> int:
+    """How many temporal segments preset's transform cuts n_frames frames at size into (--segment
+    from overrides, else the preset's; 1 for a preset without a transform)."""
+    table = load_preset(preset).get("temporal")
+    if not table:
+        return 1
+    return len(segment_starts(n_frames, size, overrides.get("segment") or int(table.get("segment", 0))))
 
 
 def atlas_at(atlas: Atlas, size: int, levels: int | None) -> Atlas | None:
@@ -152,6 +163,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
     reserve = NOTE_BYTES * 8 / (anim.n_vertices * anim.n_frames)  # in bits per vertex
     with tempfile.TemporaryDirectory(prefix=".gvb-auto-", dir=out_path.parent) as tmp:
         measures: dict[int, SurfaceMeasure] = {}  # size -> the measure of its atlas
+        reuse: dict = {}  # what one candidate's pack leaves for the next (the prepared input, the latest size's codes)
         state = {"atlas": None, "frames": None}  # the first trial's atlas (reused at other sizes), measured frames
 
         def trial(mode: str, n: int | None) -> Trial | None:
@@ -172,7 +184,7 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
                 more["bpv"] = target - reserve
             try:
                 result = pack(anim, path, preset=mode, size=n, chart=given, levels=levels, overrides=more,
-                              say=lambda m: say(f"  [{mode} {n or 'auto'}] {m}"), **options)
+                              say=lambda m: say(f"  [{mode} {n or 'auto'}] {m}"), reuse=reuse, **options)
             except GvbError as err:
                 if not trials:
                     raise
@@ -182,11 +194,12 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
             if state["atlas"] is None:
                 state["atlas"] = result.atlas
                 state["frames"] = eval_frames(result.prepared.anim.n_frames)
+                state["frames_total"] = result.prepared.anim.n_frames
             if target is None:  # no --bpv: the first candidate's rate (and note) is everyone's target
                 target = result.bpv + reserve
             positions = result.prepared.anim.positions
             if n not in measures:
-                measures[n] = SurfaceMeasure(result.atlas, positions)
+                measures[n] = SurfaceMeasure(result.atlas, positions, result.sampling)
             psnr = measures[n].psnr(
                 decode_images(open_gvb(path), result.sideband, state["frames"][::MEASURED]))
             score = psnr - SLOPE * math.log2((result.bpv + reserve) / target)
@@ -201,6 +214,9 @@ def pack_auto(anim, out_path, settings: dict, pack: Callable, size: int | None, 
         first = trials[0].size
         for mode in modes[1:]:
             trial(mode, first)
+        mixed = table.get("mixed")  # with several temporal segments, each segment its own mode as well
+        if mixed and segment_count(mixed, state["frames_total"], first, overrides) > 1:
+            trial(mixed, first)
         best = max(trials, key=lambda r: r.score)
         if size is None:
             floor = measures[best.size].floor(
