@@ -1095,7 +1095,7 @@ def to_json(sb: Sideband) -> dict:
     name, e.g. {"frame_types": "IPPB...", "seams": {"groups": [[...], ...]}, "cut_nodes":
     [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. `gvb mux` reads it back
     (container/sideband_json.py from_json)."""
-    return {"format": FORMAT_NAME, **_plain(dataclasses.asdict(sb))}
+    return {"format": FORMAT_NAME, **_plain(sb)}
 
 
 def encode_sideband(sb: Sideband, path=None) -> tuple[bytes, bytes]:
