@@ -32,6 +32,7 @@ class ParamTerms:
 
     def __init__(self, faces, area2, dt, ds, inv, flat):
         self.faces, self.area2, self.dt, self.ds, self.inv, self.flat = faces, area2, dt, ds, inv, flat
+        self.corners = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))  # (F,) each, for take
 
     @classmethod
     def of(cls, uv: np.ndarray, faces: np.ndarray) -> "ParamTerms":
@@ -50,8 +51,7 @@ def map_stretch(terms: ParamTerms, verts: np.ndarray, linf: bool = False):
     verts (V, D) or (T, V, D); linf is None unless asked for. The corners are gathered one by one
     into contiguous (..., F, D) arrays and worked on in place (the same operations in the same
     order as on strided views of a (..., F, 3, D) gather, so the same bits, a third less time)."""
-    f = terms.faces
-    q0, q1, q2 = (verts[..., f[:, k], :] for k in range(3))  # (..., F, D) each
+    q0, q1, q2 = (verts.take(c, axis=-2) for c in terms.corners)  # (..., F, D) each
     dt, ds, inv = terms.dt, terms.ds, terms.inv
     with np.errstate(divide="ignore", invalid="ignore"):
         ss = q0 * dt[0]
@@ -82,10 +82,23 @@ def triangle_areas(e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
     """(...,) areas of the triangles spanned by edge vectors e1, e2 (..., D): the cross product for
     D = 3, else Lagrange's identity 0.5 sqrt(|e1|^2 |e2|^2 - (e1.e2)^2)."""
     if e1.shape[-1] == 3:
-        return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=-1)
+        return 0.5 * np.sqrt(np.add.reduce(np.square(cross3(e1, e2)), axis=-1))
     dot = np.einsum("...i,...i->...", e1, e2)
     gram = np.einsum("...i,...i->...", e1, e1) * np.einsum("...i,...i->...", e2, e2) - dot * dot
     return 0.5 * np.sqrt(np.maximum(gram, 0))
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (..., 3) arrays: np.cross's operations in its order (the same bits), without its
+    axis moves and copies."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    tmp = np.empty(out.shape[:-1], dtype=out.dtype)
+    for o, (x, y, z, w) in enumerate(((a1, b2, a2, b1), (a2, b0, a0, b2), (a0, b1, a1, b0))):
+        np.multiply(x, y, out=out[..., o])
+        out[..., o] -= np.multiply(z, w, out=tmp)
+    return out
 
 
 def mean_l2_stretch(uv: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
