@@ -9,6 +9,8 @@ pickled when it is done.
     fork_map(fn, items, progress=None) -> [fn(item) for item in items]
     thread_map(fn, items, progress=None) -> the same on two threads (what fork_map falls back to)
     shared_zeros(shape, dtype) -> an array that a forked child's writes reach
+    with in_background(fn, *args) as later: ...; later.result() -> fn(*args), computed on a forked
+        child while this process goes on (where it cannot fork: computed at once, here)
 
 Forking needs Linux, two usable cores and no other thread in this process (a lock held by another
 thread at the fork would stay held in the child); elsewhere ``fork_map`` runs ``fn`` on
@@ -35,6 +37,7 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 ENABLED = True  # tests and benchmarks switch forking off to compare
+_ALONE = False  # set in an in_background child: its fork_map calls run their items one after the other
 
 
 def usable_cores() -> int:
@@ -46,8 +49,9 @@ def usable_cores() -> int:
 
 
 def can_fork() -> bool:
-    """Whether fork_map forks: Linux, two usable cores, no other thread alive, enabled."""
-    return (ENABLED and sys.platform.startswith("linux") and usable_cores() >= 2
+    """Whether fork_map forks: Linux, two usable cores, no other thread alive, enabled, not in an
+    in_background child."""
+    return (ENABLED and not _ALONE and sys.platform.startswith("linux") and usable_cores() >= 2
             and threading.active_count() == 1)
 
 
@@ -73,7 +77,7 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
     """
     items = list(items)
     if len(items) < 2 or not can_fork():
-        return thread_map(fn, items, progress, fallback)
+        return thread_map(fn, items, progress, 1 if _ALONE else fallback)
     counter = shared_zeros((2,), np.int64)  # [next item to take, items done]
     lock = _fork_lock()
     read, write = os.pipe()
@@ -137,14 +141,91 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
 
 def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int], None] | None = None,
                threads: int = 2) -> list[R]:
-    """[fn(item) for item in items] on ``threads`` threads; progress(k) after the k-th result, in order."""
+    """[fn(item) for item in items] on ``threads`` threads (one: in this thread); progress(k) after the
+    k-th result, in order."""
     out: list[R] = []
+    if threads <= 1:
+        for item in items:
+            out.append(fn(item))
+            if progress:
+                progress(len(out))
+        return out
     with ThreadPoolExecutor(threads) as pool:
         for r in pool.map(fn, items):
             out.append(r)
             if progress:
                 progress(len(out))
     return out
+
+
+class Later:
+    """The result of fn(*args), being computed on a forked child (in_background)."""
+
+    def __init__(self, fn: Callable[..., R], args: tuple):
+        global _ALONE
+        self._pid = None
+        if not can_fork():
+            try:
+                self._done = (True, fn(*args))
+            except Exception as err:  # raised by result(), as from a child
+                self._done = (False, err)
+            return
+        self._done = None
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: fn alone (no fork of its own, no threads), its result down the pipe
+            status = 1
+            try:
+                os.close(read)
+                for s in (signal.SIGINT, signal.SIGTERM):
+                    signal.signal(s, signal.SIG_DFL)
+                _ALONE = True
+                try:
+                    message = (True, fn(*args))
+                except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
+                    message = (False, err)
+                data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+                with os.fdopen(write, "wb") as pipe:
+                    pipe.write(data)
+                status = 0
+            finally:
+                os._exit(status)
+        os.close(write)
+        self._pid, self._read, self._fn, self._args = pid, read, fn, args
+
+    def result(self):
+        """fn(*args) (waiting for the child); its error raised here; computed here if the child died silently."""
+        if self._done is None:
+            with os.fdopen(self._read, "rb") as pipe:
+                data = pipe.read()
+            os.waitpid(self._pid, 0)
+            self._pid = None
+            self._done = pickle.loads(data) if data else (True, self._fn(*self._args))
+        ok, value = self._done
+        if not ok:
+            raise value
+        return value
+
+    def close(self) -> None:
+        """Kill and reap the child if its result was not taken."""
+        if self._pid is not None:
+            _stop(self._pid)
+            os.close(self._read)
+            self._pid = None
+
+    def __enter__(self) -> "Later":
+        return self
+
+    def __exit__(self, *_) -> None:
+        self.close()
+
+
+def in_background(fn: Callable[..., R], *args) -> Later:
+    """fn(*args) on a forked child, while this process goes on; Later.result() waits for it. The
+    child runs fn alone (its fork_map calls in one thread) and shares this process's arrays as
+    they were at the fork; fn's result must pickle. Where fork_map could not fork (can_fork), fn
+    runs here at once. Use it as a context manager, so that the child is stopped on an error."""
+    return Later(fn, args)
 
 
 def _fork_lock():

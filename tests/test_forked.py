@@ -90,3 +90,35 @@ def test_forked_gops_code_the_same_blocks_as_threads(monkeypatch):
     monkeypatch.setattr(forked, "ENABLED", False)
     assert forked_run == coded()
 
+
+
+def test_in_background_gives_the_result_and_runs_alone(needs_fork):
+    parent = os.getpid()
+
+    def fn(a, b):  # its own fork_map runs its items in one process, the child's
+        return a + b, os.getpid(), {pid for pid in forked.fork_map(lambda k: os.getpid(), range(4))}
+
+    with forked.in_background(fn, 2, 3) as later:
+        total, pid, inner = later.result()
+    assert total == 5 and pid != parent and inner == {pid}
+    assert forked.fork_map(lambda k: os.getpid(), range(1)) == [parent]  # this process forks again as before
+
+
+def test_in_background_error_and_fallback(monkeypatch):
+    def bad():
+        raise GvbError("no stretch", "x.npz")
+
+    with forked.in_background(bad) as later, pytest.raises(GvbError, match="x.npz: no stretch"):
+        later.result()
+    monkeypatch.setattr(forked, "ENABLED", False)
+    with forked.in_background(lambda: os.getpid()) as later:
+        assert later.result() == os.getpid()  # computed here
+
+
+def test_in_background_child_stopped_when_its_result_is_not_taken(needs_fork):
+    with pytest.raises(KeyError):
+        with forked.in_background(time.sleep, 30) as later:
+            pid = later._pid
+            raise KeyError("the caller failed")
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, 0)  # reaped

@@ -26,7 +26,7 @@ from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Co
                                   to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
-from ..forked import fork_map, shared_zeros
+from ..forked import fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
                          atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, packing_efficiency,
@@ -41,10 +41,11 @@ from .unpack import Progress, decode_codes
 
 def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, hi, bits: int,
                   attachments: dict | None = None, n_input_vertices: int | None = None,
-                  n_input_faces: int | None = None) -> Sideband:
+                  n_input_faces: int | None = None, summary: dict | None = None) -> Sideband:
     """The sideband (schema in container/sideband.py) of a packed, prepared animation before coding:
     every frame an I-frame, in display order. attachments: role -> attachment file name;
-    n_input_vertices / n_input_faces: the input's (default: the prepared animation's)."""
+    n_input_vertices / n_input_faces: the input's (default: the prepared animation's); summary:
+    chart_summary(atlas, prep.anim) if made already."""
     anim, size, n = prep.anim, atlas.size, prep.anim.n_frames
     stored = anim.n_vertices if n_input_vertices is None else n_input_vertices
     return Sideband(
@@ -58,7 +59,7 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
-        chart=stored_summary(chart_summary(atlas, anim)),
+        chart=stored_summary(chart_summary(atlas, anim) if summary is None else summary),
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
 
@@ -371,18 +372,21 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     t_chart = time.perf_counter() - t0 - t_repair
     t1 = time.perf_counter()
     positions = prep.anim.positions
-    sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
-    lo, hi = sequence_bbox(positions)
-    keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
-    attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
-    if keep and keep_connectivity is None:
-        kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
-                                                                          listed.get("source_texture")))
-        say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
-            f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
-    base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
-
-    codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+    # the chart summary (the stretch of every frame) on a forked child while this process samples
+    with in_background(chart_summary, atlas, prep.anim) as summary:
+        sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
+        lo, hi = sequence_bbox(positions)
+        keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
+        attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
+        if keep and keep_connectivity is None:
+            kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
+                                                                              listed.get("source_texture")))
+            say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
+                f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it "
+                "out)")
+        codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+        base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces,
+                             summary.result())
 
     def codes_of(t: int) -> np.ndarray:
         return codes[t].astype(np.float64)
