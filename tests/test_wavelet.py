@@ -240,6 +240,24 @@ def test_every_level_count_of_even_sizes(size):
         assert np.abs(rec - img).max() <= 1.5, levels
 
 
+@pytest.mark.parametrize("size", [9, 12, 33, 40, 65, 66])
+def test_any_child_on_the_band_planes_equals_the_children_table(size, monkeypatch):
+    """The encoder's zero-tree flags: the band-plane OR (large levels) and the children table agree,
+    for odd sizes (2 children a parent along an axis, 1 at the end) and even ones (up to 3)."""
+    from geovideo_bridge.coding import wavelet_entropy as E
+
+    rng = np.random.default_rng(size)
+    levels = T.max_levels(size)
+    trees = E.ZeroTrees(T.Plan("bior4.4", size, levels))
+    for k in range(1, levels):
+        for density in (0.02, 0.4):
+            flags = rng.random(trees.nsyms[k - 1]) < density
+            monkeypatch.setattr(E, "ANY_CHILD_PLANES", 0)
+            planes = E.any_child(trees, k, flags)
+            monkeypatch.setattr(E, "ANY_CHILD_PLANES", flags.size + 1)
+            assert np.array_equal(planes, E.any_child(trees, k, flags)), (k, density)
+
+
 def test_large_outliers_are_coded():
     """A lone huge value (far beyond any model's main range) still comes back."""
     img = np.zeros((65, 65, 3))

@@ -205,6 +205,7 @@ class ZeroTrees:
     def __init__(self, plan):
         self.levels, self.nsyms, self.offsets, self.bands = plan.levels, plan.nsyms, plan.offsets, plan.bands
         levels, shapes = plan.levels, plan.shapes
+        self.shapes = shapes    # [k]: (rows, cols) of level k's LH, HL, HH
         self.children, self.nchild = [None] * levels, [None] * levels
         self.parent_of = [None] * levels
         for k in range(1, levels):
@@ -292,14 +293,40 @@ def context_classes(trees: ZeroTrees, k: int, mags: np.ndarray) -> np.ndarray:
     return _CLASS_LUT.take(box)
 
 
+ANY_CHILD_PLANES = 20000  # from this many child flags, any_child works on the band planes
+
+
 def any_child(trees: ZeroTrees, k: int, child_flags: np.ndarray) -> np.ndarray:
     """For each coefficient of level k: is the flag (bool (nsyms[k - 1],)) set for any of its
-    children? bool (nsyms[k],)."""
+    children? bool (nsyms[k],). On a large level, band by band on the planes (pairs of rows, then
+    of columns: _or_down), else through the children table."""
+    if child_flags.size >= ANY_CHILD_PLANES:
+        out = np.empty(trees.nsyms[k], dtype=bool)
+        for o in range(3):
+            (pr, pc), (r, c) = trees.shapes[k][o], trees.shapes[k - 1][o]
+            child = child_flags[trees.offsets[k - 1][o]:trees.offsets[k - 1][o + 1]].reshape(3, r, c)
+            out[trees.offsets[k][o]:trees.offsets[k][o + 1]] = _or_down(_or_down(child, pr, 1), pc, 2).ravel()
+        return out
     table = trees.children[k]
     rows = np.append(child_flags, False)[table]          # -1 picks the appended False
     if table.shape[1] == 16:                             # up to 3 x 3 children (even sizes)
         return rows.any(axis=1)
     return rows.view(np.uint32 if table.shape[1] == 4 else np.uint64).ravel() != 0
+
+
+def _or_down(a: np.ndarray, p: int, axis: int) -> np.ndarray:
+    """(..., p, ...) the OR of the children of each of p parents along axis of bool a, child i
+    having parent min(i // 2, p - 1) (ZeroTrees; a has 2p - 1, 2p or 2p + 1 along axis)."""
+    n = a.shape[axis]
+
+    def along(*bounds):
+        return (slice(None),) * axis + (slice(*bounds),)
+
+    out = a[along(0, 2 * p - 1, 2)].copy()               # child 2j of parent j
+    out[along(0, (n - 1) // 2 if n < 2 * p else p)] |= a[along(1, min(n, 2 * p), 2)]    # child 2j + 1
+    if n > 2 * p:                                         # the last parent's third child
+        out[along(p - 1, p)] |= a[along(2 * p, None)].any(axis=axis, keepdims=True)
+    return out
 
 
 def _children_in_order(trees: ZeroTrees, k: int, parents: np.ndarray, parent_cls: np.ndarray):

@@ -208,11 +208,15 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
     (C, ceil(n/2), ceil(n/2)), (C, ceil, floor), (C, floor, ceil), (C, floor, floor)."""
     steps, ks, kd = LIFTING[wavelet]
     lo, hi = _lift_forward(x, steps, ks, kd, dtype=dtype)                   # vertical
-    # horizontal: on transposed copies, whose rows are contiguous (faster than strided views)
-    ll, lh = _lift_forward(np.ascontiguousarray(lo.swapaxes(-1, -2)), steps, ks, kd)
-    hl, hh = _lift_forward(np.ascontiguousarray(hi.swapaxes(-1, -2)), steps, ks, kd)
-    return (np.ascontiguousarray(ll.swapaxes(-1, -2)), lh.swapaxes(-1, -2),
-            hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
+    # horizontal: the lo and the hi rows in one pass, on one transposed copy (C, m, n) whose rows
+    # are contiguous (faster than strided views); column by column, the same operations as alone
+    n_lo = lo.shape[-2]
+    t = np.empty(lo.shape[:-2] + (lo.shape[-1], n_lo + hi.shape[-2]), dtype=lo.dtype)
+    t[..., :n_lo] = lo.swapaxes(-1, -2)
+    t[..., n_lo:] = hi.swapaxes(-1, -2)
+    s, d = _lift_forward(t, steps, ks, kd)
+    return (np.ascontiguousarray(s[..., :n_lo].swapaxes(-1, -2)), d[..., :n_lo].swapaxes(-1, -2),
+            s[..., n_lo:].swapaxes(-1, -2), d[..., n_lo:].swapaxes(-1, -2))
 
 
 def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, reuse: bool = False) -> np.ndarray:
