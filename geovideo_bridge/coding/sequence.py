@@ -182,7 +182,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             pred, maps = None, []
             if spec.kind != "I":
                 maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
-                pred = np.rint(predict(spec, recon, maps, plan.affine_bits, regions))
+                pred = predict(spec, recon, maps, plan.affine_bits, regions)  # a new array: rounded in place
+                np.rint(pred, out=pred)
             payload = current if pred is None else current - pred
             if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
                 spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
@@ -194,7 +195,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                 decoded = payload  # lossless stream: the decoder gets exactly this back
                 yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
             out.append((spec, [q for m in maps for q in m], block))
-            rec = None if decoded is None else decoded if pred is None else pred + decoded
+            # (pred serves as the reconstruction's array: payload no longer needs it)
+            rec = None if decoded is None else decoded if pred is None else np.add(pred, decoded, out=pred)
             keep_references(recon, spec.index, rec, last_use, k)
             if recon_out is not None:
                 recon_out[spec.index] = rec

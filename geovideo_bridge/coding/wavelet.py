@@ -219,7 +219,7 @@ def _encode(image, step, options):
             offset = np.full(N_CLASSES, rnd, dtype=u.dtype)
             for c, dz in enumerate(QUIET_DEADZONE):
                 offset[c] = min(rnd, 1.0 - dz)
-            u += offset[classes[k + 1][trees.parent_of[k]]]
+            u += offset[classes[k + 1]][trees.parent_of[k]]      # the parent's offset (one large gather)
         else:
             u += rnd
         mags[k] = u.astype(np.int32)              # truncation = floor, u >= 0
