@@ -353,26 +353,30 @@ def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
     d = x[_along(axis, 1, None, 2)].astype(dtype)
     ns, nd = s.shape[axis], d.shape[axis]
     head, tail = _along(axis, None, -1), _along(axis, 1, None)
-    buf = np.empty_like(d)
+    s_head, s_tail, d_head, d_tail = s[head], s[tail], d[head], d[tail]
+    s_first, d_first = s[_along(axis, 0, 1)], d[_along(axis, 0, 1)]
+    s_last, d_last = s[_along(axis, nd, nd + 1)], d[_along(axis, nd - 1, nd)]  # s_last: odd length only
+    s_up = s[_along(axis, 1, nd)]
+    buf = scratch("lift", d.shape, d.dtype)   # work only, never returned
+    b = buf[head]
+    end = scratch("lift_end", d_first.shape, d.dtype)
     for cp, cu in steps:
         if ns > nd:                       # predict: d[i] += cp * (s[i] + s[i + 1])
-            np.add(s[head], s[tail], out=buf)
+            np.add(s_head, s_tail, out=buf)
             buf *= cp
             d += buf
         else:                             # even length: the last d mirrors s[-1]
-            b = buf[head]
-            np.add(s[head], s[tail], out=b)
+            np.add(s_head, s_tail, out=b)
             b *= cp
-            d[head] += b
-            d[_along(axis, nd - 1, nd)] += (2.0 * cp) * s[_along(axis, nd - 1, nd)]
+            d_head += b
+            d_last += np.multiply(2.0 * cp, s[_along(axis, nd - 1, nd)], out=end)
         if nd > 1:                        # update: s[i] += cu * (d[i - 1] + d[i])
-            b = buf[head]
-            np.add(d[head], d[tail], out=b)
+            np.add(d_head, d_tail, out=b)
             b *= cu
-            s[_along(axis, 1, nd)] += b
-        s[_along(axis, 0, 1)] += (2.0 * cu) * d[_along(axis, 0, 1)]
+            s_up += b
+        s_first += np.multiply(2.0 * cu, d_first, out=end)
         if ns > nd:
-            s[_along(axis, nd, nd + 1)] += (2.0 * cu) * d[_along(axis, nd - 1, nd)]
+            s_last += np.multiply(2.0 * cu, d_last, out=end)
     s *= ks
     d *= kd
     return s, d
