@@ -215,14 +215,23 @@ def _encode(image, step, options):
             raise GvbError(f"wavelet step {step!r} is too small for this frame (values reach {biggest:.3g} steps)")
         if k < levels - 1:
             classes[k + 1] = context_classes(trees, k + 1, mags[k + 1])
+        parent_offset = None                      # the offset of each parent's children (else rnd)
         if k < levels - 1 and opts["adaptive_deadzone"]:
             offset = np.full(N_CLASSES, rnd, dtype=u.dtype)
             for c, dz in enumerate(QUIET_DEADZONE):
                 offset[c] = min(rnd, 1.0 - dz)
-            u += offset[classes[k + 1]][trees.parent_of[k]]      # the parent's offset (one large gather)
+            parent_offset = offset[classes[k + 1]]
+        # no offset exceeds rnd, so only a coefficient with u >= 1 - rnd can reach 1: where those are
+        # few (the fine levels of a residual), the others are left 0 and the few alone get their offset
+        cand = np.flatnonzero(u >= 1.0 - rnd - 1e-4)
+        if 4 * cand.size < u.size:
+            uc = u[cand]
+            uc += rnd if parent_offset is None else parent_offset[trees.parent_of[k][cand]]
+            mags[k] = np.zeros(u.size, dtype=np.int32)
+            mags[k][cand] = uc.astype(np.int32)   # truncation = floor, u >= 0
         else:
-            u += rnd
-        mags[k] = u.astype(np.int32)              # truncation = floor, u >= 0
+            u += rnd if parent_offset is None else parent_offset[trees.parent_of[k]]
+            mags[k] = u.astype(np.int32)
         negs[k] = flats[k] < 0
     qa = np.rint(ll * (1.0 / ll_step)).astype(np.int64)
 
