@@ -29,6 +29,7 @@ Payload (what ``Writer.payload`` returns and ``Reader`` parses):
 """
 from __future__ import annotations
 
+import itertools
 import math
 from functools import lru_cache
 
@@ -77,7 +78,7 @@ class Writer:
         self.params.append(alphabet)
         sym, mant, mbits = _split_mag(mags)
         ng = len(groups)
-        starts = np.cumsum([0] + groups[:-1])
+        starts = [0, *itertools.accumulate(groups[:-1])]
         n = np.asarray(groups, dtype=np.float64)
         cat = np.minimum(mags, 2)
         key = np.repeat(np.arange(ng) * 6, groups) + 2 * cat
@@ -86,7 +87,7 @@ class Writer:
         hist = np.bincount(key, minlength=6 * ng).reshape(ng, 3, 2)      # [group, min(|q|, 2), flag]
         zeros = hist[:, 0, :].sum(axis=1)
         nz = n - zeros
-        sums = np.add.reduceat(mags.astype(np.float64), starts)
+        sums = np.add.reduceat(mags, starts, dtype=np.int64)    # exact: the same floats below as summed in float64
         tot, ones = hist.sum(axis=2).T, hist[:, :, 1].T
         if flags is not None:
             sym = 2 * sym + flags
@@ -422,11 +423,12 @@ def _model(alphabet: int, p0c: int, muc: int, tcodes: tuple | None):
 
 
 def _split_mag(m: np.ndarray):
-    """Magnitudes -> (symbols, mantissa values, mantissa bit counts) for the bucketed ones."""
+    """Magnitudes -> (symbols, mantissa values, mantissa bit counts) for the bucketed ones; the
+    symbols are m itself when none is bucketed."""
     big = m >= SMALL
-    sym = m.copy()
     if not big.any():
-        return sym, None, None
+        return m, None, None          # (the caller makes its symbols anew from them)
+    sym = m.copy()
     mb = m[big]
     nb = np.frexp(mb.astype(np.float64))[1].astype(np.int64) - 5      # bucket k
     sym[big] = SMALL + nb
