@@ -527,13 +527,17 @@ def plan_key(plan: Plan) -> str:
 def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
     """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
     sampling (N*N, V) @ positions[t], quantized in the sequence's box; runs of frames on this
-    process and a forked child (forked.py), written into shared memory."""
-    n = positions.shape[0]
+    process and a forked child (forked.py), written into shared memory. A run's images come from
+    one sparse product (each column of it is summed alone: the same bits as frame by frame, the
+    matrix read once a run)."""
+    n, n_vertices = positions.shape[:2]
     out = shared_zeros((n, size, size, 3), np.uint16)
 
     def fill(frames: range) -> None:
-        for t in frames:
-            out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
+        block = positions[frames.start:frames.stop].transpose(1, 0, 2).reshape(n_vertices, -1)
+        images = (sampling @ block).reshape(size, size, len(frames), 3)
+        for j, t in enumerate(frames):
+            out[t] = quantize(images[:, :, j], lo, hi, bits)
 
     fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
     return out
