@@ -372,8 +372,14 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     t_chart = time.perf_counter() - t0 - t_repair
     t1 = time.perf_counter()
     positions = prep.anim.positions
-    # the chart summary (the stretch of every frame) on a forked child while this process samples
-    with in_background(chart_summary, atlas, prep.anim) as summary:
+    # several charts and affine prediction: one map per chart is tried as well as one per frame
+    regions = chart_regions(size, atlas.rects) if len(atlas.charts) > 1 and predicts(codec, plan) else None
+    if regions is None:
+        plan = replace(plan, affine="frame")
+    atomic = AtomicOutput(out_path)
+    # the chart summary (the stretch of every frame, for the sideband) on a forked child while this
+    # process samples, quantizes and starts the rate search
+    with atomic, in_background(chart_summary, atlas, prep.anim) as summary:
         sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
         lo, hi = sequence_bbox(positions)
         keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
@@ -385,18 +391,18 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it "
                 "out)")
         codes = sequence_codes(sampling, positions, size, lo, hi, bits)
-        base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces,
-                             summary.result())
+        made: list[Sideband] = []
 
-    def codes_of(t: int) -> np.ndarray:
-        return codes[t].astype(np.float64)
+        def base() -> Sideband:
+            """The sideband before coding (make_sideband), once the chart summary is in."""
+            if not made:
+                made.append(make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices,
+                                          anim.n_faces, summary.result()))
+            return made[0]
 
-    # several charts and affine prediction: one map per chart is tried as well as one per frame
-    regions = chart_regions(size, atlas.rects) if len(atlas.charts) > 1 and predicts(codec, plan) else None
-    if regions is None:
-        plan = replace(plan, affine="frame")
-    atomic = AtomicOutput(out_path)
-    with atomic:
+        def codes_of(t: int) -> np.ndarray:
+            return codes[t].astype(np.float64)
+
         track = Path(atomic.temp(".video.mkv"))
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
         on_disk = [""]  # the plan_key whose file atomic.tmp holds
@@ -413,7 +419,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 t = time.perf_counter()
                 coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
                                         recon_out=recon, regions=regions, reuse=sampled.get(key))
-                sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
+                sideband = check(coded_sideband(base(), coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                 passes[key], on_disk[0] = (Path(atomic.tmp).read_bytes(), sideband, coded), key
@@ -424,7 +430,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 on_disk[0] = key
             return len(data), sideband, coded
 
-        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame, codes
+        t_setup = time.perf_counter() - t1  # sampling matrix, seams, codes (the stretch on a forked child meanwhile)
         target = None if overrides.get("bpv") is None else overrides["bpv"] * prep.n_welded * anim.n_frames / 8
         if target is not None:
             # the sample codes without the charts' own maps: one map per chart searches on whole passes
@@ -435,9 +441,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                     """The bytes of the file besides a whole coded track (or without one: the sideband
                     of I-frames and the attachments)."""
                     if coded is None:
-                        return len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
+                        return len(encode_sideband(base(), out_path)) + sum(len(data) for _, _, data in attachments)
                     proxy = atomic.temp(".proxy.mkv")
-                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base, coded, p), out_path),
+                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base(), coded, p), out_path),
                               attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                     return os.path.getsize(proxy) - coded_bytes(coded)
 
