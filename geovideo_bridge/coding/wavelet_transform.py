@@ -208,11 +208,15 @@ def forward_level(x: np.ndarray, wavelet: str, dtype=None):
     (C, ceil(n/2), ceil(n/2)), (C, ceil, floor), (C, floor, ceil), (C, floor, floor)."""
     steps, ks, kd = LIFTING[wavelet]
     lo, hi = _lift_forward(x, steps, ks, kd, dtype=dtype)                   # vertical
-    # horizontal: on transposed copies, whose rows are contiguous (faster than strided views)
-    ll, lh = _lift_forward(np.ascontiguousarray(lo.swapaxes(-1, -2)), steps, ks, kd)
-    hl, hh = _lift_forward(np.ascontiguousarray(hi.swapaxes(-1, -2)), steps, ks, kd)
-    return (np.ascontiguousarray(ll.swapaxes(-1, -2)), lh.swapaxes(-1, -2),
-            hl.swapaxes(-1, -2), hh.swapaxes(-1, -2))
+    # horizontal: the lo and the hi rows in one pass, on one transposed copy (C, m, n) whose rows
+    # are contiguous (faster than strided views); column by column, the same operations as alone
+    n_lo = lo.shape[-2]
+    t = np.empty(lo.shape[:-2] + (lo.shape[-1], n_lo + hi.shape[-2]), dtype=lo.dtype)
+    t[..., :n_lo] = lo.swapaxes(-1, -2)
+    t[..., n_lo:] = hi.swapaxes(-1, -2)
+    s, d = _lift_forward(t, steps, ks, kd)
+    return (np.ascontiguousarray(s[..., :n_lo].swapaxes(-1, -2)), d[..., :n_lo].swapaxes(-1, -2),
+            s[..., n_lo:].swapaxes(-1, -2), d[..., n_lo:].swapaxes(-1, -2))
 
 
 def inverse_level(ll, lh, hl, hh, wavelet: str, out: np.ndarray | None = None, reuse: bool = False) -> np.ndarray:
@@ -349,26 +353,30 @@ def _lift_forward(x: np.ndarray, steps, ks: float, kd: float, axis: int = -2,
     d = x[_along(axis, 1, None, 2)].astype(dtype)
     ns, nd = s.shape[axis], d.shape[axis]
     head, tail = _along(axis, None, -1), _along(axis, 1, None)
-    buf = np.empty_like(d)
+    s_head, s_tail, d_head, d_tail = s[head], s[tail], d[head], d[tail]
+    s_first, d_first = s[_along(axis, 0, 1)], d[_along(axis, 0, 1)]
+    s_last, d_last = s[_along(axis, nd, nd + 1)], d[_along(axis, nd - 1, nd)]  # s_last: odd length only
+    s_up = s[_along(axis, 1, nd)]
+    buf = scratch("lift", d.shape, d.dtype)   # work only, never returned
+    b = buf[head]
+    end = scratch("lift_end", d_first.shape, d.dtype)
     for cp, cu in steps:
         if ns > nd:                       # predict: d[i] += cp * (s[i] + s[i + 1])
-            np.add(s[head], s[tail], out=buf)
+            np.add(s_head, s_tail, out=buf)
             buf *= cp
             d += buf
         else:                             # even length: the last d mirrors s[-1]
-            b = buf[head]
-            np.add(s[head], s[tail], out=b)
+            np.add(s_head, s_tail, out=b)
             b *= cp
-            d[head] += b
-            d[_along(axis, nd - 1, nd)] += (2.0 * cp) * s[_along(axis, nd - 1, nd)]
+            d_head += b
+            d_last += np.multiply(2.0 * cp, s[_along(axis, nd - 1, nd)], out=end)
         if nd > 1:                        # update: s[i] += cu * (d[i - 1] + d[i])
-            b = buf[head]
-            np.add(d[head], d[tail], out=b)
+            np.add(d_head, d_tail, out=b)
             b *= cu
-            s[_along(axis, 1, nd)] += b
-        s[_along(axis, 0, 1)] += (2.0 * cu) * d[_along(axis, 0, 1)]
+            s_up += b
+        s_first += np.multiply(2.0 * cu, d_first, out=end)
         if ns > nd:
-            s[_along(axis, nd, nd + 1)] += (2.0 * cu) * d[_along(axis, nd - 1, nd)]
+            s_last += np.multiply(2.0 * cu, d_last, out=end)
     s *= ks
     d *= kd
     return s, d

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 import os
 import time
 from dataclasses import dataclass, replace
@@ -27,7 +28,7 @@ from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Co
                                   to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
-from ..forked import fork_map, shared_zeros
+from ..forked import fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
                          atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, packing_efficiency,
@@ -42,11 +43,12 @@ from .unpack import Progress, decode_codes
 
 def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, hi, bits: int,
                   attachments: dict | None = None, n_input_vertices: int | None = None,
-                  n_input_faces: int | None = None, chart: bool = True) -> Sideband:
+                  n_input_faces: int | None = None, summary: dict | None = None, chart: bool = True) -> Sideband:
     """The sideband (schema in container/sideband.py) of a packed, prepared animation before coding:
     every frame an I-frame, in display order. attachments: role -> attachment file name;
-    n_input_vertices / n_input_faces: the input's (default: the prepared animation's); chart:
-    the chart summary (its stretch over every frame) too (else empty: for its codec part only)."""
+    n_input_vertices / n_input_faces: the input's (default: the prepared animation's); summary:
+    chart_summary(atlas, prep.anim) if made already; chart: the chart summary too (else empty: for
+    its codec part only)."""
     anim, size, n = prep.anim, atlas.size, prep.anim.n_frames
     stored = anim.n_vertices if n_input_vertices is None else n_input_vertices
     return Sideband(
@@ -60,7 +62,7 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
-        chart=stored_summary(chart_summary(atlas, anim)) if chart else {},
+        chart=stored_summary(chart_summary(atlas, anim) if summary is None else summary) if chart else {},
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
 
@@ -382,33 +384,47 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             f"of the pixels, {atlas.levels} levels of detail")
     t_chart = time.perf_counter() - t0 - t_repair
     t1 = time.perf_counter()
-    if reuse.get("atlas") is atlas and reuse["setup"][-1] == bits:
-        sampling, attachments, base, codes, _ = reuse["setup"]
-        base = replace(base, codec=make_sideband(prep, atlas, settings, codec, *reuse["box"], bits, chart=False).codec)
-    else:
-        positions = prep.anim.positions
-        sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
-        lo, hi = sequence_bbox(positions)
-        keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
-        attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
-        if keep and keep_connectivity is None:
-            kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
-                                                                              listed.get("source_texture")))
-            say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
-                f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity leaves it out)")
-        base = make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices, anim.n_faces)
-        codes = sequence_codes(sampling, positions, size, lo, hi, bits)
-        reuse.update(atlas=atlas, box=(lo, hi), setup=(sampling, attachments, base, codes, bits))
-
-    def codes_of(t: int) -> np.ndarray:
-        return codes[t].astype(np.float64)
-
+    positions = prep.anim.positions
     # several charts and affine prediction: one map per chart is tried as well as one per frame
     regions = chart_regions(size, atlas.rects) if len(atlas.charts) > 1 and predicts(codec, plan) else None
     if regions is None:
         plan = replace(plan, affine="frame")
     atomic = AtomicOutput(out_path)
-    with atomic:
+    # the chart summary (the stretch of every frame, for the sideband) on a forked child while this
+    # process samples, quantizes and starts the rate search
+    reused = reuse.get("atlas") is atlas and reuse["setup"][-1] == bits
+    with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary:
+        if reused:  # an earlier pack of the same input (wavelet-auto's candidates): its setup, this codec
+            sampling, attachments, made_base, codes, _ = reuse["setup"]
+            made = [replace(made_base(), codec=make_sideband(prep, atlas, settings, codec, *reuse["box"], bits,
+                                                             chart=False).codec)]
+        else:
+            sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
+            lo, hi = sequence_bbox(positions)
+            keep = keep_connectivity if keep_connectivity is not None else has_texture_layout(anim)
+            attachments, listed = static_attachments(anim, prep, atlas, sampling, keep, say)
+            if keep and keep_connectivity is None:
+                kept = sum(len(data) for name, _, data in attachments if name in (listed["connectivity"],
+                                                                                  listed.get("source_texture")))
+                say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
+                    f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity "
+                    "leaves it out)")
+            codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+            made = []
+
+        def base() -> Sideband:
+            """The sideband before coding (make_sideband), once the chart summary is in."""
+            if not made:
+                made.append(make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices,
+                                          anim.n_faces, summary.result()))
+            return made[0]
+
+        if not reused:
+            reuse.update(atlas=atlas, box=(lo, hi), setup=(sampling, attachments, base, codes, bits))
+
+        def codes_of(t: int) -> np.ndarray:
+            return codes[t].astype(np.float64)
+
         track = Path(atomic.temp(".video.mkv"))
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
         on_disk = [""]  # the plan_key whose file atomic.tmp holds
@@ -425,7 +441,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 t = time.perf_counter()
                 coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
                                         recon_out=recon, regions=regions, reuse=sampled.get(key))
-                sideband = check(coded_sideband(base, coded, p), out_path, CODECS)
+                sideband = check(coded_sideband(base(), coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                 passes[key], on_disk[0] = (Path(atomic.tmp).read_bytes(), sideband, coded), key
@@ -436,7 +452,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 on_disk[0] = key
             return len(data), sideband, coded
 
-        t_setup = time.perf_counter() - t1  # sampling matrix, seams, stretch of every frame, codes
+        t_setup = time.perf_counter() - t1  # sampling matrix, seams, codes (the stretch on a forked child meanwhile)
         target = None if overrides.get("bpv") is None else overrides["bpv"] * prep.n_welded * anim.n_frames / 8
         if target is not None:
             # the sample codes without the charts' own maps: one map per chart searches on whole passes
@@ -447,9 +463,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                     """The bytes of the file besides a whole coded track (or without one: the sideband
                     of I-frames and the attachments)."""
                     if coded is None:
-                        return len(encode_sideband(base, out_path)) + sum(len(data) for _, _, data in attachments)
+                        return len(encode_sideband(base(), out_path)) + sum(len(data) for _, _, data in attachments)
                     proxy = atomic.temp(".proxy.mkv")
-                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base, coded, p), out_path),
+                    write_gvb(proxy, coded.track, encode_sideband(coded_sideband(base(), coded, p), out_path),
                               attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                     return os.path.getsize(proxy) - coded_bytes(coded)
 
@@ -540,13 +556,17 @@ def plan_key(plan: Plan) -> str:
 def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
     """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
     sampling (N*N, V) @ positions[t], quantized in the sequence's box; runs of frames on this
-    process and a forked child (forked.py), written into shared memory."""
-    n = positions.shape[0]
+    process and a forked child (forked.py), written into shared memory. A run's images come from
+    one sparse product (each column of it is summed alone: the same bits as frame by frame, the
+    matrix read once a run)."""
+    n, n_vertices = positions.shape[:2]
     out = shared_zeros((n, size, size, 3), np.uint16)
 
     def fill(frames: range) -> None:
-        for t in frames:
-            out[t] = quantize((sampling @ positions[t]).reshape(size, size, 3), lo, hi, bits)
+        block = positions[frames.start:frames.stop].transpose(1, 0, 2).reshape(n_vertices, -1)
+        images = (sampling @ block).reshape(size, size, len(frames), 3)
+        for j, t in enumerate(frames):
+            out[t] = quantize(images[:, :, j], lo, hi, bits)
 
     fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
     return out
