@@ -103,7 +103,9 @@ def run(tree: Path, command: str, cpu: list | None = None, log: list | None = No
             cpu.append(cpu_of_children() - c0)
         return time.perf_counter() - t0
     assert argv[0] == "gvb"
-    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main(sys.argv[1:]))"
+    # main() as the `gvb` console script calls it (argv from sys.argv: a successful unpack then ends
+    # the process itself, cli._exit_now)
+    code = "import sys; from geovideo_bridge.cli import main; sys.exit(main())"
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONPYCACHEPREFIX": PYCACHE}
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0, c0 = time.perf_counter(), cpu_of_children()
