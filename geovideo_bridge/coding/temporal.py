@@ -55,6 +55,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
+from ..forked import fork_map, shared_zeros
 from .codec import Codec, FrameCodec
 from .framing import frame_block, unframe_block
 from .predict import apply_affine, dequantize_affine, fit_affine, quantize_affine, to_unit
@@ -69,7 +70,7 @@ MEMORY_BOUND = 256 << 20      # bytes of float32 frames one segment may hold whi
 CHUNK = 1 << 16               # columns of the frame matrix handled at once
 BATCH = 16                    # frames reconstructed (and fitted) at once: one pass over the bases
 AHEAD = 2                     # batches reconstructed ahead of the caller (on one worker thread)
-DECODE_THREADS = 2            # threads decoding a segment's mean and bases
+DECODE_THREADS = 2            # threads decoding a segment's mean and bases where it cannot fork
 TRANSFORMS = ("pca",)
 
 
@@ -385,12 +386,14 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
             maps[:, i] = time_codes(decode_symbols(r, t), o)
         if r.pos != len(body):
             raise ValueError("trailing bytes")
-        with ThreadPoolExecutor(DECODE_THREADS) as pool:  # the images decode independently, in order
-            decoded = pool.map(lambda j: codec.decode_level(images[j], size, j > 0, level, path), range(k + 1))
-            mean = next(decoded).ravel()
-            bases = np.empty((k, mean.size), np.float32)
-            for j, image in enumerate(decoded):
-                bases[j] = image.ravel()
+        side = (size - 1) // (1 << level) + 1
+        mean = shared_zeros((side * side * 3,), np.float64)
+        bases = shared_zeros((k, mean.size), np.float32)
+
+        def into(j: int) -> None:  # the images decode independently, into memory a forked child shares
+            (mean if j == 0 else bases[j - 1])[:] = codec.decode_level(images[j], size, j > 0, level, path).ravel()
+
+        fork_map(into, range(k + 1), fallback=DECODE_THREADS)
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
     return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps, maps)
@@ -458,13 +461,23 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
     wanted = sorted(set(range(n) if wanted is None else wanted))
     starts = list(temporal.segments)
     ends = starts[1:] + [n]
-    for a, b, k in zip(starts, ends, temporal.components):
-        mine = [t for t in wanted if a <= t < b]
-        if not mine:
-            continue
+    needed = [(a, b, k, [t for t in wanted if a <= t < b]) for a, b, k in zip(starts, ends, temporal.components)]
+    needed = [segment for segment in needed if segment[3]]
+
+    def segment(a: int, b: int, k: int) -> Segment:
         block = next(iter(track.blocks(a, a + 1)), None)
         if block is None:
             raise GvbError(f"the track ends before frame {a} (truncated or damaged file)", path)
-        seg = decode_segment(block, codec, size, b - a, k, path, level)
-        for t, image in seg.frames(t - a for t in mine):
-            yield a + t, image
+        return decode_segment(block, codec, size, b - a, k, path, level)
+
+    # the first segment decodes now, before the caller starts threads of its own (its images then
+    # decode on a forked child too: forked.fork_map)
+    held = [segment(*needed[0][:3])] if needed else []
+
+    def frames() -> Iterator[tuple[int, np.ndarray]]:
+        for i, (a, b, k, mine) in enumerate(needed):
+            seg = held.pop() if i == 0 else segment(a, b, k)  # one segment's bases held at a time
+            for t, image in seg.frames(t - a for t in mine):
+                yield a + t, image
+
+    return frames()
