@@ -90,26 +90,15 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
     read, write = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: take items, send {index: result} (or the error), leave without clean-up
-        status = 1
-        try:
-            os.close(read)
-            for s in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(s, signal.SIG_DFL)
+        def taken() -> dict[int, R]:
             done: dict[int, R] = {}
-            try:
-                for k in _taken(counter, lock, len(items)):
-                    done[k] = fn(items[k])
-                    with lock:
-                        counter[1] += 1
-                message = (True, done)
-            except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
-                message = (False, err)
-            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-            with os.fdopen(write, "wb") as pipe:
-                pipe.write(data)
-            status = 0
-        finally:
-            os._exit(status)
+            for k in _taken(counter, lock, len(items)):
+                done[k] = fn(items[k])
+                with lock:
+                    counter[1] += 1
+            return done
+
+        _child_sends(read, write, taken)
     os.close(write)
     mine: dict[int, R] = {}
     finished = False
@@ -165,6 +154,27 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int
     return out
 
 
+def _child_sends(read: int, write: int, compute: Callable[[], object]) -> None:
+    """In a forked child: the pipe's ``read`` end closed, SIGINT and SIGTERM kill it, (True,
+    compute()) or (False, its error) goes pickled down ``write``, and the child leaves without the
+    parent's clean-up (os._exit)."""
+    status = 1
+    try:
+        os.close(read)
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, signal.SIG_DFL)
+        try:
+            message = (True, compute())
+        except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
+            message = (False, err)
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        with os.fdopen(write, "wb") as pipe:
+            pipe.write(data)
+        status = 0
+    finally:
+        os._exit(status)
+
+
 class Later:
     """The result of fn(*args), being computed on a forked child (in_background)."""
 
@@ -181,22 +191,8 @@ class Later:
         read, write = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: fn alone (no fork of its own, no threads), its result down the pipe
-            status = 1
-            try:
-                os.close(read)
-                for s in (signal.SIGINT, signal.SIGTERM):
-                    signal.signal(s, signal.SIG_DFL)
-                _ALONE = True
-                try:
-                    message = (True, fn(*args))
-                except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
-                    message = (False, err)
-                data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-                with os.fdopen(write, "wb") as pipe:
-                    pipe.write(data)
-                status = 0
-            finally:
-                os._exit(status)
+            _ALONE = True
+            _child_sends(read, write, lambda: fn(*args))
         os.close(write)
         self._pid, self._read, self._fn, self._args = pid, read, fn, args
 
