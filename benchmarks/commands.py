@@ -56,6 +56,7 @@ UNPACKS = [
     ("unpack npz --level 1", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --level 1"),
     ("unpack npz --level 2", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --level 2"),
     ("unpack npz", "pack x265-crf --bpv 2", "gvb unpack {file} -o {out}.npz --format npz"),
+    ("unpack npz --level 1", "pack x265-crf --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --level 1"),
     ("ffmpeg -f null (no gvb)", "pack x265-crf --bpv 2", "ffmpeg -i {file} -f null -"),
     ("unpack npz", "pack ffv1-lossless", "gvb unpack {file} -o {out}.npz --format npz"),
     ("unpack --frames 10:12", "pack wavelet-pb --bpv 2", "gvb unpack {file} -o {out}.npz --format npz --frames 10:12"),

@@ -63,6 +63,17 @@ def test_x265_vertices_looked_up_from_the_samples_are_the_decoded_ones(x265_file
     assert sampled_vertices(file, sideband, reader, [0, 2]) is None  # a selection: the plain path
 
 
+def test_x265_vertices_at_level_1_looked_up_from_full_size_samples_are_the_decoded_ones(x265_file):
+    file, sideband = open_packed(x265_file)
+    reader = mesh_reader(file, sideband, level=1)
+    plain = [reader.from_codes(codes) for _, codes in decode_codes(file, sideband, level=1)]
+    assert plain[0].shape == (reader.n_vertices, 3) and reader.n_vertices < mesh_reader(file, sideband).n_vertices
+    fast = sampled_vertices(file, sideband, reader, list(range(sideband.frames)), level=1)
+    assert fast is not None
+    got = [v for _, v in fast]
+    assert len(got) == 5 and all(np.array_equal(a, b) for a, b in zip(plain, got, strict=True))
+
+
 def test_gvb_unpack_of_x265_writes_the_unpacked_positions_without_a_probe(x265_file, tmp_path):
     out = tmp_path / "o.npz"
     code = ("import sys; from geovideo_bridge.cli import main; "

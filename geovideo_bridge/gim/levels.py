@@ -34,21 +34,34 @@ def max_level(size: int, cut_pixels: Iterable[int]) -> int:
     return level
 
 
+def on_level_grid(pixels, size: int, level: int) -> np.ndarray:
+    """The flat pixel ids (K,) of the N x N image that lie on the level-L grid (rows and columns
+    multiples of 2^L), in order, still as ids in the N x N image."""
+    pixels = np.asarray(pixels, dtype=np.int64)
+    r, c = np.divmod(pixels, size)
+    return pixels[(r % (1 << level) == 0) & (c % (1 << level) == 0)]
+
+
 def level_pixels(pixels, size: int, level: int) -> np.ndarray:
     """Flat pixel ids (K,) of the N x N image -> the flat ids in the level-L image (n x n) of
-    those on its grid (rows and columns multiples of 2^L), in order; the others are left out."""
-    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
-    on = (r % (1 << level) == 0) & (c % (1 << level) == 0)
-    return (r[on] >> level) * level_size(size, level) + (c[on] >> level)
+    those on its grid (on_level_grid), in order; the others are left out."""
+    r, c = np.divmod(on_level_grid(pixels, size, level), size)
+    return (r >> level) * level_size(size, level) + (c >> level)
 
 
 def level_groups(groups, size: int, level: int) -> list[list[int]]:
     """Seam groups (flat ids in the N x N image) at level L: each group's members on the level's
     grid, as ids in its n x n image, where at least two are (the seam mates of a grid pixel are
     grid pixels, so a group lies on the grid or off it as a whole)."""
+    return level_groups_in(groups, size, level, level_pixels)
+
+
+def level_groups_in(groups, size: int, level: int, ids=on_level_grid) -> list[list[int]]:
+    """level_groups with the members given by ``ids`` (default: as ids of the N x N image, for
+    reading the level straight from full-size samples)."""
     if level == 0:
         return [list(g) for g in groups]
-    return [g.tolist() for g in (level_pixels(g, size, level) for g in groups) if len(g) >= 2]
+    return [g.tolist() for g in (ids(g, size, level) for g in groups) if len(g) >= 2]
 
 
 def decimate(image: np.ndarray, level: int) -> np.ndarray:

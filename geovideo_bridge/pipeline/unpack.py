@@ -18,7 +18,7 @@ from ..container.video import VideoTrack
 from ..errors import GvbError
 from ..ffmpeg import Y4M_FRAME
 from ..gim.gridmesh import GridMesh, grid_mesh
-from ..gim.levels import decimate, level_groups, level_pixels, level_size, max_level
+from ..gim.levels import decimate, level_groups, level_groups_in, level_pixels, level_size, max_level, on_level_grid
 from ..gim.lookup import sample_vertices
 from ..gim.quantize import dequantize
 from ..gim.seams import closed_vertices, seam_closer
@@ -253,10 +253,11 @@ class DecodedStream:
 
 
 def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, wanted: list[int],
-                     dtype=np.float64) -> Iterator[tuple[int, np.ndarray]] | None:
-    """(display index, grid mesh vertices (M, 3) ``dtype``) of every frame at level 0, looked up from the
-    samples ffmpeg decodes (gim/lookup.py: reused buffers, no float64 image, the same values as
-    ``reader.from_codes``), when the file allows it: a stream codec whose samples map one by one
+                     dtype=np.float64, level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
+    """(display index, grid mesh vertices (M, 3) ``dtype``) of every frame at a level of detail (the
+    reader's), looked up from the full-size samples ffmpeg decodes at the level's pixels
+    (gim/lookup.py: reused buffers, no float64 image, the same values as ``reader.from_codes`` of the
+    decimated codes), when the file allows it: a stream codec whose samples map one by one
     to codes, every frame an I-frame in display order (no affine prediction), all of them
     wanted, the track as it is in YUV4MPEG (ffmpeg.Y4mReader). Else None."""
     codec = codec_of(sideband.codec, file.path)
@@ -270,8 +271,9 @@ def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, want
     if samples is None:
         return None
     q = sideband.quantization
-    vertices = sample_vertices(sideband.seams.groups, reader.grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits,
-                               codes_of, dtype)
+    vertices = sample_vertices(level_groups_in(sideband.seams.groups, size, level),
+                               on_level_grid(reader.grid.vertex_pixels, size, level), q.bbox_min, q.bbox_max,
+                               q.bits, codes_of, dtype)
 
     def items():
         count = 0
@@ -307,8 +309,8 @@ def iter_unpack(path, level: int = 0, frames=None, skip_b: bool = False, origina
     if not isinstance(codec_of(sideband.codec, path), StreamCodec):
         codes = decode_codes(file, sideband, wanted, level)
     reader = mesh_reader(file, sideband, level, original_connectivity, dtype)
-    looked_up = None if images or level or codes is not None else \
-        sampled_vertices(file, sideband, reader, wanted, dtype)
+    looked_up = None if images or codes is not None else \
+        sampled_vertices(file, sideband, reader, wanted, dtype, level)
     if looked_up is not None:
         items = ((t, vertices, None) for t, vertices in _counted(looked_up, sideband, wanted, progress))
     elif images or reader.from_codes is None:
