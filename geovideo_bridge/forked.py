@@ -86,7 +86,7 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
     if len(items) < 2 or not can_fork():
         return thread_map(fn, items, progress, 1 if _ALONE else fallback)
     counter = shared_zeros((2,), np.int64)  # [next item to take, items done]
-    lock = _fork_lock()
+    lock = _Tokens(1)  # a lock across fork (multiprocessing's costs 30-60 ms of imports)
     read, write = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: take items, send {index: result} (or the error), leave without clean-up
@@ -231,12 +231,6 @@ def in_background(fn: Callable[..., R], *args) -> Later:
     return Later(fn, args)
 
 
-def _fork_lock():
-    import multiprocessing
-
-    return multiprocessing.get_context("fork").Lock()
-
-
 AHEAD_SLOTS = 6  # items the child may hold ready in shared memory (and this process ahead of its own)
 _DONE = struct.Struct("<qq")  # the child's message: item k is in slot s
 
@@ -257,7 +251,7 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
         return None
     ring = shared_zeros((slots,) + tuple(shape), dtype)
     counter = shared_zeros((1,), np.int64)  # the next item no one took
-    lock, free = _Tokens(1), _Tokens(slots)  # (multiprocessing's would cost unpack 30-60 ms of imports)
+    lock, free = _Tokens(1), _Tokens(slots)
     read, write = os.pipe()
     parent = os.getpid()
     pid = os.fork()
