@@ -110,12 +110,12 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
         a, b = span
         local = (lambda t: codes_of(a + t))
         ways = (False, True) if plan.align == "auto" else (plan.align,)
-        analyses = [tuple(x) for x in (temporal.analysed_segment(codes_of, a, b, size, w) for w in ways)]
+        x = temporal.frame_matrix(codes_of, range(a, b))
 
         def transform(t_step: float) -> tuple:
             """(block, its D, its reconstruction {t: codes}, k) of the segment's transform at t_step."""
-            block, seg = min((temporal.encode_segment(x, size, codec, {**options, "step": t_step}, plan, analysis)
-                              for x, *analysis in analyses), key=lambda coded: len(coded[0]))
+            block, seg = temporal.smallest_block(x, codes_of, a, b, size, codec, {**options, "step": t_step}, plan,
+                                                 ways)
             recon = dict(seg.frames(range(b - a)))
             return block, squared_error(local, recon), recon, len(seg.bases)
 

@@ -304,12 +304,11 @@ _ANALYSED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _CHOSEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int,
+def segment_analysis(codes_of: Callable[[int], np.ndarray], x: np.ndarray, first: int, stop: int, size: int,
                      align: bool = False) -> tuple:
-    """(frames (T, D) float32, maps (T, 12) or None, mean, eigenvalues, eigenvectors) of frames
-    first..stop-1 (aligned: the frames' maps and the analysis of the aligned frames); the analysis
-    from an earlier call's for the same codes_of and segment (freed with codes_of)."""
-    x = frame_matrix(codes_of, range(first, stop))
+    """(maps (T, 12) or None, mean, eigenvalues, eigenvectors) of frames x (T, D) float32, frames
+    first..stop-1 of codes_of (aligned: the frames' maps and the analysis of the aligned frames);
+    an earlier call's for the same codes_of, segment and align (freed with codes_of)."""
     try:
         known = _ANALYSED.setdefault(codes_of, {})
     except TypeError:  # not weakly referable: no cache
@@ -317,13 +316,21 @@ def analysed_segment(codes_of: Callable[[int], np.ndarray], first: int, stop: in
     if (first, stop, align) not in known:
         maps = alignment_maps(x, size) if align else None
         known[(first, stop, align)] = (maps, *principal_components(x if maps is None else aligned_frames(x, maps), size))
-    return (x, *known[(first, stop, align)])
+    return known[(first, stop, align)]
+
+
+def smallest_block(x: np.ndarray, codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int,
+                   codec: FrameCodec, options: dict, plan: TemporalPlan, ways: Iterable[bool]) -> tuple[bytes, "Segment"]:
+    """encode_segment of frames x (T, D) float32 (frames first..stop-1 of codes_of) each way of
+    ways (align False / True, segment_analysis): the one with the smaller block."""
+    return min((encode_segment(x, size, codec, options, plan, segment_analysis(codes_of, x, first, stop, size, w))
+                for w in ways), key=lambda coded: len(coded[0]))
 
 
 def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, plan: TemporalPlan,
                    analysis: tuple | None = None) -> tuple[bytes, Segment]:
     """(the segment's block, its decoded Segment) for frames x (T, D) float32 codes; analysis:
-    their (maps or None, mean, eigenvalues, eigenvectors) if known (analysed_segment)."""
+    their (maps or None, mean, eigenvalues, eigenvectors) if known (segment_analysis)."""
     t, d = x.shape
     if analysis is None:
         maps = alignment_maps(x, size) if plan.align is True else None
@@ -435,9 +442,8 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
     blocks, keys, ks = [], [], []
     for a, b in zip(starts, starts[1:] + [n_frames]):
         ways = (plan.align,) if plan.align != "auto" else (chosen[a, b],) if (a, b) in chosen else (False, True)
-        block, seg = min((encode_segment(x, size, codec, options, plan, tuple(analysis))
-                          for x, *analysis in (analysed_segment(codes_of, a, b, size, w) for w in ways)),
-                         key=lambda coded: len(coded[0]))
+        block, seg = smallest_block(frame_matrix(codes_of, range(a, b)), codes_of, a, b, size, codec, options, plan,
+                                    ways)
         if plan.align == "auto":
             chosen[a, b] = seg.maps is not None
         blocks += [block] + [b""] * (b - a - 1)
