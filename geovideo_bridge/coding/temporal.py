@@ -403,7 +403,7 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
         fork_map(into, range(k + 1), fallback=DECODE_THREADS)
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
-    return Segment((size - 1) // (1 << level) + 1, mean, bases, ints * steps, maps)
+    return Segment(side, mean, bases, ints * steps, maps)
 
 
 # ---------------------------------------------------------------- the sequence
