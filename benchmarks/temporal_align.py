@@ -97,6 +97,24 @@ def coded(x: np.ndarray, maps, mask: np.ndarray, size: int, step: float) -> tupl
     return len(block), 20 * math.log10(65535 / rms(recon, x, mask)), len(seg.bases), seconds
 
 
+def print_curve(variant: str, runs: list[tuple], vertices: int, width: int) -> None:
+    """One variant's coded runs (bytes, PSNR dB, k, seconds) at STEPS, a line."""
+    print(f"  {variant:{width}s} coded: " + "; ".join(f"step {s:g}: {b / 1024:.1f} KiB = {8 * b / vertices:.3f} bpv "
+                                                    f"{p:.2f} dB k={k} ({c:.0f} s)"
+                                                    for s, (b, p, k, c) in zip(STEPS, runs)), flush=True)
+
+
+def print_against_frame(curves: dict[str, list[tuple]]) -> None:
+    """Every variant but "frame" against it at the frame's bytes (at_bytes), a line each."""
+    for variant in [v for v in curves if v != "frame"]:
+        line = []
+        for b, p, _, _ in curves["frame"]:
+            q = at_bytes([(r[0], r[1]) for r in curves[variant]], b)
+            line.append(f"{b / 1024:.1f} KiB: {'outside' if q is None else f'{q - p:+.2f} dB'}")
+        print(f"  {variant} vs frame at frame's bytes: " + "; ".join(line), flush=True)
+    print()
+
+
 def at_bytes(curve: list[tuple[float, float]], nbytes: float) -> float | None:
     """PSNR of a (bytes, PSNR) curve at nbytes, linear in log bytes; None outside it."""
     b, p = zip(*sorted(curve))
@@ -176,16 +194,8 @@ def main() -> int:
                   flush=True)
             curves[variant] = [coded(x, maps, mask, args.size, s) for s in STEPS]
         for variant, runs in curves.items():
-            print(f"  {variant:8s} coded: " + "; ".join(f"step {s:g}: {b / 1024:.1f} KiB = {8 * b / vertices:.3f} bpv "
-                                                   f"{p:.2f} dB k={k} ({c:.0f} s)"
-                                                   for s, (b, p, k, c) in zip(STEPS, runs)))
-        for variant in ("align", "rigid"):
-            line = []
-            for b, p, _, _ in curves["frame"]:
-                q = at_bytes([(r[0], r[1]) for r in curves[variant]], b)
-                line.append(f"{b / 1024:.1f} KiB: {'outside' if q is None else f'{q - p:+.2f} dB'}")
-            print(f"  {variant} vs frame at frame's bytes: " + "; ".join(line), flush=True)
-        print()
+            print_curve(variant, runs, vertices, 8)
+        print_against_frame(curves)
     return 0
 
 

@@ -43,7 +43,7 @@ from geovideo_bridge.pipeline.pack import prepare_input, sequence_codes
 from geovideo_bridge.repair import DEFAULT_TOLERANCE
 
 from common import SHARED, animations
-from temporal_align import STEPS, at_bytes, coded, rms
+from temporal_align import STEPS, coded, print_against_frame, print_curve, rms
 
 INPUTS = ("crane.npz", "pcow.npz")
 VARIANTS = ("frame", "align", "resid-mean", "resid-prev")
@@ -116,16 +116,8 @@ def main() -> int:
                 curves[variant] = [coded(x, maps, mask, args.size, s) for s in STEPS]
             else:
                 curves[variant] = [residual_coded(x, mask, args.size, s, variant) for s in STEPS]
-            print(f"  {variant:10s} coded: " + "; ".join(f"step {s:g}: {b / 1024:.1f} KiB = {8 * b / vertices:.3f} bpv "
-                                                     f"{p:.2f} dB k={k} ({c:.0f} s)"
-                                                     for s, (b, p, k, c) in zip(STEPS, curves[variant])), flush=True)
-        for variant in VARIANTS[1:]:
-            line = []
-            for b, p, _, _ in curves["frame"]:
-                q = at_bytes([(r[0], r[1]) for r in curves[variant]], b)
-                line.append(f"{b / 1024:.1f} KiB: {'outside' if q is None else f'{q - p:+.2f} dB'}")
-            print(f"  {variant} vs frame at frame's bytes: " + "; ".join(line), flush=True)
-        print()
+            print_curve(variant, curves[variant], vertices, 10)
+        print_against_frame(curves)
     return 0
 
 
