@@ -1095,7 +1095,10 @@ def to_json(sb: Sideband) -> dict:
     name, e.g. {"frame_types": "IPPB...", "seams": {"groups": [[...], ...]}, "cut_nodes":
     [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. `gvb mux` reads it back
     (container/sideband_json.py from_json)."""
-    return {"format": FORMAT_NAME, **_plain(sb)}
+    out = _plain(dataclasses.asdict(sb))
+    if sb.temporal is not None and not sb.temporal.modes:
+        del out["temporal"]["modes"]  # a file that is not mixed: its JSON as before version 4
+    return {"format": FORMAT_NAME, **out}
 
 
 def encode_sideband(sb: Sideband, path=None) -> tuple[bytes, bytes]:
