@@ -105,7 +105,7 @@ def test_a_pack_reusing_an_earlier_ones_setup_writes_the_same_bytes(sphere, chos
     reuse: dict = {}
     pack(sphere, tmp_path / "first.mkv", preset="wavelet-pb", size=SIZE, chart=pb.atlas, overrides={"bpv": 2.0},
          reuse=reuse)
-    assert reuse["atlas"] is pb.atlas and "prepared" in reuse
+    assert reuse["setup"]["atlas"] is pb.atlas and "prepared" in reuse
     again = pack(sphere, tmp_path / "pca.mkv", preset="wavelet-pca", size=SIZE, chart=pb.atlas,
                  overrides={"bpv": 2.0}, reuse=reuse)
     assert again.path.read_bytes() == pca.path.read_bytes()

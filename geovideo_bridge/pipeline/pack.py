@@ -43,16 +43,15 @@ from .unpack import Progress, decode_codes
 
 def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, hi, bits: int,
                   attachments: dict | None = None, n_input_vertices: int | None = None,
-                  n_input_faces: int | None = None, summary: dict | None = None, chart: bool = True) -> Sideband:
+                  n_input_faces: int | None = None, summary: dict | None = None) -> Sideband:
     """The sideband (schema in container/sideband.py) of a packed, prepared animation before coding:
     every frame an I-frame, in display order. attachments: role -> attachment file name;
     n_input_vertices / n_input_faces: the input's (default: the prepared animation's); summary:
-    chart_summary(atlas, prep.anim) if made already; chart: the chart summary too (else empty: for
-    its codec part only)."""
+    chart_summary(atlas, prep.anim) if made already."""
     anim, size, n = prep.anim, atlas.size, prep.anim.n_frames
     stored = anim.n_vertices if n_input_vertices is None else n_input_vertices
     return Sideband(
-        codec=CodecPart(name=codec.name, lossless=bool(preset.get("lossless", codec.lossless)), preset=preset["name"]),
+        codec=codec_part(codec, preset),
         image=Image(size=size),
         quantization=Quantization(bits=bits, bbox_min=tuple(float(x) for x in lo), bbox_max=tuple(float(x) for x in hi)),
         fps=float(anim.fps), frames=n, frame_types="I" * n,
@@ -62,9 +61,14 @@ def make_sideband(prep: Prepared, atlas: Atlas, preset: dict, codec: Codec, lo, 
         chart_parts=tuple(c.part for c in atlas.charts) if atlas.links else (),
         seams=Seams(groups=tuple(tuple(g) for g in atlas_seam_groups(atlas))),
         cut_nodes=tuple(CutNode(pixels=tuple(node["pixels"])) for node in atlas_cut_nodes(atlas)),
-        chart=stored_summary(chart_summary(atlas, anim) if summary is None else summary) if chart else {},
+        chart=stored_summary(chart_summary(atlas, anim) if summary is None else summary),
         attachments=attachments or {},
         coding=Coding(order=tuple(range(n)), affine_bits=11, references=((),) * n, transforms=((),) * n))
+
+
+def codec_part(codec: Codec, preset: dict) -> CodecPart:
+    """The sideband's codec part before coding: the codec, lossless or not, the preset's name."""
+    return CodecPart(name=codec.name, lossless=bool(preset.get("lossless", codec.lossless)), preset=preset["name"])
 
 
 def atlas_layout(atlas: Atlas) -> AtlasLayout | None:
@@ -354,7 +358,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     verified by decoding. Nothing is written at out_path unless every step succeeds.
     reuse: what an earlier pack of the same input with the same weld, chart, attachments and bits
     left for the next (pipeline/auto.py's candidates; filled in here): the prepared input, and for
-    the latest atlas its sampling matrix, box, attachments, sideband before coding and codes.
+    the latest atlas its sampling matrix, attachments, sideband before coding and codes (kept once
+    that pack came through).
     """
     say = say or (lambda msg: None)
     overrides = overrides or {}
@@ -392,12 +397,12 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     atomic = AtomicOutput(out_path)
     # the chart summary (the stretch of every frame, for the sideband) on a forked child while this
     # process samples, quantizes and starts the rate search
-    reused = reuse.get("atlas") is atlas and reuse["setup"][-1] == bits
+    earlier = reuse.get("setup")
+    reused = earlier is not None and earlier["atlas"] is atlas and earlier["bits"] == bits
     with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary:
         if reused:  # an earlier pack of the same input (wavelet-auto's candidates): its setup, this codec
-            sampling, attachments, made_base, codes, _ = reuse["setup"]
-            made = [replace(made_base(), codec=make_sideband(prep, atlas, settings, codec, *reuse["box"], bits,
-                                                             chart=False).codec)]
+            sampling, attachments, codes = earlier["sampling"], earlier["attachments"], earlier["codes"]
+            made = [replace(earlier["base"], codec=codec_part(codec, settings))]
         else:
             sampling = atlas_sampling_matrix(atlas, prep.anim.n_vertices)
             lo, hi = sequence_bbox(positions)
@@ -418,9 +423,6 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 made.append(make_sideband(prep, atlas, settings, codec, lo, hi, bits, listed, anim.n_vertices,
                                           anim.n_faces, summary.result()))
             return made[0]
-
-        if not reused:
-            reuse.update(atlas=atlas, box=(lo, hi), setup=(sampling, attachments, base, codes, bits))
 
         def codes_of(t: int) -> np.ndarray:
             return codes[t].astype(np.float64)
@@ -492,6 +494,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             f"({anim.n_frames / max(t_final, 1e-9):.1f} frames/s)")
         if settings.get("lossless"):
             verify_lossless(atomic.tmp, sideband, codes_of, out_path)
+        if not reused:  # kept for a later pack of the same input once this one has come through
+            reuse["setup"] = {"atlas": atlas, "bits": bits, "sampling": sampling, "attachments": attachments,
+                              "base": base(), "codes": codes}
         if sidecar:
             write_sidecar(sideband, sidecar_path(out_path))
     return PackResult(path=out_path, bytes=nbytes, bpv=bits_per_vertex(nbytes, sideband), sideband=sideband,
