@@ -35,7 +35,7 @@ from ..errors import GvbError
 from ..formats.images import IMAGE_FORMATS, frame_name, write_image
 from ..gim.levels import level_groups, level_pixels, level_size
 from .frames import select_frames
-from .unpack import decode_codes, decode_images, levels_of, open_packed
+from .unpack import check_level, decode_codes, decode_images, open_packed
 
 SIDEBAND_FILE = "sideband.json"
 EXTERNAL = CodecPart(name="external", lossless=True, preset="external")
@@ -60,12 +60,6 @@ def intra_sideband(sb: Sideband, frames: list[int], fps: float) -> Sideband:
     return dataclasses.replace(sb, codec=EXTERNAL, frames=n, fps=fps, frame_types="I" * n, temporal=None,
                                coding=Coding(order=tuple(range(n)), affine_bits=sb.coding.affine_bits,
                                              references=((),) * n, transforms=((),) * n))
-
-
-def _check_level(sb: Sideband, level: int, path) -> None:
-    top = levels_of(sb)
-    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= top:
-        raise GvbError(f"level {level!r} is not available: this file has levels 0..{top}", path)
 
 
 def residual_payloads(file, sb: Sideband):
@@ -133,7 +127,7 @@ def write_frames(path, out_dir, fmt: str = "png16", level: int = 0, frames=None,
     if residual and (level != 0 or frames is not None):
         raise GvbError("--residual writes the whole sequence at level 0 (what gvb's encoder codes); "
                        "leave out --level and --frames", path)
-    _check_level(sb, level, path)
+    check_level(sb, level, path)
     positions = fmt.startswith("exr") and not residual
     if residual:
         items = residual_payloads(file, sb)

@@ -18,7 +18,7 @@ from ..container.video import VideoTrack
 from ..errors import GvbError
 from ..ffmpeg import Y4M_FRAME
 from ..gim.gridmesh import GridMesh, grid_mesh
-from ..gim.levels import decimate, level_groups, level_groups_in, level_pixels, level_size, max_level, on_level_grid
+from ..gim.levels import decimate, level_groups, level_groups_in, level_pixels, level_size, max_level
 from ..gim.lookup import sample_vertices
 from ..gim.quantize import dequantize
 from ..gim.seams import closed_vertices, seam_closer
@@ -155,11 +155,10 @@ class MeshReader:
 
 def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_connectivity: bool = False,
                 dtype=np.float64) -> MeshReader:
-    """The MeshReader for a file at a level of detail, on the grid mesh or the input's own connectivity;
-    dtype: of from_codes' vertices."""
+    """The MeshReader for a file at a level of detail (one of its levels: check_level), on the grid
+    mesh or the input's own connectivity; dtype: of from_codes' vertices."""
     path = file.path
     size = sideband.image.size
-    check_level(sideband, level, path)
     attached = sideband.attachments
     colors_img = None
     if attached:
@@ -203,7 +202,7 @@ def mesh_reader(file: GvbFile, sideband: Sideband, level: int = 0, original_conn
 def check_level(sideband: Sideband, level, path) -> None:
     """GvbError unless level is one of the file's levels of detail (levels_of; level 0 needs no scan:
     every file has it)."""
-    if isinstance(level, int) and not isinstance(level, bool) and level == 0:
+    if type(level) is int and level == 0:
         return
     top, size = levels_of(sideband), sideband.image.size
     if not isinstance(level, int) or isinstance(level, bool) or not 0 <= level <= top:
@@ -255,7 +254,8 @@ class DecodedStream:
 def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, wanted: list[int],
                      dtype=np.float64, level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
     """(display index, grid mesh vertices (M, 3) ``dtype``) of every frame at a level of detail (the
-    reader's), looked up from the full-size samples ffmpeg decodes at the level's pixels
+    reader's), looked up from the full-size samples ffmpeg decodes at the level's pixels (the level's
+    grid mesh: every 2^L-th pixel)
     (gim/lookup.py: reused buffers, no float64 image, the same values as ``reader.from_codes`` of the
     decimated codes), when the file allows it: a stream codec whose samples map one by one
     to codes, every frame an I-frame in display order (no affine prediction), all of them
@@ -272,8 +272,7 @@ def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, want
         return None
     q = sideband.quantization
     vertices = sample_vertices(level_groups_in(sideband.seams.groups, size, level),
-                               on_level_grid(reader.grid.vertex_pixels, size, level), q.bbox_min, q.bbox_max,
-                               q.bits, codes_of, dtype)
+                               reader.grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits, codes_of, dtype)
 
     def items():
         count = 0
