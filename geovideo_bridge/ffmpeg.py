@@ -440,8 +440,13 @@ def stop_started() -> None:
 def track_reader(path, size: int, height: int, pix_fmt: str, codec_id: str | None = None) -> Y4mReader | None:
     """A Y4mReader decoding the whole track of ``path`` (the one start_decode began, if any; else
     one with decode_threads(codec_id)), when it is ``size`` x ``height`` pictures of ``pix_fmt`` as
-    they are; else None (stopped)."""
-    reader = _STARTED.pop(os.path.realpath(path), None) or Y4mReader(path, decode_threads(codec_id))
+    they are; else None (stopped; none started for a ``pix_fmt`` YUV4MPEG cannot carry)."""
+    started = _STARTED.pop(os.path.realpath(path), None)
+    if pix_fmt not in Y4M_FORMATS.values():
+        if started is not None:
+            started.close()
+        return None
+    reader = started or Y4mReader(path, decode_threads(codec_id))
     if reader.header() != (size, height, pix_fmt):
         reader.close()
         return None
