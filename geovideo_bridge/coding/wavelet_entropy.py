@@ -240,7 +240,7 @@ class ZeroTrees:
         largest band's), each plane's edges replicated one sample out; keep (nsyms[k],) intp, the
         positions in the inner (9, R, C) grid of the level's coefficients, in their order)."""
         if k not in self._box:              # computed once per level (two threads may both; the same)
-            shapes = [b.shape[1:] for b in self.bands(k, np.empty(self.nsyms[k]))]
+            shapes = self.shapes[k]
             rr, cc = max(r for r, _ in shapes), max(c for _, c in shapes)
             gather = np.empty((9, rr + 2, cc + 2), dtype=np.intp)
             keep = np.zeros((9, rr, cc), dtype=bool)
