@@ -37,11 +37,11 @@ def test_looked_up_vertices_are_closed_vertices_bit_for_bit():
     codes = table[planes].transpose(1, 0).reshape(SIZE, SIZE, 3).astype(np.float64)
     for bits in (16, 12):  # 12: codes above the code range clip
         want = closed_vertices(groups, mesh.vertex_pixels, lo, hi, bits)(codes)
-        got = sample_vertices(groups, mesh.vertex_pixels, lo, hi, bits, table)(planes)
+        got = sample_vertices(groups, mesh.vertex_pixels, lo, hi, bits, table, SIZE)(planes)
         assert got.dtype == np.float64 and np.array_equal(got, want)
-        single = sample_vertices(groups, mesh.vertex_pixels, lo, hi, bits, table, np.float32)
+        single = sample_vertices(groups, mesh.vertex_pixels, lo, hi, bits, table, SIZE, np.float32)
         assert np.array_equal(single(planes), want.astype(np.float32))
-    assert np.array_equal(sample_vertices([], mesh.vertex_pixels, lo, hi, 16, table)(planes),
+    assert np.array_equal(sample_vertices([], mesh.vertex_pixels, lo, hi, 16, table, SIZE)(planes),
                           closed_vertices([], mesh.vertex_pixels, lo, hi, 16)(codes))
 
 

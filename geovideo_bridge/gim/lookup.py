@@ -19,9 +19,9 @@ from .seams import seam_rows_of
 
 
 def sample_vertices(groups, pixels: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int, codes_of: np.ndarray,
-                    dtype=np.float64) -> Callable[[np.ndarray], np.ndarray]:
-    """vertices(planes) -> (M, 3) ``dtype`` model units for planes uint16 (3, N * N), a frame's
-    samples channel by channel: closed_vertices(groups, pixels, lo, hi, bits) of the codes
+                    size: int, dtype=np.float64) -> Callable[[np.ndarray], np.ndarray]:
+    """vertices(planes) -> (M, 3) ``dtype`` model units for planes uint16 (3, N * N), N = size, a
+    frame's samples channel by channel: closed_vertices(groups, pixels, lo, hi, bits) of the codes
     ``codes_of[planes]`` (codes_of: uint16 (65536,), the code of each sample value). pixels (M,)
     flat ids into the N x N image. Each call returns a new array (one scratch index array is
     reused: call it from one thread at a time)."""
@@ -39,21 +39,19 @@ def sample_vertices(groups, pixels: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     channels = np.arange(3, dtype=np.intp)
     offsets = np.tile(channels * span, m)                                    # (3 M,) channel c's part of the table
     scratch = np.empty(3 * m, dtype=np.intp)
-    samples_at: dict[int, np.ndarray] = {}                                   # image pixels -> (3 M,) sample of vertex k, channel c
+    n_pixels = size * size
+    at = (pixels[:, None] + channels * n_pixels).reshape(-1)                 # (3 M,) sample of vertex k, channel c
     if groups:
         members, label, count, seam_rows, seam_group = seam_rows_of(groups, pixels)
+        member_at = members + channels[:, None] * n_pixels                   # (3, members) their samples
 
     def vertices(planes: np.ndarray) -> np.ndarray:
-        n_pixels = planes.shape[-1]
         flat = planes.reshape(-1)
-        at = samples_at.get(n_pixels)
-        if at is None:
-            at = samples_at[n_pixels] = (pixels[:, None] + channels * n_pixels).reshape(-1)
         np.add(flat.take(at, mode="clip"), offsets, out=scratch)
         out = table.take(scratch, mode="clip").reshape(m, 3)
         if groups:
             for c in range(3):
-                member_values = values[c].take(flat[c * n_pixels + members])
+                member_values = values[c].take(flat.take(member_at[c]))
                 mean = np.bincount(label, member_values, len(groups)) / count
                 out[seam_rows, c] = mean[seam_group]
         return out

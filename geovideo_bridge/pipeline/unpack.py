@@ -272,7 +272,7 @@ def sampled_vertices(file: GvbFile, sideband: Sideband, reader: MeshReader, want
         return None
     q = sideband.quantization
     vertices = sample_vertices(level_groups_in(sideband.seams.groups, size, level),
-                               reader.grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits, codes_of, dtype)
+                               reader.grid.vertex_pixels, q.bbox_min, q.bbox_max, q.bits, codes_of, size, dtype)
 
     def items():
         count = 0
