@@ -570,8 +570,7 @@ def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int
     def fill(frames: range) -> None:
         block = positions[frames.start:frames.stop].transpose(1, 0, 2).reshape(n_vertices, -1)
         images = (sampling @ block).reshape(size, size, len(frames), 3)
-        for j, t in enumerate(frames):
-            out[t] = quantize(images[:, :, j], lo, hi, bits)
+        out[frames.start:frames.stop] = quantize(images, lo, hi, bits).transpose(2, 0, 1, 3)
 
     fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
     return out
