@@ -152,12 +152,8 @@ def _check_image(image, path=None) -> np.ndarray:
 
 
 def _ll_dpcm(qa: np.ndarray) -> np.ndarray:
-    """Planar DPCM of the LL band (3, n, n) int: np.diff along rows then columns, 0 before the first."""
-    d = qa.copy()
-    d[:, 1:] -= qa[:, :-1]
-    e = d.copy()
-    e[:, :, 1:] -= d[:, :, :-1]
-    return e
+    """Planar DPCM of the LL band (3, n, n) int: differences along rows then columns, 0 before the first."""
+    return np.diff(np.diff(qa, axis=1, prepend=0), axis=2, prepend=0)
 
 
 def _ll_undpcm(d: np.ndarray) -> np.ndarray:
