@@ -785,7 +785,12 @@ class BlockTrack:
     def __init__(self, file: MatroskaFile):
         self.file = file
         self.codec_id, self.size, self.fps = file.codec_id, file.image_size, file.fps
-        self._info: dict | None = None
+        self._read: dict | None = None  # _track_info's, read once
+
+    def _track(self) -> dict:
+        if self._read is None:
+            self._read = _track_info(self.file)
+        return self._read
 
     def blocks(self, first: int = 0, stop: int | None = None) -> Iterator[bytes]:
         """The blocks of stored frames first <= k < stop (None: to the end), in stored order."""
@@ -794,13 +799,11 @@ class BlockTrack:
 
     def keyframes(self) -> list[int]:
         """The stored indices of the keyframes (the Cues' points)."""
-        return list(_track_info(self.file)["keyframes"])
+        return list(self._track()["keyframes"])
 
     def info(self) -> dict:
         """``{"codec", "width", "height", "frames", "pix_fmt", "fps"}`` (as for a video track;
         pix_fmt None), from the Cues and the last Cluster, read once."""
-        if self._info is None:
-            t = _track_info(self.file)
-            self._info = {"codec": t["codec_id"], "width": t["size"], "height": t["size"], "frames": t["n_blocks"],
-                          "pix_fmt": None, "fps": t["fps"]}
-        return self._info
+        t = self._track()
+        return {"codec": t["codec_id"], "width": t["size"], "height": t["size"], "frames": t["n_blocks"],
+                "pix_fmt": None, "fps": t["fps"]}

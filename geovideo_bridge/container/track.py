@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 from ..errors import GvbError
 from .blocktrack import BLOCK_CODEC_PREFIX, BlockTrack, MatroskaFile, guard, write_block_mkv
@@ -86,7 +86,7 @@ def check_track(track: BlockTrack | VideoTrack, codec_id: str, size: int, frames
                        f"{width}x{height} (damaged file)", path)
 
 
-def write_gvb(out_path, track: Sequence[bytes] | os.PathLike | str, sideband: tuple[bytes, bytes],
+def write_gvb(out_path, track: Iterable[bytes] | os.PathLike | str, sideband: tuple[bytes, bytes],
               attachments: tuple = (), *, codec_id: str, size: int, fps: float, keyframes: Sequence[bool]) -> None:
     """Write a packed file at ``out_path`` (atomically): the coded ``track`` (one block per stored
     frame, with its ``codec_id`` and ``keyframes`` flags; or a video-only Matroska file, remuxed)
@@ -112,5 +112,5 @@ def copy_with_sideband(source, out_path, sideband: tuple[bytes, bytes]) -> None:
     info = track.info()
     keys = set(track.keyframes())
     rest = tuple((n, m, d) for n, m, d in files if n not in (SIDEBAND_NAME, ARRAYS_NAME))
-    write_gvb(out_path, list(track.blocks()), sideband, rest, codec_id=track.codec_id, size=track.size,
+    write_gvb(out_path, track.blocks(), sideband, rest, codec_id=track.codec_id, size=track.size,
               fps=track.fps, keyframes=[k in keys for k in range(info["frames"])])
