@@ -201,15 +201,23 @@ class ZeroTrees:
     children[k] (k >= 1): (nsyms[k], 4, 8 or 16) flat indices into level k - 1 of the children of
     each coefficient of level k (-1 = none); nchild[k]: their number; parent_of[k] (k < levels
     - 1): the index in level k + 1 of each coefficient's parent. Child i of an axis has parent
-    min(i // 2, n_parent - 1), band by band and channel by channel."""
+    min(i // 2, n_parent - 1), band by band and channel by channel. Each level's links are built
+    when first used (a decoder at a level of detail never reads the finest levels' ones; two
+    threads may both build one: the same)."""
 
     def __init__(self, plan):
         self.levels, self.nsyms, self.offsets, self.bands = plan.levels, plan.nsyms, plan.offsets, plan.bands
-        levels, shapes = plan.levels, plan.shapes
-        self.shapes = shapes    # [k]: (rows, cols) of level k's LH, HL, HH
-        self.children, self.nchild = [None] * levels, [None] * levels
-        self.parent_of = [None] * levels
-        for k in range(1, levels):
+        self.shapes = plan.shapes    # [k]: (rows, cols) of level k's LH, HL, HH
+        self._links: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.children = _PerLevel(lambda k: self.links(k)[0])
+        self.nchild = _PerLevel(lambda k: self.links(k)[1])
+        self.parent_of = _PerLevel(lambda k: self.links(k + 1)[2] if k < self.levels - 1 else None)
+        self._box = {}
+
+    def links(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(children[k], nchild[k], parent_of[k - 1]) for 1 <= k < levels, built once."""
+        if k not in self._links:
+            shapes = self.shapes
             tables = []
             for o in range(3):
                 (pr, pc), (r, c) = shapes[k][o], shapes[k - 1][o]
@@ -226,13 +234,11 @@ class ZeroTrees:
             for t in tables:
                 table[row:row + t.shape[0], :t.shape[1]] = t
                 row += t.shape[0]
-            self.children[k] = table
-            self.nchild[k] = np.count_nonzero(table >= 0, axis=1)
             parent_of = np.empty(self.nsyms[k - 1], dtype=np.int32)
             rows, cols = np.nonzero(table >= 0)
             parent_of[table[rows, cols]] = rows
-            self.parent_of[k - 1] = parent_of
-        self._box = {}
+            self._links[k] = table, np.count_nonzero(table >= 0, axis=1), parent_of
+        return self._links[k]
 
     def box_tables(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """For context_classes at level k: (gather (9, R + 2, C + 2) intp, flat indices into level
@@ -252,6 +258,18 @@ class ZeroTrees:
                     keep[3 * o + ch, :r, :c] = True
             self._box[k] = gather, np.flatnonzero(keep)
         return self._box[k]
+
+
+class _PerLevel:
+    """trees.children[k] and the like: make(k), computed when first asked for."""
+
+    def __init__(self, make):
+        self._make, self._made = make, {}
+
+    def __getitem__(self, k: int):
+        if k not in self._made:
+            self._made[k] = self._make(k)
+        return self._made[k]
 
 
 def traverse(trees: ZeroTrees, visit, dense, classes=None, finest: int = 0) -> None:
@@ -360,12 +378,12 @@ def _merge_classes(counts: np.ndarray) -> np.ndarray:
 def _children_axis(n_child: int, n_parent: int) -> np.ndarray:
     """(n_parent, width) child indices of each parent along one axis (-1 = none): child i has
     parent min(i // 2, n_parent - 1)."""
-    parent = np.minimum(np.arange(n_child) // 2, n_parent - 1)
+    child = np.arange(n_child)
+    parent = np.minimum(child // 2, n_parent - 1)      # non-decreasing: each parent's children are a run
     counts = np.bincount(parent, minlength=n_parent)
     table = np.full((n_parent, max(int(counts.max()), 1)), -1, dtype=np.int64)
-    for p in range(n_parent):
-        kids = np.flatnonzero(parent == p)
-        table[p, :kids.size] = kids
+    first = np.cumsum(counts) - counts                 # each parent's first child
+    table[parent, child - first[parent]] = child
     return table
 
 

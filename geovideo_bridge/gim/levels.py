@@ -61,7 +61,15 @@ def level_groups_in(groups, size: int, level: int, ids=on_level_grid) -> list[li
     reading the level straight from full-size samples)."""
     if level == 0:
         return [list(g) for g in groups]
-    return [g.tolist() for g in (ids(g, size, level) for g in groups) if len(g) >= 2]
+    if not groups:
+        return []
+    members = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])   # all groups at once
+    label = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    r, c = np.divmod(members, size)
+    on = (r % (1 << level) == 0) & (c % (1 << level) == 0)
+    kept, label = ids(members[on], size, level), label[on]       # all on the grid: ids keeps them all, in order
+    runs = np.split(kept, np.flatnonzero(np.diff(label)) + 1)
+    return [g.tolist() for g in runs if len(g) >= 2]
 
 
 def decimate(image: np.ndarray, level: int) -> np.ndarray:
