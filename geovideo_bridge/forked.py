@@ -35,7 +35,6 @@ import signal
 import struct
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
@@ -146,6 +145,8 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int
             if progress:
                 progress(len(out))
         return out
+    from concurrent.futures import ThreadPoolExecutor  # (4 ms: an unpack that forks needs none)
+
     with ThreadPoolExecutor(threads) as pool:
         for r in pool.map(fn, items):
             out.append(r)

@@ -15,18 +15,19 @@ from __future__ import annotations
 
 import itertools
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Collection, Iterable, Iterator
+from typing import TYPE_CHECKING, Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
 from ..errors import GvbError
 from ..forked import AHEAD_SLOTS, can_fork, fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
-from . import mixed, temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
+
+if TYPE_CHECKING:  # imported where used: a file without a temporal transform needs neither (5 ms)
+    from . import mixed, temporal
 
 
 @dataclass(frozen=True)
@@ -152,6 +153,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     (frame codecs: a GOP codes the same alone); ignored with recon_out. A temporal transform codes
     the whole sequence (frames and reuse do not apply: rate_sample gives none for it).
     """
+    if plan.temporal is not None:
+        from . import mixed, temporal
     if plan.temporal is not None and plan.mix is not None:
         frames_plan = replace(plan, temporal=None, mix=None)
         coded = mixed.encode(codes_of, n_frames, size, codec, plan.options, plan.temporal, plan.mix,
@@ -285,6 +288,8 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
     else on threads as they are needed (decode_sequence).
     """
     if sideband.temporal is not None:
+        from . import temporal
+
         return (temporal.decode if not sideband.temporal.modes else decode_mixed)(
             codec, track, sideband, path, wanted, level)
     size, step = sideband.image.size, 1 << level
@@ -342,6 +347,8 @@ def decode_mixed(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
     frames of a transform segment by temporal.decode, of a segment of I/P/B frames by the frame
     path (its frames refer only to its own, stored as one run); only the segments holding wanted
     frames are read."""
+    from . import temporal
+
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
     frames_only = replace(sideband, temporal=None)
     for a, b, mode in sideband.temporal.spans(sideband.frames):
@@ -383,6 +390,8 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
     at its frame, as it would decoding one frame after the other. jobs, if given, receives each
     submitted frame's Future (index -> Future) before any later frame is submitted: a decode may
     wait for an earlier frame's result (they start in order, so it is running or done)."""
+    from concurrent.futures import ThreadPoolExecutor  # (4 ms: not for a forked decode)
+
     pending: deque = deque()
     with ThreadPoolExecutor(threads) as pool:
         try:
