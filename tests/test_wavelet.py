@@ -484,3 +484,11 @@ def test_header_fields_checked_before_allocating(block):
     body[14:15] = b"\xff\xff\xff\xff\x7f"           # absurd params length
     with pytest.raises(GvbError, match="exceed"):
         W.decode_frame(_with_crc(bytes(body)), 129)
+
+
+@pytest.mark.parametrize("wavelet, size, levels", sorted(T.KNOWN_GAINS))
+def test_tabulated_band_gains_are_what_the_synthesis_gives(wavelet, size, levels):
+    """Plan takes the default sizes' band gains from a table (no 16 syntheses a start): each entry
+    equals Plan._gains, the energy of the synthesized impulses."""
+    plan = T.Plan(wavelet, size, levels)
+    assert (plan.gain_ll, plan.gains) == plan._gains()

@@ -51,6 +51,27 @@ def default_levels(size: int) -> int:
     return min(levels, max_levels(size))
 
 
+# What Plan._gains computes (21 ms at 257, 0.6 s at 1025, on every coder and decoder start) for the
+# default levels of the sizes 2^k + 1 (tests/test_wavelet.py checks each entry against it): each
+# level's (LH, HL, HH) gains, the same at every size, and the LL band's gain by (wavelet, size, levels).
+LEVEL_GAINS = {
+    "bior4.4": ((1.0227, 1.0227, 1.08251), (0.996815, 0.996815, 0.935506), (1.09379, 1.09379, 1.08083),
+                (1.13799, 1.13799, 1.15588), (1.15116, 1.15116, 1.17905), (1.15463, 1.15463, 1.18522),
+                (1.15551, 1.15551, 1.18679)),
+    "bior2.2": ((1.07812, 1.07812, 2.06641), (0.633789, 0.633789, 0.849854), (0.532776, 0.532776, 0.628799),
+                (0.508152, 0.508152, 0.578729), (0.502035, 0.502035, 0.566536), (0.500509, 0.500509, 0.563508),
+                (0.500127, 0.500127, 0.562752)),
+}
+KNOWN_GAINS = {
+    ("bior4.4", 17, 1): (0.966198,), ("bior4.4", 33, 2): (1.06214,), ("bior4.4", 65, 3): (1.1069,),
+    ("bior4.4", 129, 4): (1.12037,), ("bior4.4", 257, 5): (1.12393,), ("bior4.4", 513, 6): (1.12483,),
+    ("bior4.4", 1025, 7): (1.12506,),
+    ("bior2.2", 17, 1): (0.5625,), ("bior2.2", 33, 2): (0.472656,), ("bior2.2", 65, 3): (0.451416,),
+    ("bior2.2", 129, 4): (0.446182,), ("bior2.2", 257, 5): (0.444879,), ("bior2.2", 513, 6): (0.444553,),
+    ("bior2.2", 1025, 7): (0.444472,),
+}
+
+
 class Plan:
     """The subband layout of an N x N image over `levels` levels, its forward and inverse
     transform, and the energy of each band's synthesis basis function.
@@ -71,7 +92,8 @@ class Plan:
             self.shapes.append(((lo, hi), (hi, lo), (hi, hi)))
         self.offsets = [np.cumsum([0] + [3 * r * c for r, c in sh]).tolist() for sh in self.shapes]
         self.nsyms = [off[-1] for off in self.offsets]
-        self.gain_ll, self.gains = self._gains()
+        known = KNOWN_GAINS.get((wavelet, size, levels))
+        self.gain_ll, self.gains = (known[0], list(LEVEL_GAINS[wavelet][:levels])) if known else self._gains()
 
     def bands(self, k: int, flat: np.ndarray):
         """Views (LH, HL, HH), each (3, rows, cols), of level k's flat vector."""
