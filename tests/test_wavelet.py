@@ -492,3 +492,21 @@ def test_tabulated_band_gains_are_what_the_synthesis_gives(wavelet, size, levels
     equals Plan._gains, the energy of the synthesized impulses."""
     plan = T.Plan(wavelet, size, levels)
     assert (plan.gain_ll, plan.gains) == plan._gains()
+
+
+def test_a_stack_of_blocks_decodes_to_each_blocks_frame():
+    """decode_frames_into (the forked decoder's runs of frames) gives decode_frame's values bit for
+    bit at every level, for blocks synthesized in float32 and float64 alike (a mixed run decodes
+    one by one), and a damaged block's error."""
+    img = residual_like(65)
+    blocks = [W.encode_frame(img * (1 + k / 8), step) for k, step in enumerate((8.0, 5.0, 12.0, 1.0))]
+    for level in range(4):
+        n = 64 // (1 << level) + 1
+        for run in (blocks[:3], blocks):
+            out = np.empty((len(run), 3, n, n))
+            W.decode_frames_into(run, 65, level, out)
+            for planes, data in zip(out, run):
+                assert np.array_equal(planes.transpose(1, 2, 0), W.decode_frame(data, 65, level=level)), level
+    bad = blocks[1][:40] + bytes([blocks[1][40] ^ 0xFF]) + blocks[1][41:]
+    with pytest.raises(GvbError, match="x.mkv: wavelet block .*checksum"):
+        W.decode_frames_into([blocks[0], bad], 65, 1, np.empty((2, 3, 33, 33)), "x.mkv")

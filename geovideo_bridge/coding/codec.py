@@ -92,6 +92,13 @@ class FrameCodec(Codec):
             self.decode_level(data, size, is_residual, level, path)
         np.copyto(out, payload.transpose(2, 0, 1))
 
+    def decode_stack_into(self, blocks: list[bytes], size: int, residuals: list[bool], level: int, out: np.ndarray,
+                          path=None) -> None:
+        """decode_into of each block into out[b], out (B, 3, n, n) float64 (a codec may decode
+        them together: the same values)."""
+        for data, is_residual, planes in zip(blocks, residuals, out):
+            self.decode_into(data, size, is_residual, level, planes, path)
+
 
 class StreamCodec(Codec):
     """A whole sequence coded by ffmpeg into a video track of ``pix_fmt`` samples at ``depth``

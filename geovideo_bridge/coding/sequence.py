@@ -412,39 +412,49 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
                     job.cancel()
 
 
-AHEAD_BYTES = 64 << 20  # shared memory for the payloads decoded ahead (at least two)
+AHEAD_BYTES = 64 << 20  # shared memory for the payloads decoded ahead (at least two items)
+STACK_BYTES = 2 << 20   # a child's item: as many frames as fit (at most STACK_FRAMES), decoded as one stack
+STACK_FRAMES = 16
 
 
 def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted: Iterable[int] | None = None,
                   level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
     """decode_sequence's frames from a frame codec's blocks (those of stored_span, in coding
-    order), the blocks decoded (FrameCodec.decode_into, at the level) ahead of this process in
-    a child forked now (forked.fork_ahead: the entropy decoding and the synthesis of the next
+    order), the blocks decoded (FrameCodec.decode_stack_into, at the level) ahead of this process
+    in a child forked now (forked.fork_ahead: the entropy decoding and the synthesis of the next
     frames run there while this process predicts and the caller uses the earlier ones); None
-    where it cannot fork (then decode_sequence). The same frames, bit for bit."""
+    where it cannot fork (then decode_sequence). The same frames, bit for bit. After the first
+    frame (decoded here, before the fork), an item is a run of frames of STACK_BYTES at most (one
+    at 257, 5 at level 1, 16 at level 2; a quarter of the frames at most): at a level of detail
+    the wavelet coder synthesizes them as one stack, its coarse levels' numpy calls shared."""
     coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
     items = [(f, block) for f, block in zip(coding.order[first:stop], blocks) if f in needed]
     n = (size - 1) // (1 << level) + 1
+    stack = max(1, min(STACK_FRAMES, STACK_BYTES // (3 * n * n * 8), (len(items) - 1) // 4))  # 4 items at least
+    runs = [range(0, 1)] + [range(k, min(k + stack, len(items))) for k in range(1, len(items), stack)]
 
-    def fill(k: int, out: np.ndarray) -> None:
-        f, block = items[k]
-        codec.decode_into(block, size, types[f] != "I", level, out, path)
+    def fill(j: int, out: np.ndarray) -> None:
+        run = runs[j]
+        codec.decode_stack_into([items[k][1] for k in run], size, [types[items[k][0]] != "I" for k in run], level,
+                                out[:len(run)], path)
 
     if len(items) < 2 or not can_fork():
         return None
-    head = np.empty((3, n, n))
+    head = np.empty((1, 3, n, n))
     try:
         fill(0, head)  # here, before the fork: the child shares the codec's tables this builds
     except GvbError:
         return None  # decode_sequence raises it at its frame
-    slots = min(max(AHEAD_BYTES // head.nbytes, 2), AHEAD_SLOTS)  # 6 at 257, 2 from 1025 (25 MB each)
-    ahead = fork_ahead(lambda k, out: fill(k + 1, out), len(items) - 1, (3, n, n), np.float64, slots)
+    shape = (stack, 3, n, n)
+    slots = min(max(AHEAD_BYTES // (head.nbytes * stack), 2), AHEAD_SLOTS)  # 6 at 257, 2 from 1025 (25 MB each)
+    ahead = fork_ahead(lambda j, out: fill(j + 1, out), len(runs) - 1, shape, np.float64, slots)
     if ahead is None:
         return None
-    return _predicted(itertools.chain([head], ahead), ahead, [f for f, _ in items], sideband, wanted, level)
+    payloads = itertools.chain([head[0]], (out[i] for j, out in enumerate(ahead, 1) for i in range(len(runs[j]))))
+    return _predicted(payloads, ahead, [f for f, _ in items], sideband, wanted, level)
 
 
 def _predicted(payloads: Iterator[np.ndarray], ahead, frames: list[int], sideband, wanted: list[int],

@@ -50,7 +50,8 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from functools import lru_cache
+from contextlib import contextmanager
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -58,7 +59,7 @@ from ..errors import GvbError
 from .codec import FrameCodec, Quality
 from .options import merge_options
 from .wavelet_entropy import N_CLASSES, Reader, Writer, ZeroTrees, any_child, block_error, context_classes, traverse
-from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, max_levels, scratch
+from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, inverse_level, max_levels, scratch
 
 MAGIC = b"GVW1"
 VERSION = 1
@@ -105,9 +106,15 @@ class _Plan:
         ref = t.gains[0][0] if levels else t.gain_ll
         self.ll_scale = math.sqrt(ref / t.gain_ll)
         self.scales = [tuple(math.sqrt(ref / g) for g in row) for row in t.gains]
+
+    @cached_property
+    def inv_scale_vec(self) -> dict:
+        """{dtype: [1 / scale of each coefficient of level k, (nsyms[k],)]} (the encoder's; built
+        when first used: a decoder needs none)."""
+        t = self.transform
         scale_vec = [np.concatenate([np.full(3 * r * c, self.scales[k][o]) for o, (r, c) in enumerate(t.shapes[k])])
-                     for k in range(levels)]
-        self.inv_scale_vec = {dt: [(1.0 / v).astype(dt) for v in scale_vec] for dt in (np.float32, np.float64)}
+                     for k in range(self.levels)]
+        return {dt: [(1.0 / v).astype(dt) for v in scale_vec] for dt in (np.float32, np.float64)}
 
 
 @lru_cache(maxsize=32)
@@ -319,12 +326,58 @@ def decode_frame(data: bytes, size: int, path=None, level: int = 0, out: np.ndar
 
     Raises GvbError (naming ``path``) for a block that is empty, truncated, corrupted, not a
     wavelet block, or for another frame size; allocates only what ``size`` implies."""
+    size, level = _checked_call(size, level, path)
+    data, levels, wname, step32 = _parse(data, size, path)
+    with _damaged(data, path):
+        return _decode_body(data, size, levels, wname, step32, path, level, out)
+
+
+def decode_frames_into(blocks, size: int, level: int, out: np.ndarray, path=None) -> None:
+    """decode_frame(blocks[b], size, path, level, out[b]) for every block, out (B, 3, n, n)
+    float64: the same values, bit for bit, with the synthesis of the blocks run as one stack of
+    images (per image the same elementwise operations: a coarse level costs one set of numpy
+    calls for all of them) where they share their wavelet, levels and arithmetic; at level 0
+    the finest level is synthesized block by block, straight into out[b]. An error names the
+    first damaged block's problem, as decode_frame would."""
+    size, level = _checked_call(size, level, path)
+    parsed = [_parse(data, size, path) for data in blocks]
+    kinds = {(levels, wname, _work_dtype(step32)) for _, levels, wname, step32 in parsed}
+    (levels, wname, dt), = kinds if len(kinds) == 1 else ((None, None, None),)
+    finest = min(level, levels) if levels is not None else 0
+    if levels is None or len(blocks) < 2 or levels == 0 or level > levels:
+        for data, planes in zip(blocks, out):       # (a level beyond the transform's: samples of the LL band)
+            decode_frame(data, size, path, level, planes)
+        return
+    plan = _plan(wname, size, levels)
+    top = max(finest, 1)                            # the batch's synthesis stops there
+    count = len(blocks)
+    flats = [_zeros(f"stack{k}", (count, plan.nsyms[k]), dt) for k in range(finest, levels)]
+    ll = scratch("stack_ll", (count, 3) + plan.transform.ll_shape, dt)
+    for b, (data, _, _, step32) in enumerate(parsed):
+        with _damaged(data, path):
+            qa = _read_bands(data, plan, step32, finest, path, [f[b] for f in flats])
+        ll[b] = _ll_values(plan, step32, qa)
+    a = plan.transform.inverse(ll, flats[top - finest:], finest=top)
+    if level == 0:
+        for b in range(count):
+            inverse_level(a[b], *plan.transform.bands(0, flats[0][b]), wname, out=out[b])
+    else:
+        coarse_samples(a, wname, finest, out=out)
+
+
+def _checked_call(size, level, path) -> tuple[int, int]:
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not MIN_SIZE <= size <= MAX_SIZE:
         raise GvbError(f"wavelet frame size {size!r} must be an integer in {MIN_SIZE}..{MAX_SIZE}", path)
     size = int(size)
     if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or level < 0 \
             or (size - 1) % (1 << int(level)):
         raise GvbError(f"wavelet level {level!r} must be an integer L >= 0 with 2^L dividing {size - 1}", path)
+    return size, int(level)
+
+
+def _parse(data, size: int, path) -> tuple[bytes, int, str, float]:
+    """(the block as bytes, its levels, wavelet name, step) once its header and checksum hold; else
+    the GvbError that names what is wrong."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise GvbError(f"wavelet block is {type(data).__name__}, expected bytes", path)
     data = bytes(data)
@@ -352,44 +405,59 @@ def decode_frame(data: bytes, size: int, path=None, level: int = 0, out: np.ndar
         raise block_error(f"unknown flags {flags:#x}", n, path)
     if not (math.isfinite(step32) and MIN_STEP <= step32 <= MAX_STEP):
         raise block_error(f"bad step {step32!r}", n, path)
+    return data, levels, WAVELET_IDS[wid], float(step32)
+
+
+@contextmanager
+def _damaged(data: bytes, path):
+    """Whatever a damaged block's payload raises becomes its GvbError (constriction rejects
+    impossible ANS data with ValueError; anything else is still a damaged block, not a crash)."""
     try:
-        return _decode_body(data, size, levels, WAVELET_IDS[wid], float(step32), path, int(level), out)
+        yield
     except GvbError:
         raise
     except (ValueError, IndexError, OverflowError, TypeError, RuntimeError) as err:
-        # constriction rejects impossible ANS data with ValueError; whatever else corrupted
-        # data might trigger is still a damaged block, not a crash
-        raise block_error(f"corrupted ({err})", n, path) from None
+        raise block_error(f"corrupted ({err})", len(data), path) from None
 
 
-def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path, level: int = 0,
-                 planes: np.ndarray | None = None) -> np.ndarray:
-    plan = _plan(wname, size, levels)
-    finest = min(level, levels)         # the finest transform level decoded
+def _read_bands(data: bytes, plan: _Plan, step32: float, finest: int, path, flats) -> np.ndarray:
+    """Entropy-decode a block's LL band and its levels finest.. (the finer ones' data is left
+    unread): the quantized LL band (3, n, n) int; flats[k - finest] (nsyms[k],), zeroed by the
+    caller, receive level k's coefficients times their band's step."""
+    levels = plan.levels
     r = Reader(data, _HEADER.size, len(data) - 4, path)
     count = 3 * plan.transform.ll_shape[0] * plan.transform.ll_shape[1]
     m, neg, _ = r.group([count], False)
     qa = _ll_undpcm(np.where(neg, -m, m).reshape((3,) + plan.transform.ll_shape))
     # the magnitudes of the levels with children (the finest level's are never read back)
     dense = [None if k <= finest else _zeros(f"dense{k}", plan.nsyms[k], np.int32) for k in range(levels)]
-    dt = _work_dtype(step32)
-    flats = [None] * finest + [_zeros(f"flat{k}", plan.nsyms[k], dt) for k in range(finest, levels)]
+    dt = flats[0].dtype if flats else np.float32
 
     def visit(k, positions, groups):
         m, neg, flags = r.group(groups, k > 0)
         if k > finest:
             dense[k][positions] = m
-        flats[k][positions] = _values(m, neg, dt)
+        flats[k - finest][positions] = _values(m, neg, dt)
         return flags
 
     traverse(plan.trees, visit, dense, finest=finest)
     if finest == 0:
         r.finish()                      # a partial decode leaves the finer levels' data unread
     for k in range(finest, levels):
-        _scale_bands(plan, k, flats[k], step32)
+        _scale_bands(plan, k, flats[k - finest], step32)
+    return qa
+
+
+def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float, path, level: int = 0,
+                 planes: np.ndarray | None = None) -> np.ndarray:
+    plan = _plan(wname, size, levels)
+    finest = min(level, levels)         # the finest transform level decoded
+    dt = _work_dtype(step32)
+    flats = [_zeros(f"flat{k}", plan.nsyms[k], dt) for k in range(finest, levels)]
+    qa = _read_bands(data, plan, step32, finest, path, flats)
     if level == 0:
         return _synthesize(plan, step32, qa, flats, planes)
-    a = plan.transform.inverse(_ll_values(plan, step32, qa), flats[finest:], finest=finest)
+    a = plan.transform.inverse(_ll_values(plan, step32, qa), flats, finest=finest)
     n = (size - 1) // (1 << level) + 1
     if planes is None:
         planes = np.empty((3, n, n), dtype=np.float64)
@@ -399,10 +467,10 @@ def _decode_body(data: bytes, size: int, levels: int, wname: str, step32: float,
     return planes.transpose(1, 2, 0)
 
 
-def _zeros(name: str, n: int, dtype) -> np.ndarray:
-    """This thread's zeroed work vector (n,) of that name (wavelet_transform.scratch): no fresh
-    pages per frame."""
-    out = scratch(name, (n,), dtype)
+def _zeros(name: str, shape: int | tuple, dtype) -> np.ndarray:
+    """This thread's zeroed work array (n,) or shape of that name (wavelet_transform.scratch): no
+    fresh pages per frame."""
+    out = scratch(name, shape if isinstance(shape, tuple) else (shape,), dtype)
     out.fill(0)
     return out
 
@@ -433,6 +501,10 @@ class Wavelet(FrameCodec):
     def decode_into(self, data: bytes, size: int, is_residual: bool, level: int, out: np.ndarray, path=None) -> None:
         """The synthesis written straight into out (3, n, n) float64 planes (decode_frame)."""
         decode_frame(data, size, path, level, out)
+
+    def decode_stack_into(self, blocks, size: int, residuals, level: int, out: np.ndarray, path=None) -> None:
+        """The blocks' syntheses as one stack, written into out (B, 3, n, n) (decode_frames_into)."""
+        decode_frames_into(blocks, size, level, out, path)
 
 
 CODEC = Wavelet()

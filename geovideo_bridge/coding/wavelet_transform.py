@@ -96,9 +96,10 @@ class Plan:
         self.gain_ll, self.gains = (known[0], list(LEVEL_GAINS[wavelet][:levels])) if known else self._gains()
 
     def bands(self, k: int, flat: np.ndarray):
-        """Views (LH, HL, HH), each (3, rows, cols), of level k's flat vector."""
-        off = self.offsets[k]
-        return tuple(flat[off[o]:off[o + 1]].reshape(3, r, c) for o, (r, c) in enumerate(self.shapes[k]))
+        """Views (LH, HL, HH), each (..., 3, rows, cols), of level k's flat vector (..., nsyms[k])
+        (a stack of them: one per leading index)."""
+        off, lead = self.offsets[k], flat.shape[:-1]
+        return tuple(flat[..., off[o]:off[o + 1]].reshape(lead + (3, r, c)) for o, (r, c) in enumerate(self.shapes[k]))
 
     def forward(self, x: np.ndarray, dtype=None):
         """x (C, N, N), any layout -> (LL (C, n, n), [flat vector of level k for k = 0 (finest) ..]),
@@ -118,7 +119,9 @@ class Plan:
     def inverse(self, ll: np.ndarray, details, out: np.ndarray | None = None, finest: int = 0) -> np.ndarray:
         """details[k] = (LH, HL, HH) arrays or a flat vector, for k = finest .. levels - 1 (so
         details[k - finest]); the approximation at level `finest` (C, lengths[finest] a side; the
-        image (C, N, N) for 0) is written into out (any layout and dtype) if given."""
+        image (C, N, N) for 0) is written into out (any layout and dtype) if given. A stack of
+        images (B, C, ...) with flat vectors (B, nsyms[k]) gives each image's own values: the
+        operations are elementwise along the stack."""
         a = ll
         if self.levels == finest:
             if out is None:
