@@ -213,17 +213,20 @@ def coarse_samples(a: np.ndarray, wavelet: str, levels: int, out: np.ndarray | N
             return a.copy()
         out[...] = a
         return out
+    tmp = scratch("t", a.shape, a.dtype)             # the products, in work arrays (no fresh pages a call)
     for axis in (-2, -1):
-        acc = a * h[r]
+        acc = np.multiply(a, h[r], out=scratch(f"a{axis}", a.shape, a.dtype))
         n = a.shape[axis]
         for k in range(1, r + 1):
-            acc[_along(axis, k, None)] += h[r + k] * a[_along(axis, None, n - k)]        # a[i - k]
-            acc[_along(axis, None, n - k)] += h[r + k] * a[_along(axis, k, None)]        # a[i + k]
-            acc[_along(axis, None, k)] += h[r + k] * a[_along(axis, k, 0, -1)]           # a[k - i], mirrored
-            acc[_along(axis, n - k, None)] += h[r + k] * a[_along(axis, n - 2, n - 2 - k, -1)]  # past the end
+            for dst, src in ((_along(axis, k, None), _along(axis, None, n - k)),          # a[i - k]
+                             (_along(axis, None, n - k), _along(axis, k, None)),          # a[i + k]
+                             (_along(axis, None, k), _along(axis, k, 0, -1)),             # a[k - i], mirrored
+                             (_along(axis, n - k, None), _along(axis, n - 2, n - 2 - k, -1))):  # past the end
+                part = a[src]
+                acc[dst] += np.multiply(part, h[r + k], out=tmp[_along(axis, None, part.shape[axis])])
         a = acc
     if out is None:
-        return a
+        return a.copy()
     out[...] = a
     return out
 
