@@ -13,6 +13,14 @@ codec's decode started (the blocks read, the first one decoded, the child forked
 the mesh set up (mesh_reader and, for a stream codec, sampled_vertices), the first and the last
 frame handed to the writer, the output written, and the process's end (seen by the parent).
 Printed: the median of each mark's time and of the step from the previous mark.
+
+    python benchmarks/unpack_fixed.py FILE.mkv --tree /work/main --tree . --decode
+
+--decode: instead, a wavelet file's blocks decoded in this process, per level, CPU ms a frame (best
+of --repeat passes over all blocks): one by one (wavelet.decode_frame) and, in a tree that has it,
+in the runs of frames the forked decoder's child takes (wavelet.decode_frames_into, the run
+length of coding/sequence.py decode_forked), with the time split of the one-by-one decode
+(entropy decoding, synthesis, coarse samples).
 """
 
 from __future__ import annotations
@@ -89,6 +97,61 @@ sys.exit(cli.main())
 """
 
 
+DECODE = r"""
+import sys, time
+import numpy as np
+from geovideo_bridge.container.track import open_gvb
+import geovideo_bridge.coding.wavelet as W
+import geovideo_bridge.coding.wavelet_transform as T
+path, repeat, levels = sys.argv[1], int(sys.argv[2]), [int(x) for x in sys.argv[3:]]
+blocks = list(open_gvb(path).track.blocks(0, None))
+size = int.from_bytes(blocks[0][8:10], "little")
+acc = {}
+def timed(mod, name, key):
+    f = getattr(mod, name)
+    def g(*a, **k):
+        t = time.process_time(); out = f(*a, **k); acc[key] = acc.get(key, 0.0) + time.process_time() - t; return out
+    setattr(mod, name, g)
+timed(W, "traverse", "entropy"); timed(W, "coarse_samples", "coarse samples"); timed(T.Plan, "inverse", "synthesis")
+for level in levels:
+    n = (size - 1) // (1 << level) + 1
+    out = np.empty((3, n, n))
+    cells = []
+    best = split = None
+    for r in range(repeat + 1):
+        acc.clear()
+        t = time.process_time()
+        for b in blocks:
+            W.decode_frame(b, size, None, level, out)
+        if r and (best is None or time.process_time() - t < best):  # (the first pass builds the tables)
+            best, split = time.process_time() - t, dict(acc)
+    cells.append(f"one by one {1e3 * best / len(blocks):.3f}")
+    stacked = getattr(W, "decode_frames_into", None)
+    if stacked is not None:
+        import geovideo_bridge.coding.sequence as S
+        run = max(1, min(S.STACK_FRAMES, S.STACK_BYTES // (3 * n * n * 8)))
+        outs = np.empty((run, 3, n, n))
+        best_s = None
+        for r in range(repeat + 1):
+            t = time.process_time()
+            for i in range(0, len(blocks), run):
+                part = blocks[i:i + run]
+                stacked(part, size, level, outs[:len(part)])
+            if r and (best_s is None or time.process_time() - t < best_s):
+                best_s = time.process_time() - t
+        cells.append(f"in runs of {run} {1e3 * best_s / len(blocks):.3f}")
+    parts = ", ".join(f"{k} {1e3 * v / len(blocks):.3f}" for k, v in sorted(split.items()))
+    print(f"level {level}: " + ", ".join(cells) + f" ms a frame (one by one: {parts})", flush=True)
+"""
+
+
+def decode_rows(tree: Path, file: str, levels: list[int], repeat: int) -> str:
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONPYCACHEPREFIX": PYCACHE}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return subprocess.run([sys.executable, "-P", "-c", DECODE, file, str(repeat), *map(str, levels)], env=env,
+                          capture_output=True, text=True, check=True).stdout
+
+
 def run_once(tree: Path, file: str, level: int, out: str) -> list[tuple[str, float, float]]:
     env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONPYCACHEPREFIX": PYCACHE}
     env.pop("PYTHONDONTWRITEBYTECODE", None)
@@ -112,8 +175,16 @@ def main() -> int:
     ap.add_argument("--tree", action="append", type=Path, help="checkout to time (repeatable; default this one)")
     ap.add_argument("--levels", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--decode", action="store_true", help="time the wavelet blocks' decode per level in-process")
     args = ap.parse_args()
     trees = [t.resolve() for t in (args.tree or [ROOT])]
+    if args.decode:
+        print(f"# {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; CPU ms a frame, best of {args.repeat}")
+        for file in args.files:
+            for k, tree in enumerate(trees):
+                print(f"## {Path(file).name} [{k}] {tree}")
+                print(decode_rows(tree, file, args.levels, args.repeat), end="", flush=True)
+        return 0
     print(f"# {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; median of {args.repeat}; wall s from spawn "
           f"(step), CPU s of gvb's process")
     print("# trees: " + ", ".join(f"[{k}] {t}" for k, t in enumerate(trees)))
