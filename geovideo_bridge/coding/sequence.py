@@ -413,7 +413,7 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
 
 
 AHEAD_BYTES = 64 << 20  # shared memory for the payloads decoded ahead (at least two items)
-STACK_BYTES = 2 << 20   # a child's item: as many frames as fit (at most STACK_FRAMES), decoded as one stack
+STACK_BYTES = 4 << 20   # a child's item: as many frames as fit (at most STACK_FRAMES), decoded as one stack
 STACK_FRAMES = 16
 
 
@@ -425,7 +425,7 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     frames run there while this process predicts and the caller uses the earlier ones); None
     where it cannot fork (then decode_sequence). The same frames, bit for bit. After the first
     frame (decoded here, before the fork), an item is a run of frames of STACK_BYTES at most (one
-    at 257, 5 at level 1, 16 at level 2; a quarter of the frames at most): at a level of detail
+    at 257, 10 at level 1, 16 at level 2; a quarter of the frames at most; 3 items ahead): at a level of detail
     the wavelet coder synthesizes them as one stack, its coarse levels' numpy calls shared."""
     coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
@@ -449,7 +449,7 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     except GvbError:
         return None  # decode_sequence raises it at its frame
     shape = (stack, 3, n, n)
-    slots = min(max(AHEAD_BYTES // (head.nbytes * stack), 2), AHEAD_SLOTS)  # 6 at 257, 2 from 1025 (25 MB each)
+    slots = min(max(AHEAD_BYTES // (head.nbytes * stack), 2), AHEAD_SLOTS if stack == 1 else 3)  # 6 at 257, 2 from 1025
     ahead = fork_ahead(lambda j, out: fill(j + 1, out), len(runs) - 1, shape, np.float64, slots)
     if ahead is None:
         return None
