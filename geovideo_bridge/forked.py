@@ -13,6 +13,9 @@ pickled when it is done.
         made ahead by a forked child in shared memory as the caller uses them), or None
     with in_background(fn, *args) as later: ...; later.result() -> fn(*args), computed on a forked
         child while this process goes on (where it cannot fork: computed at once, here)
+    with Pool(name=obj, ...) as pool: pool.map(fn, context, items) -> [fn(context, item) for item in
+        items], several maps in turn shared with one child forked once (no fork, and no cold child
+        memory, per map)
 
 unpack's frame decode (coding/sequence.py) uses fork_ahead: the child entropy-decodes and
 synthesizes the next frames' blocks while this process predicts, closes and writes the earlier ones.
@@ -27,6 +30,7 @@ dies without a word leaves its items to the parent.
 
 from __future__ import annotations
 
+import io
 import mmap
 import os
 import pickle
@@ -229,6 +233,157 @@ def in_background(fn: Callable[..., R], *args) -> Later:
     they were at the fork; fn's result must pickle. Where fork_map could not fork (can_fork), fn
     runs here at once. Use it as a context manager, so that the child is stopped on an error."""
     return Later(fn, args)
+
+
+class Pool:
+    """This process and one child forked when the pool is made, sharing out the items of several
+    maps in turn (fork_map's way: each takes the next item left). A fork costs both processes the
+    first writes to every page they share (copy on write) and the child a cold start: on crane's
+    257x257 GOPs 0.06-0.08 CPU seconds a process, a third of a GOP; the pool pays that once, not
+    once a map.
+
+    The child has what this process had at the fork. ``known`` names objects made before it (large
+    arrays, a sparse matrix: shared_zeros arrays, whose later writes the child sees, or arrays
+    that no longer change): a map's fn, context and items are pickled to the child with these
+    objects by name (fn: a module-level function), everything else by value; results come back
+    pickled. Where it cannot fork (can_fork) maps run on ``fallback`` threads, as fork_map's; a
+    child that died leaves its items to this process, and so do the later maps; an error in this
+    process during a map stops the child. Use it as a context manager (close)."""
+
+    def __init__(self, **known):
+        self._pid = None
+        self._known = known
+        self._names = {id(obj): name for name, obj in known.items()}
+        if not can_fork():
+            return
+        self._counter = shared_zeros((2,), np.int64)  # [next item to take, items done]
+        self._lock = _Tokens(1)
+        task_r, task_w = os.pipe()
+        done_r, done_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            os.close(task_w)
+            os.close(done_r)
+            self._serve(task_r, done_w)
+        os.close(task_r)
+        os.close(done_w)
+        self._pid, self._tasks, self._results = pid, os.fdopen(task_w, "wb"), os.fdopen(done_r, "rb")
+
+    def _serve(self, task_r: int, done_w: int) -> None:
+        """The child: maps until the task pipe closes, then leave without clean-up (os._exit)."""
+        global _ALONE
+        _ALONE = True
+        status = 1
+        try:
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, signal.SIG_DFL)
+            with os.fdopen(task_r, "rb") as tasks, os.fdopen(done_w, "wb") as results:
+                while (data := _receive(tasks)) is not None:
+                    unpickler = pickle.Unpickler(io.BytesIO(data))
+                    unpickler.persistent_load = self._known.__getitem__
+                    try:
+                        fn, context, items = unpickler.load()
+                        done = {}
+                        for k in _taken(self._counter, self._lock, len(items)):
+                            done[k] = fn(context, items[k])
+                            with self._lock:
+                                self._counter[1] += 1
+                        message = (True, done)
+                    except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
+                        message = (False, err)
+                    _send(results, pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+            status = 0
+        finally:
+            os._exit(status)
+
+    def map(self, fn: Callable, context, items: Sequence, progress: Callable[[int], None] | None = None,
+            fallback: int = 2) -> list:
+        """[fn(context, item) for item in items], shared with the child; progress(k) as fork_map's."""
+        items = list(items)
+        if self._pid is None or len(items) < 2:
+            return thread_map(lambda item: fn(context, item), items, progress, 1 if _ALONE else fallback)
+        self._counter[:] = 0
+        buf = io.BytesIO()
+        pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
+        pickler.persistent_id = lambda obj: self._names.get(id(obj))
+        pickler.dump((fn, context, items))
+        mine: dict[int, object] = {}
+        theirs: dict = {}
+        finished = False
+        try:
+            try:
+                _send(self._tasks, buf.getvalue())
+            except OSError:  # the child is gone (its pipe closed)
+                self._gone()
+            for k in _taken(self._counter, self._lock, len(items)):
+                mine[k] = fn(context, items[k])
+                with self._lock:
+                    self._counter[1] += 1
+                    done_now = int(self._counter[1])
+                if progress:
+                    progress(done_now)
+            data = None if self._pid is None else _receive(self._results)
+            finished = True
+        finally:
+            if not finished:
+                self.close(kill=True)
+        if data is None:
+            self._gone()
+        else:
+            ok, payload = pickle.loads(data)
+            if not ok:
+                raise payload
+            theirs = payload
+        for k in range(len(items)):  # a child that died: its items are done here
+            if k not in mine and k not in theirs:
+                mine[k] = fn(context, items[k])
+        if progress:
+            progress(len(items))
+        return [mine[k] if k in mine else theirs[k] for k in range(len(items))]
+
+    def _gone(self) -> None:
+        """The child died: reap it; the pool goes on without one."""
+        self.close(kill=True)
+
+    def close(self, kill: bool = False) -> None:
+        """End the child (at once with kill) and reap it."""
+        if self._pid is None:
+            return
+        pid, self._pid = self._pid, None
+        if kill:
+            _stop(pid)
+        for f in (self._tasks, self._results):
+            try:
+                f.close()
+            except OSError:
+                pass
+        if not kill:
+            os.waitpid(pid, 0)
+
+    def __enter__(self) -> "Pool":
+        return self
+
+    def __exit__(self, kind, *_) -> None:
+        self.close(kill=kind is not None)
+
+
+_LENGTH = struct.Struct("<Q")
+
+
+def _send(pipe, data: bytes) -> None:
+    """One message down a pipe (file object): its length, then its bytes."""
+    pipe.write(_LENGTH.pack(len(data)))
+    pipe.write(data)
+    pipe.flush()
+
+
+def _receive(pipe) -> bytes | None:
+    """One message from a pipe (file object); None where it closed before a whole one came."""
+    head = pipe.read(_LENGTH.size)
+    if len(head) < _LENGTH.size:
+        return None
+    data = pipe.read(_LENGTH.unpack(head)[0])
+    return data if len(data) == _LENGTH.unpack(head)[0] else None
 
 
 AHEAD_SLOTS = 6  # items the child may hold ready in shared memory (and this process ahead of its own)

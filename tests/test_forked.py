@@ -221,3 +221,91 @@ def test_in_background_child_stopped_when_its_result_is_not_taken(needs_fork):
             raise KeyError("the caller failed")
     with pytest.raises(ChildProcessError):
         os.waitpid(pid, 0)  # reaped
+
+
+def _pool_item(context, k):
+    """A Pool map's item (module level: pickled by name): writes into the known array, says who made it."""
+    out, scale = context
+    out[k] = k * scale
+    time.sleep(0.01)  # long enough for the child to take some
+    if scale < 0 and os.getpid() != context[0][-1, 0]:
+        raise GvbError("bad item", "x.npz")
+    if scale == 0 and os.getpid() != context[0][-1, 0]:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return k, os.getpid()
+
+
+def test_pool_maps_in_turn_on_one_child_with_known_arrays_by_name(needs_fork):
+    out = forked.shared_zeros((21, 1), np.int64)
+    out[-1, 0] = os.getpid()
+    seen = []
+    with forked.Pool(out=out) as pool:
+        first = pool.map(_pool_item, (out, 10), range(20), progress=seen.append)
+        assert [k for k, _ in first] == list(range(20)) and (out[:20, 0] == np.arange(20) * 10).all()
+        second = pool.map(_pool_item, (out, 3), range(20))
+        assert (out[:20, 0] == np.arange(20) * 3).all()  # the child wrote into the known array itself
+    pids = {pid for _, pid in first + second} - {os.getpid()}
+    assert len(pids) == 1  # one child for both maps
+    assert seen[-1] == 20 and seen == sorted(seen)
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pids.pop(), os.WNOHANG)  # closed: the child was reaped
+
+
+def test_pool_error_in_child_is_raised_here_and_the_pool_goes_on(needs_fork):
+    out = forked.shared_zeros((41, 1), np.int64)
+    out[-1, 0] = os.getpid()
+    with forked.Pool(out=out) as pool:
+        with pytest.raises(GvbError, match="x.npz: bad item"):
+            pool.map(_pool_item, (out, -1), range(40))
+        assert [k for k, _ in pool.map(_pool_item, (out, 2), range(10))] == list(range(10))
+
+
+def test_pool_child_that_dies_leaves_its_items_and_later_maps_here(needs_fork):
+    out = forked.shared_zeros((11, 1), np.int64)
+    out[-1, 0] = os.getpid()
+    with forked.Pool(out=out) as pool:
+        assert [k for k, _ in pool.map(_pool_item, (out, 0), range(10))] == list(range(10))
+        later = pool.map(_pool_item, (out, 5), range(10))
+    assert {pid for _, pid in later} == {os.getpid()} and (out[:10, 0] == np.arange(10) * 5).all()
+
+
+def test_pool_error_here_stops_the_child(needs_fork):
+    out = forked.shared_zeros((11, 1), np.int64)
+    out[-1, 0] = -1  # no process is "the parent": every item raises
+
+    pool = forked.Pool(out=out)
+    child = pool._pid
+    with pytest.raises(GvbError):
+        pool.map(_pool_item, (out, -1), range(10))
+    assert pool._pid is None
+    with pytest.raises(ChildProcessError):
+        os.waitpid(child, os.WNOHANG)
+    pool.close()
+
+
+def test_pool_without_fork_runs_on_threads(monkeypatch):
+    monkeypatch.setattr(forked, "ENABLED", False)
+    out = np.zeros((7, 1), np.int64)
+    out[-1, 0] = os.getpid()
+    with forked.Pool(out=out) as pool:
+        assert pool.map(_pool_item, (out, 4), range(6)) == [(k, os.getpid()) for k in range(6)]
+
+
+def test_pooled_gops_code_the_same_blocks(needs_fork):
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import Plan, encode_sequence
+    from geovideo_bridge.pipeline.pack import Frames
+
+    n, size = 12, 33
+    y, x = np.mgrid[0:size, 0:size] / (size - 1)
+    codes = forked.shared_zeros((n, size, size, 3), np.uint16)
+    for t in range(n):
+        codes[t] = np.stack([x + 0.05 * np.sin(t / 3), y, 0.3 * np.cos(2 * x + t / 5) + y * y], axis=-1) * 40000 + 9000
+    plan, codec = Plan(gop=4, options={"step": 40.0}), get_codec("wavelet")
+    alone = encode_sequence(Frames(codes), n, size, 30.0, codec, plan)
+    with forked.Pool(codes=codes, codec=codec) as pool:
+        for step in (1, 2):  # two maps on the one child, the second on every other pixel
+            pooled = encode_sequence(Frames(codes, step), n, (size - 1) // step + 1, 30.0, codec, plan, pool=pool)
+            want = alone if step == 1 else encode_sequence(lambda t: codes[t, ::2, ::2].astype(np.float64), n, 17,
+                                                           30.0, codec, plan)
+            assert (pooled.track, pooled.specs, pooled.maps) == (want.track, want.specs, want.maps)

@@ -23,7 +23,7 @@ from typing import Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import AHEAD_SLOTS, can_fork, fork_ahead, fork_map, thread_map
+from ..forked import AHEAD_SLOTS, Pool, can_fork, fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from . import mixed, temporal
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
@@ -134,7 +134,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
                     recon_out: dict[int, np.ndarray] | None = None, regions: Regions | None = None,
-                    frames: Collection[int] | None = None, reuse: dict[int, list] | None = None) -> Coded:
+                    frames: Collection[int] | None = None, reuse: dict[int, list] | None = None,
+                    pool: Pool | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Frame codecs code closed GOPs (each depends on
@@ -150,7 +151,10 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     at these frames, the rest as if absent (a stream codec codes them as one stream). reuse: GOP
     start -> that GOP as coded by an earlier call with the same plan (Coded.runs), taken as it is
     (frame codecs: a GOP codes the same alone); ignored with recon_out. A temporal transform codes
-    the whole sequence (frames and reuse do not apply: rate_sample gives none for it).
+    the whole sequence (frames and reuse do not apply: rate_sample gives none for it). pool: a
+    forked.Pool that codes a frame codec's GOPs (with codes_of, the codec, plan and regions pickled
+    to its child: codes_of a picklable callable over arrays the pool knows) instead of a child
+    forked for this call.
     """
     if plan.temporal is not None and plan.mix is not None:
         frames_plan = replace(plan, temporal=None, mix=None)
@@ -182,36 +186,9 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     blocks = isinstance(codec, FrameCodec)
     done = [0]
 
-    def code_frames(run: list[FrameSpec], out: list) -> Iterator[np.ndarray]:
-        """Code one run of frames that refers only to itself; out collects (spec, maps, block)."""
-        last_use = last_uses([(s.index, s.refs) for s in run])
-        recon: dict[int, np.ndarray] = {}
-        for k, spec in enumerate(run):
-            current = codes_of(spec.index)
-            pred, maps = None, []
-            if spec.kind != "I":
-                maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
-                pred = predict(spec, recon, maps, plan.affine_bits, regions)  # a new array: rounded in place
-                np.rint(pred, out=pred)
-            payload = current if pred is None else current - pred
-            if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
-                spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
-            block = None
-            if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
-                needed = recon_out is not None or last_use.get(spec.index, -1) > k
-                block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
-            else:
-                decoded = payload  # lossless stream: the decoder gets exactly this back
-                yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
-            out.append((spec, [q for m in maps for q in m], block))
-            # (pred serves as the reconstruction's array: payload no longer needs it)
-            rec = None if decoded is None else decoded if pred is None else np.add(pred, decoded, out=pred)
-            keep_references(recon, spec.index, rec, last_use, k)
-            if recon_out is not None:
-                recon_out[spec.index] = rec
-            if progress and not blocks:
-                done[0] += 1
-                progress(done[0], n_frames)
+    def tick() -> None:
+        done[0] += 1
+        progress(done[0], n_frames)
 
     results: list = []
     coded_runs: dict[int, list] = {}
@@ -224,26 +201,76 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
 
         def coded_run(k: int) -> list:
             out: list = []
-            list(code_frames(runs[k], out))
+            list(_code_frames(codes_of, codec, plan, regions, runs[k], out, recon_out))
             return out
 
         def gops_done(count: int) -> None:
             if progress:
                 progress(before + round(count * per_run), n_frames)
 
-        # closed GOPs on this process and a forked child (forked.py; on threads where it cannot fork, and
-        # when recon_out, which the child could not fill, is asked for)
-        mapped = (fork_map if recon_out is None else thread_map)(coded_run, todo, gops_done)
+        # closed GOPs on this process and a forked child (forked.py: the pool's, or one forked now; on threads
+        # where it cannot fork, and when recon_out, which the child could not fill, is asked for)
+        if recon_out is not None:
+            mapped = thread_map(coded_run, todo, gops_done)
+        elif pool is not None:
+            mapped = pool.map(_coded_run, (codes_of, codec, plan, regions), [runs[k] for k in todo], gops_done)
+        else:
+            mapped = fork_map(coded_run, todo, gops_done)
         for k, out in zip(todo, mapped):
             outs[k] = out
         results = [r for out in outs for r in out]
         coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
         track = [block for _, _, block in results]
     else:
-        codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
+        codec.encode(_code_frames(codes_of, codec, plan, regions, specs, results, recon_out,
+                                  tick if progress else None), size, fps, track_path, plan.options)
         track = track_path
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
                  track=track, runs=coded_runs)
+
+
+def _code_frames(codes_of: Callable[[int], np.ndarray], codec: Codec, plan: Plan, regions: Regions | None,
+                 run: list[FrameSpec], out: list, recon_out: dict | None = None,
+                 tick: Callable[[], None] | None = None) -> Iterator[np.ndarray]:
+    """Code one run of frames that refers only to itself (encode_sequence); out collects (spec,
+    maps, block). A stream codec's frames are yielded (its payload with RESIDUAL_OFFSET), with
+    tick() after each."""
+    blocks = isinstance(codec, FrameCodec)
+    last_use = last_uses([(s.index, s.refs) for s in run])
+    recon: dict[int, np.ndarray] = {}
+    for k, spec in enumerate(run):
+        current = codes_of(spec.index)
+        pred, maps = None, []
+        if spec.kind != "I":
+            maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
+            pred = predict(spec, recon, maps, plan.affine_bits, regions)  # a new array: rounded in place
+            np.rint(pred, out=pred)
+        payload = current if pred is None else current - pred
+        if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
+            spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
+        block = None
+        if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
+            needed = recon_out is not None or last_use.get(spec.index, -1) > k
+            block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
+        else:
+            decoded = payload  # lossless stream: the decoder gets exactly this back
+            yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
+        out.append((spec, [q for m in maps for q in m], block))
+        # (pred serves as the reconstruction's array: payload no longer needs it)
+        rec = None if decoded is None else decoded if pred is None else np.add(pred, decoded, out=pred)
+        keep_references(recon, spec.index, rec, last_use, k)
+        if recon_out is not None:
+            recon_out[spec.index] = rec
+        if tick is not None and not blocks:
+            tick()
+
+
+def _coded_run(context: tuple, run: list[FrameSpec]) -> list:
+    """A frame codec's closed GOP coded (a Pool's map: context (codes_of, codec, plan, regions));
+    its (spec, maps, block)s."""
+    out: list = []
+    list(_code_frames(*context, run, out))
+    return out
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+from contextlib import ExitStack, nullcontext
 import os
 import time
 from dataclasses import dataclass, replace
@@ -18,7 +18,7 @@ from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import chart_weld, load_chart
 from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
-from ..coding.codec import Codec
+from ..coding.codec import Codec, FrameCodec
 from ..coding.predict import Regions, chart_regions
 from ..coding.sequence import Coded, Plan, encode_sequence, predicts, proxy_scales, rate_sample
 from ..coding.mixed import mix_plan
@@ -28,7 +28,7 @@ from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Co
                                   to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
-from ..forked import fork_map, in_background, shared_zeros
+from ..forked import Pool, fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
                          atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, packing_efficiency,
@@ -399,7 +399,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     # process samples, quantizes and starts the rate search
     earlier = reuse.get("setup")
     reused = earlier is not None and earlier["atlas"] is atlas and earlier["bits"] == bits
-    with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary:
+    with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary, \
+            ExitStack() as stack:
         if reused:  # an earlier pack of the same input (wavelet-auto's candidates): its setup, this codec
             sampling, attachments, codes = earlier["sampling"], earlier["attachments"], earlier["codes"]
             made = [replace(earlier["base"], codec=codec_part(codec, settings))]
@@ -424,8 +425,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                                           anim.n_faces, summary.result()))
             return made[0]
 
-        def codes_of(t: int) -> np.ndarray:
-            return codes[t].astype(np.float64)
+        codes_of = Frames(codes)
+        # every pass's GOPs shared with one child forked now (forked.Pool), not one forked a pass
+        pool = stack.enter_context(Pool(codes=codes, codec=codec)) if pooled(codec, plan) else None
 
         track = Path(atomic.temp(".video.mkv"))
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
@@ -442,7 +444,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             if key not in passes or recon is not None:
                 t = time.perf_counter()
                 coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
-                                        recon_out=recon, regions=regions, reuse=sampled.get(key))
+                                        recon_out=recon, regions=regions, reuse=sampled.get(key), pool=pool)
                 sideband = check(coded_sideband(base(), coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
@@ -471,7 +473,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                               attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                     return os.path.getsize(proxy) - coded_bytes(coded)
 
-                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled)
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled, pool)
                 side = (size - 1) // proxy_step(size) + 1
                 scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
                 say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
@@ -521,7 +523,7 @@ def coded_bytes(coded: Coded) -> int:
 
 def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path,
                     overhead: Callable[[Coded | None, Plan], int], clock: dict,
-                    runs: dict[str, dict]) -> Callable[[Plan], float]:
+                    runs: dict[str, dict], pool: Pool | None = None) -> Callable[[Plan], float]:
     """The rate search's estimate of a whole file's bytes: the bytes of the sample frames
     (coding/sequence.rate_sample) coded at full size, times the ratio of the whole sequence's bytes
     to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
@@ -531,7 +533,7 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
     attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
     that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
     clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
-    (Coded.runs), for the final pass to take."""
+    (Coded.runs), for the final pass to take; pool: the forked.Pool that codes the GOPs (or None)."""
     n_frames, size = codes.shape[:2]
     k = proxy_step(size) if proxy_scales(codec) else 1
     model: list[float] = []  # [ratio, bytes besides the track]
@@ -539,18 +541,36 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
         if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
-            small = codes[:, ::k, ::k]
-            proxy = encode_sequence(lambda i: small[i].astype(np.float64), n_frames, small.shape[1], fps, codec, p)
+            proxy = encode_sequence(Frames(codes, k), n_frames, (size - 1) // k + 1, fps, codec, p, pool=pool)
             share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
             model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
         elif not model:
             model[:] = [n_frames / len(frames), overhead(None, p)]
-        coded = encode_sequence(lambda i: codes[i].astype(np.float64), n_frames, size, fps, codec, p, track,
-                                frames=frames)
+        coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, frames=frames, pool=pool)
         runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
         return model[1] + coded_bytes(coded) * model[0]
     return estimate
+
+
+@dataclass(frozen=True, eq=False)
+class Frames:
+    """codes_of for encode_sequence: frame t (N', N', 3) float64 of uint16 codes (T, N, N, 3),
+    every step-th pixel (N' = (N - 1) / step + 1); picklable, so that a forked.Pool's child gets it
+    with codes by name."""
+
+    codes: np.ndarray
+    step: int = 1
+
+    def __call__(self, t: int) -> np.ndarray:
+        frame = self.codes[t] if self.step == 1 else self.codes[t, ::self.step, ::self.step]
+        return frame.astype(np.float64)
+
+
+def pooled(codec: Codec, plan: Plan) -> bool:
+    """Whether pack's passes code on a forked.Pool: a frame codec's GOPs (not a temporal transform's
+    segments, which code on their own children)."""
+    return isinstance(codec, FrameCodec) and plan.temporal is None
 
 
 def plan_key(plan: Plan) -> str:
