@@ -716,23 +716,24 @@ def _limits(args):
 
 def main(argv: list[str] | None = None) -> int:
     """Run one gvb command; its exit status. argv None: the process's command line (the console
-    script), and a successful unpack then ends the process itself (_exit_now)."""
+    script), and a successful pack or unpack then ends the process itself (_exit_now)."""
     console = argv is None
     argv = sys.argv[1:] if console else list(argv)
     named = next((a for a in argv if not a.startswith("-")), None)  # the subcommand (gvb's own options take no value)
     args = build_parser(named).parse_args(argv)
     args.argv = argv  # for reports that record their command line
     code = _run(args)
-    if console and code == 0 and args.run is cmd_unpack:
+    if console and code == 0 and args.run in (cmd_pack, cmd_unpack):
         _exit_now(code)
     return code
 
 
 def _exit_now(code: int) -> None:
     """End the process with ``code`` now, without the interpreter's teardown (30-40 ms after an
-    unpack: every module and array freed one by one), when nothing is left to do: the outputs
-    are renamed into place, ffmpeg is stopped and no other thread runs (else it returns, and
-    the process exits as usual). stdout and stderr are flushed first."""
+    unpack, 0.1 s after a pack of scipy's modules: every module and array freed one by one), when
+    nothing is left to do: the outputs are renamed into place (and pack's temporaries removed),
+    ffmpeg is stopped, the forked children are reaped and no other thread runs (else it returns,
+    and the process exits as usual). stdout and stderr are flushed first."""
     if threading.active_count() != 1:
         return
     try:

@@ -301,6 +301,28 @@ def test_real_exit_codes_via_subprocess(tmp_path, packed_cli):
     assert usage.returncode == 2 and "Traceback" not in usage.stderr  # argparse: missing arguments
 
 
+def test_pack_as_the_console_script_ends_at_once_with_its_file_whole(tmp_path):
+    """The console script's pack ends with os._exit once its file is in place (cli._exit_now):
+    exit 0, its line printed, the same bytes as main(argv) writes in process, no temporaries left;
+    an error still exits 2 with one line."""
+    sphere = Path(__file__).resolve().parents[1] / "samples" / "sphere.npz"
+    args = [str(sphere), "--size", "33", "-p", "wavelet", "--bpv", "4", "-q"]
+    script = ("import atexit, sys; from geovideo_bridge.cli import main; "  # as the gvb script runs
+              "atexit.register(lambda: print('teardown', file=sys.stderr)); sys.exit(main())")
+    out = tmp_path / "o.mkv"
+    done = subprocess.run([sys.executable, "-c", script, "pack", *args, "-o", str(out)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0 and "teardown" not in done.stderr, done.stderr  # no interpreter teardown
+    assert done.stdout.startswith(f"{out}: ") and "bits per vertex" in done.stdout  # flushed before the exit
+    assert main(["pack", *args, "-o", str(tmp_path / "ref.mkv")]) == 0
+    assert out.read_bytes() == (tmp_path / "ref.mkv").read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.mkv", "ref.mkv"]
+    again = subprocess.run([sys.executable, "-c", script, "pack", *args, "-o", str(out)], capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 2 and again.stderr.endswith("teardown\n")  # a failure exits as usual
+    assert_one_line_error(again.stderr.removesuffix("teardown\n"), str(out), "already exists")
+
+
 def test_info_on_a_non_gvb_file(tmp_path, capsys):
     p = tmp_path / "junk.mkv"
     p.write_bytes(b"not a matroska file at all" * 10)
