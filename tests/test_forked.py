@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -309,3 +310,24 @@ def test_pooled_gops_code_the_same_blocks(needs_fork):
             want = alone if step == 1 else encode_sequence(lambda t: codes[t, ::2, ::2].astype(np.float64), n, 17,
                                                            30.0, codec, plan)
             assert (pooled.track, pooled.specs, pooled.maps) == (want.track, want.specs, want.maps)
+
+
+@pytest.mark.parametrize("pooled", [False, True])
+def test_sequences_coded_in_one_map_give_each_its_own_blocks(pooled):
+    from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.sequence import Plan, encode_sequence, encode_sequences
+    from geovideo_bridge.pipeline.pack import Frames
+
+    n, size = 12, 33
+    y, x = np.mgrid[0:size, 0:size] / (size - 1)
+    codes = forked.shared_zeros((n, size, size, 3), np.uint16)
+    for t in range(n):
+        codes[t] = np.stack([x, y + 0.04 * np.cos(t / 2), 0.3 * np.sin(3 * x - t / 4) + x * y], axis=-1) * 40000 + 9000
+    plan, codec = Plan(gop=4, options={"step": 30.0}), get_codec("wavelet")
+    jobs = [(Frames(codes, 2), n, 17, None), (Frames(codes), n, size, [0, 8])]  # a proxy and a sample
+    with forked.Pool(codes=codes) if pooled else contextlib.nullcontext() as pool:
+        together = encode_sequences(jobs, codec, plan, pool)
+    for (codes_of, frames, side, sample), coded in zip(jobs, together):
+        alone = encode_sequence(codes_of, frames, side, 30.0, codec, plan, frames=sample)
+        assert (coded.track, coded.specs, coded.maps, coded.runs) == (alone.track, alone.specs, alone.maps, alone.runs)
+    assert sorted(together[1].runs) == [0, 8]

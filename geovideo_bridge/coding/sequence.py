@@ -172,15 +172,7 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         raise ValueError("one affine map per chart needs the charts (regions)")
     regions = regions if plan.affine == "chart" else None
     reuse = reuse if recon_out is None else None
-    specs = structure(n_frames, codec, plan)
-    runs = [[]]
-    for spec in specs:
-        if spec.kind == "I" and runs[-1]:
-            runs.append([])
-        runs[-1].append(spec)
-    if frames is not None:
-        starts = set(frames)
-        runs = [run for run in runs if run[0].index in starts]
+    runs = coded_runs_of(n_frames, codec, plan, frames)
     specs = [spec for run in runs for spec in run]
     n_frames = len(specs)
     blocks = isinstance(codec, FrameCodec)
@@ -191,7 +183,6 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         progress(done[0], n_frames)
 
     results: list = []
-    coded_runs: dict[int, list] = {}
     if blocks:
         reuse = reuse or {}
         outs = [list(reuse.get(run[0].index, [])) for run in runs]
@@ -218,15 +209,53 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
             mapped = fork_map(coded_run, todo, gops_done)
         for k, out in zip(todo, mapped):
             outs[k] = out
-        results = [r for out in outs for r in out]
-        coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
-        track = [block for _, _, block in results]
-    else:
-        codec.encode(_code_frames(codes_of, codec, plan, regions, specs, results, recon_out,
-                                  tick if progress else None), size, fps, track_path, plan.options)
-        track = track_path
+        return _gathered(runs, outs)
+    codec.encode(_code_frames(codes_of, codec, plan, regions, specs, results, recon_out,
+                              tick if progress else None), size, fps, track_path, plan.options)
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
-                 track=track, runs=coded_runs)
+                 track=track_path)
+
+
+def coded_runs_of(n_frames: int, codec: Codec, plan: Plan, frames: Collection[int] | None = None
+                  ) -> list[list[FrameSpec]]:
+    """The frame structure's runs that code alone (each from an I-frame to the next), in order;
+    with frames, only those that start at one of them."""
+    runs: list[list[FrameSpec]] = [[]]
+    for spec in structure(n_frames, codec, plan):
+        if spec.kind == "I" and runs[-1]:
+            runs.append([])
+        runs[-1].append(spec)
+    if frames is not None:
+        starts = set(frames)
+        runs = [run for run in runs if run[0].index in starts]
+    return runs
+
+
+def _gathered(runs: list[list[FrameSpec]], outs: list[list]) -> Coded:
+    """A frame codec's Coded from its runs and what each coded ((spec, maps, block)s)."""
+    results = [r for out in outs for r in out]
+    return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
+                 track=[block for _, _, block in results], runs={run[0].index: out for run, out in zip(runs, outs)})
+
+
+def encode_sequences(jobs: list[tuple[Callable[[int], np.ndarray], int, int, Collection[int] | None]],
+                     codec: FrameCodec, plan: Plan, pool: Pool | None = None) -> list[Coded]:
+    """Several sequences of a frame codec coded at once (the rate sample and its proxy): what
+    encode_sequence(codes_of, n_frames, size, ..., frames=frames, pool=pool) gives for each job
+    (codes_of, n_frames, size, frames), one frame per affine map (plan.affine "frame"), without
+    a temporal transform. Their GOPs go into one map (on the pool, or on a child forked now), the
+    longest first (frames times pixels), so that neither process waits for the other at the end
+    of one sequence or of all."""
+    if plan.temporal is not None or plan.affine != "frame":
+        raise ValueError("encode_sequences codes closed GOPs with one affine map per frame")
+    runs = [coded_runs_of(n, codec, plan, frames) for _, n, _, frames in jobs]
+    items = sorted(((j, run) for j, job_runs in enumerate(runs) for run in job_runs),
+                   key=lambda item: -len(item[1]) * jobs[item[0]][2] ** 2)
+    context = ([codes_of for codes_of, _, _, _ in jobs], codec, plan)
+    mapped = pool.map(_coded_job_run, context, items) if pool is not None else \
+        fork_map(lambda item: _coded_job_run(context, item), items)
+    done = {(j, run[0].index): out for (j, run), out in zip(items, mapped)}
+    return [_gathered(job_runs, [done[j, run[0].index] for run in job_runs]) for j, job_runs in enumerate(runs)]
 
 
 def _code_frames(codes_of: Callable[[int], np.ndarray], codec: Codec, plan: Plan, regions: Regions | None,
@@ -271,6 +300,13 @@ def _coded_run(context: tuple, run: list[FrameSpec]) -> list:
     out: list = []
     list(_code_frames(*context, run, out))
     return out
+
+
+def _coded_job_run(context: tuple, item: tuple[int, list[FrameSpec]]) -> list:
+    """encode_sequences' item (job, run) coded (context: each job's codes_of, the codec, the plan)."""
+    sources, codec, plan = context
+    j, run = item
+    return _coded_run((sources[j], codec, plan, None), run)
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

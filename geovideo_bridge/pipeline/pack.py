@@ -20,7 +20,8 @@ from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
 from ..coding.codec import Codec, FrameCodec
 from ..coding.predict import Regions, chart_regions
-from ..coding.sequence import Coded, Plan, encode_sequence, predicts, proxy_scales, rate_sample
+from ..coding.sequence import (Coded, Plan, encode_sequence, encode_sequences, predicts, proxy_scales,
+                                rate_sample)
 from ..coding.mixed import mix_plan
 from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
@@ -529,7 +530,7 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
     to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
     frame at every proxy_step-th pixel (a sixteenth of the pixels at 257; how the bytes share out
     over the frames hardly depends on the image size or the knob), coded once with the first
-    probe's settings; its file gives the rest too (sideband with the affine maps, container,
+    probe's settings (with its sample, in one map: coding/sequence.py encode_sequences); its file gives the rest too (sideband with the affine maps, container,
     attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
     that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
     clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
@@ -540,13 +541,15 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
 
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
-        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
-            proxy = encode_sequence(Frames(codes, k), n_frames, (size - 1) // k + 1, fps, codec, p, pool=pool)
+        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs, coded with the sample
+            proxy, coded = encode_sequences([(Frames(codes, k), n_frames, (size - 1) // k + 1, None),
+                                             (Frames(codes), n_frames, size, frames)], codec, p, pool)
             share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
             model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
-        elif not model:
-            model[:] = [n_frames / len(frames), overhead(None, p)]
-        coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, frames=frames, pool=pool)
+        else:
+            if not model:
+                model[:] = [n_frames / len(frames), overhead(None, p)]
+            coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, frames=frames, pool=pool)
         runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
         return model[1] + coded_bytes(coded) * model[0]
