@@ -102,6 +102,24 @@ def test_codes_are_bit_exact(packed, name, size):
     assert (stacked.max(axis=0) > 0.99 * 65535).all() and (stacked.min(axis=0) < 0.01 * 65535).all()
 
 
+def test_quantize_channel_gives_quantize_codes_and_sequence_codes_the_frames_codes():
+    from geovideo_bridge.gim.quantize import quantize, quantize_channel
+    from geovideo_bridge.pipeline.pack import sequence_codes
+
+    rng = np.random.default_rng(3)
+    lo, hi = np.array([-1.0, 2.0, 5.0]), np.array([1.0, 3.5, 5.0])  # a flat z: every code 0
+    image = rng.uniform(-1.2, 4.0, (9, 9, 3))  # some outside the box: clipped
+    want = quantize(image, lo, hi, 16)
+    for c in range(3):
+        got = quantize_channel(image[..., c].copy(), c, lo, hi, 16)
+        assert got.dtype == np.float64 and np.array_equal(got.astype(np.uint16), want[..., c])
+    positions = rng.uniform(-1, 1, (11, 40, 3))  # runs of 8 frames and a last of 3
+    s = sp.random(81, 40, density=0.1, random_state=4, format="csr")
+    codes = sequence_codes(s, positions, 9, lo, hi, 16)
+    for t in range(11):
+        assert np.array_equal(codes[t], quantize((s @ positions[t]).reshape(9, 9, 3), lo, hi, 16))
+
+
 @pytest.mark.parametrize("name", SAMPLES)
 def test_unpacked_positions_are_dequantized_samples(packed, name):
     """unpack() gives S @ positions[t] at each vertex's pixel, to within half a quantization step."""

@@ -28,6 +28,17 @@ def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) 
     return q.astype(np.uint16)
 
 
+def quantize_channel(values: np.ndarray, channel: int, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
+    """quantize's codes of one channel, in place: values (any shape, float64, that channel's
+    coordinates in model units) become the codes as float64 (quantize(image)[..., channel] to the
+    bit: the same operations), returned."""
+    lo_c, scale = np.asarray(lo, dtype=np.float64)[channel], _scale(lo, hi, bits)[channel]
+    values -= lo_c
+    values *= scale
+    np.rint(values, out=values)
+    return np.clip(values, 0, (1 << bits) - 1, out=values)
+
+
 def dequantize(codes: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
     """uint codes (..., 3) -> float64 positions in model units (the centre of each code's bin)."""
     base, inv = dequantize_terms(lo, hi, bits)
