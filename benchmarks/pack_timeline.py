@@ -10,8 +10,11 @@ tree that lacks one just leaves it out): reading the input, weld and repair, loa
 sampling matrix, the codes, the chart summary, every encode_sequence call (the proxy pass, the
 sample probes, the final pass) and every closed GOP it codes (with its process), the container,
 and main() returning; the process's end is the last line (after the interpreter's exit, measured
-by the wrapper script that runs this one: `total`). Each line: start, end, seconds, process
-(P: the parent, C<pid>: a child), stage. Also the parent's CPU seconds and its children's.
+by the wrapper script that runs this one: `total`). Each line: start, end, seconds, the
+process's CPU seconds and minor page faults during the stage, process (P: the parent, C<pid>: a child), stage. The total
+line: the CPU seconds of the command and all its children, and their minor page faults (a count
+that the machine's other load does not change; a fork costs both processes a copy of every page
+they then write).
 """
 
 from __future__ import annotations
@@ -28,10 +31,14 @@ T0 = time.perf_counter()
 LOG = os.environ.get("GVB_TIMELINE_LOG")
 
 
-def note(label: str, start: float, end: float, cpu: float | None = None) -> None:
+def faults() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
+def note(label: str, start: float, end: float, cpu: float | None = None, flt: int | None = None) -> None:
     who = "P" if os.getpid() == PARENT else f"C{os.getpid()}"
     fd = os.open(LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    os.write(fd, f"{start - T0:8.3f} {end - T0:8.3f} {end - start:7.3f} {'' if cpu is None else f'{cpu:7.3f}':>7}  {who:<8} {label}\n".encode())
+    os.write(fd, f"{start - T0:8.3f} {end - T0:8.3f} {end - start:7.3f} {'' if cpu is None else f'{cpu:7.3f}':>7} {'' if flt is None else flt:>7}  {who:<8} {label}\n".encode())
     os.close(fd)
 
 
@@ -42,14 +49,14 @@ def wrap(owner, name: str, label: str | None = None) -> None:
 
     @functools.wraps(fn)
     def timed(*args, **kwargs):
-        t, c = time.perf_counter(), time.process_time()
+        t, c, f = time.perf_counter(), time.process_time(), faults()
         try:
             return fn(*args, **kwargs)
         finally:
             what = label or name
             if name == "encode_sequence":
                 what += f" size {args[2]}" + (f" frames {len(kwargs['frames'])}" if kwargs.get("frames") else "")
-            note(what, t, time.perf_counter(), time.process_time() - c)
+            note(what, t, time.perf_counter(), time.process_time() - c, faults() - f)
     setattr(owner, name, timed)
 
 
@@ -68,7 +75,7 @@ def instrument() -> None:
         if not done:
             done.append(True)
             module = importlib.import_module("geovideo_bridge.pipeline.pack")
-            note("pack's modules imported", T0, time.perf_counter(), time.process_time())
+            note("pack's modules imported", T0, time.perf_counter(), time.process_time(), faults())
             stages(module)
         return lazy(name)
     pipeline.__getattr__ = getattr_
@@ -85,22 +92,22 @@ def stages(pack) -> None:
 
     def fork_map(fn, items, *args, **kwargs):
         def item(k):
-            t, c = time.perf_counter(), time.process_time()
+            t, c, f = time.perf_counter(), time.process_time(), faults()
             try:
                 return fn(k)
             finally:
-                note(f"  GOP item {k}", t, time.perf_counter(), time.process_time() - c)
+                note(f"  GOP item {k}", t, time.perf_counter(), time.process_time() - c, faults() - f)
         return original(item, items, *args, **kwargs)
     sequence.fork_map = fork_map
     coded_run = getattr(sequence, "_coded_run", None)  # a forked.Pool's items (pickled by name to its child)
     if coded_run is not None:
         @functools.wraps(coded_run)
         def pooled(context, run):
-            t, c = time.perf_counter(), time.process_time()
+            t, c, f = time.perf_counter(), time.process_time(), faults()
             try:
                 return coded_run(context, run)
             finally:
-                note(f"  GOP at {run[0].index}", t, time.perf_counter(), time.process_time() - c)
+                note(f"  GOP at {run[0].index}", t, time.perf_counter(), time.process_time() - c, faults() - f)
         sequence._coded_run = pooled
 
 
@@ -130,10 +137,11 @@ def main() -> int:
     lines = sorted(open(log).read().splitlines(), key=lambda s: float(s.split()[0]))
     os.unlink(log)
     print(f"# {' '.join(argv)}: exit {proc.returncode}; load {os.getloadavg()[0]:.2f}")
-    print("#  start      end    secs     cpu  process  stage   (cpu: this process's, during the stage)")
+    print("#  start      end    secs     cpu  faults  process  stage   (cpu, faults: this process's, during the stage)")
     print("\n".join(lines))
-    print(f"{'':8} {total:8.3f} {total:7.3f} {'':7}  {'':<8} total (process start to exit), cpu "
-          f"{c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime:.2f} s")
+    print(f"{'':8} {total:8.3f} {total:7.3f} {'':7} {'':7}  {'':<8} total (process start to exit), cpu "
+          f"{c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime:.2f} s (user {c1.ru_utime - c0.ru_utime:.2f}, "
+          f"system {c1.ru_stime - c0.ru_stime:.2f}), {c1.ru_minflt - c0.ru_minflt} page faults")
     if proc.returncode:
         print(proc.stderr[-2000:], file=sys.stderr)
     return proc.returncode
