@@ -245,7 +245,8 @@ class Pool:
     The child has what this process had at the fork. ``known`` names objects made before it (large
     arrays, a sparse matrix: shared_zeros arrays, whose later writes the child sees, or arrays
     that no longer change): a map's fn, context and items are pickled to the child with these
-    objects by name (fn: a module-level function), everything else by value; results come back
+    objects by name (fn: a module-level function; a None in known is no object), everything else
+    by value; results come back
     pickled. Where it cannot fork (can_fork) maps run on ``fallback`` threads, as fork_map's; a
     child that died leaves its items to this process, and so do the later maps; an error in this
     process during a map stops the child. Use it as a context manager (close)."""
@@ -253,7 +254,7 @@ class Pool:
     def __init__(self, **known):
         self._pid = None
         self._known = known
-        self._names = {id(obj): name for name, obj in known.items()}
+        self._names = {id(obj): name for name, obj in known.items() if obj is not None}
         if not can_fork():
             return
         self._counter = shared_zeros((2,), np.int64)  # [next item to take, items done]

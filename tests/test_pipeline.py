@@ -103,6 +103,7 @@ def test_codes_are_bit_exact(packed, name, size):
 
 
 def test_quantize_channel_gives_quantize_codes_and_sequence_codes_the_frames_codes():
+    from geovideo_bridge.forked import Pool, shared_zeros
     from geovideo_bridge.gim.quantize import quantize, quantize_channel
     from geovideo_bridge.pipeline.pack import sequence_codes
 
@@ -118,6 +119,9 @@ def test_quantize_channel_gives_quantize_codes_and_sequence_codes_the_frames_cod
     codes = sequence_codes(s, positions, 9, lo, hi, 16)
     for t in range(11):
         assert np.array_equal(codes[t], quantize((s @ positions[t]).reshape(9, 9, 3), lo, hi, 16))
+    out = shared_zeros(codes.shape, np.uint16)
+    with Pool(sampling=s, positions=positions, out=out) as pool:  # on a pool's child (by name) and here
+        assert sequence_codes(s, positions, 9, lo, hi, 16, out, pool) is out and np.array_equal(out, codes)
 
 
 @pytest.mark.parametrize("name", SAMPLES)

@@ -416,8 +416,13 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
                     f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity "
                     "leaves it out)")
-            codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+            codes = shared_zeros((anim.n_frames, size, size, 3), np.uint16)  # (made on the pool, below)
             made = []
+        # the codes and every pass's GOPs shared with one child forked now (forked.Pool), not one forked a map
+        pool = stack.enter_context(Pool(codes=codes, sampling=sampling, positions=positions, codec=codec,
+                                        regions=regions)) if pooled(codec, plan) else None
+        if not reused:
+            sequence_codes(sampling, positions, size, lo, hi, bits, codes, pool)
 
         def base() -> Sideband:
             """The sideband before coding (make_sideband), once the chart summary is in."""
@@ -427,8 +432,6 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             return made[0]
 
         codes_of = Frames(codes)
-        # every pass's GOPs shared with one child forked now (forked.Pool), not one forked a pass
-        pool = stack.enter_context(Pool(codes=codes, codec=codec)) if pooled(codec, plan) else None
 
         track = Path(atomic.temp(".video.mkv"))
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
@@ -581,23 +584,34 @@ def plan_key(plan: Plan) -> str:
     return repr((plan.affine, sorted(plan.options.items())))
 
 
-def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
+def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, out: np.ndarray | None = None,
+                   pool: Pool | None = None) -> np.ndarray:
     """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
     sampling (N*N, V) @ positions[t], quantized in the sequence's box; runs of frames on this
     process and a forked child (forked.py), written into shared memory. A run's images come from
     one sparse product a channel (each column of it is summed alone: the same bits as frame by
     frame, the matrix read three times a run), quantized in place on its contiguous (N*N, frames)
-    result (gim/quantize.py quantize_channel: 2x faster than quantize on the (N, N, frames, 3) stack)."""
+    result (gim/quantize.py quantize_channel: 2x faster than quantize on the (N, N, frames, 3) stack).
+    out: the shared array to fill (default a new one); pool: a forked.Pool that knows sampling,
+    positions and out (else the runs go to a child forked now)."""
     n = positions.shape[0]
-    out = shared_zeros((n, size, size, 3), np.uint16)
-
-    def fill(frames: range) -> None:
-        for c in range(3):
-            codes = quantize_channel(sampling @ positions[frames.start:frames.stop, :, c].T, c, lo, hi, bits)
-            out[frames.start:frames.stop, :, :, c] = codes.T.reshape(len(frames), size, size)
-
-    fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
+    out = shared_zeros((n, size, size, 3), np.uint16) if out is None else out
+    context = (sampling, positions, out, lo, hi, bits)
+    runs = [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)]
+    if pool is not None:
+        pool.map(_codes_run, context, runs)
+    else:
+        fork_map(lambda frames: _codes_run(context, frames), runs)
     return out
+
+
+def _codes_run(context: tuple, frames: range) -> None:
+    """sequence_codes' run of frames, written into its out (context: sampling, positions, out, lo, hi, bits)."""
+    sampling, positions, out, lo, hi, bits = context
+    size = out.shape[1]
+    for c in range(3):
+        codes = quantize_channel(sampling @ positions[frames.start:frames.stop, :, c].T, c, lo, hi, bits)
+        out[frames.start:frames.stop, :, :, c] = codes.T.reshape(len(frames), size, size)
 
 
 CODES_RUN = 8  # frames a worker of sequence_codes takes at a time
