@@ -327,7 +327,7 @@ class Pool:
             finished = True
         finally:
             if not finished:
-                self.close(kill=True)
+                self.close()
         if data is None:
             self._gone()
         else:
@@ -344,28 +344,27 @@ class Pool:
 
     def _gone(self) -> None:
         """The child died: reap it; the pool goes on without one."""
-        self.close(kill=True)
+        self.close()
 
-    def close(self, kill: bool = False) -> None:
-        """End the child (at once with kill) and reap it."""
+    def close(self) -> None:
+        """Stop the child and reap it: between maps it only waits for the next (SIGKILL then, as
+        it holds nothing to keep; its pipe's end may be open in a later child, so no end of file
+        would reach it)."""
         if self._pid is None:
             return
         pid, self._pid = self._pid, None
-        if kill:
-            _stop(pid)
+        _stop(pid)
         for f in (self._tasks, self._results):
             try:
                 f.close()
             except OSError:
                 pass
-        if not kill:
-            os.waitpid(pid, 0)
 
     def __enter__(self) -> "Pool":
         return self
 
-    def __exit__(self, kind, *_) -> None:
-        self.close(kill=kind is not None)
+    def __exit__(self, *_) -> None:
+        self.close()
 
 
 _LENGTH = struct.Struct("<Q")
