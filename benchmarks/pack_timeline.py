@@ -29,20 +29,26 @@ import time
 
 T0 = time.perf_counter()
 LOG = os.environ.get("GVB_TIMELINE_LOG")
+PARENT = os.getpid()  # the command's process (its forked children have their own ids)
 
 
 def faults() -> int:
+    """This process's minor page faults so far."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def note(label: str, start: float, end: float, cpu: float | None = None, flt: int | None = None) -> None:
+    """One timeline line (appended to LOG by whichever process ran the stage)."""
     who = "P" if os.getpid() == PARENT else f"C{os.getpid()}"
     fd = os.open(LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-    os.write(fd, f"{start - T0:8.3f} {end - T0:8.3f} {end - start:7.3f} {'' if cpu is None else f'{cpu:7.3f}':>7} {'' if flt is None else flt:>7}  {who:<8} {label}\n".encode())
+    cpu_text, faults_text = "" if cpu is None else f"{cpu:7.3f}", "" if flt is None else str(flt)
+    line = f"{start - T0:8.3f} {end - T0:8.3f} {end - start:7.3f} {cpu_text:>7} {faults_text:>7}  {who:<8} {label}\n"
+    os.write(fd, line.encode())
     os.close(fd)
 
 
 def wrap(owner, name: str, label: str | None = None) -> None:
+    """owner.name replaced by a wrapper that notes each call (absent in that tree: left out)."""
     fn = getattr(owner, name, None)
     if fn is None:
         return
@@ -82,6 +88,7 @@ def instrument() -> None:
 
 
 def stages(pack) -> None:
+    """Wrap pack's stages, the GOPs of a child forked per map (fork_map) and those of a forked.Pool."""
     from geovideo_bridge.coding import sequence
 
     for name in ("prepare_input", "input_atlas", "atlas_sampling_matrix", "sequence_bbox", "static_attachments",
@@ -111,10 +118,9 @@ def stages(pack) -> None:
         sequence._coded_run = pooled
 
 
-PARENT = os.getpid()
-
 
 def main() -> int:
+    """Run the command on an instrumented interpreter and print its timeline."""
     argv = sys.argv[1:]
     if argv and argv[0] == "--":
         argv = argv[1:]

@@ -533,8 +533,8 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
     to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
     frame at every proxy_step-th pixel (a sixteenth of the pixels at 257; how the bytes share out
     over the frames hardly depends on the image size or the knob), coded once with the first
-    probe's settings (with its sample, in one map: coding/sequence.py encode_sequences); its file gives the rest too (sideband with the affine maps, container,
-    attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
+    probe's settings (with its sample, in one map: coding/sequence.py encode_sequences); its file
+    gives the rest too (sideband with the affine maps, container, attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
     that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
     clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
     (Coded.runs), for the final pass to take; pool: the forked.Pool that codes the GOPs (or None)."""
