@@ -9,13 +9,16 @@ pickled when it is done.
     fork_map(fn, items, progress=None) -> [fn(item) for item in items]
     thread_map(fn, items, progress=None) -> the same on two threads (what fork_map falls back to)
     shared_zeros(shape, dtype) -> an array that a forked child's writes reach
-    fork_ahead(fill, count, shape, dtype) -> Ahead (arrays fill(k, out) for k = 0, 1, ... in order,
-        made ahead by a forked child in shared memory as the caller uses them), or None
+    fork_ahead(fill, count, shape, dtype, prepare=None) -> Ahead (arrays fill(k, out) for k = 0, 1, ...
+        in order, made ahead by a forked child in shared memory as the caller uses them; prepare:
+        items both processes share out first, such as the shared arrays every fill reads), or None
     with in_background(fn, *args) as later: ...; later.result() -> fn(*args), computed on a forked
         child while this process goes on (where it cannot fork: computed at once, here)
 
 unpack's frame decode (coding/sequence.py) uses fork_ahead: the child entropy-decodes and
-synthesizes the next frames' blocks while this process predicts, closes and writes the earlier ones.
+synthesizes the next frames' blocks while this process predicts, closes and writes the earlier ones;
+the temporal transform's (coding/temporal.py) with ``prepare``: the two decode a segment's basis
+images into shared memory, then the child forms the frames' products ahead of this process.
 
 Forking needs Linux, two usable cores and no other thread in this process (a lock held by another
 thread at the fork would stay held in the child); elsewhere ``fork_map`` runs ``fn`` on
@@ -233,10 +236,11 @@ def in_background(fn: Callable[..., R], *args) -> Later:
 
 AHEAD_SLOTS = 6  # items the child may hold ready in shared memory (and this process ahead of its own)
 _DONE = struct.Struct("<qq")  # the child's message: item k is in slot s
+PREPARED = -1  # the child's message (PREPARED, PREPARED): its prepare items are done
 
 
 def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple[int, ...], dtype,
-               slots: int = AHEAD_SLOTS) -> "Ahead | None":
+               slots: int = AHEAD_SLOTS, prepare: tuple[Callable[[int], None], int] | None = None) -> "Ahead | None":
     """Items 0..count-1 made ahead, in order: item k is ``fill(k, out)`` writing an array ``out``
     (shape, dtype), here or in a child forked now (it shares everything made before the call).
 
@@ -246,12 +250,18 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
     (iterate it, then close it; each array is valid until the next one is asked for), or None
     where forking is not possible (can_fork) or count < 2. An error in the child, or its death,
     leaves its items to this process, which meets the error at that item (fill raises here).
+
+    prepare = (fn, n): first fn(j) for j = 0..n-1, each once, shared out between the child (from
+    the fork on) and this process (when the first item is asked for), for work every fill needs
+    (fn writes shared memory: shared_zeros made before the call); no fill starts before every
+    fn(j) is done. The child's unfinished ones (an error, its death) are done here then.
     """
     if count < 2 or not can_fork():
         return None
     ring = shared_zeros((slots,) + tuple(shape), dtype)
-    counter = shared_zeros((1,), np.int64)  # the next item no one took
-    lock, free = _Tokens(1), _Tokens(slots)
+    counter = shared_zeros((2,), np.int64)  # the next item no one took, the next prepare item no one took
+    steps = None if prepare is None else shared_zeros((prepare[1],), np.int8)  # 1: that prepare item is done
+    lock, free, go = _Tokens(1), _Tokens(slots), _Tokens(0)
     read, write = os.pipe()
     parent = os.getpid()
     pid = os.fork()
@@ -261,6 +271,14 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
             os.close(read)
             for s in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(s, signal.SIG_DFL)
+            if prepare is not None:  # the prepare items it takes, then wait for this process's go
+                for j in _taken(counter[1:], lock, prepare[1]):
+                    prepare[0](j)
+                    steps[j] = 1
+                os.write(write, _DONE.pack(PREPARED, PREPARED))
+                while not go.take(timeout=1.0):
+                    if os.getppid() != parent:
+                        return
             for m, k in enumerate(_taken(counter, lock, count)):
                 while not free.take(timeout=1.0):
                     if os.getppid() != parent:  # the parent is gone
@@ -273,7 +291,8 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
         finally:
             os._exit(status)
     os.close(write)
-    return Ahead(fill, count, shape, dtype, ring, counter, lock, free, read, pid)
+    return Ahead(fill, count, shape, dtype, ring, counter, lock, free, read, pid,
+                 None if prepare is None else (prepare[0], steps, go))
 
 
 class _Tokens:
@@ -312,9 +331,9 @@ class Ahead:
     """The parent's side of fork_ahead: iterating gives item 0, 1, ... (arrays valid until the
     next is asked for); close() (also when collected) stops and reaps the child."""
 
-    def __init__(self, fill, count, shape, dtype, ring, counter, lock, free, read, pid):
+    def __init__(self, fill, count, shape, dtype, ring, counter, lock, free, read, pid, prepare=None):
         self._child = {"pid": pid, "read": read}  # shared with the items' generator (no cycle: __del__ runs)
-        self._items = _ahead_items(fill, count, tuple(shape), dtype, ring, counter, lock, free, self._child)
+        self._items = _ahead_items(fill, count, tuple(shape), dtype, ring, counter, lock, free, self._child, prepare)
 
     def __iter__(self) -> Iterator[np.ndarray]:
         return self
@@ -339,26 +358,27 @@ class Ahead:
             pass
 
 
-def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) -> Iterator[np.ndarray]:
-    """Ahead's items (see fork_ahead)."""
+def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child, prepare=None) -> Iterator[np.ndarray]:
+    """Ahead's items (see fork_ahead); prepare: (fn, done flags, go tokens) of its prepare items."""
     ready: dict[int, int] = {}         # item -> the child's slot
     mine: dict[int, np.ndarray | Exception] = {}   # items this process made ahead (or their error)
     spare: list[np.ndarray] = []
-    pending, alive = b"", True
+    pending, alive, prepared = b"", True, False
     read = child["read"]
     os.set_blocking(read, False)
 
-    def take(k: int | None) -> int | None:
-        """Take item k if no one did (None: the next one no one took); the item taken, or None."""
+    def take(k: int | None, which: int = 0, limit: int = count) -> int | None:
+        """Take item k of counter[which] if no one did (None: the next one no one took); the
+        item taken, or None."""
         while not lock.take(timeout=1.0):  # the child holds it for a moment, unless it died then
             if child["pid"] is None or os.waitpid(child["pid"], os.WNOHANG)[0]:
                 child["pid"] = None  # reaped: no one else takes items now
                 lock.put()
         try:
-            j = int(counter[0])
-            if j >= count or (k is not None and j != k):
+            j = int(counter[which])
+            if j >= limit or (k is not None and j != k):
                 return None
-            counter[0] = j + 1
+            counter[which] = j + 1
         finally:
             lock.put()
         return j
@@ -370,7 +390,7 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
 
     def receive(block: bool) -> bool:
         """Read the child's messages (waiting for one if block); False once it has exited."""
-        nonlocal pending
+        nonlocal pending, prepared
         if block:
             select.select([read], [], [])
         try:
@@ -383,9 +403,23 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
         whole = len(pending) - len(pending) % _DONE.size
         for at in range(0, whole, _DONE.size):
             k, s = _DONE.unpack_from(pending, at)
-            ready[k] = s
+            if k == PREPARED:
+                prepared = True
+            else:
+                ready[k] = s
         pending = pending[whole:]
         return True
+
+    if prepare is not None:  # the prepare items no one took, then those the child left (if it failed)
+        step, steps, go = prepare
+        while (j := take(None, 1, len(steps))) is not None:
+            step(j)
+            steps[j] = 1
+        while alive and not prepared:
+            alive = receive(True)
+        for j in np.flatnonzero(steps == 0):
+            step(int(j))
+        go.put()
 
     for k in range(count):
         while True:
@@ -412,14 +446,15 @@ def _ahead_items(fill, count, shape, dtype, ring, counter, lock, free, child) ->
                     mine[j] = err
             else:
                 alive = receive(True)
+        if k == count - 1:  # every item taken: the child leaves; reaped now, not at a next call that
+            pid, child["pid"] = child["pid"], None  # may never come (a caller taking count items)
+            if pid is not None:
+                os.waitpid(pid, 0)
         yield out
         if slot is None:
             spare.append(out)
         else:
             free.put()
-    pid, child["pid"] = child["pid"], None
-    if pid is not None:
-        os.waitpid(pid, 0)  # the child leaves once every item is taken
 
 
 def _stop(pid: int) -> None:

@@ -55,7 +55,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import fork_map, shared_zeros
+from ..forked import AHEAD_SLOTS, can_fork, fork_ahead, fork_map, shared_zeros
 from .codec import Codec, FrameCodec
 from .framing import frame_block, unframe_block
 from .predict import apply_affine, dequantize_affine, fit_affine, quantize_affine, to_unit
@@ -257,12 +257,22 @@ class Segment:
     def batch(self, first: int) -> np.ndarray:
         """(n, N, N, 3) float64 codes of frames first .. first + BATCH - 1 (fewer at the end); first
         a multiple of BATCH: one float32 matrix product (n, k) x (k, D), added to the mean in float64."""
+        return self.finish(first, self.product(first) if len(self.bases) else None)
+
+    def product(self, first: int, out: np.ndarray | None = None) -> np.ndarray:
+        """(n, D) float32 coefficients x bases of frames first .. first + n - 1 (batch), into out[:n]
+        if given (BATCH, D) float32 (the same bits: the same matrix product)."""
         coef = self.coef[first:first + BATCH]
-        if len(self.bases):
-            flat = np.add(coef @ self.bases, self.mean)
+        return np.matmul(coef, self.bases, out=None if out is None else out[:len(coef)])
+
+    def finish(self, first: int, product: np.ndarray | None) -> np.ndarray:
+        """batch's frames from their product (self.product; None without bases)."""
+        n = len(self.coef[first:first + BATCH])
+        if product is not None:
+            flat = np.add(product[:n], self.mean)
         else:
-            flat = np.repeat(self.mean[None], len(coef), 0)
-        images = flat.reshape(len(coef), self.size, self.size, 3)
+            flat = np.repeat(self.mean[None], n, 0)
+        images = flat.reshape(n, self.size, self.size, 3)
         if self.maps is not None:
             for i, q in enumerate(self.maps[first:first + BATCH]):
                 images[i] = apply_affine(dequantize_affine(q, MAP_BITS), images[i])
@@ -368,7 +378,18 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
                    path=None, level: int = 0) -> Segment:
     """The Segment of a block, which must hold ``frames`` frames and ``components`` bases (as the
     sideband says), its mean and bases decoded at a level of detail (FrameCodec.decode_level: the
-    frames are then (n, n, 3), n = (size - 1) / 2^level + 1); GvbError naming path for a damaged one."""
+    frames are then (n, n, 3), n = (size - 1) / 2^level + 1), on this process and a forked child
+    (fork_map; threads where it cannot fork); GvbError naming path for a damaged one."""
+    seg, image = segment_parts(data, codec, size, frames, components, path, level)
+    fork_map(image, range(len(seg.bases) + 1), fallback=DECODE_THREADS)
+    return seg
+
+
+def segment_parts(data: bytes, codec: FrameCodec, size: int, frames: int, components: int,
+                  path=None, level: int = 0) -> tuple[Segment, Callable[[int], None]]:
+    """(the Segment of a block, its mean and bases in shared memory (forked.shared_zeros) still
+    zero; image(j), which decodes image j into them: 0 the mean, j the basis j - 1) (decode_segment);
+    GvbError naming path for a damaged block, from image(j) for a damaged image."""
     body = unframe_block(data, MAGIC, "temporal segment", path)
     try:
         r = ByteReader(body)
@@ -393,17 +414,22 @@ def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, compo
             maps[:, i] = time_codes(decode_symbols(r, t), o)
         if r.pos != len(body):
             raise ValueError("trailing bytes")
-        side = (size - 1) // (1 << level) + 1
-        mean = shared_zeros((side * side * 3,), np.float64)
-        bases = shared_zeros((k, mean.size), np.float32)
-
-        def into(j: int) -> None:  # the images decode independently, into memory a forked child shares
-            (mean if j == 0 else bases[j - 1])[:] = codec.decode_level(images[j], size, j > 0, level, path).ravel()
-
-        fork_map(into, range(k + 1), fallback=DECODE_THREADS)
     except (ValueError, OverflowError, struct.error) as err:
         raise GvbError(f"temporal segment is damaged ({err})", path) from None
-    return Segment(side, mean, bases, ints * steps, maps)
+    side = (size - 1) // (1 << level) + 1
+    mean = shared_zeros((side * side * 3,), np.float64)
+    bases = shared_zeros((k, mean.size), np.float32)
+
+    def image(j: int) -> None:
+        """Image j synthesized straight into its (N, N, 3) layout (channel planes (3, N, N) of
+        strides 3: the same values as decode's, cast to the bases' float32 once)."""
+        out = (mean if j == 0 else bases[j - 1]).reshape(side, side, 3).transpose(2, 0, 1)
+        try:
+            codec.decode_into(images[j], size, j > 0, level, out, path)
+        except (ValueError, OverflowError, struct.error) as err:
+            raise GvbError(f"temporal segment is damaged ({err})", path) from None
+
+    return Segment(side, mean, bases, ints * steps, maps), image
 
 
 # ---------------------------------------------------------------- the sequence
@@ -470,20 +496,66 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
     needed = [(a, b, k, [t for t in wanted if a <= t < b]) for a, b, k in zip(starts, ends, temporal.components)]
     needed = [segment for segment in needed if segment[3]]
 
-    def segment(a: int, b: int, k: int) -> Segment:
-        block = next(iter(track.blocks(a, a + 1)), None)
-        if block is None:
+    def block(a: int) -> bytes:
+        data = next(iter(track.blocks(a, a + 1)), None)
+        if data is None:
             raise GvbError(f"the track ends before frame {a} (truncated or damaged file)", path)
-        return decode_segment(block, codec, size, b - a, k, path, level)
+        return data
 
-    # the first segment decodes now, before the caller starts threads of its own (its images then
-    # decode on a forked child too: forked.fork_map)
-    held = [segment(*needed[0][:3])] if needed else []
+    # the first segment starts now, before the caller starts threads of its own: on a child
+    # forked now where it can (forked_frames), else its images decode now (on a forked child too)
+    head = None
+    if needed:
+        a, b, k, mine = needed[0]
+        seg, image = segment_parts(block(a), codec, size, b - a, k, path, level)
+        head = forked_frames(seg, image, [t - a for t in mine])
+        if head is None:
+            fork_map(image, range(len(seg.bases) + 1), fallback=DECODE_THREADS)
+            head = seg.frames(t - a for t in mine)
 
     def frames() -> Iterator[tuple[int, np.ndarray]]:
-        for i, (a, b, k, mine) in enumerate(needed):
-            seg = held.pop() if i == 0 else segment(a, b, k)  # one segment's bases held at a time
-            for t, image in seg.frames(t - a for t in mine):
+        for i, (a, b, k, mine) in enumerate(needed):  # one segment's bases held at a time
+            here = head if i == 0 else decode_segment(block(a), codec, size, b - a, k, path, level).frames(
+                t - a for t in mine)
+            for t, image in here:
                 yield a + t, image
+
+    return frames()
+
+
+AHEAD_BYTES = 64 << 20  # shared memory for the products made ahead (two at least)
+
+
+def forked_frames(seg: Segment, image: Callable[[int], None], wanted: list[int]
+                  ) -> Iterator[tuple[int, np.ndarray]] | None:
+    """Segment.frames of a segment from segment_parts (its images not decoded yet), on this
+    process and a child forked now (forked.fork_ahead): the mean decodes here first (the child
+    then shares the codec's tables), the two decode the bases (the child from now, this process
+    from the first frame asked for: the caller sets up meanwhile), then
+    the child makes the batches' matrix products ahead of this process, which adds the mean (and
+    applies the maps) and hands the frames on (the same bits as Segment.frames). None where it
+    cannot fork, or for fewer than two batches or no bases (then decode_segment)."""
+    firsts = sorted({t - t % BATCH for t in wanted})
+    if len(firsts) < 2 or not len(seg.bases):
+        return None
+    if not can_fork():
+        return None
+    image(0)  # the mean, here before the fork: the child shares the codec's tables this builds
+    shape = (BATCH, seg.bases.shape[1])
+    slots = min(max(AHEAD_BYTES // (4 * shape[0] * shape[1]), 2), AHEAD_SLOTS)  # 5 at 257
+    ahead = fork_ahead(lambda i, out: seg.product(firsts[i], out), len(firsts), shape, np.float32, slots,
+                       prepare=(lambda j: image(j + 1), len(seg.bases)))
+    if ahead is None:
+        return None
+
+    def frames() -> Iterator[tuple[int, np.ndarray]]:
+        try:
+            for first, product in zip(firsts, ahead):
+                images = seg.finish(first, product)
+                for t in wanted:
+                    if first <= t < first + BATCH:
+                        yield t, images[t - first]
+        finally:
+            ahead.close()
 
     return frames()
