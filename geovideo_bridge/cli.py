@@ -196,10 +196,8 @@ def cmd_chart(args) -> int:
 
 def _start_decode(args) -> None:
     """For a whole video track (a stream codec's file, every frame), start ffmpeg now, before
-    numpy and the decoder's modules are imported, so that it decodes meanwhile; OpenBLAS then
-    starts one thread, not one a core (its threads spin at numpy's import, on the core ffmpeg
-    needs; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
-    regular path reports what is wrong with it."""
+    numpy and the decoder's modules are imported, so that it decodes meanwhile. Nothing for a
+    file that is not one: the regular path reports what is wrong with it."""
     from .container.blocktrack import BLOCK_CODEC_PREFIX, MatroskaFile
     from .ffmpeg import start_decode
 
@@ -212,7 +210,6 @@ def _start_decode(args) -> None:
         return
     if f.codec_id.startswith(BLOCK_CODEC_PREFIX):
         return
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start_decode(args.input, f.codec_id)
 
 
@@ -223,6 +220,11 @@ def cmd_unpack(args) -> int:
 
     refuse_overwrite(output_target(args.output, args.format), args.force,
                      f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
+    # OpenBLAS (loaded with numpy, after this) starts one thread, not one a core: an unpack's only
+    # BLAS work is the temporal transform's matrix products, made on this process and a forked
+    # child at once (coding/temporal.py), and BLAS threads on top of those (or of ffmpeg's, or
+    # the wavelet decode's child) only spin on the same cores (benchmarks/results-pca-decode.txt)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     _start_decode(args)
     try:
         return _unpack(args)

@@ -148,6 +148,36 @@ def test_fork_ahead_closed_early_stops_the_child(needs_fork):
         os.waitpid(pid, os.WNOHANG)  # killed and reaped
 
 
+def test_fork_ahead_prepares_on_both_processes_before_any_item(needs_fork):
+    done = forked.shared_zeros((30,), np.int64)
+
+    def step(j):
+        done[j] = os.getpid()
+        time.sleep(0.002)
+
+    def fill(k, out):
+        out[0], out[1] = np.count_nonzero(done), os.getpid()  # every prepare item done before any fill
+
+    ahead = forked.fork_ahead(fill, 12, (2,), np.int64, slots=2, prepare=(step, 30))
+    time.sleep(0.02)  # the child takes prepare items from the fork on, this process from its first item
+    got = _items(ahead)
+    assert [int(a[0]) for a in got] == [30] * 12
+    assert len(set(done.tolist())) == 2 and len({int(a[1]) for a in got}) >= 1
+
+
+def test_fork_ahead_prepare_items_a_dead_child_left_are_done_here(needs_fork):
+    parent = os.getpid()
+    count = forked.shared_zeros((10,), np.int64)
+
+    def step(j):
+        if os.getpid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)  # dies holding item j, not done
+        count[j] += 1
+
+    got = _items(forked.fork_ahead(lambda k, out: out.fill(count.sum()), 4, (1,), np.int64, prepare=(step, 10)))
+    assert [int(a[0]) for a in got] == [10] * 4 and count.tolist() == [1] * 10
+
+
 def test_fork_ahead_not_without_fork(monkeypatch):
     monkeypatch.setattr(forked, "ENABLED", False)
     assert forked.fork_ahead(lambda k, out: None, 10, (1,), np.int64) is None

@@ -92,6 +92,45 @@ def test_frames_reconstructed_ahead_are_the_batches_in_order():
     early.close()  # stopping early leaves no thread behind
 
 
+def test_a_forked_decode_gives_the_threads_frames(sheet, tmp_path, monkeypatch):
+    """A segment of three batches decodes on a forked child (temporal.forked_frames: the bases
+    shared out, then the products made ahead) with the frames of the threads' path bit for bit,
+    at levels 0 and 1, for a range too; a damaged basis is refused there as on the threads."""
+    from geovideo_bridge import forked
+
+    monkeypatch.setattr(forked.threading, "active_count", lambda: 1)  # see test_forked.needs_fork
+    if not forked.can_fork():
+        pytest.skip("forking needs Linux and 2 cores")
+    long = deforming_sphere(frames=40, subdivisions=2)
+    path = pack(long, tmp_path / "long.mkv", preset="wavelet-pca", size=33, overrides={"quality": 8.0}).path
+    sb = open_packed(path)[1]
+    assert sb.temporal.segments == (0,) and sb.temporal.components[0] >= 2
+    forks = []
+    real = temporal.forked_frames
+    monkeypatch.setattr(temporal, "forked_frames", lambda *a: forks.append(real(*a)) or forks[-1])
+    for level in (0, 1):
+        for wanted in (None, [3, 17, 18, 39]):
+            got = list(decode_codes(path, sb, wanted, level))
+            with monkeypatch.context() as m:
+                m.setattr(forked, "ENABLED", False)
+                want = list(decode_codes(path, sb, wanted, level))
+            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(40)))
+            assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, want))
+    assert [f is not None for f in forks] == [True, False] * 4  # forked, then the threads
+    codec = type(get_codec("wavelet"))
+    real_into = codec.decode_into
+
+    def damaged(self, data, size, is_residual, level, out, path=None):
+        if is_residual:  # every basis, on the child and here: the child's items come back here
+            raise GvbError("wavelet block is corrupted", path)
+        real_into(self, data, size, is_residual, level, out, path)
+
+    monkeypatch.setattr(codec, "decode_into", damaged)
+    with pytest.raises(GvbError, match="long.mkv: wavelet block is corrupted"):
+        list(decode_codes(path, sb))
+    assert forks[-1] is not None
+
+
 def test_sideband_and_info_describe_the_segments(packed, capsys):
     _, pca = packed
     tmp = pca.sideband.temporal
