@@ -8,14 +8,17 @@ bits per vertex) both files are packed once with the first tree and a saved char
 --size 257 -o C.npz`, then `gvb pack IN --chart C.npz --size 257 -p PRESET --bpv B -o F.mkv`),
 kept in --work. Then `gvb unpack F.mkv --format npz -o OUT.npz -q` of every (tree, file) runs
 --runs times, interleaved round by round (a fresh interpreter, as the console script runs: its
-os._exit shortcut on), and the medians of wall and CPU seconds (user + system, with the forked
-child) are reported, with pca / pb per tree. Each tree's npz of a file is compared with the first
-tree's (byte for byte: "same" or "differs").
+os._exit shortcut on), and the medians of wall and CPU seconds (user + system, with its forked
+children: this script adopts and reaps those the command leaves unreaped, so that every tree's
+children count) are reported, with pca / pb per tree. Each tree's npz of a file is compared with the first
+tree's (byte for byte: "same" or "differs"). With the machine shared, the minimum wall is the
+figure closest to an idle machine's.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import hashlib
 import os
 import statistics
@@ -29,6 +32,24 @@ from commands import cpu_of_children, run  # noqa: E402
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 RATES = {"crane": (0.5, 1, 2), "pcow": (1, 2)}
 PRESETS = ("wavelet-pca", "wavelet-pb")
+
+
+def adopt_orphans() -> None:
+    """Make this process the reaper of its descendants' orphans (Linux prctl PR_SET_CHILD_SUBREAPER):
+    a command's forked child it did not wait for (it ends with os._exit) comes to us."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def reap() -> None:
+    """Wait for every child left (the orphans adopt_orphans brings), so that their CPU counts."""
+    while True:
+        try:
+            os.waitpid(-1, 0)
+        except ChildProcessError:
+            return
 
 
 def files(tree: Path, work: Path) -> list[tuple[str, float, dict[str, Path]]]:
@@ -60,6 +81,7 @@ def main() -> None:
     args = ap.parse_args()
     trees = [t.resolve() for t in (args.tree or [Path(__file__).resolve().parents[1]])]
     args.work.mkdir(parents=True, exist_ok=True)
+    adopt_orphans()
     cases = files(trees[0], args.work)
     wall: dict = {}
     cpu: dict = {}
@@ -70,9 +92,10 @@ def main() -> None:
             for preset, f in packed.items():
                 for i, tree in enumerate(trees):
                     out = args.work / f"out-{i}.npz"
-                    c = []
-                    wall.setdefault((i, f), []).append(run(tree, f"gvb unpack {f} -o {out} --format npz --force", c))
-                    cpu.setdefault((i, f), []).append(c[0])
+                    c0 = cpu_of_children()
+                    wall.setdefault((i, f), []).append(run(tree, f"gvb unpack {f} -o {out} --format npz --force"))
+                    reap()
+                    cpu.setdefault((i, f), []).append(cpu_of_children() - c0)
                     if r == 0:
                         digest[i, f] = hashlib.sha256(out.read_bytes()).hexdigest()
     print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; load average at start "
@@ -80,16 +103,18 @@ def main() -> None:
           f"{args.runs} runs interleaved, medians")
     for i, tree in enumerate(trees):
         print(f"# tree {i}: {tree}")
-    print(f"{'file':<28}{'tree':>5}{'wall s':>9}{'cpu s':>8}{'pca/pb wall':>13}{'pca/pb cpu':>12}  npz vs tree 0")
+    print(f"{'file':<26}{'tree':>5}{'wall med':>10}{'wall min':>10}{'cpu med':>9}"
+          f"{'pca/pb wall med':>17}{'min':>6}{'cpu':>6}  npz vs tree 0")
     for model, bpv, packed in cases:
         for i in range(len(trees)):
-            med = {p: (statistics.median(wall[i, f]), statistics.median(cpu[i, f])) for p, f in packed.items()}
+            fig = {p: (statistics.median(wall[i, f]), min(wall[i, f]), statistics.median(cpu[i, f]))
+                   for p, f in packed.items()}
             for preset, f in packed.items():
-                ratio = "" if preset != "wavelet-pca" else \
-                    f"{med[preset][0] / med['wavelet-pb'][0]:>13.2f}{med[preset][1] / med['wavelet-pb'][1]:>12.2f}"
+                w, m, c = fig[preset]
+                pb = fig["wavelet-pb"]
+                ratio = f"{w / pb[0]:>17.2f}{m / pb[1]:>6.2f}{c / pb[2]:>6.2f}" if preset == "wavelet-pca" else " " * 29
                 same = "same" if digest[i, f] == digest[0, f] else "differs"
-                print(f"{f.stem:<28}{i:>5}{med[preset][0]:>9.3f}{med[preset][1]:>8.3f}{ratio:<25}  {same}")
-
+                print(f"{f.stem:<26}{i:>5}{w:>10.3f}{m:>10.3f}{c:>9.3f}{ratio}  {same}")
 
 if __name__ == "__main__":
     main()

@@ -20,7 +20,10 @@ mean of the segment (the first frame, then twice the mean of the frames aligned 
 then decodes as B_t(y^_t) (benchmarks/results-temporal-align.txt).
 
 Frame t of a segment decodes as m^ + sum_j c^_tj b^_j (float64, in fixed batches of frames, the
-same operations in the encoder's reconstruction; aligned, predict.apply_affine of its map on that).
+same operations in the encoder's reconstruction; aligned, predict.apply_affine of its map on that;
+the float32 product's bits depend on the BLAS's kernel and thread count, by ~1e-3 code units).
+Decoding the first segment, the mean decodes here, then the bases on this process and a child
+forked at once, which then makes the batches' products ahead of this process (forked_frames).
 Memory is bounded by one segment: its frames while encoding (float32, at most MEMORY_BOUND bytes
 unless ``segment`` asks for longer segments), its bases while decoding.
 
@@ -528,17 +531,16 @@ AHEAD_BYTES = 64 << 20  # shared memory for the products made ahead (two at leas
 
 def forked_frames(seg: Segment, image: Callable[[int], None], wanted: list[int]
                   ) -> Iterator[tuple[int, np.ndarray]] | None:
-    """Segment.frames of a segment from segment_parts (its images not decoded yet), on this
-    process and a child forked now (forked.fork_ahead): the mean decodes here first (the child
-    then shares the codec's tables), the two decode the bases (the child from now, this process
-    from the first frame asked for: the caller sets up meanwhile), then
-    the child makes the batches' matrix products ahead of this process, which adds the mean (and
-    applies the maps) and hands the frames on (the same bits as Segment.frames). None where it
-    cannot fork, or for fewer than two batches or no bases (then decode_segment)."""
+    """Segment.frames of the wanted frames (sorted) of a segment from segment_parts (its images
+    not decoded yet), on this process and a child forked now (forked.fork_ahead): the mean
+    decodes here first (the child then shares the codec's tables), the two share out the bases
+    (the child from the fork, this process from the first frame asked for: the caller sets up
+    meanwhile), then the child makes the batches' matrix products ahead of this process, which
+    adds the mean (and applies the maps) and hands the frames on: the same bits as
+    Segment.frames. None, with nothing decoded, where it cannot fork or for fewer than two
+    batches or no bases."""
     firsts = sorted({t - t % BATCH for t in wanted})
-    if len(firsts) < 2 or not len(seg.bases):
-        return None
-    if not can_fork():
+    if len(firsts) < 2 or not len(seg.bases) or not can_fork():
         return None
     image(0)  # the mean, here before the fork: the child shares the codec's tables this builds
     shape = (BATCH, seg.bases.shape[1])
