@@ -190,7 +190,7 @@ def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatc
     with one affine map per frame, and per chart (two parts)."""
     from geovideo_bridge.samples import deforming_sphere
     from geovideo_bridge.coding import sequence
-    from geovideo_bridge.pipeline import decode_codes, pack, read_header
+    from geovideo_bridge.pipeline import pack, read_header
 
     if kind == "frame":
         path = pack(deforming_sphere(frames=20, subdivisions=2), tmp_path / "s.mkv", preset="wavelet-pb", size=33).path
@@ -210,15 +210,23 @@ def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatc
         return ahead
 
     monkeypatch.setattr(sequence, "fork_ahead", counted)
+    forked_decode_is_the_threads(path, sb, [5, 6, 17], monkeypatch)
+    assert forks == [True] * 4  # forked (the threads when not enabled: no fork_ahead)
+
+
+def forked_decode_is_the_threads(path, sb, some: list[int], monkeypatch) -> None:
+    """decode_codes of every frame and of ``some``, at levels 0 and 1: forked (as it is here) and
+    with forking off, the same frames bit for bit."""
+    from geovideo_bridge.pipeline import decode_codes
+
     for level in (0, 1):
-        for wanted in (None, [5, 6, 17]):
+        for wanted in (None, some):
             got = list(decode_codes(path, sb, wanted, level))
             with monkeypatch.context() as m:
                 m.setattr(forked, "ENABLED", False)
                 want = list(decode_codes(path, sb, wanted, level))
-            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(20)))
+            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(sb.frames)))
             assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, want))
-    assert forks == [True] * 4  # forked (the threads when not enabled: no fork_ahead)
 
 
 def test_in_background_gives_the_result_and_runs_alone(needs_fork):

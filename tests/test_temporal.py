@@ -97,6 +97,7 @@ def test_a_forked_decode_gives_the_threads_frames(sheet, tmp_path, monkeypatch):
     shared out, then the products made ahead) with the frames of the threads' path bit for bit,
     at levels 0 and 1, for a range too; a damaged basis is refused there as on the threads."""
     from geovideo_bridge import forked
+    from test_forked import forked_decode_is_the_threads
 
     monkeypatch.setattr(forked.threading, "active_count", lambda: 1)  # see test_forked.needs_fork
     if not forked.can_fork():
@@ -108,14 +109,7 @@ def test_a_forked_decode_gives_the_threads_frames(sheet, tmp_path, monkeypatch):
     forks = []
     real = temporal.forked_frames
     monkeypatch.setattr(temporal, "forked_frames", lambda *a: forks.append(real(*a)) or forks[-1])
-    for level in (0, 1):
-        for wanted in (None, [3, 17, 18, 39]):
-            got = list(decode_codes(path, sb, wanted, level))
-            with monkeypatch.context() as m:
-                m.setattr(forked, "ENABLED", False)
-                want = list(decode_codes(path, sb, wanted, level))
-            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(40)))
-            assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, want))
+    forked_decode_is_the_threads(path, sb, [3, 17, 18, 39], monkeypatch)
     assert [f is not None for f in forks] == [True, False] * 4  # forked, then the threads
     codec = type(get_codec("wavelet"))
     real_into = codec.decode_into
