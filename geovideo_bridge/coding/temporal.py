@@ -240,12 +240,20 @@ def quantize_coefficients(coef: np.ndarray, bases: np.ndarray, step: float) -> t
     return np.rint(coef / steps.astype(np.float64)).astype(np.int64), steps
 
 
+def planes_of(images: np.ndarray, size: int) -> np.ndarray:
+    """(n, D) the channel planes (3, N, N) flattened of n flattened (N, N, 3) images (n, D)."""
+    return np.ascontiguousarray(images.reshape(-1, size, size, 3).transpose(0, 3, 1, 2)).reshape(len(images), -1)
+
+
 @dataclass
 class Segment:
     """A decoded segment: mean (D,) float64, bases (k, D) and coefficients (T, k) float32 (their
     products' rounding, ~1e-3 code units, is far below the coding error; half the memory and
-    time of float64). Its frames are reconstructed BATCH at a time (one pass over the bases),
-    always in the same batches, so a frame has the same bits whichever frames were asked for."""
+    time of float64), each image as its channel planes (3, N, N) flattened (planes_of): its
+    frames come out as (N, N, 3) views of planes, which the mesh reads plane by plane
+    (gim/seams.py closed_vertices), as the frame codec's. Its frames are reconstructed BATCH at
+    a time (one pass over the bases), always in the same batches, so a frame has the same bits
+    whichever frames were asked for."""
 
     size: int
     mean: np.ndarray
@@ -275,7 +283,7 @@ class Segment:
             flat = np.add(product[:n], self.mean)
         else:
             flat = np.repeat(self.mean[None], n, 0)
-        images = flat.reshape(n, self.size, self.size, 3)
+        images = flat.reshape(n, 3, self.size, self.size).transpose(0, 2, 3, 1)
         if self.maps is not None:
             for i, q in enumerate(self.maps[first:first + BATCH]):
                 images[i] = apply_affine(dequantize_affine(q, MAP_BITS), images[i])
@@ -374,7 +382,7 @@ def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, p
             + b"".join(encode_symbols(time_residuals(ints[:, j], o)) for j, o in enumerate(orders))
             + b"".join(encode_symbols(time_residuals(maps[:, i], o)) for i, o in enumerate(map_orders)))
     coef = ints * steps.astype(np.float64)
-    return frame_block(MAGIC, body), Segment(size, mean_hat, bases, coef, maps)
+    return frame_block(MAGIC, body), Segment(size, planes_of(mean_hat[None], size)[0], planes_of(bases, size), coef, maps)
 
 
 def decode_segment(data: bytes, codec: FrameCodec, size: int, frames: int, components: int,
@@ -424,9 +432,9 @@ def segment_parts(data: bytes, codec: FrameCodec, size: int, frames: int, compon
     bases = shared_zeros((k, mean.size), np.float32)
 
     def image(j: int) -> None:
-        """Image j synthesized straight into its (N, N, 3) layout (channel planes (3, N, N) of
-        strides 3: the same values as decode's, cast to the bases' float32 once)."""
-        out = (mean if j == 0 else bases[j - 1]).reshape(side, side, 3).transpose(2, 0, 1)
+        """Image j synthesized straight into its channel planes (3, N, N) (the same values as
+        decode's, cast to the bases' float32 once)."""
+        out = (mean if j == 0 else bases[j - 1]).reshape(3, side, side)
         try:
             codec.decode_into(images[j], size, j > 0, level, out, path)
         except (ValueError, OverflowError, struct.error) as err:
