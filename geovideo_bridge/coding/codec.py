@@ -86,8 +86,9 @@ class FrameCodec(Codec):
         return self.decode(data, size, is_residual, path)[::step, ::step]
 
     def decode_into(self, data: bytes, size: int, is_residual: bool, level: int, out: np.ndarray, path=None) -> None:
-        """decode_level's payload written into out, float64 channel planes (3, n, n) (a codec
-        that can synthesize into them needs no copy)."""
+        """decode_level's payload written into out, channel planes (3, n, n), float64 (float32:
+        the payload rounded once, as the temporal transform keeps its bases) (a codec that can
+        synthesize into them needs no copy)."""
         payload = self.decode(data, size, is_residual, path) if level == 0 else \
             self.decode_level(data, size, is_residual, level, path)
         np.copyto(out, payload.transpose(2, 0, 1))
