@@ -149,6 +149,36 @@ def test_fork_ahead_closed_early_stops_the_child(needs_fork):
         os.waitpid(pid, os.WNOHANG)  # killed and reaped
 
 
+def test_fork_ahead_prepares_on_both_processes_before_any_item(needs_fork):
+    done = forked.shared_zeros((30,), np.int64)
+
+    def step(j):
+        done[j] = os.getpid()
+        time.sleep(0.002)
+
+    def fill(k, out):
+        out[0], out[1] = np.count_nonzero(done), os.getpid()  # every prepare item done before any fill
+
+    ahead = forked.fork_ahead(fill, 12, (2,), np.int64, slots=2, prepare=(step, 30))
+    time.sleep(0.02)  # the child takes prepare items from the fork on, this process from its first item
+    got = _items(ahead)
+    assert [int(a[0]) for a in got] == [30] * 12
+    assert len(set(done.tolist())) == 2 and len({int(a[1]) for a in got}) >= 1
+
+
+def test_fork_ahead_prepare_items_a_dead_child_left_are_done_here(needs_fork):
+    parent = os.getpid()
+    count = forked.shared_zeros((10,), np.int64)
+
+    def step(j):
+        if os.getpid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)  # dies holding item j, not done
+        count[j] += 1
+
+    got = _items(forked.fork_ahead(lambda k, out: out.fill(count.sum()), 4, (1,), np.int64, prepare=(step, 10)))
+    assert [int(a[0]) for a in got] == [10] * 4 and count.tolist() == [1] * 10
+
+
 def test_fork_ahead_not_without_fork(monkeypatch):
     monkeypatch.setattr(forked, "ENABLED", False)
     assert forked.fork_ahead(lambda k, out: None, 10, (1,), np.int64) is None
@@ -161,7 +191,7 @@ def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatc
     with one affine map per frame, and per chart (two parts)."""
     from geovideo_bridge.samples import deforming_sphere
     from geovideo_bridge.coding import sequence
-    from geovideo_bridge.pipeline import decode_codes, pack, read_header
+    from geovideo_bridge.pipeline import pack, read_header
 
     if kind == "frame":
         path = pack(deforming_sphere(frames=20, subdivisions=2), tmp_path / "s.mkv", preset="wavelet-pb", size=33).path
@@ -181,15 +211,23 @@ def test_forked_decode_gives_the_threads_frames(needs_fork, tmp_path, monkeypatc
         return ahead
 
     monkeypatch.setattr(sequence, "fork_ahead", counted)
+    forked_decode_is_the_threads(path, sb, [5, 6, 17], monkeypatch)
+    assert forks == [True] * 4  # forked (the threads when not enabled: no fork_ahead)
+
+
+def forked_decode_is_the_threads(path, sb, some: list[int], monkeypatch) -> None:
+    """decode_codes of every frame and of ``some``, at levels 0 and 1: forked (as it is here) and
+    with forking off, the same frames bit for bit."""
+    from geovideo_bridge.pipeline import decode_codes
+
     for level in (0, 1):
-        for wanted in (None, [5, 6, 17]):
+        for wanted in (None, some):
             got = list(decode_codes(path, sb, wanted, level))
             with monkeypatch.context() as m:
                 m.setattr(forked, "ENABLED", False)
                 want = list(decode_codes(path, sb, wanted, level))
-            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(20)))
+            assert [t for t, _ in got] == [t for t, _ in want] == (wanted or list(range(sb.frames)))
             assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, want))
-    assert forks == [True] * 4  # forked (the threads when not enabled: no fork_ahead)
 
 
 def test_in_background_gives_the_result_and_runs_alone(needs_fork):
