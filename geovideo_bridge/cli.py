@@ -196,10 +196,8 @@ def cmd_chart(args) -> int:
 
 def _start_decode(args) -> None:
     """For a whole video track (a stream codec's file, every frame), start ffmpeg now, before
-    numpy and the decoder's modules are imported, so that it decodes meanwhile; OpenBLAS then
-    starts one thread, not one a core (its threads spin at numpy's import, on the core ffmpeg
-    needs; the stream codecs' decode uses no BLAS). Nothing for a file that is not one: the
-    regular path reports what is wrong with it."""
+    numpy and the decoder's modules are imported, so that it decodes meanwhile. Nothing for a
+    file that is not one: the regular path reports what is wrong with it."""
     from .container.blocktrack import BLOCK_CODEC_PREFIX, MatroskaFile
     from .ffmpeg import start_decode
 
@@ -212,7 +210,6 @@ def _start_decode(args) -> None:
         return
     if f.codec_id.startswith(BLOCK_CODEC_PREFIX):
         return
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start_decode(args.input, f.codec_id)
 
 
@@ -223,6 +220,11 @@ def cmd_unpack(args) -> int:
 
     refuse_overwrite(output_target(args.output, args.format), args.force,
                      f"frame_*.{args.format}" if args.format in ("obj", "ply") else None)
+    # OpenBLAS (loaded with numpy, after this) starts one thread, not one a core: an unpack's only
+    # BLAS work is the temporal transform's matrix products, made on this process and a forked
+    # child at once (coding/temporal.py), and BLAS threads on top of those (or of ffmpeg's, or
+    # the wavelet decode's child) only spin on the same cores (benchmarks/results-pca-decode.txt)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     _start_decode(args)
     try:
         return _unpack(args)
@@ -716,23 +718,24 @@ def _limits(args):
 
 def main(argv: list[str] | None = None) -> int:
     """Run one gvb command; its exit status. argv None: the process's command line (the console
-    script), and a successful unpack then ends the process itself (_exit_now)."""
+    script), and a successful pack or unpack then ends the process itself (_exit_now)."""
     console = argv is None
     argv = sys.argv[1:] if console else list(argv)
     named = next((a for a in argv if not a.startswith("-")), None)  # the subcommand (gvb's own options take no value)
     args = build_parser(named).parse_args(argv)
     args.argv = argv  # for reports that record their command line
     code = _run(args)
-    if console and code == 0 and args.run is cmd_unpack:
+    if console and code == 0 and args.run in (cmd_pack, cmd_unpack):
         _exit_now(code)
     return code
 
 
 def _exit_now(code: int) -> None:
     """End the process with ``code`` now, without the interpreter's teardown (30-40 ms after an
-    unpack: every module and array freed one by one), when nothing is left to do: the outputs
-    are renamed into place, ffmpeg is stopped and no other thread runs (else it returns, and
-    the process exits as usual). stdout and stderr are flushed first."""
+    unpack, 0.1 s after a pack of scipy's modules: every module and array freed one by one), when
+    nothing is left to do: the outputs are renamed into place (and pack's temporaries removed),
+    ffmpeg is stopped, the forked children are reaped and no other thread runs (else it returns,
+    and the process exits as usual). stdout and stderr are flushed first."""
     if threading.active_count() != 1:
         return
     try:

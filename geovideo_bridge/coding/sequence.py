@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Callable, Collection, Iterable, Iterator
 import numpy as np
 
 from ..errors import GvbError
-from ..forked import AHEAD_SLOTS, can_fork, fork_ahead, fork_map, thread_map
+from ..forked import AHEAD_SLOTS, Pool, can_fork, fork_ahead, fork_map, thread_map
 from .codec import RESIDUAL_OFFSET, Codec, FrameCodec
 from .predict import FrameSpec, Regions, chart_regions, choose_maps, gop_structure, predict
 
@@ -135,7 +135,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                     codec: Codec, plan: Plan, track_path: Path | None = None,
                     progress: Callable[[int, int], None] | None = None,
                     recon_out: dict[int, np.ndarray] | None = None, regions: Regions | None = None,
-                    frames: Collection[int] | None = None, reuse: dict[int, list] | None = None) -> Coded:
+                    frames: Collection[int] | None = None, reuse: dict[int, list] | None = None,
+                    pool: Pool | None = None) -> Coded:
     """Code frames codes_of(t) (N, N, 3), t = 0..T-1, in the order of the frame structure.
 
     Stream codecs write their track to track_path. Frame codecs code closed GOPs (each depends on
@@ -151,7 +152,10 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
     at these frames, the rest as if absent (a stream codec codes them as one stream). reuse: GOP
     start -> that GOP as coded by an earlier call with the same plan (Coded.runs), taken as it is
     (frame codecs: a GOP codes the same alone); ignored with recon_out. A temporal transform codes
-    the whole sequence (frames and reuse do not apply: rate_sample gives none for it).
+    the whole sequence (frames and reuse do not apply: rate_sample gives none for it). pool: a
+    forked.Pool that codes a frame codec's GOPs (with codes_of, the codec, plan and regions pickled
+    to its child: codes_of a picklable callable over arrays the pool knows) instead of a child
+    forked for this call.
     """
     if plan.temporal is not None:
         from . import mixed, temporal
@@ -171,53 +175,17 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         raise ValueError("one affine map per chart needs the charts (regions)")
     regions = regions if plan.affine == "chart" else None
     reuse = reuse if recon_out is None else None
-    specs = structure(n_frames, codec, plan)
-    runs = [[]]
-    for spec in specs:
-        if spec.kind == "I" and runs[-1]:
-            runs.append([])
-        runs[-1].append(spec)
-    if frames is not None:
-        starts = set(frames)
-        runs = [run for run in runs if run[0].index in starts]
+    runs = coded_runs_of(n_frames, codec, plan, frames)
     specs = [spec for run in runs for spec in run]
     n_frames = len(specs)
     blocks = isinstance(codec, FrameCodec)
     done = [0]
 
-    def code_frames(run: list[FrameSpec], out: list) -> Iterator[np.ndarray]:
-        """Code one run of frames that refers only to itself; out collects (spec, maps, block)."""
-        last_use = last_uses([(s.index, s.refs) for s in run])
-        recon: dict[int, np.ndarray] = {}
-        for k, spec in enumerate(run):
-            current = codes_of(spec.index)
-            pred, maps = None, []
-            if spec.kind != "I":
-                maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
-                pred = predict(spec, recon, maps, plan.affine_bits, regions)  # a new array: rounded in place
-                np.rint(pred, out=pred)
-            payload = current if pred is None else current - pred
-            if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
-                spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
-            block = None
-            if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
-                needed = recon_out is not None or last_use.get(spec.index, -1) > k
-                block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
-            else:
-                decoded = payload  # lossless stream: the decoder gets exactly this back
-                yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
-            out.append((spec, [q for m in maps for q in m], block))
-            # (pred serves as the reconstruction's array: payload no longer needs it)
-            rec = None if decoded is None else decoded if pred is None else np.add(pred, decoded, out=pred)
-            keep_references(recon, spec.index, rec, last_use, k)
-            if recon_out is not None:
-                recon_out[spec.index] = rec
-            if progress and not blocks:
-                done[0] += 1
-                progress(done[0], n_frames)
+    def tick() -> None:
+        done[0] += 1
+        progress(done[0], n_frames)
 
     results: list = []
-    coded_runs: dict[int, list] = {}
     if blocks:
         reuse = reuse or {}
         outs = [list(reuse.get(run[0].index, [])) for run in runs]
@@ -227,26 +195,121 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
 
         def coded_run(k: int) -> list:
             out: list = []
-            list(code_frames(runs[k], out))
+            list(_code_frames(codes_of, codec, plan, regions, runs[k], out, recon_out))
             return out
 
         def gops_done(count: int) -> None:
             if progress:
                 progress(before + round(count * per_run), n_frames)
 
-        # closed GOPs on this process and a forked child (forked.py; on threads where it cannot fork, and
-        # when recon_out, which the child could not fill, is asked for)
-        mapped = (fork_map if recon_out is None else thread_map)(coded_run, todo, gops_done)
+        # closed GOPs on this process and a forked child (forked.py: the pool's, or one forked now; on threads
+        # where it cannot fork, and when recon_out, which the child could not fill, is asked for)
+        if recon_out is not None:
+            mapped = thread_map(coded_run, todo, gops_done)
+        elif pool is not None:
+            mapped = pool.map(_coded_run, (codes_of, codec, plan, regions), [runs[k] for k in todo], gops_done)
+        else:
+            mapped = fork_map(coded_run, todo, gops_done)
         for k, out in zip(todo, mapped):
             outs[k] = out
-        results = [r for out in outs for r in out]
-        coded_runs = {run[0].index: out for run, out in zip(runs, outs)}
-        track = [block for _, _, block in results]
-    else:
-        codec.encode(code_frames(specs, results), size, fps, track_path, plan.options)
-        track = track_path
+        return _gathered(runs, outs)
+    codec.encode(_code_frames(codes_of, codec, plan, regions, specs, results, recon_out,
+                              tick if progress else None), size, fps, track_path, plan.options)
     return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
-                 track=track, runs=coded_runs)
+                 track=track_path)
+
+
+def coded_runs_of(n_frames: int, codec: Codec, plan: Plan, frames: Collection[int] | None = None
+                  ) -> list[list[FrameSpec]]:
+    """The frame structure's runs that code alone (each from an I-frame to the next), in order;
+    with frames, only those that start at one of them."""
+    runs: list[list[FrameSpec]] = [[]]
+    for spec in structure(n_frames, codec, plan):
+        if spec.kind == "I" and runs[-1]:
+            runs.append([])
+        runs[-1].append(spec)
+    if frames is not None:
+        starts = set(frames)
+        runs = [run for run in runs if run[0].index in starts]
+    return runs
+
+
+def _gathered(runs: list[list[FrameSpec]], outs: list[list]) -> Coded:
+    """A frame codec's Coded from its runs and what each coded ((spec, maps, block)s)."""
+    results = [r for out in outs for r in out]
+    return Coded(specs=[spec for spec, _, _ in results], maps={spec.index: maps for spec, maps, _ in results},
+                 track=[block for _, _, block in results], runs={run[0].index: out for run, out in zip(runs, outs)})
+
+
+def encode_sequences(jobs: list[tuple[Callable[[int], np.ndarray], int, int, Collection[int] | None]],
+                     codec: FrameCodec, plan: Plan, pool: Pool | None = None) -> list[Coded]:
+    """Several sequences of a frame codec coded at once (the rate sample and its proxy): what
+    encode_sequence(codes_of, n_frames, size, ..., frames=frames, pool=pool) gives for each job
+    (codes_of, n_frames, size, frames), one frame per affine map (plan.affine "frame"), without
+    a temporal transform. Their GOPs go into one map (on the pool, or on a child forked now), the
+    longest first (frames times pixels), so that neither process waits for the other at the end
+    of one sequence or of all."""
+    if plan.temporal is not None or plan.affine != "frame":
+        raise ValueError("encode_sequences codes closed GOPs with one affine map per frame")
+    runs = [coded_runs_of(n, codec, plan, frames) for _, n, _, frames in jobs]
+    items = sorted(((j, run) for j, job_runs in enumerate(runs) for run in job_runs),
+                   key=lambda item: -len(item[1]) * jobs[item[0]][2] ** 2)
+    context = ([codes_of for codes_of, _, _, _ in jobs], codec, plan)
+    mapped = pool.map(_coded_job_run, context, items) if pool is not None else \
+        fork_map(lambda item: _coded_job_run(context, item), items)
+    done = {(j, run[0].index): out for (j, run), out in zip(items, mapped)}
+    return [_gathered(job_runs, [done[j, run[0].index] for run in job_runs]) for j, job_runs in enumerate(runs)]
+
+
+def _code_frames(codes_of: Callable[[int], np.ndarray], codec: Codec, plan: Plan, regions: Regions | None,
+                 run: list[FrameSpec], out: list, recon_out: dict | None = None,
+                 tick: Callable[[], None] | None = None) -> Iterator[np.ndarray]:
+    """Code one run of frames that refers only to itself (encode_sequence); out collects (spec,
+    maps, block). A stream codec's frames are yielded (its payload with RESIDUAL_OFFSET), with
+    tick() after each."""
+    blocks = isinstance(codec, FrameCodec)
+    last_use = last_uses([(s.index, s.refs) for s in run])
+    recon: dict[int, np.ndarray] = {}
+    for k, spec in enumerate(run):
+        current = codes_of(spec.index)
+        pred, maps = None, []
+        if spec.kind != "I":
+            maps = choose_maps(spec, recon, current, plan.affine_bits, regions)
+            pred = predict(spec, recon, maps, plan.affine_bits, regions)  # a new array: rounded in place
+            np.rint(pred, out=pred)
+        payload = current if pred is None else current - pred
+        if not blocks and pred is not None and np.abs(payload).max() >= RESIDUAL_OFFSET:
+            spec, pred, maps, payload = replace(spec, kind="I", refs=()), None, [], current
+        block = None
+        if blocks:  # a reconstruction only for frames that others refer to (or recon_out)
+            needed = recon_out is not None or last_use.get(spec.index, -1) > k
+            block, decoded = codec.encode(payload, pred is not None, plan.options, reconstruct=needed)
+        else:
+            decoded = payload  # lossless stream: the decoder gets exactly this back
+            yield (payload + (0 if pred is None else RESIDUAL_OFFSET)).astype(np.uint16)
+        out.append((spec, [q for m in maps for q in m], block))
+        # (pred serves as the reconstruction's array: payload no longer needs it)
+        rec = None if decoded is None else decoded if pred is None else np.add(pred, decoded, out=pred)
+        keep_references(recon, spec.index, rec, last_use, k)
+        if recon_out is not None:
+            recon_out[spec.index] = rec
+        if tick is not None and not blocks:
+            tick()
+
+
+def _coded_run(context: tuple, run: list[FrameSpec]) -> list:
+    """A frame codec's closed GOP coded (a Pool's map: context (codes_of, codec, plan, regions));
+    its (spec, maps, block)s."""
+    out: list = []
+    list(_code_frames(*context, run, out))
+    return out
+
+
+def _coded_job_run(context: tuple, item: tuple[int, list[FrameSpec]]) -> list:
+    """encode_sequences' item (job, run) coded (context: each job's codes_of, the codec, the plan)."""
+    sources, codec, plan = context
+    j, run = item
+    return _coded_run((sources[j], codec, plan, None), run)
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

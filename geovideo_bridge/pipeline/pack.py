@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+from contextlib import ExitStack, nullcontext
 import os
 import time
 from dataclasses import dataclass, replace
@@ -18,9 +18,10 @@ from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
 from ..chart.io import chart_weld, load_chart
 from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
-from ..coding.codec import Codec
+from ..coding.codec import Codec, FrameCodec
 from ..coding.predict import Regions, chart_regions
-from ..coding.sequence import Coded, Plan, encode_sequence, predicts, proxy_scales, rate_sample
+from ..coding.sequence import (Coded, Plan, encode_sequence, encode_sequences, predicts, proxy_scales,
+                                rate_sample)
 from ..coding.mixed import mix_plan
 from ..coding.temporal import temporal_plan
 from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Coding, CutNode, Image, Mesh,
@@ -28,12 +29,12 @@ from ..container.sideband import (AtlasLayout, ChartRect, Codec as CodecPart, Co
                                   to_json)
 from ..container.track import write_gvb
 from ..errors import GvbError
-from ..forked import fork_map, in_background, shared_zeros
+from ..forked import Pool, fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
                          atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, packing_efficiency,
                          single_atlas, surface_area)
-from ..gim.quantize import quantize, sequence_bbox
+from ..gim.quantize import quantize_channel, sequence_bbox
 from ..repair import DEFAULT_TOLERANCE, Prepared, choose_size, prepare
 from ..presets import load_preset
 from .info import bits_per_vertex
@@ -399,7 +400,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
     # process samples, quantizes and starts the rate search
     earlier = reuse.get("setup")
     reused = earlier is not None and earlier["atlas"] is atlas and earlier["bits"] == bits
-    with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary:
+    with atomic, (nullcontext() if reused else in_background(chart_summary, atlas, prep.anim)) as summary, \
+            ExitStack() as stack:
         if reused:  # an earlier pack of the same input (wavelet-auto's candidates): its setup, this codec
             sampling, attachments, codes = earlier["sampling"], earlier["attachments"], earlier["codes"]
             made = [replace(earlier["base"], codec=codec_part(codec, settings))]
@@ -414,8 +416,13 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                 say(f"keeping the input's own mesh (it has UVs): {kept} bytes, "
                     f"{8 * kept / (prep.n_welded * anim.n_frames):.3f} bits per vertex (--no-keep-connectivity "
                     "leaves it out)")
-            codes = sequence_codes(sampling, positions, size, lo, hi, bits)
+            codes = shared_zeros((anim.n_frames, size, size, 3), np.uint16)  # (made on the pool, below)
             made = []
+        # the codes and every pass's GOPs shared with one child forked now (forked.Pool), not one forked a map
+        pool = stack.enter_context(Pool(codes=codes, sampling=sampling, positions=positions, codec=codec,
+                                        regions=regions)) if pooled(codec, plan) else None
+        if not reused:
+            sequence_codes(sampling, positions, size, lo, hi, bits, codes, pool)
 
         def base() -> Sideband:
             """The sideband before coding (make_sideband), once the chart summary is in."""
@@ -424,8 +431,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                                           anim.n_faces, summary.result()))
             return made[0]
 
-        def codes_of(t: int) -> np.ndarray:
-            return codes[t].astype(np.float64)
+        codes_of = Frames(codes)
 
         track = Path(atomic.temp(".video.mkv"))
         passes: dict[str, tuple[bytes, Sideband, Coded]] = {}  # plan_key -> (file, ...) of every pass
@@ -442,7 +448,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
             if key not in passes or recon is not None:
                 t = time.perf_counter()
                 coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
-                                        recon_out=recon, regions=regions, reuse=sampled.get(key))
+                                        recon_out=recon, regions=regions, reuse=sampled.get(key), pool=pool)
                 sideband = check(coded_sideband(base(), coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
@@ -471,7 +477,7 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                               attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                     return os.path.getsize(proxy) - coded_bytes(coded)
 
-                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled)
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled, pool)
                 side = (size - 1) // proxy_step(size) + 1
                 scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
                 say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
@@ -521,36 +527,56 @@ def coded_bytes(coded: Coded) -> int:
 
 def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path,
                     overhead: Callable[[Coded | None, Plan], int], clock: dict,
-                    runs: dict[str, dict]) -> Callable[[Plan], float]:
+                    runs: dict[str, dict], pool: Pool | None = None) -> Callable[[Plan], float]:
     """The rate search's estimate of a whole file's bytes: the bytes of the sample frames
     (coding/sequence.rate_sample) coded at full size, times the ratio of the whole sequence's bytes
     to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
     frame at every proxy_step-th pixel (a sixteenth of the pixels at 257; how the bytes share out
     over the frames hardly depends on the image size or the knob), coded once with the first
-    probe's settings; its file gives the rest too (sideband with the affine maps, container,
-    attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
+    probe's settings (with its sample, in one map: coding/sequence.py encode_sequences); its file
+    gives the rest too (sideband with the affine maps, container, attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
     that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
     clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
-    (Coded.runs), for the final pass to take."""
+    (Coded.runs), for the final pass to take; pool: the forked.Pool that codes the GOPs (or None)."""
     n_frames, size = codes.shape[:2]
     k = proxy_step(size) if proxy_scales(codec) else 1
     model: list[float] = []  # [ratio, bytes besides the track]
 
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
-        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs
-            small = codes[:, ::k, ::k]
-            proxy = encode_sequence(lambda i: small[i].astype(np.float64), n_frames, small.shape[1], fps, codec, p)
+        if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs, coded with the sample
+            proxy, coded = encode_sequences([(Frames(codes, k), n_frames, (size - 1) // k + 1, None),
+                                             (Frames(codes), n_frames, size, frames)], codec, p, pool)
             share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
             model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
-        elif not model:
-            model[:] = [n_frames / len(frames), overhead(None, p)]
-        coded = encode_sequence(lambda i: codes[i].astype(np.float64), n_frames, size, fps, codec, p, track,
-                                frames=frames)
+        else:
+            if not model:
+                model[:] = [n_frames / len(frames), overhead(None, p)]
+            coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, frames=frames, pool=pool)
         runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
         return model[1] + coded_bytes(coded) * model[0]
     return estimate
+
+
+@dataclass(frozen=True, eq=False)
+class Frames:
+    """codes_of for encode_sequence: frame t (N', N', 3) float64 of uint16 codes (T, N, N, 3),
+    every step-th pixel (N' = (N - 1) / step + 1); picklable, so that a forked.Pool's child gets it
+    with codes by name."""
+
+    codes: np.ndarray
+    step: int = 1
+
+    def __call__(self, t: int) -> np.ndarray:
+        frame = self.codes[t] if self.step == 1 else self.codes[t, ::self.step, ::self.step]
+        return frame.astype(np.float64)
+
+
+def pooled(codec: Codec, plan: Plan) -> bool:
+    """Whether pack's passes code on a forked.Pool: a frame codec's GOPs (not a temporal transform's
+    segments, which code on their own children)."""
+    return isinstance(codec, FrameCodec) and plan.temporal is None
 
 
 def plan_key(plan: Plan) -> str:
@@ -558,22 +584,34 @@ def plan_key(plan: Plan) -> str:
     return repr((plan.affine, sorted(plan.options.items())))
 
 
-def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int) -> np.ndarray:
+def sequence_codes(sampling, positions: np.ndarray, size: int, lo, hi, bits: int, out: np.ndarray | None = None,
+                   pool: Pool | None = None) -> np.ndarray:
     """uint16 codes (T, N, N, 3) of every frame of positions (T, V, 3): the geometry image
     sampling (N*N, V) @ positions[t], quantized in the sequence's box; runs of frames on this
     process and a forked child (forked.py), written into shared memory. A run's images come from
-    one sparse product (each column of it is summed alone: the same bits as frame by frame, the
-    matrix read once a run)."""
-    n, n_vertices = positions.shape[:2]
-    out = shared_zeros((n, size, size, 3), np.uint16)
-
-    def fill(frames: range) -> None:
-        block = positions[frames.start:frames.stop].transpose(1, 0, 2).reshape(n_vertices, -1)
-        images = (sampling @ block).reshape(size, size, len(frames), 3)
-        out[frames.start:frames.stop] = quantize(images, lo, hi, bits).transpose(2, 0, 1, 3)
-
-    fork_map(fill, [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)])
+    one sparse product a channel (each column of it is summed alone: the same bits as frame by
+    frame, the matrix read three times a run), quantized in place on its contiguous (N*N, frames)
+    result (gim/quantize.py quantize_channel: 2x faster than quantize on the (N, N, frames, 3) stack).
+    out: the shared array to fill (default a new one); pool: a forked.Pool that knows sampling,
+    positions and out (else the runs go to a child forked now)."""
+    n = positions.shape[0]
+    out = shared_zeros((n, size, size, 3), np.uint16) if out is None else out
+    context = (sampling, positions, out, lo, hi, bits)
+    runs = [range(s, min(s + CODES_RUN, n)) for s in range(0, n, CODES_RUN)]
+    if pool is not None:
+        pool.map(_codes_run, context, runs)
+    else:
+        fork_map(lambda frames: _codes_run(context, frames), runs)
     return out
+
+
+def _codes_run(context: tuple, frames: range) -> None:
+    """sequence_codes' run of frames, written into its out (context: sampling, positions, out, lo, hi, bits)."""
+    sampling, positions, out, lo, hi, bits = context
+    size = out.shape[1]
+    for c in range(3):
+        codes = quantize_channel(sampling @ positions[frames.start:frames.stop, :, c].T, c, lo, hi, bits)
+        out[frames.start:frames.stop, :, :, c] = codes.T.reshape(len(frames), size, size)
 
 
 CODES_RUN = 8  # frames a worker of sequence_codes takes at a time
