@@ -488,8 +488,9 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     frames run there while this process predicts and the caller uses the earlier ones); None
     where it cannot fork (then decode_sequence). The same frames, bit for bit. After the first
     frame (decoded here, before the fork), an item is a run of frames of STACK_BYTES at most (one
-    at 257, 10 at level 1, 16 at level 2; a quarter of the frames at most; 3 items ahead): at a level of detail
-    the wavelet coder synthesizes them as one stack, its coarse levels' numpy calls shared."""
+    at 257, 10 at level 1, 16 at level 2; a quarter of the frames at most; 3 items ahead): at a
+    level of detail the wavelet coder synthesizes them as one stack, its coarse levels' numpy
+    calls shared."""
     coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
