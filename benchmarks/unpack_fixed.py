@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -35,17 +34,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from unpack_timeline import PREAMBLE  # (the marks from the interpreter's start; benchmarks/ is on the path)
+
 ROOT = Path(__file__).resolve().parents[1]
 PYCACHE = str(Path(tempfile.gettempdir()) / "gvb-commands-pycache")  # shared with commands.py
 
-CHILD = r"""
-import os, sys, time
-T0 = float(os.environ.pop("GVB_TIMELINE_SPAWN"))
-marks = [("interpreter up", time.time() - T0, time.process_time())]
-def mark(name):
-    marks.append((name, time.time() - T0, time.process_time()))
-import geovideo_bridge.cli as cli
-mark("cli imported")
+CHILD = PREAMBLE + r"""
 unpack = cli._unpack
 def timed(module, name, label):
     f = getattr(module, name)

@@ -24,7 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CHILD = r"""
+# the child's marks from its start (the parent's spawn time in GVB_TIMELINE_SPAWN); unpack_fixed.py's too
+PREAMBLE = r"""
 import os, sys, time
 T0 = float(os.environ.pop("GVB_TIMELINE_SPAWN"))
 marks = [("interpreter up", time.time() - T0, time.process_time())]
@@ -32,6 +33,9 @@ def mark(name):
     marks.append((name, time.time() - T0, time.process_time()))
 import geovideo_bridge.cli as cli
 mark("cli imported")
+"""
+
+CHILD = PREAMBLE + r"""
 import geovideo_bridge.ffmpeg as ff
 start = ff.Y4mReader.__init__
 def init(self, *args, **kwargs):
