@@ -123,7 +123,7 @@ for level in levels:
     stacked = getattr(W, "decode_frames_into", None)
     if stacked is not None:
         import geovideo_bridge.coding.sequence as S
-        run = max(1, min(S.STACK_FRAMES, S.STACK_BYTES // (3 * n * n * 8)))
+        run = max(1, min(S.STACK_FRAMES, S.STACK_BYTES // (3 * n * n * 8))) if level else 1
         outs = np.empty((run, 3, n, n))
         best_s = None
         for r in range(repeat + 1):

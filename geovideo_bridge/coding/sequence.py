@@ -476,7 +476,7 @@ def decoded_ahead(stored: Iterable[tuple[int, Callable[[], np.ndarray]]], needed
 
 
 AHEAD_BYTES = 64 << 20  # shared memory for the payloads decoded ahead (at least two items)
-STACK_BYTES = 4 << 20   # a child's item: as many frames as fit (at most STACK_FRAMES), decoded as one stack
+STACK_BYTES = 4 << 20   # a child's item at a level of detail: as many frames as fit (at most STACK_FRAMES)
 STACK_FRAMES = 16
 
 
@@ -487,17 +487,17 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     in a child forked now (forked.fork_ahead: the entropy decoding and the synthesis of the next
     frames run there while this process predicts and the caller uses the earlier ones); None
     where it cannot fork (then decode_sequence). The same frames, bit for bit. After the first
-    frame (decoded here, before the fork), an item is a run of frames of STACK_BYTES at most (one
-    at 257, 10 at level 1, 16 at level 2; a quarter of the frames at most; 3 items ahead): at a
-    level of detail the wavelet coder synthesizes them as one stack, its coarse levels' numpy
-    calls shared."""
+    frame (decoded here, before the fork), at a level of detail an item is a run of frames of
+    STACK_BYTES at most (10 at level 1, 16 at level 2 of a 257 image; a quarter of the frames at
+    most; 3 items ahead) that the wavelet coder synthesizes as one stack, its coarse levels' numpy
+    calls shared (at level 0 one frame: the finest level's synthesis is most of the work)."""
     coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)
     first, stop = stored_span(sideband, needed)
     items = [(f, block) for f, block in zip(coding.order[first:stop], blocks) if f in needed]
     n = (size - 1) // (1 << level) + 1
-    stack = max(1, min(STACK_FRAMES, STACK_BYTES // (3 * n * n * 8), (len(items) - 1) // 4))  # 4 items at least
+    stack = max(1, min(STACK_FRAMES, STACK_BYTES // (3 * n * n * 8), (len(items) - 1) // 4)) if level else 1
     runs = [range(0, 1)] + [range(k, min(k + stack, len(items))) for k in range(1, len(items), stack)]
 
     def fill(j: int, out: np.ndarray) -> None:
