@@ -490,7 +490,8 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     frame (decoded here, before the fork), at a level of detail an item is a run of frames of
     STACK_BYTES at most (10 at level 1, 16 at level 2 of a 257 image; a quarter of the frames at
     most; 3 items ahead) that the wavelet coder synthesizes as one stack, its coarse levels' numpy
-    calls shared (at level 0 one frame: the finest level's synthesis is most of the work)."""
+    calls shared (at level 0 one frame: the finest level's synthesis is most of the work); a
+    damaged block's error then comes at the first frame of its run."""
     coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
     needed = frames_needed(sideband, wanted)

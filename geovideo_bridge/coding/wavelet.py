@@ -337,12 +337,12 @@ def decode_frames_into(blocks, size: int, level: int, out: np.ndarray, path=None
     float64: the same values, bit for bit, with the synthesis of the blocks run as one stack of
     images (per image the same elementwise operations: a coarse level costs one set of numpy
     calls for all of them) where they share their wavelet, levels and arithmetic; at level 0
-    the finest level is synthesized block by block, straight into out[b]. An error names the
-    first damaged block's problem, as decode_frame would."""
+    the finest level is synthesized block by block, straight into out[b]. A damaged block raises
+    decode_frame's GvbError (the headers are all checked first: for the whole run)."""
     size, level = _checked_call(size, level, path)
     parsed = [_parse(data, size, path) for data in blocks]
     kinds = {(levels, wname, _work_dtype(step32)) for _, levels, wname, step32 in parsed}
-    (levels, wname, dt), = kinds if len(kinds) == 1 else ((None, None, None),)
+    levels, wname, dt = next(iter(kinds)) if len(kinds) == 1 else (None, None, None)
     finest = min(level, levels) if levels is not None else 0
     if levels is None or len(blocks) < 2 or levels == 0 or level > levels:
         for data, planes in zip(blocks, out):       # (a level beyond the transform's: samples of the LL band)
