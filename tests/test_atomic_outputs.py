@@ -94,6 +94,8 @@ def test_outputs_get_the_permissions_open_would_give(tmp_path):
 
 
 def test_signals_in_a_commit_wait_for_its_end():
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        pytest.skip("SIGINT is ignored in this process (started in the background by a shell without job control)")
     done = []
     with pytest.raises(KeyboardInterrupt):
         with signals_deferred():

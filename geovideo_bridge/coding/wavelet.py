@@ -321,7 +321,7 @@ def decode_frame(data: bytes, size: int, path=None, level: int = 0, out: np.ndar
     """Decode one block into a float64 (size, size, 3) frame, or at a level of detail L >= 1
     into the (n, n, 3) frame, n = (size - 1) / 2^L + 1, that the synthesis gives on every 2^L-th
     row and column with the L finest levels of bands left out (they are not even entropy-decoded:
-    wavelet_transform.coarse_samples). out: float64 channel planes (3, n, n) to write it into (the
+    wavelet_transform.coarse_samples). out: float64 or float32 channel planes (3, n, n) to write it into (the
     frame returned is then their (n, n, 3) view).
 
     Raises GvbError (naming ``path``) for a block that is empty, truncated, corrupted, not a
@@ -499,7 +499,7 @@ class Wavelet(FrameCodec):
         return decode_frame(data, size, path, level)
 
     def decode_into(self, data: bytes, size: int, is_residual: bool, level: int, out: np.ndarray, path=None) -> None:
-        """The synthesis written straight into out (3, n, n) float64 planes (decode_frame)."""
+        """The synthesis written straight into out: (3, n, n) float64 or float32 channel planes (decode_frame)."""
         decode_frame(data, size, path, level, out)
 
     def decode_stack_into(self, blocks, size: int, residuals, level: int, out: np.ndarray, path=None) -> None:
