@@ -95,27 +95,13 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
     lock = _Tokens(1)  # a lock across fork (multiprocessing's costs 30-60 ms of imports)
     read, write = os.pipe()
     pid = os.fork()
+    run = lambda k: fn(items[k])  # noqa: E731
     if pid == 0:  # the child: take items, send {index: result} (or the error), leave without clean-up
-        def taken() -> dict[int, R]:
-            done: dict[int, R] = {}
-            for k in _taken(counter, lock, len(items)):
-                done[k] = fn(items[k])
-                with lock:
-                    counter[1] += 1
-            return done
-
-        _child_sends(read, write, taken)
+        _child_sends(read, write, lambda: _run_taken(run, len(items), counter, lock))
     os.close(write)
-    mine: dict[int, R] = {}
     finished = False
     try:
-        for k in _taken(counter, lock, len(items)):
-            mine[k] = fn(items[k])
-            with lock:
-                counter[1] += 1
-                done_now = int(counter[1])
-            if progress:
-                progress(done_now)
+        mine = _run_taken(run, len(items), counter, lock, progress)
         with os.fdopen(read, "rb") as pipe:
             data = pipe.read()
         os.waitpid(pid, 0)
@@ -127,18 +113,7 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int],
                 os.close(read)
             except OSError:
                 pass
-    theirs: dict[int, R] = {}
-    if data:
-        ok, payload = pickle.loads(data)
-        if not ok:
-            raise payload
-        theirs = payload
-    for k in range(len(items)):  # a child that died silently: its items are done here
-        if k not in mine and k not in theirs:
-            mine[k] = fn(items[k])
-    if progress:
-        progress(len(items))
-    return [mine[k] if k in mine else theirs[k] for k in range(len(items))]
+    return _merged(mine, _sent(data) if data else {}, len(items), run, progress)
 
 
 def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int], None] | None = None,
@@ -162,6 +137,45 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], progress: Callable[[int
     return out
 
 
+def _run_taken(run: Callable[[int], R], n: int, counter: np.ndarray, lock, progress=None) -> dict[int, R]:
+    """{k: run(k)} for the items k < n this process takes from the shared counter (_taken);
+    counter[1] counts the items done by every process, progress(that count) after each here."""
+    done: dict[int, R] = {}
+    for k in _taken(counter, lock, n):
+        done[k] = run(k)
+        with lock:
+            counter[1] += 1
+            now = int(counter[1])
+        if progress:
+            progress(now)
+    return done
+
+
+def _merged(mine: dict[int, R], theirs: dict[int, R], n: int, run: Callable[[int], R], progress=None) -> list[R]:
+    """[result of item k for k < n] from this process's and the child's; the items neither has (a
+    child that died) are run here; progress(n) at the end."""
+    for k in range(n):
+        if k not in mine and k not in theirs:
+            mine[k] = run(k)
+    if progress:
+        progress(n)
+    return [mine[k] if k in mine else theirs[k] for k in range(n)]
+
+
+def _sent(data: bytes):
+    """What a child sent (_child_sends, Pool): its result, or its error raised here."""
+    ok, payload = pickle.loads(data)
+    if not ok:
+        raise payload
+    return payload
+
+
+def _child_signals() -> None:
+    """In a forked child: SIGINT and SIGTERM kill it (not the parent's handlers)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def _child_sends(read: int, write: int, compute: Callable[[], object]) -> None:
     """In a forked child: the pipe's ``read`` end closed, SIGINT and SIGTERM kill it, (True,
     compute()) or (False, its error) goes pickled down ``write``, and the child leaves without the
@@ -169,8 +183,7 @@ def _child_sends(read: int, write: int, compute: Callable[[], object]) -> None:
     status = 1
     try:
         os.close(read)
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, signal.SIG_DFL)
+        _child_signals()
         try:
             message = (True, compute())
         except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
@@ -280,20 +293,15 @@ class Pool:
         _ALONE = True
         status = 1
         try:
-            for s in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(s, signal.SIG_DFL)
+            _child_signals()
             with os.fdopen(task_r, "rb") as tasks, os.fdopen(done_w, "wb") as results:
                 while (data := _receive(tasks)) is not None:
                     unpickler = pickle.Unpickler(io.BytesIO(data))
                     unpickler.persistent_load = self._known.__getitem__
                     try:
                         fn, context, items = unpickler.load()
-                        done = {}
-                        for k in _taken(self._counter, self._lock, len(items)):
-                            done[k] = fn(context, items[k])
-                            with self._lock:
-                                self._counter[1] += 1
-                        message = (True, done)
+                        message = (True, _run_taken(lambda k: fn(context, items[k]), len(items), self._counter,
+                                                    self._lock))
                     except BaseException as err:  # noqa: BLE001 - any error goes back to the parent
                         message = (False, err)
                     _send(results, pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
@@ -312,43 +320,22 @@ class Pool:
         pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
         pickler.persistent_id = lambda obj: self._names.get(id(obj))
         pickler.dump((fn, context, items))
-        mine: dict[int, object] = {}
-        theirs: dict = {}
+        run = lambda k: fn(context, items[k])  # noqa: E731
         finished = False
         try:
             try:
                 _send(self._tasks, buf.getvalue())
-            except OSError:  # the child is gone (its pipe closed)
-                self._gone()
-            for k in _taken(self._counter, self._lock, len(items)):
-                mine[k] = fn(context, items[k])
-                with self._lock:
-                    self._counter[1] += 1
-                    done_now = int(self._counter[1])
-                if progress:
-                    progress(done_now)
+            except OSError:  # the child is gone (its pipe closed): reaped, the pool goes on without one
+                self.close()
+            mine = _run_taken(run, len(items), self._counter, self._lock, progress)
             data = None if self._pid is None else _receive(self._results)
             finished = True
         finally:
             if not finished:
                 self.close()
-        if data is None:
-            self._gone()
-        else:
-            ok, payload = pickle.loads(data)
-            if not ok:
-                raise payload
-            theirs = payload
-        for k in range(len(items)):  # a child that died: its items are done here
-            if k not in mine and k not in theirs:
-                mine[k] = fn(context, items[k])
-        if progress:
-            progress(len(items))
-        return [mine[k] if k in mine else theirs[k] for k in range(len(items))]
-
-    def _gone(self) -> None:
-        """The child died: reap it; the pool goes on without one."""
-        self.close()
+        if data is None:  # the child died: reaped, its items done here
+            self.close()
+        return _merged(mine, {} if data is None else _sent(data), len(items), run, progress)
 
     def close(self) -> None:
         """Stop the child and reap it: between maps it only waits for the next (SIGKILL then, as
@@ -425,8 +412,7 @@ def fork_ahead(fill: Callable[[int, np.ndarray], None], count: int, shape: tuple
         status = 1
         try:
             os.close(read)
-            for s in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(s, signal.SIG_DFL)
+            _child_signals()
             if prepare is not None:  # the prepare items it takes, then wait for this process's go
                 for j in _taken(counter[1:], lock, prepare[1]):
                     prepare[0](j)
