@@ -17,7 +17,7 @@ import itertools
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Collection, Iterable, Iterator
+from typing import TYPE_CHECKING, Callable, Collection, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -193,10 +193,8 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         before = sum(map(len, outs))
         per_run = (n_frames - before) / max(len(todo), 1)
 
-        def coded_run(k: int) -> list:
-            out: list = []
-            list(_code_frames(codes_of, codec, plan, regions, runs[k], out, recon_out))
-            return out
+        context = (codes_of, codec, plan, regions)
+        coded_run = lambda k: _coded_run(context, runs[k], recon_out)  # noqa: E731
 
         def gops_done(count: int) -> None:
             if progress:
@@ -207,7 +205,7 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
         if recon_out is not None:
             mapped = thread_map(coded_run, todo, gops_done)
         elif pool is not None:
-            mapped = pool.map(_coded_run, (codes_of, codec, plan, regions), [runs[k] for k in todo], gops_done)
+            mapped = pool.map(_coded_run, context, [runs[k] for k in todo], gops_done)
         else:
             mapped = fork_map(coded_run, todo, gops_done)
         for k, out in zip(todo, mapped):
@@ -297,11 +295,11 @@ def _code_frames(codes_of: Callable[[int], np.ndarray], codec: Codec, plan: Plan
             tick()
 
 
-def _coded_run(context: tuple, run: list[FrameSpec]) -> list:
-    """A frame codec's closed GOP coded (a Pool's map: context (codes_of, codec, plan, regions));
-    its (spec, maps, block)s."""
+def _coded_run(context: tuple, run: list[FrameSpec], recon_out: dict | None = None) -> list:
+    """A frame codec's closed GOP coded (also a Pool's map: context (codes_of, codec, plan, regions));
+    its (spec, maps, block)s; recon_out as encode_sequence's."""
     out: list = []
-    list(_code_frames(*context, run, out))
+    list(_code_frames(*context, run, out, recon_out))
     return out
 
 
@@ -357,15 +355,15 @@ def decode_track(codec: Codec, track, sideband, path, wanted: Iterable[int] | No
             codec, track, sideband, path, wanted, level)
     size, step = sideband.image.size, 1 << level
     order, types = sideband.coding.order, sideband.frame_types
-    first, stop = stored_span(sideband, frames_needed(sideband, range(sideband.frames) if wanted is None
-                                                      else wanted))
+    needed = frames_needed(sideband, range(sideband.frames) if wanted is None else wanted)
+    first, stop = stored_span(sideband, needed)
     end = None if stop == len(order) else stop
     if isinstance(codec, FrameCodec):
         decode = codec.decode if level == 0 else \
             (lambda b, n, residual, path: codec.decode_level(b, n, residual, level, path))
         head, rest = read_ahead(track.blocks(first, end), stop - first)
         if len(head) == stop - first:
-            forked = decode_forked(codec, head, sideband, path, wanted, level)
+            forked = decode_forked(codec, head, order[first:stop], needed, sideband, path, wanted, level)
             if forked is not None:
                 return forked
         stored = ((lambda b=block, f=f: decode(b, size, types[f] != "I", path))
@@ -480,10 +478,11 @@ STACK_BYTES = 4 << 20   # a child's item at a level of detail: as many frames as
 STACK_FRAMES = 16
 
 
-def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted: Iterable[int] | None = None,
-                  level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
-    """decode_sequence's frames from a frame codec's blocks (those of stored_span, in coding
-    order), the blocks decoded (FrameCodec.decode_stack_into, at the level) ahead of this process
+def decode_forked(codec: FrameCodec, blocks: list[bytes], stored: Sequence[int], needed: set[int], sideband, path,
+                  wanted: Iterable[int] | None = None, level: int = 0) -> Iterator[tuple[int, np.ndarray]] | None:
+    """decode_sequence's frames from a frame codec's blocks of the stored frames ``stored``
+    (display indices in coding order: stored_span(sideband, needed); needed: frames_needed(sideband,
+    wanted)), the blocks decoded (FrameCodec.decode_stack_into, at the level) ahead of this process
     in a child forked now (forked.fork_ahead: the entropy decoding and the synthesis of the next
     frames run there while this process predicts and the caller uses the earlier ones); None
     where it cannot fork (then decode_sequence). The same frames, bit for bit. After the first
@@ -492,11 +491,11 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
     most; 3 items ahead) that the wavelet coder synthesizes as one stack, its coarse levels' numpy
     calls shared (at level 0 one frame: the finest level's synthesis is most of the work); a
     damaged block's error then comes at the first frame of its run."""
-    coding, types, size = sideband.coding, sideband.frame_types, sideband.image.size
+    types, size = sideband.frame_types, sideband.image.size
     wanted = sorted(set(range(sideband.frames) if wanted is None else wanted))
-    needed = frames_needed(sideband, wanted)
-    first, stop = stored_span(sideband, needed)
-    items = [(f, block) for f, block in zip(coding.order[first:stop], blocks) if f in needed]
+    items = [(f, block) for f, block in zip(stored, blocks) if f in needed]
+    if len(items) < 2 or not can_fork():
+        return None
     n = (size - 1) // (1 << level) + 1
     stack = max(1, min(STACK_FRAMES, STACK_BYTES // (3 * n * n * 8), (len(items) - 1) // 4)) if level else 1
     runs = [range(0, 1)] + [range(k, min(k + stack, len(items))) for k in range(1, len(items), stack)]
@@ -506,8 +505,6 @@ def decode_forked(codec: FrameCodec, blocks: list[bytes], sideband, path, wanted
         codec.decode_stack_into([items[k][1] for k in run], size, [types[items[k][0]] != "I" for k in run], level,
                                 out[:len(run)], path)
 
-    if len(items) < 2 or not can_fork():
-        return None
     head = np.empty((1, 3, n, n))
     try:
         fill(0, head)  # here, before the fork: the child shares the codec's tables this builds
