@@ -513,23 +513,23 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
             raise GvbError(f"the track ends before frame {a} (truncated or damaged file)", path)
         return data
 
-    # the first segment starts now, before the caller starts threads of its own: on a child
-    # forked now where it can (forked_frames), else its images decode now (on a forked child too)
-    head = None
-    if needed:
-        a, b, k, mine = needed[0]
+    def started(a: int, b: int, k: int, mine: list[int]) -> Iterator[tuple[int, np.ndarray]]:
+        """A segment's wanted frames, its images decoding now: on a child forked now where it can
+        (forked_frames), else on this process and a forked child (decode_segment's way)."""
         seg, image = segment_parts(block(a), codec, size, b - a, k, path, level)
-        head = forked_frames(seg, image, [t - a for t in mine])
-        if head is None:
+        here = forked_frames(seg, image, [t - a for t in mine])
+        if here is None:
             fork_map(image, range(len(seg.bases) + 1), fallback=DECODE_THREADS)
-            head = seg.frames(t - a for t in mine)
+            here = seg.frames(t - a for t in mine)
+        return here
+
+    # the first segment starts now, before the caller starts threads of its own (which rule out a fork)
+    head = started(*needed[0]) if needed else None
 
     def frames() -> Iterator[tuple[int, np.ndarray]]:
-        for i, (a, b, k, mine) in enumerate(needed):  # one segment's bases held at a time
-            here = head if i == 0 else decode_segment(block(a), codec, size, b - a, k, path, level).frames(
-                t - a for t in mine)
-            for t, image in here:
-                yield a + t, image
+        for i, segment in enumerate(needed):  # one segment's bases held at a time
+            for t, image in head if i == 0 else started(*segment):
+                yield segment[0] + t, image
 
     return frames()
 
