@@ -59,7 +59,7 @@ from ..errors import GvbError
 from .codec import FrameCodec, Quality
 from .options import merge_options
 from .wavelet_entropy import N_CLASSES, Reader, Writer, ZeroTrees, any_child, block_error, context_classes, traverse
-from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, inverse_level, max_levels, scratch
+from .wavelet_transform import LIFTING, Plan, coarse_samples, default_levels, max_levels, scratch
 
 MAGIC = b"GVW1"
 VERSION = 1
@@ -336,33 +336,27 @@ def decode_frames_into(blocks, size: int, level: int, out: np.ndarray, path=None
     """decode_frame(blocks[b], size, path, level, out[b]) for every block, out (B, 3, n, n)
     float64: the same values, bit for bit, with the synthesis of the blocks run as one stack of
     images (per image the same elementwise operations: a coarse level costs one set of numpy
-    calls for all of them) where they share their wavelet, levels and arithmetic; at level 0
-    the finest level is synthesized block by block, straight into out[b]. A damaged block raises
+    calls for all of them) where they share their wavelet, levels and arithmetic, at a level of
+    detail (at level 0 block by block: the finest level's synthesis is most of the work, and a
+    stack of them gained nothing, benchmarks/results-unpack-fixed.txt). A damaged block raises
     decode_frame's GvbError (the headers are all checked first: for the whole run)."""
     size, level = _checked_call(size, level, path)
     parsed = [_parse(data, size, path) for data in blocks]
     kinds = {(levels, wname, _work_dtype(step32)) for _, levels, wname, step32 in parsed}
     levels, wname, dt = next(iter(kinds)) if len(kinds) == 1 else (None, None, None)
-    finest = min(level, levels) if levels is not None else 0
-    if levels is None or len(blocks) < 2 or levels == 0 or level > levels:
+    if levels is None or len(blocks) < 2 or level == 0 or level > levels:
         for data, planes in zip(blocks, out):       # (a level beyond the transform's: samples of the LL band)
             decode_frame(data, size, path, level, planes)
         return
     plan = _plan(wname, size, levels)
-    top = max(finest, 1)                            # the batch's synthesis stops there
     count = len(blocks)
-    flats = [_zeros(f"stack{k}", (count, plan.nsyms[k]), dt) for k in range(finest, levels)]
+    flats = [_zeros(f"stack{k}", (count, plan.nsyms[k]), dt) for k in range(level, levels)]
     ll = scratch("stack_ll", (count, 3) + plan.transform.ll_shape, dt)
     for b, (data, _, _, step32) in enumerate(parsed):
         with _damaged(data, path):
-            qa = _read_bands(data, plan, step32, finest, path, [f[b] for f in flats])
+            qa = _read_bands(data, plan, step32, level, path, [f[b] for f in flats])
         ll[b] = _ll_values(plan, step32, qa)
-    a = plan.transform.inverse(ll, flats[top - finest:], finest=top)
-    if level == 0:
-        for b in range(count):
-            inverse_level(a[b], *plan.transform.bands(0, flats[0][b]), wname, out=out[b])
-    else:
-        coarse_samples(a, wname, finest, out=out)
+    coarse_samples(plan.transform.inverse(ll, flats, finest=level), wname, level, out=out)
 
 
 def _checked_call(size, level, path) -> tuple[int, int]:
