@@ -79,6 +79,20 @@ def test_segment_block_round_trip_is_the_encoders_reconstruction():
         decode_segment(block, codec, n, t + 1, len(seg.bases))
 
 
+def test_a_segment_without_bases_codes_and_decodes_to_its_mean(sheet, packed, tmp_path):
+    """A still sequence, and a single frame, have no component above the coding noise: each
+    segment is its mean alone (k = 0), packed at a target rate too (it crashed reshaping no bases),
+    and every frame decodes to that mean."""
+    ref, _ = packed
+    still = replace(sheet, positions=np.repeat(sheet.positions[:1], 6, axis=0))
+    for anim, bpv in ((still, None), (still, 2.0), (replace(sheet, positions=sheet.positions[:1]), None)):
+        out = pack(anim, tmp_path / f"{anim.n_frames}-{bpv}.mkv", preset="wavelet-pca", size=SIZE, chart=ref.atlas,
+                   overrides={"bpv": bpv} if bpv else None)
+        assert out.sideband.temporal.components == (0,)
+        images = unpack(out.path, keep_images=True).images
+        assert len(images) == anim.n_frames and np.array_equal(images, np.repeat(images[:1], anim.n_frames, axis=0))
+
+
 def test_frames_reconstructed_ahead_are_the_batches_in_order():
     rng = np.random.default_rng(2)
     t, n = 70, 9  # five batches: the worker thread runs ahead of the caller

@@ -152,7 +152,8 @@ def _columns(x: np.ndarray, mean: np.ndarray) -> Iterator[tuple[slice, np.ndarra
 
 def subsampled(images: np.ndarray, size: int) -> np.ndarray:
     """(n, D') every other row and column of n flattened (N, N, 3) images (n, D = 3 N^2)."""
-    return images.reshape(len(images), size, size, 3)[:, ::2, ::2].reshape(len(images), -1)
+    sub = images.reshape(len(images), size, size, 3)[:, ::2, ::2]
+    return sub.reshape(len(images), 3 * sub.shape[1] * sub.shape[2])  # (not -1: n may be 0, no bases)
 
 
 def principal_components(x: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -242,7 +243,7 @@ def quantize_coefficients(coef: np.ndarray, bases: np.ndarray, step: float) -> t
 
 def planes_of(images: np.ndarray, size: int) -> np.ndarray:
     """(n, D) the channel planes (3, N, N) flattened of n flattened (N, N, 3) images (n, D)."""
-    return np.ascontiguousarray(images.reshape(-1, size, size, 3).transpose(0, 3, 1, 2)).reshape(len(images), -1)
+    return np.ascontiguousarray(images.reshape(-1, size, size, 3).transpose(0, 3, 1, 2)).reshape(len(images), 3 * size * size)
 
 
 @dataclass
