@@ -42,6 +42,17 @@ def test_an_exponential_in_an_integer_knob_stops_when_values_repeat():
     assert abs(size_of(crf) / 1.3e5 - 1) < 0.06  # the nearest integer
 
 
+def test_an_integer_knob_halves_the_bracket_where_the_line_falls_on_a_tried_value():
+    """j2k-pca's compression ratio on a small sphere: the bytes jump between two probes (more bases
+    above the jump), so the line through the two probes nearest the target, both below it, points
+    at the probe above the bracket, already tried; the search stopped there, 21 % under the target."""
+    knob = Quality(option="compression_x1000", low=1, high=1000, better="high", log=True, integer=True)
+    # power laws through what it measured: 6 -> 1751, 11 -> 2017 bytes below the jump, 31 -> 4587, 32 -> 4693 above
+    size_of = lambda c: 1751 * (c / 6) ** 0.2333 if c < 13 else 4587 * (c / 31) ** 0.7196  # noqa: E731
+    c, tried = searched(knob, size_of, 2568.0)
+    assert len(set(tried)) == len(tried) and abs(size_of(c) / 2568.0 - 1) < 0.05, tried
+
+
 @pytest.mark.parametrize("floor", [4500.0, 3e6])
 def test_a_target_out_of_reach_is_noticed_in_a_few_passes(floor):
     """A small input whose sideband alone outweighs the target (RiggedFigure at 4 bpv: the file

@@ -101,8 +101,10 @@ def probe_knob(size_of: Callable[[Plan], float], plan: Plan, knob: Quality, targ
     tried, out = [], []
     for _ in range(16):
         q = units.back(next_probe(a, b, tried, float(np.log(target)), knob.slope))
-        if knob.integer and any(q == p[0] for p in out):  # nothing left between the tried values
-            break
+        if knob.integer and any(q == p[0] for p in out):  # the line fell on a tried value: halve the bracket
+            q = units.back((a + b) / 2)
+            if any(q == p[0] for p in out):  # nothing left between the tried values
+                break
         trial = replace(plan, options={**plan.options, knob.option: q})
         nbytes = size_of(trial)
         say(f"rate search: {knob.option} = {q:.4g} {what} {nbytes:.0f} bytes (target {target:.0f})")
