@@ -807,11 +807,22 @@ def _from_v1(obj: dict, ctx: _Context) -> Sideband:
     return dataclasses.replace(sb, version=1)
 
 
+def _chart_image(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N * N,) int64 the chart (row of rects (K, 3)) of every flat pixel id, -1 for none: _chart_of
+    of every pixel (the last chart that holds it), made once for the sideband's many border lists
+    (pixel by pixel, _chart_of took 1.5 s for 41 charts' 4339 border pixels)."""
+    out = np.full((size, size), -1, dtype=np.int64)
+    for k, (r0, c0, s) in enumerate(rects.tolist()):
+        out[r0:r0 + s, c0:c0 + s] = k
+    return out.ravel()
+
+
 def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, seen: set, other: str,
-                   parts: tuple[int, ...] = ()) -> None:
+                   parts: tuple[int, ...], chart_image: np.ndarray | None) -> None:
     """A list of distinct flat pixel ids on the borders of the charts of one part (rects (K, 3);
     parts: the part of each chart, empty: each chart its own; one chart: the image's border), none
-    of them in ``seen`` (the pixels of the ``other`` lists before it; updated)."""
+    of them in ``seen`` (the pixels of the ``other`` lists before it; updated). chart_image: the
+    rects' _chart_image (None for one chart)."""
     mine: set = set()
     home = None
     for i, p in enumerate(_list(v, name, min_len)):
@@ -820,7 +831,7 @@ def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, see
         if not 0 <= p < size * size:
             raise _Bad(f"{name}[{i}] = {p} is outside the {size}x{size} image")
         r, c = divmod(p, size)
-        k = 0 if len(rects) == 1 else int(_chart_of(np.array([p]), size, rects)[0])
+        k = 0 if len(rects) == 1 else int(chart_image[p])
         if k < 0:
             raise _Bad(f"{name}[{i}] = {p} (row {r}, column {c}) is in no chart")
         if home is not None and k != home and not (parts and parts[k] == parts[home]):
@@ -848,13 +859,14 @@ def _relations(sb: Sideband) -> None:
         if not math.isfinite(hi[i] - lo[i]):
             raise _Bad(f"quantization box side {i} ({lo[i]} .. {hi[i]}) is too large for float64")
     size, rects = sb.image.size, chart_rects(sb)
+    charts = _chart_image(size, rects) if len(rects) > 1 else None
     seen: set = set()
     for g, group in enumerate(sb.seams.groups):
-        _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group", sb.chart_parts)
+        _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group", sb.chart_parts, charts)
     seen = set()
     unit = 1 if sb.atlas is None else 1 << sb.atlas.levels
     for c, node in enumerate(sb.cut_nodes):
-        _border_pixels(node.pixels, f"cut_nodes[{c}].pixels", size, rects, 1, seen, "cut-node")
+        _border_pixels(node.pixels, f"cut_nodes[{c}].pixels", size, rects, 1, seen, "cut-node", (), charts)
         off = [p for p in node.pixels if (p // size) % unit or (p % size) % unit]
         if off:
             raise _Bad(f"cut_nodes[{c}].pixels: {off[0]} is off the {unit}-pixel grid of atlas.levels = "
