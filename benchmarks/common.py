@@ -69,12 +69,13 @@ def frame_errors_of(anim: Animation, positions, faces: np.ndarray, frames: list[
 def closed_parts_watertight(atlas, closed: np.ndarray) -> bool:
     """True when every closed part (its charts together) meshes to a closed surface at every level."""
     from geovideo_bridge.gim import atlas as at
+    from geovideo_bridge.gim.gridmesh import atlas_grid_mesh
 
     groups = at.atlas_seam_groups(atlas)
     labels = at.chart_labels(atlas.size, atlas.rects).ravel()
     part_of = np.array([c.part for c in atlas.charts])
     for level in range(atlas.levels + 1):
-        mesh = at.atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)
+        mesh = atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)
         face_part = part_of[labels[mesh.vertex_pixels[mesh.faces[:, 0]]]]
         for p in np.flatnonzero(closed):
             f = mesh.faces[face_part == p]

@@ -27,6 +27,7 @@ from common import SHARED, animations, closed_parts_watertight
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors
 from geovideo_bridge.gim import atlas as at
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox
 from geovideo_bridge.gim.seams import seam_closer
 from geovideo_bridge.repair import choose_size, prepare
@@ -41,7 +42,7 @@ def lossless_psnr(atlas: at.Atlas, anim, frames: list[int]) -> np.ndarray:
     size = atlas.size
     s = at.atlas_sampling_matrix(atlas, anim.n_vertices)
     groups = at.atlas_seam_groups(atlas)
-    mesh = at.atlas_grid_mesh(size, atlas.rects, groups)
+    mesh = atlas_grid_mesh(size, atlas.rects, groups)
     close = seam_closer(groups)
     lo, hi = sequence_bbox(anim.positions)
     meshes = []

@@ -29,7 +29,7 @@ from common import SHARED
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors, summarize
 from geovideo_bridge.formats import load_animation
-from geovideo_bridge.gim.atlas import atlas_grid_mesh, chart_labels
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, chart_labels
 from geovideo_bridge.pipeline import file_info, pack, read_header, unpack
 
 

@@ -12,7 +12,7 @@ from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, p
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import grid_mesh
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, grid_mesh
 from geovideo_bridge.gim.original import sample, vertex_places
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import cut_nodes, seam_groups
@@ -117,7 +117,7 @@ def test_seams_stay_in_their_chart_and_closed_parts_are_watertight_at_every_leve
         step = 1 << level
         assert all(np.divmod(p, SIZE)[0] % step == 0 and p % SIZE % step == 0
                    for n in nodes for p in n["pixels"])
-        mesh = at.atlas_grid_mesh(SIZE, atlas.rects, groups, step)
+        mesh = atlas_grid_mesh(SIZE, atlas.rects, groups, step)
         face_chart = labels[mesh.vertex_pixels[mesh.faces[:, 0]]]
         assert (labels[mesh.vertex_pixels] >= 0).all()
         for k in range(parts.count):
@@ -173,7 +173,7 @@ def test_single_part_gives_todays_result_bit_for_bit(source, request):
     assert at.atlas_cut_nodes(atlas) == cut_nodes(chart, size)
     assert np.array_equal(at.atlas_vertex_places(atlas, anim.n_vertices), vertex_places(chart, anim.n_vertices, size))
     for level in range(atlas.levels + 1):
-        a, b = at.atlas_grid_mesh(size, atlas.rects, groups, 1 << level), grid_mesh(size, groups, 1 << level)
+        a, b = atlas_grid_mesh(size, atlas.rects, groups, 1 << level), grid_mesh(size, groups, 1 << level)
         for attr in ("vertex_pixels", "faces", "uv", "faces_uv"):
             assert np.array_equal(getattr(a, attr), getattr(b, attr))
     assert at.packing_efficiency(size, atlas.rects) == 1.0

@@ -497,13 +497,14 @@ def test_damaged_version_2_sidebands_read_or_fail_in_one_line(at, value, cut, ke
             assert check(sb, "f.mkv", CODECS) == sb
 
 
-def test_the_chart_image_is_the_chart_of_every_pixel():
-    """_chart_image, which the border checks look pixels up in (one _chart_of call a pixel took
+def test_the_chart_labels_are_the_chart_of_every_pixel():
+    """chart_labels, which the border checks look pixels up in (one _chart_of call a pixel took
     1.5 s to open a 41-chart file), gives _chart_of of every pixel, gutters -1."""
-    from geovideo_bridge.container.sideband import _chart_image, _chart_of
+    from geovideo_bridge.container.sideband import _chart_of
+    from geovideo_bridge.gim.gridmesh import chart_labels
 
     size = 33
     rects = np.array([[0, 0, 17], [0, 17, 9], [9, 17, 9], [17, 0, 9], [24, 24, 9]], dtype=np.int64)
     every = np.arange(size * size)
-    assert np.array_equal(_chart_image(size, rects), _chart_of(every, size, rects))
-    assert (_chart_image(size, rects) == -1).any()
+    assert np.array_equal(chart_labels(size, rects).ravel(), _chart_of(every, size, rects))
+    assert (chart_labels(size, rects) == -1).any()

@@ -40,6 +40,7 @@ from typing import Any, Callable, Collection
 import numpy as np
 
 from ..errors import GvbError
+from ..gim.gridmesh import chart_labels
 from .limits import Limits, current_limits, limits_in_effect  # noqa: F401 (limits_in_effect: read here by callers)
 
 FORMAT_NAME = "geovideo-bridge"
@@ -807,22 +808,13 @@ def _from_v1(obj: dict, ctx: _Context) -> Sideband:
     return dataclasses.replace(sb, version=1)
 
 
-def _chart_image(size: int, rects: np.ndarray) -> np.ndarray:
-    """(N * N,) int64 the chart (row of rects (K, 3)) of every flat pixel id, -1 for none: _chart_of
-    of every pixel (the last chart that holds it), made once for the sideband's many border lists
-    (pixel by pixel, _chart_of took 1.5 s for 41 charts' 4339 border pixels)."""
-    out = np.full((size, size), -1, dtype=np.int64)
-    for k, (r0, c0, s) in enumerate(rects.tolist()):
-        out[r0:r0 + s, c0:c0 + s] = k
-    return out.ravel()
-
-
 def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, seen: set, other: str,
                    parts: tuple[int, ...], chart_image: np.ndarray | None) -> None:
     """A list of distinct flat pixel ids on the borders of the charts of one part (rects (K, 3);
     parts: the part of each chart, empty: each chart its own; one chart: the image's border), none
     of them in ``seen`` (the pixels of the ``other`` lists before it; updated). chart_image: the
-    rects' _chart_image (None for one chart)."""
+    rects' gim.gridmesh.chart_labels, flattened (None for one chart): the chart of each pixel
+    (one _chart_of call a pixel took 1.5 s for 41 charts' 4339 border pixels)."""
     mine: set = set()
     home = None
     for i, p in enumerate(_list(v, name, min_len)):
@@ -859,7 +851,7 @@ def _relations(sb: Sideband) -> None:
         if not math.isfinite(hi[i] - lo[i]):
             raise _Bad(f"quantization box side {i} ({lo[i]} .. {hi[i]}) is too large for float64")
     size, rects = sb.image.size, chart_rects(sb)
-    charts = _chart_image(size, rects) if len(rects) > 1 else None
+    charts = chart_labels(size, rects).ravel() if len(rects) > 1 else None
     seen: set = set()
     for g, group in enumerate(sb.seams.groups):
         _border_pixels(group, f"seams.groups[{g}]", size, rects, 2, seen, "seam group", sb.chart_parts, charts)

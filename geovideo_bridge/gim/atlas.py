@@ -37,7 +37,7 @@ from ..chart.boundary import lay_out
 from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
                            default_lod_levels, pixel_scale, side_scale)
 from ..errors import GvbError
-from .gridmesh import GridMesh, grid_mesh_pixels
+from .gridmesh import chart_labels, to_image
 from .original import vertex_places
 from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .sampling import sampling_matrix
@@ -332,12 +332,6 @@ def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
-def chart_labels(size: int, rects: np.ndarray) -> np.ndarray:
-    """(N, N) int64 chart of every pixel, -1 for gutter pixels."""
-    out = np.full((size, size), -1, dtype=np.int64)
-    for k, (r, c, s) in enumerate(np.asarray(rects).reshape(-1, 3)):
-        out[r:r + s, c:c + s] = k
-    return out
 
 
 def chart_mask(size: int, rects: np.ndarray) -> np.ndarray:
@@ -356,10 +350,6 @@ def level_rects(rects: np.ndarray, level: int) -> np.ndarray:
     return np.stack([r[:, 0] >> level, r[:, 1] >> level, ((r[:, 2] - 1) >> level) + 1], axis=1)
 
 
-def to_image(local: np.ndarray, side: int, row: int, col: int, size: int) -> np.ndarray:
-    """Flat pixel ids of a side x side chart image placed at (row, col) -> flat ids in the N x N image."""
-    r, c = np.divmod(np.asarray(local, dtype=np.int64), side)
-    return (r + row) * size + c + col
 
 
 def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
@@ -428,51 +418,8 @@ def atlas_cut_nodes(atlas: Atlas) -> list[dict]:
     return sorted(nodes, key=lambda node: node["vertex"])
 
 
-def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step: int = 1) -> GridMesh:
-    """The grid mesh of every chart (gridmesh.grid_mesh on its rectangle, decimated by step, its seam
-    groups welded), vertex ids running on from chart to chart; gutter pixels are not meshed.
-
-    Works from the sideband alone: rects (K, 3) (row, col, side), groups as flat image pixel ids.
-    Texture coordinates are the pixels' (column, row) / (N - 1) in the whole image.
-    """
-    rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
-    labels = chart_labels(size, rects).ravel()
-    by_chart: list[list[list[int]]] = [[] for _ in rects]
-    across = []  # groups over several charts (the links of a split part): welded after meshing
-    for g in groups:
-        k = labels[np.asarray(g)]
-        if (k == k[0]).all():
-            by_chart[k[0]].append(g)
-            continue
-        across.append(g)
-        for c in np.unique(k):
-            mine = np.asarray(g)[k == c]
-            if len(mine) > 1:
-                by_chart[c].append(mine.tolist())
-    parts, n_vertices, n_uv = [], 0, 0
-    for (r0, c0, s), chart_groups in zip(rects.tolist(), by_chart):
-        local = [((np.asarray(g) // size - r0) * s + np.asarray(g) % size - c0).tolist() for g in chart_groups]
-        used, faces, uv_pixels, faces_uv = grid_mesh_pixels(s, local, step)
-        parts.append((to_image(used, s, r0, c0, size), faces + n_vertices, to_image(uv_pixels, s, r0, c0, size),
-                      faces_uv + n_uv))
-        n_vertices, n_uv = n_vertices + len(used), n_uv + len(uv_pixels)
-    vertex_pixels, faces, uv_pixels, faces_uv = (np.concatenate(x) for x in zip(*parts))
-    if across:
-        vertex_pixels, faces = weld_groups(vertex_pixels, faces, across, size)
-    r, c = np.divmod(uv_pixels, size)
-    return GridMesh(vertex_pixels=vertex_pixels, faces=faces, uv=np.stack([c, r], axis=1) / (size - 1),
-                    faces_uv=faces_uv)
 
 
-def weld_groups(vertex_pixels: np.ndarray, faces: np.ndarray, groups: list[list[int]], size: int
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Merge the vertices (M,) (their pixels) of a grid mesh whose pixels share a group; faces (F, 3)
-    renumbered. Returns (vertex_pixels (M',), faces)."""
-    rep = np.arange(size * size)
-    for g in groups:
-        rep[np.asarray(g)] = min(g)
-    merged, index = np.unique(rep[vertex_pixels], return_inverse=True)
-    return merged, index.ravel()[faces]
 
 
 def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:

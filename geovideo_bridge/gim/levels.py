@@ -13,7 +13,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .gridmesh import grid_mesh
+from .gridmesh import atlas_grid_mesh, grid_mesh
 
 
 def level_size(size: int, level: int) -> int:
@@ -87,8 +87,6 @@ def level_cost(size: int, seam_groups, level: int, rects: np.ndarray | None = No
     coder decodes every pixel before the level's are taken, so a level costs at most that). seam_groups: the sideband's (flat pixel ids); rects: (K, 3) its charts (row, col,
     side), None for one chart filling the image.
     """
-    from .atlas import atlas_grid_mesh  # imports the chart stage, which unpack does not need
-
     mesh = (grid_mesh(size, seam_groups, step=1 << level) if rects is None
             else atlas_grid_mesh(size, rects, seam_groups, step=1 << level))
     n = level_size(size, level)

@@ -17,7 +17,7 @@ from ..container.track import GvbFile, check_track, open_gvb
 from ..container.video import VideoTrack
 from ..errors import GvbError
 from ..ffmpeg import Y4M_FRAME
-from ..gim.gridmesh import GridMesh, grid_mesh
+from ..gim.gridmesh import GridMesh, atlas_grid_mesh, grid_mesh
 from ..gim.levels import decimate, level_groups, level_groups_in, level_pixels, level_size, max_level
 from ..gim.lookup import sample_vertices
 from ..gim.quantize import dequantize
@@ -56,8 +56,6 @@ def file_grid_mesh(sideband: Sideband, level: int = 0) -> GridMesh:
     step = 1 << level
     if sideband.atlas is None:
         return grid_mesh(sideband.image.size, sideband.seams.groups, step)
-    from ..gim.atlas import atlas_grid_mesh  # the chart stage: only for files with several charts
-
     return atlas_grid_mesh(sideband.image.size, sideband.atlas.rects, sideband.seams.groups, step)
 
 
