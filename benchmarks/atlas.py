@@ -21,7 +21,7 @@ from common import SHARED, animations, closed_parts_watertight
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import atlas_grid_mesh
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, packing_efficiency
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox
 from geovideo_bridge.gim.seams import seam_closer
 from geovideo_bridge.repair import prepare
@@ -97,7 +97,7 @@ def main() -> int:
             versus = "n/a"
         sides = atlas.rects[:, 2]
         print(f"{name:<18}{size:>5}{parts.count:>6}{int(parts.closed.sum()):>7}{atlas.levels:>3}"
-              f"{f'{sides.min()}-{sides.max()}':>9}{100 * at.packing_efficiency(size, atlas.rects):>7.1f}"
+              f"{f'{sides.min()}-{sides.max()}':>9}{100 * packing_efficiency(size, atlas.rects):>7.1f}"
               f"{versus:>11}{build:>8.1f}{psnr.min():>9.1f}{psnr.mean():>8.1f}  "
               f"{'yes' if closed_parts_watertight(atlas, parts.closed) else 'NO'}", flush=True)
     return 0

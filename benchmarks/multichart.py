@@ -27,7 +27,7 @@ from common import SHARED, animations, closed_parts_watertight
 
 from geovideo_bridge.compare.measure import eval_frames, frame_errors
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import atlas_grid_mesh
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, packing_efficiency
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox
 from geovideo_bridge.gim.seams import seam_closer
 from geovideo_bridge.repair import choose_size, prepare
@@ -89,7 +89,7 @@ def main() -> int:
             else:
                 psnr = lossless_psnr(atlas, a, frames)
             before = atlas, psnr
-            rows.append((len(atlas.charts), 100 * at.packing_efficiency(size, atlas.rects), seconds, psnr.min(),
+            rows.append((len(atlas.charts), 100 * packing_efficiency(size, atlas.rects), seconds, psnr.min(),
                          psnr.mean(), "yes" if closed_parts_watertight(atlas, parts.closed) else "NO"))
         (c0, e0, s0, w0, m0, ok0), (c1, e1, s1, w1, m1, ok1) = rows
         print(f"{name:<20}{prep.n_welded:>9}{size:>5}{parts.count:>6}{f'{c0}->{c1}':>9} {f'{e0:.0f}->{e1:.0f}':>10}"

@@ -12,7 +12,7 @@ from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, p
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, grid_mesh
+from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, grid_mesh, packing_efficiency
 from geovideo_bridge.gim.original import sample, vertex_places
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import cut_nodes, seam_groups
@@ -73,7 +73,7 @@ def test_charts_are_aligned_and_never_overlap(built, name):
         assert gap >= at.MIN_GUTTER, "two charts closer than the gutter"
     for c in atlas.charts:
         assert (c.side - 1) // c.chart.grid == unit
-    assert 0.3 < at.packing_efficiency(SIZE, rects) <= 1
+    assert 0.3 < packing_efficiency(SIZE, rects) <= 1
 
 
 @pytest.mark.parametrize("name", CASES)
@@ -176,7 +176,7 @@ def test_single_part_gives_todays_result_bit_for_bit(source, request):
         a, b = atlas_grid_mesh(size, atlas.rects, groups, 1 << level), grid_mesh(size, groups, 1 << level)
         for attr in ("vertex_pixels", "faces", "uv", "faces_uv"):
             assert np.array_equal(getattr(a, attr), getattr(b, attr))
-    assert at.packing_efficiency(size, atlas.rects) == 1.0
+    assert packing_efficiency(size, atlas.rects) == 1.0
 
 
 def test_pack_squares():

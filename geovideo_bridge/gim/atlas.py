@@ -37,7 +37,7 @@ from ..chart.boundary import lay_out
 from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
                            default_lod_levels, pixel_scale, side_scale)
 from ..errors import GvbError
-from .gridmesh import chart_labels, to_image
+from .gridmesh import chart_labels, chart_mask, to_image
 from .original import vertex_places
 from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .sampling import sampling_matrix
@@ -332,24 +332,10 @@ def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
 
 
-
-
-def chart_mask(size: int, rects: np.ndarray) -> np.ndarray:
-    """(N, N) bool, True on chart pixels."""
-    return chart_labels(size, rects) >= 0
-
-
-def packing_efficiency(size: int, rects: np.ndarray) -> float:
-    """Chart pixels / N^2."""
-    return float(chart_mask(size, rects).sum()) / (size * size)
-
-
 def level_rects(rects: np.ndarray, level: int) -> np.ndarray:
     """(K, 3) (row, col, side) of every chart in the image decimated by 2^level."""
     r = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
     return np.stack([r[:, 0] >> level, r[:, 1] >> level, ((r[:, 2] - 1) >> level) + 1], axis=1)
-
-
 
 
 def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
@@ -416,10 +402,6 @@ def atlas_cut_nodes(atlas: Atlas) -> list[dict]:
                    "pixels": sorted(to_image(node["pixels"], c.side, c.row, c.col, atlas.size).tolist())}
                   for node in cut_nodes(c.chart, c.side)]
     return sorted(nodes, key=lambda node: node["vertex"])
-
-
-
-
 
 
 def atlas_vertex_places(atlas: Atlas, n_vertices: int) -> np.ndarray:

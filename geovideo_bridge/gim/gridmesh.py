@@ -104,6 +104,7 @@ def _compact(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     rank -= 1
     return np.flatnonzero(used), rank.astype(np.int64, copy=False)[ids]
 
+
 def chart_labels(size: int, rects: np.ndarray) -> np.ndarray:
     """(N, N) int64 chart of every pixel, -1 for gutter pixels."""
     out = np.full((size, size), -1, dtype=np.int64)
@@ -111,10 +112,22 @@ def chart_labels(size: int, rects: np.ndarray) -> np.ndarray:
         out[r:r + s, c:c + s] = k
     return out
 
+
+def chart_mask(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N, N) bool, True on chart pixels."""
+    return chart_labels(size, rects) >= 0
+
+
+def packing_efficiency(size: int, rects: np.ndarray) -> float:
+    """Chart pixels / N^2."""
+    return float(chart_mask(size, rects).sum()) / (size * size)
+
+
 def to_image(local: np.ndarray, side: int, row: int, col: int, size: int) -> np.ndarray:
     """Flat pixel ids of a side x side chart image placed at (row, col) -> flat ids in the N x N image."""
     r, c = np.divmod(np.asarray(local, dtype=np.int64), side)
     return (r + row) * size + c + col
+
 
 def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step: int = 1) -> GridMesh:
     """The grid mesh of every chart (gridmesh.grid_mesh on its rectangle, decimated by step, its seam
@@ -150,6 +163,7 @@ def atlas_grid_mesh(size: int, rects: np.ndarray, groups: list[list[int]], step:
     r, c = np.divmod(uv_pixels, size)
     return GridMesh(vertex_pixels=vertex_pixels, faces=faces, uv=np.stack([c, r], axis=1) / (size - 1),
                     faces_uv=faces_uv)
+
 
 def weld_groups(vertex_pixels: np.ndarray, faces: np.ndarray, groups: list[list[int]], size: int
                 ) -> tuple[np.ndarray, np.ndarray]:

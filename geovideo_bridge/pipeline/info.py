@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from ..container.sideband import Sideband, chart_rects, to_json
-from ..gim.atlas import packing_efficiency
+from ..gim.gridmesh import packing_efficiency
 from ..gim.levels import level_cost
 from .frames import non_b_frames
 from .unpack import levels_of, open_packed
