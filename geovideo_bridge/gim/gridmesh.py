@@ -1,4 +1,6 @@
-"""The mesh of a geometry image: grid triangulated along one fixed diagonal, seam mates welded."""
+"""The mesh of a geometry image: grid triangulated along one fixed diagonal, seam mates welded;
+for an atlas (gim/atlas.py) every chart's on its rectangle, from the sideband's layout alone
+(chart_labels and the rest here need numpy only: unpack and gvb info never import the chart stage)."""
 
 from __future__ import annotations
 
