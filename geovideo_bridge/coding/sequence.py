@@ -239,20 +239,22 @@ def _gathered(runs: list[list[FrameSpec]], outs: list[list]) -> Coded:
                  track=[block for _, _, block in results], runs={run[0].index: out for run, out in zip(runs, outs)})
 
 
-def encode_sequences(jobs: list[tuple[Callable[[int], np.ndarray], int, int, Collection[int] | None]],
+def encode_sequences(jobs: list[tuple[Callable[[int], np.ndarray], int, int, Collection[int] | None, Regions | None]],
                      codec: FrameCodec, plan: Plan, pool: Pool | None = None) -> list[Coded]:
     """Several sequences of a frame codec coded at once (the rate sample and its proxy): what
-    encode_sequence(codes_of, n_frames, size, ..., frames=frames, pool=pool) gives for each job
-    (codes_of, n_frames, size, frames), one frame per affine map (plan.affine "frame"), without
-    a temporal transform. Their GOPs go into one map (on the pool, or on a child forked now), the
-    longest first (frames times pixels), so that neither process waits for the other at the end
-    of one sequence or of all."""
-    if plan.temporal is not None or plan.affine != "frame":
-        raise ValueError("encode_sequences codes closed GOPs with one affine map per frame")
-    runs = [coded_runs_of(n, codec, plan, frames) for _, n, _, frames in jobs]
+    encode_sequence(codes_of, n_frames, size, ..., regions=regions, frames=frames, pool=pool) gives
+    for each job (codes_of, n_frames, size, frames, regions), without a temporal transform. Their
+    GOPs go into one map (on the pool, or on a child forked now), the longest first (frames times
+    pixels), so that neither process waits for the other at the end of one sequence or of all."""
+    if plan.temporal is not None:
+        raise ValueError("encode_sequences codes closed GOPs, not a temporal transform")
+    if plan.affine == "chart" and any(job[4] is None for job in jobs):
+        raise ValueError("one affine map per chart needs the charts (regions)")
+    runs = [coded_runs_of(n, codec, plan, frames) for _, n, _, frames, _ in jobs]
     items = sorted(((j, run) for j, job_runs in enumerate(runs) for run in job_runs),
                    key=lambda item: -len(item[1]) * jobs[item[0]][2] ** 2)
-    context = ([codes_of for codes_of, _, _, _ in jobs], codec, plan)
+    chart = plan.affine == "chart"
+    context = ([(codes_of, regions if chart else None) for codes_of, _, _, _, regions in jobs], codec, plan)
     mapped = pool.map(_coded_job_run, context, items) if pool is not None else \
         fork_map(lambda item: _coded_job_run(context, item), items)
     done = {(j, run[0].index): out for (j, run), out in zip(items, mapped)}
@@ -304,10 +306,11 @@ def _coded_run(context: tuple, run: list[FrameSpec], recon_out: dict | None = No
 
 
 def _coded_job_run(context: tuple, item: tuple[int, list[FrameSpec]]) -> list:
-    """encode_sequences' item (job, run) coded (context: each job's codes_of, the codec, the plan)."""
+    """encode_sequences' item (job, run) coded (context: each job's (codes_of, regions), the codec, the plan)."""
     sources, codec, plan = context
     j, run = item
-    return _coded_run((sources[j], codec, plan, None), run)
+    codes_of, regions = sources[j]
+    return _coded_run((codes_of, codec, plan, regions), run)
 
 
 def frames_needed(sideband, wanted: Iterable[int]) -> set[int]:

@@ -8,7 +8,7 @@ import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -32,7 +32,7 @@ from ..errors import GvbError
 from ..forked import Pool, fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
-                         atlas_triangles, atlas_vertex_places, build_atlas, chart_mask,
+                         atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, level_rects,
                          single_atlas, surface_area)
 from ..gim.gridmesh import packing_efficiency
 from ..gim.quantize import quantize_channel, sequence_bbox
@@ -208,18 +208,23 @@ def coding_plan(settings: dict, overrides: dict) -> Plan:
                 temporal=temporal_plan(transform), mix=mix_plan(settings.get("mix")))
 
 
-def coding_error(codes_of: Callable[[int], np.ndarray], mask: np.ndarray) -> Callable[[dict], float]:
+def coding_error(codes_of: Callable[[int], np.ndarray], mask: np.ndarray
+                 ) -> Callable[[Iterable[tuple[int, np.ndarray]]], float]:
     """The error of a coding pass: RMS difference in code units, over the chart pixels mask (N, N),
-    between the encoder's reconstruction of every frame {t: (N, N, 3)} and the codes it coded."""
-    def error(recon: dict[int, np.ndarray]) -> float:
-        sq = sum(float(((recon[t] - codes_of(t))[mask] ** 2).sum()) for t in recon)
-        return float(np.sqrt(sq / (3 * mask.sum() * max(len(recon), 1))))
+    between the reconstruction of every frame ((t, (N, N, 3)) pairs, one at a time: its file
+    decoded) and the codes it coded."""
+    def error(frames: Iterable[tuple[int, np.ndarray]]) -> float:
+        sq, count = 0.0, 0
+        for t, recon in frames:
+            sq += float(((recon - codes_of(t))[mask] ** 2).sum())
+            count += 1
+        return float(np.sqrt(sq / (3 * mask.sum() * max(count, 1))))
     return error
 
 
-def choose_affine(write, plan: Plan, searched: Callable[[Plan, float | None], Plan],
-                  error: Callable[[dict], float], lossless: bool, target: float | None, regions: Regions,
-                  say: Callable[[str], None]) -> Plan:
+def choose_affine(measured: Callable[[Plan], tuple[int, float]], plan: Plan,
+                  searched: Callable[[Plan, float | None], Plan], lossless: bool, target: float | None,
+                  regions: Regions, say: Callable[[str], None]) -> Plan:
     """One affine map per frame (plan, already rate-searched to target when there is one) or one
     per chart of regions: both coded, the one that codes better kept, and said with the figures.
 
@@ -227,12 +232,9 @@ def choose_affine(write, plan: Plan, searched: Callable[[Plan, float | None], Pl
     bytes than the target, or than per frame's file without one: the rate search's tolerance): with
     a target both are searched to it; without one, per
     chart is searched to the bytes per frame gives at the plan's quality setting and, when it wins
-    there, kept at that setting (its curve is the lower one). write(plan, recon=...) -> (bytes, ...); searched(plan, target bytes or None) -> plan.
+    there, kept at that setting (its curve is the lower one). measured(plan) -> (bytes, error) of its
+    pass; searched(plan, target bytes or None) -> plan.
     """
-    def measured(p: Plan) -> tuple[int, float]:
-        recon: dict[int, np.ndarray] = {}
-        return write(p, recon=recon)[0], error(recon)
-
     frame, chart = replace(plan, affine="frame"), replace(plan, affine="chart")
     b_f, e_f = measured(frame)
     if lossless:
@@ -441,15 +443,14 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
 
         sampled: dict[str, dict] = {}  # options -> the GOPs a rate sample coded with them
 
-        def write(p: Plan, bar: Progress | None = None,
-                  recon: dict[int, np.ndarray] | None = None) -> tuple[int, Sideband, Coded]:
+        def write(p: Plan, bar: Progress | None = None) -> tuple[int, Sideband, Coded]:
             """Code the sequence with p (once per plan: a pass is kept and its file put back when asked
-            again), or, with recon, code it again to receive the encoder's reconstruction."""
+            again)."""
             key = plan_key(p)
-            if key not in passes or recon is not None:
+            if key not in passes:
                 t = time.perf_counter()
                 coded = encode_sequence(codes_of, anim.n_frames, size, anim.fps, codec, p, track, progress=bar,
-                                        recon_out=recon, regions=regions, reuse=sampled.get(key), pool=pool)
+                                        regions=regions, reuse=sampled.get(key), pool=pool)
                 sideband = check(coded_sideband(base(), coded, p), out_path, CODECS)
                 write_gvb(atomic.tmp, coded.track, encode_sideband(sideband, out_path), attachments,
                           codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
@@ -463,10 +464,9 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
 
         t_setup = time.perf_counter() - t1  # sampling matrix, seams, codes (the stretch on a forked child meanwhile)
         target = None if overrides.get("bpv") is None else overrides["bpv"] * prep.n_welded * anim.n_frames / 8
+        estimate = None  # the rate sample's (with a target, where rate_sample gives one)
         if target is not None:
-            # the sample codes without the charts' own maps: one map per chart searches on whole passes
-            frames = rate_sample(anim.n_frames, codec, plan) if plan.affine == "frame" else None
-            estimate = None
+            frames = rate_sample(anim.n_frames, codec, plan)
             if frames is not None:
                 def overhead(coded: Coded | None, p: Plan) -> int:
                     """The bytes of the file besides a whole coded track (or without one: the sideband
@@ -478,7 +478,8 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                               attachments, codec_id=codec.codec_id, size=size, fps=anim.fps, keyframes=coded.keyframes)
                     return os.path.getsize(proxy) - coded_bytes(coded)
 
-                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled, pool)
+                estimate = sample_estimate(codes, frames, anim.fps, codec, track, overhead, clock, sampled, pool,
+                                           regions)
                 side = (size - 1) // proxy_step(size) + 1
                 scaled = f"a {side}x{side} proxy of the sequence" if proxy_scales(codec) and side < size else "frames"
                 say(f"rate search: probes on a sample of {len(frames)} of {anim.n_frames} frames, scaled by "
@@ -487,12 +488,20 @@ def pack(anim: Animation, out_path, preset: str = "ffv1-lossless", size: int | N
                                say, estimate=estimate)
 
         def searched(p: Plan, to: float | None) -> Plan:
+            """p searched to the bytes to (on the rate sample when there is one and to is the target)."""
             return p if to is None else search_rate(lambda q: write(q, progress), p, quality_knob(settings["codec"]),
-                                                    to, settings, say)
+                                                    to, settings, say, estimate=estimate if to == target else None)
 
         if regions is not None and overrides.get("affine") is None:
-            plan = choose_affine(write, plan, searched, coding_error(codes_of, chart_mask(size, atlas.rects)),
-                                 plan.lossless, target, regions, say)
+            error = coding_error(codes_of, chart_mask(size, atlas.rects))
+
+            def measured(p: Plan) -> tuple[int, float]:
+                """(bytes, coding error) of p's pass, the error from its file decoded (the encoder's
+                reconstruction bit for bit, at a fraction of the cost of coding it again to keep it)."""
+                nbytes, sideband, _ = write(p, progress)
+                return nbytes, error(decode_codes(atomic.tmp, sideband))
+
+            plan = choose_affine(measured, plan, searched, plan.lossless, target, regions, say)
         nbytes, sideband, coded = write(plan, progress)
         t_final = clock["pass"]
         t_search = time.perf_counter() - t1 - t_setup - t_final
@@ -528,7 +537,8 @@ def coded_bytes(coded: Coded) -> int:
 
 def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Codec, track: Path,
                     overhead: Callable[[Coded | None, Plan], int], clock: dict,
-                    runs: dict[str, dict], pool: Pool | None = None) -> Callable[[Plan], float]:
+                    runs: dict[str, dict], pool: Pool | None = None, regions: Regions | None = None
+                    ) -> Callable[[Plan], float]:
     """The rate search's estimate of a whole file's bytes: the bytes of the sample frames
     (coding/sequence.rate_sample) coded at full size, times the ratio of the whole sequence's bytes
     to the sample's in a proxy, plus what the file holds besides its track. The proxy is every
@@ -538,22 +548,39 @@ def sample_estimate(codes: np.ndarray, frames: list[int], fps: float, codec: Cod
     gives the rest too (sideband with the affine maps, container, attachments: overhead(proxy, plan)). Where coding/sequence.proxy_scales says no, the ratio is
     that of the frame counts and the rest overhead(None, plan). codes: uint16 (T, N, N, 3);
     clock["sample"] adds up the seconds; runs[plan_key(plan)] receives the sample's coded GOPs
-    (Coded.runs), for the final pass to take; pool: the forked.Pool that codes the GOPs (or None)."""
+    (Coded.runs), for the final pass to take; pool: the forked.Pool that codes the GOPs (or None);
+    regions: the charts' (predict.Regions), for plans with one affine map per chart (the proxy's
+    made from them at its level of detail: every proxy_step-th pixel keeps the charts' corners). The
+    model (the ratio and the rest) comes from the first plan estimated of each affine kind (one map a
+    chart puts more maps in the sideband) and serves the later ones."""
     n_frames, size = codes.shape[:2]
     k = proxy_step(size) if proxy_scales(codec) else 1
-    model: list[float] = []  # [ratio, bytes besides the track]
+    side = (size - 1) // k + 1
+    models: dict[str, list[float]] = {}  # affine kind -> [ratio, bytes besides the track]
+    charts = {} if regions is None else {size: regions}
+
+    def regions_at(n: int, p: Plan) -> Regions | None:
+        """The charts' regions in an n x n image (the full size's, or the proxy's), for p."""
+        if p.affine != "chart":
+            return None
+        if n not in charts:
+            charts[n] = chart_regions(n, level_rects(regions.rects, (k - 1).bit_length()))
+        return charts[n]
 
     def estimate(p: Plan) -> float:
         t = time.perf_counter()
+        model = models.setdefault(p.affine, [])
         if not model and k > 1:  # a frame codec: the sample's share from the proxy's GOPs, coded with the sample
-            proxy, coded = encode_sequences([(Frames(codes, k), n_frames, (size - 1) // k + 1, None),
-                                             (Frames(codes), n_frames, size, frames)], codec, p, pool)
+            proxy, coded = encode_sequences([(Frames(codes, k), n_frames, side, None, regions_at(side, p)),
+                                             (Frames(codes), n_frames, size, frames, regions_at(size, p))], codec, p,
+                                            pool)
             share = sum(len(block) for start, run in proxy.runs.items() if start in frames for _, _, block in run)
             model[:] = [coded_bytes(proxy) / max(share, 1), overhead(proxy, p)]
         else:
             if not model:
                 model[:] = [n_frames / len(frames), overhead(None, p)]
-            coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, frames=frames, pool=pool)
+            coded = encode_sequence(Frames(codes), n_frames, size, fps, codec, p, track, regions=regions_at(size, p),
+                                    frames=frames, pool=pool)
         runs[plan_key(p)] = coded.runs
         clock["sample"] += time.perf_counter() - t
         return model[1] + coded_bytes(coded) * model[0]
