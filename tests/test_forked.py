@@ -350,10 +350,14 @@ def test_pooled_gops_code_the_same_blocks(needs_fork):
             assert (pooled.track, pooled.specs, pooled.maps) == (want.track, want.specs, want.maps)
 
 
-@pytest.mark.parametrize("pooled", [False, True])
-def test_sequences_coded_in_one_map_give_each_its_own_blocks(pooled):
+@pytest.mark.parametrize("pooled, affine", [(False, "frame"), (True, "frame"), (True, "chart")])
+def test_sequences_coded_in_one_map_give_each_its_own_blocks(pooled, affine):
+    """encode_sequences (the rate sample and its proxy in one map) gives each job encode_sequence's
+    blocks, with one affine map a frame or a chart (each job its own charts' regions)."""
     from geovideo_bridge.coding import get_codec
+    from geovideo_bridge.coding.predict import chart_regions
     from geovideo_bridge.coding.sequence import Plan, encode_sequence, encode_sequences
+    from geovideo_bridge.gim.atlas import level_rects
     from geovideo_bridge.pipeline.pack import Frames
 
     n, size = 12, 33
@@ -361,11 +365,13 @@ def test_sequences_coded_in_one_map_give_each_its_own_blocks(pooled):
     codes = forked.shared_zeros((n, size, size, 3), np.uint16)
     for t in range(n):
         codes[t] = np.stack([x, y + 0.04 * np.cos(t / 2), 0.3 * np.sin(3 * x - t / 4) + x * y], axis=-1) * 40000 + 9000
-    plan, codec = Plan(gop=4, options={"step": 30.0}), get_codec("wavelet")
-    jobs = [(Frames(codes, 2), n, 17, None), (Frames(codes), n, size, [0, 8])]  # a proxy and a sample
+    plan, codec = Plan(gop=4, options={"step": 30.0}, affine=affine), get_codec("wavelet")
+    rects = np.array([[0, 0, 17], [16, 16, 17]])  # two charts (and gutters)
+    regions = [chart_regions(17, level_rects(rects, 1)), chart_regions(size, rects)] if affine == "chart" else [None] * 2
+    jobs = [(Frames(codes, 2), n, 17, None, regions[0]), (Frames(codes), n, size, [0, 8], regions[1])]  # proxy, sample
     with forked.Pool(codes=codes) if pooled else contextlib.nullcontext() as pool:
         together = encode_sequences(jobs, codec, plan, pool)
-    for (codes_of, frames, side, sample), coded in zip(jobs, together):
-        alone = encode_sequence(codes_of, frames, side, 30.0, codec, plan, frames=sample)
+    for (codes_of, frames, side, sample, charts), coded in zip(jobs, together):
+        alone = encode_sequence(codes_of, frames, side, 30.0, codec, plan, regions=charts, frames=sample)
         assert (coded.track, coded.specs, coded.maps, coded.runs) == (alone.track, alone.specs, alone.maps, alone.runs)
     assert sorted(together[1].runs) == [0, 8]
