@@ -51,12 +51,12 @@ def main() -> int:
             files = [f"{tmp}/{name}-{k}.mkv" for k in range(len(trees))]
             jobs = [("pack wavelet --bpv 4", f"gvb pack {path} {size} -p wavelet --bpv 4 -o {{out}} --force", True)]
             jobs += [(label, cmd, False) for label, cmd in UNPACKS]
-            for label, cmd, packs in jobs:
+            for j, (label, cmd, packs) in enumerate(jobs):
                 times: list[list[float]] = [[] for _ in trees]
                 cpus: list[list[float]] = [[] for _ in trees]
                 for r in range(args.repeat):
                     for k, tree in enumerate(trees):
-                        out = files[k] if packs else f"{tmp}/{name}-{k}-{r}"
+                        out = files[k] if packs else f"{tmp}/{name}-{k}-{j}-{r}"
                         times[k].append(run(tree, cmd.format(out=out, file=files[k]).replace("  ", " "), cpus[k]))
                 medians = [statistics.median(t) for t in times]
                 cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s cpu {statistics.median(cpus[k]):5.2f} s"
