@@ -1093,14 +1093,19 @@ def _plain(v):
     return [_plain(x) for x in v] if isinstance(v, (tuple, list)) else v
 
 
-def to_json(sb: Sideband) -> dict:
+def to_json(sb: Sideband, only: tuple[str, ...] | None = None) -> dict:
     """The whole sideband as one plain JSON object, the arrays as lists (OUT.gvb.json, gvb info
     --json): "format", "version" (the one it was read from) and every field of the dataclasses by
     name, e.g. {"frame_types": "IPPB...", "seams": {"groups": [[...], ...]}, "cut_nodes":
     [{"pixels": [...]}, ...], "coding": {"order": [...], ...}, ...}. `gvb mux` reads it back
-    (container/sideband_json.py from_json)."""
-    out = _plain(dataclasses.asdict(sb))
-    if sb.temporal is not None and not sb.temporal.modes:
+    (container/sideband_json.py from_json). only: just these top-level fields, the same values (gvb
+    info's few: not every frame's maps, 1.2 s of copying for 41 charts over 400 frames)."""
+    if only is None:
+        out = _plain(dataclasses.asdict(sb))
+    else:
+        out = {name: _plain(dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v)
+               for name in only for v in (getattr(sb, name),)}
+    if sb.temporal is not None and not sb.temporal.modes and "temporal" in out:
         del out["temporal"]["modes"]  # a file that is not mixed: its JSON as before version 4
     return {"format": FORMAT_NAME, **out}
 

@@ -18,7 +18,7 @@ def file_info(path) -> dict:
     file, sideband = open_packed(path)
     nbytes = os.path.getsize(path)
     header, arrays = file.sideband_parts()
-    plain = to_json(sideband)
+    plain = to_json(sideband, only=("codec", "mesh", "quantization", "temporal"))
     return {
         "file": str(path),
         "bytes": nbytes,
