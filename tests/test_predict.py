@@ -97,3 +97,22 @@ def test_maps_come_from_the_reconstruction():
     m_good = choose_maps(FrameSpec(1, "P", (0,)), {0: good}, cur, 11)
     m_off = choose_maps(FrameSpec(1, "P", (0,)), {0: off}, cur, 11)
     assert m_good != m_off
+
+
+def test_maps_per_chart_predict_every_pixel_as_chart_by_chart():
+    """apply_maps with one map per chart (every pixel at once, its chart's coefficients gathered)
+    gives bit for bit what apply_affine gives on each chart's rectangle, gutters taking their
+    source pixel's prediction: files coded before decode to the same bits."""
+    from geovideo_bridge.coding.predict import apply_affine, apply_maps, chart_regions
+
+    rng = np.random.default_rng(3)
+    size = 33
+    regions = chart_regions(size, np.array([[0, 0, 17], [16, 16, 17], [0, 20, 9]]))
+    ref = rng.uniform(0, 65535, (size, size, 3)).round()
+    maps = [np.eye(3, 4) + rng.normal(0, 0.02, (3, 4)) for _ in regions.rects]
+    by_chart = np.empty_like(ref)
+    for m, (r, c, s) in zip(maps, regions.rects.tolist()):
+        by_chart[r:r + s, c:c + s] = apply_affine(m, ref[r:r + s, c:c + s])
+    expected = by_chart.reshape(-1, 3)[regions.source].reshape(ref.shape)
+    assert np.array_equal(apply_maps(maps, ref, regions), expected)
+    assert not np.array_equal(apply_maps(maps[::-1], ref, regions), expected)  # the maps go to their charts

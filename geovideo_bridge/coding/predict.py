@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -145,6 +146,15 @@ class Regions:
     def count(self) -> int:
         return len(self.rects)
 
+    @cached_property
+    def source_chart(self) -> np.ndarray:
+        """(N*N,) intp the chart whose map predicts each pixel: that of its source pixel."""
+        labels = np.full(len(self.source), -1, dtype=np.intp)
+        size = int(round(len(self.source) ** 0.5))
+        for k, (r, c, s) in enumerate(self.rects.tolist()):
+            labels.reshape(size, size)[r:r + s, c:c + s] = k
+        return labels[self.source]
+
 
 def chart_regions(size: int, rects: np.ndarray) -> Regions:
     """The regions of one map per chart of an atlas of rects (K, 3) in an N x N image."""
@@ -159,10 +169,23 @@ def apply_maps(maps: list[np.ndarray], ref_codes: np.ndarray, regions: Regions |
     map (regions None) or one per chart of regions."""
     if regions is None:
         return apply_affine(maps[0], ref_codes)
-    out = np.empty_like(ref_codes)
-    for m, (r, c, s) in zip(maps, regions.rects.tolist()):
-        out[r:r + s, c:c + s] = apply_affine(m, ref_codes[r:r + s, c:c + s])
-    return out.reshape(-1, 3)[regions.source].reshape(out.shape)
+    # every pixel at once, with the coefficients of its chart's map gathered per pixel: apply_affine's
+    # operations in its order on the same numbers (the same bits as chart by chart, at a third of
+    # the time for 41 charts: a few numpy calls a frame instead of seven a chart)
+    d = np.subtract(ref_codes.reshape(-1, 3)[regions.source], CENTRE)
+    coef = np.asarray(maps, dtype=np.float64)       # (K, 3, 4)
+    chart = regions.source_chart
+    out = np.empty_like(d)
+    term = np.empty(len(d))
+    for i in range(3):
+        o = out[:, i]
+        np.multiply(d[:, 0], coef[chart, i, 0], out=o)
+        for j in (1, 2):
+            np.multiply(d[:, j], coef[chart, i, j], out=term)
+            o += term
+        o += (coef[:, i, 3] * CENTRE)[chart]
+        o += CENTRE
+    return out.reshape(ref_codes.shape)
 
 
 def predict(spec: FrameSpec, recon: dict[int, np.ndarray], coefficients: list[list[int]], bits: int,
