@@ -204,3 +204,34 @@ def test_residual_frames_of_a_per_chart_file_mux_back_to_the_same_meshes(tmp_pat
     assert main(["mux", str(tmp_path / "fr"), "--sideband", str(tmp_path / "fr" / "sideband.json"), "-o", str(out)]) == 0
     assert read_header(out).coding.affine == "chart"
     assert np.array_equal(unpack(out).positions, unpack(path).positions)
+
+
+def test_both_kinds_search_the_rate_on_the_sample_and_the_errors_are_the_decoded_files(tmp_path):
+    """Lossy with --bpv and a sequence long enough for a rate sample: one map per frame and one per
+    chart are each searched on the sample (no probe is a whole pass; each kind a final pass and at
+    most one correction), the file lands within 5 %, and the error the log gives for the kind kept
+    is that of the file itself, decoded."""
+    from geovideo_bridge.pipeline.unpack import decode_codes, open_packed
+
+    anim = two_parts(64)
+    said: list[str] = []
+    r = pack(anim, tmp_path / "s.mkv", preset="wavelet-pb", size=65, overrides={"bpv": 6.0}, say=said.append)
+    assert abs(r.bpv / 6.0 - 1) <= 0.05
+    assert not any(" gives " in m for m in said)  # whole-pass probes say "gives"
+    assert sum(m.startswith("rate search: final pass at") for m in said) == 2
+    assert sum(m.startswith("rate search: corrected to") for m in said) <= 2
+    line = next(m for m in said if m.startswith("affine:"))
+    kind = r.sideband.coding.affine
+    shown = float(line.split(f"per {kind}")[-1].split("bytes, ")[1].split(" codes")[0].split("RMS error ")[-1])
+    # the codes the file coded: pack's own (its sampling matrix and box), its error over the chart pixels
+    from geovideo_bridge.gim.gridmesh import chart_mask
+    from geovideo_bridge.gim.quantize import quantize
+    sb = open_packed(r.path)[1]
+    q = sb.quantization
+    mask = chart_mask(sb.image.size, r.atlas.rects)
+    sq = 0.0
+    for t, recon in decode_codes(r.path, sb):
+        codes = quantize((r.sampling @ r.prepared.anim.positions[t]).reshape(sb.image.size, sb.image.size, 3),
+                         q.bbox_min, q.bbox_max, q.bits)
+        sq += float(((recon - codes)[mask] ** 2).sum())
+    assert abs(np.sqrt(sq / (3 * mask.sum() * anim.n_frames)) - shown) <= 0.005 * shown + 1e-3
