@@ -40,7 +40,8 @@ from geovideo_bridge.coding import get_codec
 from geovideo_bridge.coding.predict import apply_affine, dequantize_affine, fit_affine
 from geovideo_bridge.coding.temporal import MAP_BITS, TemporalPlan, aligned_frames, alignment_maps, encode_segment
 from geovideo_bridge.coding.temporal import principal_components
-from geovideo_bridge.gim.atlas import atlas_sampling_matrix, build_atlas, chart_mask
+from geovideo_bridge.gim.atlas import atlas_sampling_matrix, build_atlas
+from geovideo_bridge.gim.gridmesh import chart_mask
 from geovideo_bridge.gim.quantize import sequence_bbox
 from geovideo_bridge.pipeline.pack import prepare_input, sequence_codes
 from geovideo_bridge.repair import DEFAULT_TOLERANCE

@@ -12,7 +12,8 @@ from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, p
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, grid_mesh, packing_efficiency
+from geovideo_bridge.gim.gridmesh import (atlas_grid_mesh, chart_mask, grid_mesh, level_rects, nearest_chart_pixel,
+                                           packing_efficiency)
 from geovideo_bridge.gim.original import sample, vertex_places
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import cut_nodes, seam_groups
@@ -80,9 +81,9 @@ def test_charts_are_aligned_and_never_overlap(built, name):
 def test_gutter_pixels_copy_a_chart_pixel(built, name):
     anim, _, atlas = built[name]
     s = at.atlas_sampling_matrix(atlas, anim.n_vertices)
-    mask = at.chart_mask(SIZE, atlas.rects).ravel()
+    mask = chart_mask(SIZE, atlas.rects).ravel()
     assert not mask.all()
-    nearest = at.nearest_chart_pixel(SIZE, atlas.rects)
+    nearest = nearest_chart_pixel(SIZE, atlas.rects)
     assert mask[nearest].all() and (nearest[mask] == np.flatnonzero(mask)).all()
     gutter = np.flatnonzero(~mask)
     assert (s[gutter] != s[nearest[gutter]]).nnz == 0
@@ -135,10 +136,10 @@ def test_seams_stay_in_their_chart_and_closed_parts_are_watertight_at_every_leve
 def test_level_rects_are_the_decimated_charts(built, name):
     _, _, atlas = built[name]
     for level in range(atlas.levels + 1):
-        small = at.level_rects(atlas.rects, level)
+        small = level_rects(atlas.rects, level)
         n = (SIZE - 1) // (1 << level) + 1
-        mask = at.chart_mask(SIZE, atlas.rects)[::1 << level, ::1 << level]
-        assert np.array_equal(at.chart_mask(n, small), mask)
+        mask = chart_mask(SIZE, atlas.rects)[::1 << level, ::1 << level]
+        assert np.array_equal(chart_mask(n, small), mask)
         assert (small[:, 2] >= at.MIN_COARSE_SIDE).all()
 
 

@@ -20,7 +20,7 @@ from geovideo_bridge.container.sideband import (Codec, Coding, Image, Limits, Me
                                                 decode_sideband, encode_sideband, written_version)
 from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
-from geovideo_bridge.gim.atlas import chart_mask
+from geovideo_bridge.gim.gridmesh import chart_mask
 from geovideo_bridge.gim.levels import level_groups
 from geovideo_bridge.pipeline import file_info, pack, read_header, unpack
 from geovideo_bridge.pipeline.pack import coded_sideband
@@ -224,7 +224,6 @@ def test_both_kinds_search_the_rate_on_the_sample_and_the_errors_are_the_decoded
     kind = r.sideband.coding.affine
     shown = float(line.split(f"per {kind}")[-1].split("bytes, ")[1].split(" codes")[0].split("RMS error ")[-1])
     # the codes the file coded: pack's own (its sampling matrix and box), its error over the chart pixels
-    from geovideo_bridge.gim.gridmesh import chart_mask
     from geovideo_bridge.gim.quantize import quantize
     sb = open_packed(r.path)[1]
     q = sb.quantization

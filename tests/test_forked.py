@@ -357,7 +357,7 @@ def test_sequences_coded_in_one_map_give_each_its_own_blocks(pooled, affine):
     from geovideo_bridge.coding import get_codec
     from geovideo_bridge.coding.predict import chart_regions
     from geovideo_bridge.coding.sequence import Plan, encode_sequence, encode_sequences
-    from geovideo_bridge.gim.atlas import level_rects
+    from geovideo_bridge.gim.gridmesh import level_rects
     from geovideo_bridge.pipeline.pack import Frames
 
     n, size = 12, 33

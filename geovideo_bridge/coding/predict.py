@@ -136,7 +136,7 @@ class Regions:
     rects:  (K, 3) int64 (row, col, side) of every chart: map k predicts pixels [row, row + side)
             x [col, col + side) from the same pixels of the reference.
     source: (N*N,) int64 flat id of the chart pixel whose prediction each pixel takes (itself on a
-            chart, the nearest chart pixel in a gutter: gim/atlas.py's nearest_chart_pixel).
+            chart, the nearest chart pixel in a gutter: gim/gridmesh.py's nearest_chart_pixel).
     """
 
     rects: np.ndarray
@@ -159,7 +159,7 @@ class Regions:
 def chart_regions(size: int, rects: np.ndarray) -> Regions:
     """The regions of one map per chart of an atlas of rects (K, 3) in an N x N image."""
     rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
-    from ..gim.atlas import nearest_chart_pixel  # scipy: only for files with several charts
+    from ..gim.gridmesh import nearest_chart_pixel  # scipy.ndimage: only for files with several charts
 
     return Regions(rects=rects, source=nearest_chart_pixel(size, rects))
 

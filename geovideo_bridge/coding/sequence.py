@@ -427,7 +427,7 @@ def affine_regions(sideband, level: int = 0) -> Regions | None:
     in its images at a level of detail; None for one map per frame."""
     if sideband.coding.affine != "chart":
         return None
-    from ..gim.atlas import level_rects
+    from ..gim.gridmesh import level_rects
     from ..gim.levels import level_size
 
     size = sideband.image.size

@@ -37,7 +37,7 @@ from ..chart.boundary import lay_out
 from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
                            default_lod_levels, pixel_scale, side_scale)
 from ..errors import GvbError
-from .gridmesh import chart_labels, chart_mask, to_image
+from .gridmesh import chart_labels, nearest_chart_pixel, to_image
 from .original import vertex_places
 from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .sampling import sampling_matrix
@@ -330,23 +330,6 @@ def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
     """Total area of faces (F, 3) over verts (V, 3), model units squared."""
     tri = verts[faces]
     return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
-
-
-def level_rects(rects: np.ndarray, level: int) -> np.ndarray:
-    """(K, 3) (row, col, side) of every chart in the image decimated by 2^level."""
-    r = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
-    return np.stack([r[:, 0] >> level, r[:, 1] >> level, ((r[:, 2] - 1) >> level) + 1], axis=1)
-
-
-def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
-    """(N*N,) int64 flat id of the nearest chart pixel of every pixel (itself on a chart pixel)."""
-    mask = chart_mask(size, rects)
-    if mask.all():
-        return np.arange(size * size, dtype=np.int64)
-    from scipy import ndimage  # here: gvb info and unpack need the atlas layout, not this
-
-    _, (ri, ci) = ndimage.distance_transform_edt(~mask, return_indices=True)
-    return (ri * size + ci).ravel().astype(np.int64)
 
 
 def atlas_sampling_matrix(atlas: Atlas, n_vertices: int) -> sp.csr_matrix:

@@ -125,6 +125,23 @@ def packing_efficiency(size: int, rects: np.ndarray) -> float:
     return float(chart_mask(size, rects).sum()) / (size * size)
 
 
+def nearest_chart_pixel(size: int, rects: np.ndarray) -> np.ndarray:
+    """(N*N,) int64 flat id of the nearest chart pixel of every pixel (itself on a chart pixel)."""
+    mask = chart_mask(size, rects)
+    if mask.all():
+        return np.arange(size * size, dtype=np.int64)
+    from scipy import ndimage  # here: gvb info and unpack need the layout, not this (0.3 s)
+
+    _, (ri, ci) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    return (ri * size + ci).ravel().astype(np.int64)
+
+
+def level_rects(rects: np.ndarray, level: int) -> np.ndarray:
+    """(K, 3) (row, col, side) of every chart in the image decimated by 2^level."""
+    r = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
+    return np.stack([r[:, 0] >> level, r[:, 1] >> level, ((r[:, 2] - 1) >> level) + 1], axis=1)
+
+
 def to_image(local: np.ndarray, side: int, row: int, col: int, size: int) -> np.ndarray:
     """Flat pixel ids of a side x side chart image placed at (row, col) -> flat ids in the N x N image."""
     r, c = np.divmod(np.asarray(local, dtype=np.int64), side)

@@ -33,7 +33,8 @@ from ..coding.temporal import segment_starts
 from ..container.sideband import check, encode_sideband
 from ..container.track import copy_with_sideband, open_gvb
 from ..errors import GvbError
-from ..gim.atlas import Atlas, atlas_sampling_matrix, chart_mask, single_atlas
+from ..gim.atlas import Atlas, atlas_sampling_matrix, single_atlas
+from ..gim.gridmesh import chart_mask
 from ..presets import load_preset
 from .info import bits_per_vertex
 from .unpack import decode_images

@@ -32,9 +32,8 @@ from ..errors import GvbError
 from ..forked import Pool, fork_map, in_background, shared_zeros
 from ..gim import original
 from ..gim.atlas import (Atlas, atlas_cut_nodes, atlas_sampling_matrix, atlas_seam_groups, atlas_sideband,
-                         atlas_triangles, atlas_vertex_places, build_atlas, chart_mask, level_rects,
-                         single_atlas, surface_area)
-from ..gim.gridmesh import packing_efficiency
+                         atlas_triangles, atlas_vertex_places, build_atlas, single_atlas, surface_area)
+from ..gim.gridmesh import chart_mask, level_rects, packing_efficiency
 from ..gim.quantize import quantize_channel, sequence_bbox
 from ..repair import DEFAULT_TOLERANCE, Prepared, choose_size, prepare
 from ..presets import load_preset
