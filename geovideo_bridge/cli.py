@@ -598,7 +598,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                     help="--format vat: the position texture as png16 (default), exr-half or exr-float")
     up.add_argument("--level", type=int, default=0,
                     help="level of detail L: the image decimated by 2^L (257 -> 129 -> 65; gvb info lists them)")
-    up.add_argument("--frames", help="A:B[:STEP] (B exclusive): decode only these frames, from the nearest I-frame")
+    up.add_argument("--frames", help="A:B[:STEP] (B exclusive, negative from the end: -10:): decode only these frames, "
+                    "from the nearest I-frame")
     up.add_argument("--skip-b", action="store_true", help="decode only I and P frames (a lower frame rate)")
     up.add_argument("--original-connectivity", action="store_true",
                     help="the input's own vertices and faces (a file packed with --keep-connectivity)")
@@ -720,7 +721,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one gvb command; its exit status. argv None: the process's command line (the console
     script), and a successful pack or unpack then ends the process itself (_exit_now)."""
     console = argv is None
-    argv = sys.argv[1:] if console else list(argv)
+    argv = _frames_attached(sys.argv[1:] if console else list(argv))
     named = next((a for a in argv if not a.startswith("-")), None)  # the subcommand (gvb's own options take no value)
     args = build_parser(named).parse_args(argv)
     args.argv = argv  # for reports that record their command line
@@ -728,6 +729,20 @@ def main(argv: list[str] | None = None) -> int:
     if console and code == 0 and args.run in (cmd_pack, cmd_unpack):
         _exit_now(code)
     return code
+
+
+def _frames_attached(argv: list[str]) -> list[str]:
+    """argv with a --frames value that starts with "-" (from the end, Python's way: --frames -10:)
+    attached as --frames=-10:, which argparse would otherwise take for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--frames" and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2] in "0123456789:":
+            out.append(f"--frames={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
 
 
 def _exit_now(code: int) -> None:

@@ -200,6 +200,9 @@ def test_cli_unpack_selects_level_and_frames(packed, tmp_path, capsys):
     assert "3 frames" in capsys.readouterr().out
     assert cli.main(["unpack", str(path), "-o", str(tmp_path / "o2"), "--level", "9"]) == 2
     assert "level 9 is not available" in capsys.readouterr().err
+    # counted from the end, Python's way, as a separate argument too (argparse took "-2:" for an option)
+    assert cli.main(["unpack", str(path), "-o", str(tmp_path / "o3"), "--frames", "-2:", "-q"]) == 0
+    assert len(sorted((tmp_path / "o3").glob("*.obj"))) == 2
 
 
 def test_info_lists_levels_and_rates(packed, capsys):
