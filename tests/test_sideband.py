@@ -498,13 +498,15 @@ def test_damaged_version_2_sidebands_read_or_fail_in_one_line(at, value, cut, ke
 
 
 def test_the_chart_labels_are_the_chart_of_every_pixel():
-    """chart_labels, which the border checks look pixels up in (one _chart_of call a pixel took
-    1.5 s to open a 41-chart file), gives _chart_of of every pixel, gutters -1."""
-    from geovideo_bridge.container.sideband import _chart_of
+    """chart_labels, which the border checks look pixels up in (one lookup a pixel took 1.5 s to
+    open a 41-chart file), gives every pixel the (last) chart whose square holds it, gutters -1."""
     from geovideo_bridge.gim.gridmesh import chart_labels
 
     size = 33
     rects = np.array([[0, 0, 17], [0, 17, 9], [9, 17, 9], [17, 0, 9], [24, 24, 9]], dtype=np.int64)
-    every = np.arange(size * size)
-    assert np.array_equal(chart_labels(size, rects).ravel(), _chart_of(every, size, rects))
+    r, c = np.divmod(np.arange(size * size), size)
+    expected = np.full(size * size, -1)
+    for k, (r0, c0, s) in enumerate(rects.tolist()):
+        expected[(r >= r0) & (r < r0 + s) & (c >= c0) & (c < c0 + s)] = k
+    assert np.array_equal(chart_labels(size, rects).ravel(), expected)
     assert (chart_labels(size, rects) == -1).any()

@@ -27,6 +27,8 @@ from functools import cached_property
 
 import numpy as np
 
+from ..gim.gridmesh import chart_labels, nearest_chart_pixel  # (numpy only; scipy.ndimage when called)
+
 
 CENTRE = 32768.0  # code units: u = (code - CENTRE) / CENTRE
 MAP_BITS = 96.0  # what a chart's own map is taken to cost: 12 coefficients of 8 bits
@@ -148,19 +150,14 @@ class Regions:
 
     @cached_property
     def source_chart(self) -> np.ndarray:
-        """(N*N,) intp the chart whose map predicts each pixel: that of its source pixel."""
-        labels = np.full(len(self.source), -1, dtype=np.intp)
+        """(N*N,) int64 the chart whose map predicts each pixel: that of its source pixel."""
         size = int(round(len(self.source) ** 0.5))
-        for k, (r, c, s) in enumerate(self.rects.tolist()):
-            labels.reshape(size, size)[r:r + s, c:c + s] = k
-        return labels[self.source]
+        return chart_labels(size, self.rects).ravel()[self.source]
 
 
 def chart_regions(size: int, rects: np.ndarray) -> Regions:
     """The regions of one map per chart of an atlas of rects (K, 3) in an N x N image."""
     rects = np.asarray(rects, dtype=np.int64).reshape(-1, 3)
-    from ..gim.gridmesh import nearest_chart_pixel  # scipy.ndimage: only for files with several charts
-
     return Regions(rects=rects, source=nearest_chart_pixel(size, rects))
 
 

@@ -172,15 +172,6 @@ def _full_image(size: int) -> np.ndarray:
     return np.array([[0, 0, size]], dtype=np.int64)
 
 
-def _chart_of(pixels: np.ndarray, size: int, rects: np.ndarray) -> np.ndarray:
-    """(P,) int64 chart (row of rects (K, 3)) holding each flat pixel id, -1 for none (gutter)."""
-    r, c = np.divmod(np.asarray(pixels, dtype=np.int64), size)
-    out = np.full(len(r), -1, dtype=np.int64)
-    for k, (r0, c0, s) in enumerate(rects.tolist()):
-        out[(r >= r0) & (r < r0 + s) & (c >= c0) & (c < c0 + s)] = k
-    return out
-
-
 def _border_offsets(rects: np.ndarray) -> np.ndarray:
     """(K + 1,) int64 first border place of each chart and the total: chart k's 4 (s_k - 1) border
     pixels are places offsets[k] .. offsets[k + 1] - 1."""
@@ -193,7 +184,7 @@ def _border_position(pixels: np.ndarray, size: int, rects: np.ndarray | None = N
     along its top row."""
     rects = _full_image(size) if rects is None else rects
     pixels = np.asarray(pixels, dtype=np.int64)
-    k = _chart_of(pixels, size, rects) if len(rects) > 1 else np.zeros(len(pixels), dtype=np.int64)
+    k = chart_labels(size, rects).ravel()[pixels] if len(rects) > 1 else np.zeros(len(pixels), dtype=np.int64)
     r0, c0, m = rects[k, 0], rects[k, 1], rects[k, 2] - 1
     r, c = np.divmod(pixels, size)
     r, c = r - r0, c - c0
@@ -813,8 +804,8 @@ def _border_pixels(v, name: str, size: int, rects: np.ndarray, min_len: int, see
     """A list of distinct flat pixel ids on the borders of the charts of one part (rects (K, 3);
     parts: the part of each chart, empty: each chart its own; one chart: the image's border), none
     of them in ``seen`` (the pixels of the ``other`` lists before it; updated). chart_image: the
-    rects' gim.gridmesh.chart_labels, flattened (None for one chart): the chart of each pixel
-    (one _chart_of call a pixel took 1.5 s for 41 charts' 4339 border pixels)."""
+    rects' gim.gridmesh.chart_labels, flattened (None for one chart): the chart of each pixel,
+    made once for all the lists (a lookup a pixel took 1.5 s for 41 charts' 4339 border pixels)."""
     mine: set = set()
     home = None
     for i, p in enumerate(_list(v, name, min_len)):
