@@ -19,24 +19,21 @@ def _scale(lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
 def quantize(image: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
     """Geometry image (..., 3) float in model units -> uint16 codes in [0, 2^bits - 1]."""
     q = np.empty(np.shape(image), dtype=np.float64)  # channel by channel: a (3,) operand broadcast over the
-    lo, scale = np.asarray(lo, dtype=np.float64), _scale(lo, hi, bits)  # last axis runs 3 at a time, 3x slower
-    for c in range(3):
-        np.subtract(image[..., c], lo[c], out=q[..., c])
-        q[..., c] *= scale[c]
-    np.rint(q, out=q)
-    np.clip(q, 0, (1 << bits) - 1, out=q)
+    for c in range(3):                               # last axis runs 3 at a time, 3x slower
+        quantize_channel(image[..., c], c, lo, hi, bits, out=q[..., c])
     return q.astype(np.uint16)
 
 
-def quantize_channel(values: np.ndarray, channel: int, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
-    """quantize's codes of one channel, in place: values (any shape, float64, that channel's
-    coordinates in model units) become the codes as float64 (quantize(image)[..., channel] to the
-    bit: the same operations), returned."""
-    lo_c, scale = np.asarray(lo, dtype=np.float64)[channel], _scale(lo, hi, bits)[channel]
-    values -= lo_c
-    values *= scale
-    np.rint(values, out=values)
-    return np.clip(values, 0, (1 << bits) - 1, out=values)
+def quantize_channel(values: np.ndarray, channel: int, lo: np.ndarray, hi: np.ndarray, bits: int = 16,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """The codes, as float64, of one channel's coordinates values (any shape, model units), written
+    into out (default: values, in place, which must then be float64); out returned. quantize is this
+    channel by channel."""
+    out = values if out is None else out
+    np.subtract(values, np.asarray(lo, dtype=np.float64)[channel], out=out)
+    out *= _scale(lo, hi, bits)[channel]
+    np.rint(out, out=out)
+    return np.clip(out, 0, (1 << bits) - 1, out=out)
 
 
 def dequantize(codes: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int = 16) -> np.ndarray:
