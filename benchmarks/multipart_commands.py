@@ -49,7 +49,8 @@ def main() -> int:
                 continue
             frames = load_animation(str(path)).n_frames
             files = [f"{tmp}/{name}-{k}.mkv" for k in range(len(trees))]
-            jobs = [("pack wavelet --bpv 4", f"gvb pack {path} {size} -p wavelet --bpv 4 -o {{out}} --force", True)]
+            pack = " ".join(filter(None, ["gvb pack", str(path), size, "-p wavelet --bpv 4 -o {out} --force"]))
+            jobs = [("pack wavelet --bpv 4", pack, True)]
             jobs += [(label, cmd, False) for label, cmd in UNPACKS]
             for j, (label, cmd, packs) in enumerate(jobs):
                 times: list[list[float]] = [[] for _ in trees]
@@ -57,7 +58,7 @@ def main() -> int:
                 for r in range(args.repeat):
                     for k, tree in enumerate(trees):
                         out = files[k] if packs else f"{tmp}/{name}-{k}-{j}-{r}"
-                        times[k].append(run(tree, cmd.format(out=out, file=files[k]).replace("  ", " "), cpus[k]))
+                        times[k].append(run(tree, cmd.format(out=out, file=files[k]), cpus[k]))
                 medians = [statistics.median(t) for t in times]
                 cells = "  ".join(f"[{k}] {m:6.2f} s {frames / m:6.1f} f/s cpu {statistics.median(cpus[k]):5.2f} s"
                                   + ("" if k == 0 else f" {m / medians[0]:5.2f}x") for k, m in enumerate(medians))

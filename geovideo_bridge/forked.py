@@ -373,8 +373,9 @@ def _receive(pipe) -> bytes | None:
     head = pipe.read(_LENGTH.size)
     if len(head) < _LENGTH.size:
         return None
-    data = pipe.read(_LENGTH.unpack(head)[0])
-    return data if len(data) == _LENGTH.unpack(head)[0] else None
+    (length,) = _LENGTH.unpack(head)
+    data = pipe.read(length)
+    return data if len(data) == length else None
 
 
 AHEAD_SLOTS = 6  # items the child may hold ready in shared memory (and this process ahead of its own)

@@ -243,7 +243,8 @@ def quantize_coefficients(coef: np.ndarray, bases: np.ndarray, step: float) -> t
 
 def planes_of(images: np.ndarray, size: int) -> np.ndarray:
     """(n, D) the channel planes (3, N, N) flattened of n flattened (N, N, 3) images (n, D)."""
-    return np.ascontiguousarray(images.reshape(-1, size, size, 3).transpose(0, 3, 1, 2)).reshape(len(images), 3 * size * size)
+    planes = np.ascontiguousarray(images.reshape(-1, size, size, 3).transpose(0, 3, 1, 2))
+    return planes.reshape(len(images), 3 * size * size)  # (not -1: n may be 0, no bases)
 
 
 @dataclass

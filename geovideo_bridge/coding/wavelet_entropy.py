@@ -261,15 +261,13 @@ class ZeroTrees:
 
 
 class _PerLevel:
-    """trees.children[k] and the like: make(k), computed when first asked for."""
+    """trees.children[k] and the like: make(k) (ZeroTrees.links builds each level once)."""
 
     def __init__(self, make):
-        self._make, self._made = make, {}
+        self._make = make
 
     def __getitem__(self, k: int):
-        if k not in self._made:
-            self._made[k] = self._make(k)
-        return self._made[k]
+        return self._make(k)
 
 
 def traverse(trees: ZeroTrees, visit, dense, classes=None, finest: int = 0) -> None:
