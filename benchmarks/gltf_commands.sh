@@ -4,7 +4,7 @@
 # unpack of that on the input's mesh; exit status, wall seconds, bytes, vertices of the glb files (trimesh).
 #   bash benchmarks/gltf_commands.sh [OUT_DIR]        (results: benchmarks/results-gltf-commands.txt)
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
-G="$ROOT/.venv/bin/gvb"
+G="${GVB:-$ROOT/.venv/bin/gvb}"   # GVB=another gvb (a wrapper that runs another checkout) for a baseline
 OUT=${1:-/tmp/gvb-gltf-commands}
 rm -rf "$OUT" && mkdir -p "$OUT" && cd "$OUT" || exit 1
 timed() { local s; s=$(date +%s.%N); "$@" -q; local rc=$?; echo "rc=$rc $(echo "$(date +%s.%N) - $s" | bc) s"; }
