@@ -372,7 +372,7 @@ def batch(inputs: list[str], out_dir, opts: BatchOptions, workers: int | None = 
     scheduler: the address of an existing cluster instead. Returns the rows in input order.
     An interrupt cancels the tasks and leaves no temporary files in out_dir.
     """
-    from .chart.chart import chart_grid
+    from .chart.grid import chart_grid
     from .presets import load_preset
 
     say = say or (lambda msg: None)

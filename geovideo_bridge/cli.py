@@ -42,7 +42,7 @@ def _say(quiet: bool):
 
 
 def _read_input(args, say):
-    from .chart.chart import chart_grid
+    from .chart.grid import chart_grid
     from .formats import load_animation
 
     if args.size is not None:

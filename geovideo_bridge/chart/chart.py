@@ -17,6 +17,7 @@ from .boundary import (Segment, keep_loops_open, lay_out, perimeter_to_uv, small
 from .cut import check_disk, edge_id_matrix, grow_cut, initial_cut, lookup_edges
 from .cutmesh import open_along_cut
 from .floater import mean_value_weights, solve_fixed_boundary
+from .grid import chart_grid, check_size, default_lod_levels  # noqa: F401 (the stage's names too)
 from .stretch import face_stretch, mean_l2_stretch, signed_areas
 from .stretch_param import stretch_minimize
 from .topology import boundary_loops, check_chartable, edge_topology
@@ -73,26 +74,6 @@ class ChartOptions:
     param_frames: int | None = None
     iterations: int = 10
     rotations: int = 4
-
-
-def default_lod_levels(size: int) -> int:
-    """Decimation levels L such that the coarsest level is 65 pixels wide (0 for small images)."""
-    return max(0, int(round(np.log2((size - 1) / 64))))
-
-
-def check_size(size: int) -> None:
-    side = size - 1
-    if size < 9 or side & (side - 1):
-        raise GvbError(f"--size must be 2^k + 1 and at least 9 (such as 65, 129, 257, 513), not {size}")
-
-
-def chart_grid(size: int, levels: int | None = None) -> int:
-    """G = (N - 1) / 2^L for image side N and L levels of detail (default: 65 is the coarsest)."""
-    check_size(size)
-    lv = default_lod_levels(size) if levels is None else levels
-    if lv < 0 or (size - 1) >> lv < 2:
-        raise GvbError(f"--lod-levels {lv} is too many for --size {size}")
-    return (size - 1) >> lv
 
 
 def pixel_scale(chart: Chart, size: int) -> int:
