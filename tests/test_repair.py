@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import igl
 import numpy as np
@@ -15,7 +16,7 @@ from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.pipeline import pack, unpack
 from geovideo_bridge.repair import SIZES, choose_size, mesh_parts, prepare, repair_connectivity, weld
-from geovideo_bridge.repair.weld import weld_clusters
+from geovideo_bridge.repair.weld import close_pairs, weld_clusters
 
 
 def animate(vertices: np.ndarray, frames: int = 5) -> np.ndarray:
@@ -98,6 +99,28 @@ def test_weld_clusters_stay_within_tolerance_of_their_first_vertex():
     first = np.array([np.flatnonzero(labels == c)[0] for c in labels])
     assert np.abs(positions[:, first] - positions).max() <= 1.0
     assert labels[0] == labels[1] and labels[2] != labels[0] and len(set(labels)) == 3
+
+
+def test_close_pairs_are_the_k_d_trees_with_or_without_the_shortcut(monkeypatch):
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(3)
+    tol = 1e-4
+    far = rng.random((500, 3))
+    far[::2, 0] = far[1::2, 0]  # x repeats (float32 data does), y and z far apart
+    near = far.copy()
+    near[7] = near[300] + [1.5e-4, 0, 0]  # within two tolerances: the tree runs, finds nothing here
+    near[11] = near[400] + [0, 5e-5, 5e-5]  # a pair within tolerance
+    near[12] = near[11] + [0, 0, 9.99e-5]  # and one chained to it
+    for pts in (far, near, rng.random((300, 3)) * 0.02):
+        got = close_pairs(pts, tol)
+        want = cKDTree(pts).query_pairs(tol, output_type="ndarray")
+        assert got.dtype == np.int64 and got.shape[1:] == (2,) and {tuple(p) for p in got} == {tuple(p) for p in want}
+    assert {tuple(p) for p in close_pairs(near, tol)} == {(11, 400), (11, 12)}
+    monkeypatch.setitem(sys.modules, "scipy.spatial", None)  # the shortcut needs no k-d tree
+    assert close_pairs(far, tol).shape == (0, 2)
+    with pytest.raises(ImportError):
+        close_pairs(near, tol)
 
 
 def test_tolerance_is_relative_to_the_diagonal_and_reported():

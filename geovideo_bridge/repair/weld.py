@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from ..animation import Animation
 
@@ -89,6 +88,27 @@ def first_members(pairs: np.ndarray, n: int) -> np.ndarray:
     return first[labels]
 
 
+def close_pairs(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """(P, 2) int64 pairs i < j of points (V, 3) at most tolerance apart: scipy's k-d tree
+    query_pairs, or at once none where no two points are within twice the tolerance (checked on
+    the pairs that close along x after one sort, up to 8 a point; no tree built, scipy.spatial not
+    imported: 0.1 s that an input without split vertices need not wait for)."""
+    order = np.argsort(points[:, 0], kind="stable")
+    xs = points[order, 0]
+    reach = 2 * tolerance
+    ends = np.searchsorted(xs, xs + reach, side="right")  # x-neighbours of sorted point i: i + 1 .. ends[i] - 1
+    counts = ends - np.arange(1, len(xs) + 1)
+    if counts.sum() <= 8 * len(xs):
+        first = np.repeat(np.arange(len(xs)), counts)
+        second = first + 1 + (np.arange(len(first)) - np.repeat(np.cumsum(counts) - counts, counts))
+        d = points[order[first]] - points[order[second]]
+        if not (np.einsum("ij,ij->i", d, d) <= reach * reach).any():
+            return np.empty((0, 2), np.int64)
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points).query_pairs(tolerance, output_type="ndarray").astype(np.int64)
+
+
 def weld_clusters(positions: np.ndarray, tolerance: float) -> np.ndarray:
     """(V,) int64 cluster of each vertex of positions (T, V, 3), numbered in order of first member.
 
@@ -98,7 +118,7 @@ def weld_clusters(positions: np.ndarray, tolerance: float) -> np.ndarray:
     components are recomputed (and checked again) until none drifts.
     """
     n = positions.shape[1]
-    pairs = cKDTree(positions[0]).query_pairs(tolerance, output_type="ndarray").astype(np.int64)
+    pairs = close_pairs(positions[0], tolerance)
     first = first_members(pairs, n)
     far = drift(positions, None, first) > tolerance
     while True:
