@@ -377,7 +377,8 @@ def batch(inputs: list[str], out_dir, opts: BatchOptions, workers: int | None = 
 
     say = say or (lambda msg: None)
     load_preset(opts.preset)  # a bad preset, size or level count fails before any cluster starts
-    chart_grid(opts.size, opts.levels)
+    if opts.size is not None:  # (else each input's, chosen as pack chooses it)
+        chart_grid(opts.size, opts.levels)
     if workers is not None and workers < 1:
         raise GvbError("--workers must be at least 1")
     out_dir = Path(out_dir)

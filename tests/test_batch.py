@@ -123,6 +123,15 @@ def test_refusals_before_any_cluster_starts(batched, inputs, tmp_path, capsys):
     assert main(["batch", inputs["walk"], "-o", str(tmp_path / "o"), "-p", "no-such-preset"]) == 2
 
 
+def test_without_a_size_each_input_gets_the_one_pack_chooses(inputs, tmp_path):
+    """No --size: the sizes are chosen per input, as gvb pack chooses them (the early check of the
+    size is skipped, not run on None)."""
+    coding = ["-p", "wavelet", "--bpv", "4", "--gop", "4", "-q"]
+    assert main(["batch", inputs["torus"], "-o", str(tmp_path / "b"), "--workers", "1", *coding]) == 0
+    assert main(["pack", inputs["torus"], "-o", str(tmp_path / "torus.mkv"), *coding]) == 0
+    assert (tmp_path / "b" / "torus.mkv").read_bytes() == (tmp_path / "torus.mkv").read_bytes()
+
+
 @pytest.mark.parametrize("path, name", [("a/walk.npz", "walk"), ("frames/", "frames"),
                                         ("frames/walk_*.obj", "walk"), ("frames/*.obj", "frames")])
 def test_output_names(path, name):
