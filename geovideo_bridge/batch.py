@@ -384,8 +384,14 @@ def batch(inputs: list[str], out_dir, opts: BatchOptions, workers: int | None = 
     out_dir = Path(out_dir)
     if not inputs:
         raise GvbError("gvb batch needs at least one INPUT")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise GvbError("is not a folder (gvb batch writes NAME.mkv for each input and summary.csv into -o DIR)",
+                       out_dir)
     outs = output_paths(inputs, out_dir, force, opts.sidecar)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise GvbError(f"cannot make the output folder ({err.strerror})", out_dir) from None
     if scheduler:  # a cluster of its own may run in another folder: every path absolute
         inputs, outs = [os.path.abspath(p) for p in inputs], [o.absolute() for o in outs]
         opts = replace(opts, **{k: os.path.abspath(getattr(opts, k)) for k in ("chart", "base") if getattr(opts, k)})

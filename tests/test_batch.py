@@ -118,6 +118,9 @@ def test_refusals_before_any_cluster_starts(batched, inputs, tmp_path, capsys):
     other.write_bytes(Path(inputs["walk"]).read_bytes())
     assert main(["batch", inputs["walk"], str(other), "-o", str(tmp_path / "o"), *PACK]) == 2
     assert "would both be written to" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # a refused batch makes no folder
+    assert main(["batch", inputs["walk"], "-o", str(other), *PACK]) == 2
+    assert "walk.npz: is not a folder" in capsys.readouterr().err
     assert main(["batch", inputs["walk"], "-o", str(out), *PACK]) == 2
     assert "already exists (use --force to overwrite)" in capsys.readouterr().err
     assert main(["batch", inputs["walk"], "-o", str(tmp_path / "o"), "-p", "no-such-preset"]) == 2
