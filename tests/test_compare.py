@@ -354,3 +354,7 @@ def test_equal_rate_claim_says_who_wins_and_by_how_much():
     assert "at 1.00 bpv careful PCA 55.0 dB (0.10 bpv of it the faces), wavelet 56.0 dB (wavelet wins by 1.0" in text
     assert "without entropy coding 25.0 dB" in text  # interpolated in log bpv
     assert video_vs_pca_equal_rate(videos)["holds"] is None
+    assert "(PCA not run)" in video_vs_pca_equal_rate(videos)["text"]  # --no-baselines
+    failed = claim_runs("pca", "baseline", [(1.0, 55.0)])
+    failed[0].status = "failed"
+    assert "(PCA no successful runs)" in video_vs_pca_equal_rate(videos + failed)["text"]

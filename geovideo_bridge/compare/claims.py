@@ -50,10 +50,12 @@ def families(runs: list[Run], kind: str, which: str = "lossy") -> list[str]:
     return list(dict.fromkeys(r.family for r in runs if r.kind == kind and r.ok and keep(r)))
 
 
-def span(c: Curve) -> str:
-    b = c[0]
+def span(runs: list[Run], family: str) -> str:
+    """Where the family was measured, in words: its bpv range, "no successful runs" or "not run"
+    (such as the baselines with --no-baselines)."""
+    b = curve(runs, family)[0]
     if len(b) == 0:
-        return "no successful runs"
+        return "no successful runs" if any(r.family == family for r in runs) else "not run"
     return f"measured at {b[0]:.2f} bpv" if len(b) == 1 else f"measured {b[0]:.2f}-{b[-1]:.2f} bpv"
 
 
@@ -76,8 +78,8 @@ def p_vs_i(runs: list[Run]) -> dict:
     p_fam, i_fam = pairs[0]
     a, b = psnr_at(curve(runs, p_fam), 4), psnr_at(curve(runs, i_fam), 8)
     if a is None or b is None:
-        return claim(title, f"not measured: {p_fam} ({span(curve(runs, p_fam))}) at 4 bpv and {i_fam} "
-                            f"({span(curve(runs, i_fam))}) at 8 bpv are needed", None)
+        return claim(title, f"not measured: {p_fam} ({span(runs, p_fam)}) at 4 bpv and {i_fam} "
+                            f"({span(runs, i_fam)}) at 8 bpv are needed", None)
     verdict = (f"the claim holds: P-frames at half the rate are {a - b:.1f} dB better" if a >= b else
                f"the claim does not hold here: P-frames at half the rate are {b - a:.1f} dB worse")
     return claim(title, f"{p_fam} (affine P-frames) at 4 bpv: {a:.1f} dB; {i_fam} (I-frames only) at 8 bpv: "
@@ -111,7 +113,7 @@ def video_vs_pca_equal_rate(runs: list[Run]) -> dict:
         wins.append(video >= pca)
     if not words:
         return claim(title, "not measured: needs the careful PCA and a lossy geometry video at a common rate "
-                            f"(PCA {span(curve(runs, 'pca'))})", None)
+                            f"(PCA {span(runs, 'pca')})", None)
     summary = ("the geometry video wins at every rate" if all(wins) else
                "the careful PCA wins at every rate" if not any(wins) else
                f"the geometry video wins at {sum(wins)} of {len(wins)} rates")
@@ -131,7 +133,7 @@ def video_vs_pca(runs: list[Run]) -> dict:
         pca, where, side = float(c[1][-1]), f"at {c[0][-1]:.2f} bpv, its highest rate (at 8 bpv only better)", -1
     if best is None or pca is None:
         return claim(title, "not measured: needs a lossy geometry video at 2 bpv and PCA at 8 bpv "
-                            f"(PCA {span(c)})", None)
+                            f"(PCA {span(runs, 'pca')})", None)
     fam, a = best
     if a >= pca and side >= 0:
         verdict, holds = f"the claim holds: the geometry video is {a - pca:.1f} dB better with a quarter of the bits", True
