@@ -9,9 +9,10 @@ functions (so the same script measures any checkout):
 - imports: a fresh interpreter importing what `gvb unpack --format npz` imports, minus one that
   imports numpy only;
 - decode: the codec's decode of every stored frame (a frame codec's blocks; a stream codec's
-  samples from ffmpeg's pipe, to code units as float64);
+  samples from ffmpeg's pipe, to code units as float64; a temporal transform's segments: the mean
+  and basis images, then every frame's product, without its forked child);
 - inverse prediction: the rounded affine prediction of every P/B frame from its references, plus
-  the decoded residual;
+  the decoded residual (0 for a temporal transform);
 - dequantize: clip to the code range and map to model units (float64);
 - seam closing: every seam group set to its mean;
 - mesh output: the grid mesh's vertices of every frame, stacked and written as npz (float32);
@@ -59,33 +60,16 @@ def import_seconds() -> float:
     return max(wall("import numpy; " + IMPORTS) - base, 0.0)
 
 
-def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
-    """One single-threaded pass of each stage over every frame of the file at path."""
+def inverse_prediction(payloads: list, sb, out: dict[str, float]) -> dict:
+    """{frame: codes} from the decoded payloads in coding order (P/B frames: the rounded affine
+    prediction plus the residual); its CPU seconds in out["inverse prediction"]."""
     import numpy as np
 
-    from geovideo_bridge.coding import codec_of
-    from geovideo_bridge.coding.codec import FrameCodec, RESIDUAL_OFFSET
     from geovideo_bridge.coding.predict import FrameSpec, predict
-    from geovideo_bridge.formats.npz import write_npz
-    from geovideo_bridge.gim.quantize import dequantize
-    from geovideo_bridge.gim.seams import seam_closer
-    from geovideo_bridge.pipeline.unpack import file_grid_mesh, open_packed
 
-    file, sb = open_packed(path)
-    codec = codec_of(sb.codec, file.path)
-    size, order, types, coding = sb.image.size, sb.coding.order, sb.frame_types, sb.coding
-    out: dict[str, float] = {}
-
+    order, types, coding = sb.coding.order, sb.frame_types, sb.coding
     t0 = time.process_time()
-    if isinstance(codec, FrameCodec):
-        payloads = [codec.decode(b, size, types[f] != "I", path) for f, b in zip(order, file.track.blocks(0, None))]
-    else:
-        payloads = [codec.from_samples(x, size).astype(np.float64, order="C") - (0 if types[f] == "I" else RESIDUAL_OFFSET)
-                    for f, x in zip(order, file.track.samples(0, None, codec.pix_fmt, *codec.picture(size)))]
-    out["decode"] = time.process_time() - t0
-
-    t0 = time.process_time()
-    recon: dict[int, np.ndarray] = {}
+    recon: dict = {}
     for f, payload in zip(order, payloads):
         if types[f] != "I":
             spec = FrameSpec(f, types[f], tuple(coding.references[f]))
@@ -93,6 +77,43 @@ def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
             payload = np.rint(predict(spec, recon, maps, coding.affine_bits)) + payload
         recon[f] = payload  # every frame kept: the stage's memory is not the point here
     out["inverse prediction"] = time.process_time() - t0
+    return recon
+
+
+def stage_seconds(path: str, out_dir: str) -> dict[str, float]:
+    """One single-threaded pass of each stage over every frame of the file at path."""
+    import numpy as np
+
+    from geovideo_bridge.coding import codec_of
+    from geovideo_bridge.coding.codec import FrameCodec, RESIDUAL_OFFSET
+    from geovideo_bridge.formats.npz import write_npz
+    from geovideo_bridge.gim.quantize import dequantize
+    from geovideo_bridge.gim.seams import seam_closer
+    from geovideo_bridge.pipeline.unpack import file_grid_mesh, open_packed
+
+    file, sb = open_packed(path)
+    codec = codec_of(sb.codec, file.path)
+    size, order, types = sb.image.size, sb.coding.order, sb.frame_types
+    out: dict[str, float] = {}
+
+    t0 = time.process_time()
+    if sb.temporal is not None:  # the temporal transform: its frames come out whole (mean + products)
+        from geovideo_bridge import forked
+        from geovideo_bridge.coding import temporal
+
+        forked.ENABLED = False  # this process's CPU is the stage's (no forked child)
+        recon = dict(temporal.decode(codec, file.track, sb, path))
+        out["decode"] = time.process_time() - t0
+        out["inverse prediction"] = 0.0  # (none: the bases' products are in decode)
+        payloads = None
+    elif isinstance(codec, FrameCodec):
+        payloads = [codec.decode(b, size, types[f] != "I", path) for f, b in zip(order, file.track.blocks(0, None))]
+    else:
+        payloads = [codec.from_samples(x, size).astype(np.float64, order="C") - (0 if types[f] == "I" else RESIDUAL_OFFSET)
+                    for f, x in zip(order, file.track.samples(0, None, codec.pix_fmt, *codec.picture(size)))]
+    if payloads is not None:
+        out["decode"] = time.process_time() - t0
+        recon = inverse_prediction(payloads, sb, out)
     codes = [recon[t] for t in range(sb.frames)]
     del payloads, recon
 
