@@ -7,6 +7,7 @@ encoder reconstructs them, and "auto" keeps the smaller way."""
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -77,6 +78,34 @@ def test_segment_block_round_trip_is_the_encoders_reconstruction():
         decode_segment(block[:-3] + b"xyz", codec, n, t, len(seg.bases))
     with pytest.raises(GvbError, match="sideband says"):
         decode_segment(block, codec, n, t + 1, len(seg.bases))
+
+
+def test_the_transform_runs_blas_on_one_thread_whatever_the_callers(sheet, packed, tmp_path, monkeypatch):
+    """Its sums round differently on 1 and 2 BLAS threads (a Dask worker of gvb batch has one, gvb
+    pack one a core): the analysis (eigh), the coefficients (lstsq) and the frames' products
+    (matmul, encoder and decoder) see one thread under a caller's limit of two."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    seen = {}
+
+    def spy(name, fn):
+        def call(*args, **kwargs):
+            if sys._getframe(1).f_code.co_filename == temporal.__file__:  # the transform's calls
+                seen.setdefault(name, set()).update(i["num_threads"] for i in threadpool_info()
+                                                    if i["user_api"] == "blas")
+            return fn(*args, **kwargs)
+        monkeypatch.setattr(np.linalg if name != "matmul" else np, name, call)
+
+    for name, fn in (("eigh", np.linalg.eigh), ("lstsq", np.linalg.lstsq), ("matmul", np.matmul)):
+        spy(name, fn)
+    ref = packed[0]
+    with threadpool_limits(2, "blas"):
+        done = pack(sheet, tmp_path / "pca.mkv", preset="wavelet-pca", size=SIZE, chart=ref.atlas,
+                    overrides={"segment": 8, "quality": 8.0})
+        unpack(done.path)
+        assert {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"} == {2}  # (restored)
+    assert seen == {"eigh": {1}, "lstsq": {1}, "matmul": {1}}
+    assert done.path.read_bytes() == packed[1].path.read_bytes()
 
 
 def test_a_segment_without_bases_codes_and_decodes_to_its_mean(sheet, packed, tmp_path):

@@ -49,10 +49,13 @@ from __future__ import annotations
 
 import math
 import struct
+import threading
 import weakref
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
@@ -75,6 +78,40 @@ BATCH = 16                    # frames reconstructed (and fitted) at once: one p
 AHEAD = 2                     # batches reconstructed ahead of the caller (on one worker thread)
 DECODE_THREADS = 2            # threads decoding a segment's mean and bases where it cannot fork
 TRANSFORMS = ("pca",)
+
+
+@lru_cache(maxsize=1)
+def _blas():
+    from threadpoolctl import ThreadpoolController  # (imported here: 6 ms that other files' unpack need not wait for)
+
+    return ThreadpoolController()
+
+
+_ONE_THREAD = threading.Lock()
+_one_thread = [0, None]  # [contexts open in this process, the limiter that restores the caller's threads]
+
+
+@contextmanager
+def one_blas_thread():
+    """A context in which numpy's BLAS runs on one thread. Its sums (the Gram matrix, the
+    eigenvectors, the bases, the coefficients, the frames' products) round differently on 1 and 2
+    threads, so the same input gave another file from gvb pack (a thread a core) than from gvb
+    batch (a Dask worker has one) or a library call; on one thread everywhere they are the same.
+    It costs pack nothing: its two processes already keep the cores busy (crane wavelet-pca
+    --bpv 1: 4.38 s on one thread, 4.61 s on two, medians of 3). The caller's thread count comes
+    back when the last context open in the process (on any thread) closes: BLAS's count is one for
+    the whole process, so contexts on several threads must not restore it one by one."""
+    with _ONE_THREAD:
+        if _one_thread[0] == 0:
+            _one_thread[1] = _blas().limit(limits=1, user_api="blas")
+        _one_thread[0] += 1
+    try:
+        yield
+    finally:
+        with _ONE_THREAD:
+            _one_thread[0] -= 1
+            if _one_thread[0] == 0:
+                _one_thread[1].restore_original_limits()
 
 
 @dataclass(frozen=True)
@@ -276,7 +313,8 @@ class Segment:
         """(n, D) float32 coefficients x bases of frames first .. first + n - 1 (batch), into out[:n]
         if given (BATCH, D) float32 (the same bits: the same matrix product)."""
         coef = self.coef[first:first + BATCH]
-        return np.matmul(coef, self.bases, out=None if out is None else out[:len(coef)])
+        with one_blas_thread():
+            return np.matmul(coef, self.bases, out=None if out is None else out[:len(coef)])
 
     def finish(self, first: int, product: np.ndarray | None) -> np.ndarray:
         """batch's frames from their product (self.product; None without bases)."""
@@ -345,9 +383,11 @@ def segment_analysis(codes_of: Callable[[int], np.ndarray], x: np.ndarray, first
 def smallest_block(x: np.ndarray, codes_of: Callable[[int], np.ndarray], first: int, stop: int, size: int,
                    codec: FrameCodec, options: dict, plan: TemporalPlan, ways: Iterable[bool]) -> tuple[bytes, "Segment"]:
     """encode_segment of frames x (T, D) float32 (frames first..stop-1 of codes_of) each way of
-    ways (align False / True, segment_analysis): the one with the smaller block."""
-    return min((encode_segment(x, size, codec, options, plan, segment_analysis(codes_of, x, first, stop, size, w))
-                for w in ways), key=lambda coded: len(coded[0]))
+    ways (align False / True, segment_analysis): the one with the smaller block. BLAS on one thread
+    (one_blas_thread): the analysis, the bases and the coefficients have the same bits in every process."""
+    with one_blas_thread():
+        return min((encode_segment(x, size, codec, options, plan, segment_analysis(codes_of, x, first, stop, size, w))
+                    for w in ways), key=lambda coded: len(coded[0]))
 
 
 def encode_segment(x: np.ndarray, size: int, codec: FrameCodec, options: dict, plan: TemporalPlan,
@@ -489,8 +529,9 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
         keys += [True] + [False] * (b - a - 1)
         ks.append(len(seg.bases))
         if recon_out is not None:
-            for t, image in seg.frames(range(b - a)):
-                recon_out[a + t] = image
+            with one_blas_thread():  # (set on this thread: the products' worker thread then has it too)
+                for t, image in seg.frames(range(b - a)):
+                    recon_out[a + t] = image
         if progress:
             progress(b, n_frames)
     return TemporalCoded(blocks, keys, starts, ks, segment_length(n_frames, size, plan.segment))
@@ -525,15 +566,24 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
             here = seg.frames(t - a for t in mine)
         return here
 
-    # the first segment starts now, before the caller starts threads of its own (which rule out a fork)
-    head = started(*needed[0]) if needed else None
+    # BLAS on one thread (one_blas_thread) from now until the frames are out: set on this thread,
+    # so that the child forked below and the products' worker threads have it too (a worker thread's
+    # own setting does not hold against one this thread made)
+    with ExitStack() as stack:
+        stack.enter_context(one_blas_thread())
+        # the first segment starts now, before the caller starts threads of its own (which rule out a fork)
+        head = started(*needed[0]) if needed else None
+        held = stack.pop_all()
 
     def frames() -> Iterator[tuple[int, np.ndarray]]:
-        for i, segment in enumerate(needed):  # one segment's bases held at a time
-            for t, image in head if i == 0 else started(*segment):
-                yield segment[0] + t, image
+        with held:
+            for i, segment in enumerate(needed):  # one segment's bases held at a time
+                for t, image in head if i == 0 else started(*segment):
+                    yield segment[0] + t, image
 
-    return frames()
+    out = frames()
+    weakref.finalize(out, held.close)  # (a generator dropped before its first frame: the caller's threads back)
+    return out
 
 
 AHEAD_BYTES = 64 << 20  # shared memory for the products made ahead (two at least)
