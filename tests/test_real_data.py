@@ -1,4 +1,4 @@
-"""Real research sequences from ../shared/data (skipped when absent): pack at 129, unpack, compare."""
+"""Real research sequences from ../shared/data (skipped when absent): pack at 129, unpack, compare; a transform file on one and two BLAS threads."""
 
 from __future__ import annotations
 
@@ -114,3 +114,31 @@ def test_chicken_crossing_packs_its_41_parts_into_one_image(shared_data, tmp_pat
     for t in (0, anim.n_frames - 1):
         e = surface_distance(anim.positions[t], anim.faces, d.positions[t], d.faces, samples=DIST_SAMPLES)
         assert e["rms_rel"] < 1e-3
+
+
+def test_a_transform_file_has_the_same_bytes_on_one_and_two_blas_threads(shared_data, tmp_path):
+    """wavelet-pca of pcow's first 96 frames at 257, packed in two processes with OpenBLAS on one and
+    on two threads: the same file (the transform runs BLAS on one thread itself; before, its sums
+    rounded differently, and gvb batch, whose Dask workers have one thread, wrote other files than
+    gvb pack)."""
+    import os
+    import subprocess
+    import sys
+
+    from geovideo_bridge.cli import main
+
+    d = np.load(shared_data / "pcow.npz")
+    src, chart = tmp_path / "pcow96.npz", tmp_path / "chart.npz"
+    np.savez(src, positions=d["positions"][:96], faces=d["faces"])
+    assert main(["chart", str(src), "--size", "257", "-o", str(chart), "-q"]) == 0
+    files = []
+    for threads in ("1", "2"):
+        out = tmp_path / f"pca-{threads}.mkv"
+        done = subprocess.run([sys.executable, "-c", "import sys; from geovideo_bridge.cli import main; sys.exit(main())",
+                               "pack", str(src), "--chart", str(chart), "--size", "257", "-p", "wavelet-pca",
+                               "--bpv", "1", "-o", str(out), "-q"],
+                              env={**os.environ, "OPENBLAS_NUM_THREADS": threads}, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr
+        files.append(out.read_bytes())
+    assert files[0] == files[1]
