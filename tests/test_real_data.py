@@ -1,4 +1,5 @@
-"""Real research sequences from ../shared/data (skipped when absent): pack at 129, unpack, compare; a transform file on one and two BLAS threads."""
+"""Real research sequences from ../shared/data (skipped when absent): pack at 129, unpack, compare; a
+transform file on one and two BLAS threads."""
 
 from __future__ import annotations
 
