@@ -1,21 +1,45 @@
-"""Surface distance between an original and a reconstructed mesh (pymeshlab's Hausdorff filter)."""
+"""Surface distance between an original and a reconstructed mesh: points sampled on one surface
+(seeded), their distance to the other (pymeshlab), both ways."""
 
 from __future__ import annotations
 
 import numpy as np
 
 
+def surface_samples(verts: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """(V' + n, 3) points of the surface (verts (V, 3), faces (F, 3)): its V' vertices that faces
+    use, then n points uniform by area on its triangles, drawn from a generator seeded with seed:
+    the same points at every call (as MeshLab's Hausdorff filter samples, vertices and Monte Carlo
+    faces, but with its own generator, whose state goes on from call to call in a process, so that
+    gvb compare's figures changed with --jobs and with the runs measured before)."""
+    verts = np.asarray(verts, np.float64)
+    tri = verts[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    rng = np.random.default_rng(seed)
+    picked = tri[rng.choice(len(faces), size=n, p=area / area.sum())]
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1  # the square's other half folded onto the triangle: uniform in it
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    inside = picked[:, 0] + u[:, None] * (picked[:, 1] - picked[:, 0]) + v[:, None] * (picked[:, 2] - picked[:, 0])
+    return np.concatenate([verts[np.unique(faces)], inside])
+
+
 def one_sided_rms(src_verts: np.ndarray, src_faces: np.ndarray, dst_verts: np.ndarray, dst_faces: np.ndarray,
                   samples: int) -> tuple[float, float]:
-    """(RMS, max) distance from points sampled on the source surface to the target surface."""
+    """(RMS, max) distance from the source surface's vertices and `samples` points on its faces
+    (surface_samples) to the target surface (pymeshlab's point-to-triangle distance)."""
     import pymeshlab
 
+    dst_verts, points = np.asarray(dst_verts, np.float64), surface_samples(src_verts, src_faces, samples)
+    both = np.concatenate([dst_verts, points])
+    reach = 2 * float(np.linalg.norm(np.ptp(both, axis=0))) + 1.0  # beyond every distance: no sample left out
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(src_verts, np.float64), np.asarray(src_faces, np.int32)))
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(dst_verts, np.float64), np.asarray(dst_faces, np.int32)))
-    r = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True,
-                                  samplenum=samples)
-    return float(r["RMS"]), float(r["max"])
+    ms.add_mesh(pymeshlab.Mesh(dst_verts, np.asarray(dst_faces, np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(points))
+    ms.compute_scalar_by_distance_from_another_mesh_per_vertex(measuremesh=1, refmesh=0, signeddist=False,
+                                                                maxdist=pymeshlab.PureValue(reach))
+    d = np.asarray(ms.mesh(1).vertex_scalar_array(), dtype=np.float64)
+    return float(np.sqrt(np.mean(d ** 2))), float(d.max())
 
 
 def surface_distance(orig_verts: np.ndarray, orig_faces: np.ndarray, rec_verts: np.ndarray, rec_faces: np.ndarray,

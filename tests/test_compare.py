@@ -66,6 +66,32 @@ def test_a_plane_offset_along_its_normal_is_at_that_distance():
     assert vertex_errors(verts, faces, moved, faces) == pytest.approx(np.full(len(verts), d), rel=1e-4)
 
 
+def test_the_surface_distance_is_the_same_at_every_call_and_close_to_meshlabs():
+    """Seeded samples: a measurement does not depend on those made before it in the process (gvb
+    compare's figures no longer change with --jobs); MeshLab's own Hausdorff sampling, whose
+    generator goes on from call to call, agrees within its spread."""
+    import pymeshlab
+
+    from geovideo_bridge.metrics import surface_distance
+
+    anim = deforming_sphere(frames=1)
+    v, f = anim.positions[0], anim.faces
+    w = v + np.random.default_rng(0).normal(scale=1e-3, size=v.shape)
+    ours = [surface_distance(v, f, w, f)["rms"] for _ in range(3)]
+    assert ours[0] == ours[1] == ours[2]
+    theirs = []
+    for _ in range(3):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(v, f.astype(np.int32)))
+        ms.add_mesh(pymeshlab.Mesh(w, f.astype(np.int32)))
+        theirs.append(ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True,
+                                                samplenum=20000)["RMS"])
+    assert len(set(theirs)) > 1  # (why ours are seeded)
+    from geovideo_bridge.metrics import one_sided_rms
+
+    assert min(theirs) * 0.97 < one_sided_rms(v, f, w, f, 20000)[0] < max(theirs) * 1.03
+
+
 def test_a_scaled_sphere_is_about_the_radius_difference_away():
     anim = deforming_sphere(frames=1, subdivisions=4)
     v = anim.positions[0]
