@@ -66,7 +66,8 @@ class BatchOptions:
 @dataclass
 class Row:
     """One line of summary.csv: an input's output name, frames, file bytes, bits per vertex,
-    seconds (read + pack on its worker), status ("ok" or "failed"), message, and its chart file."""
+    seconds (read + pack on its worker), status ("ok" or "failed"), message (why it failed; for an
+    ok one, that it missed its --bpv: rate_missed) and its chart file."""
 
     name: str
     frames: int | None = None
@@ -86,7 +87,8 @@ class Row:
         """One line on a finished input for the terminal."""
         if self.status != "ok":
             return f"{self.name}: failed: {self.message}"
-        return f"{self.name}: {self.frames} frames, {self.bytes} bytes, {self.bpv:.3f} bpv, {self.seconds:.1f} s"
+        return (f"{self.name}: {self.frames} frames, {self.bytes} bytes, {self.bpv:.3f} bpv, {self.seconds:.1f} s"
+                + (f" ({self.message})" if self.message else ""))
 
 
 @dataclass(frozen=True)
@@ -206,7 +208,20 @@ def pack_input(path: str, opts: BatchOptions, chart: Outcome, out: str) -> Row:
                   overrides=opts.overrides, keep_connectivity=opts.keep_connectivity,
                   weld_tolerance=opts.weld_tolerance)
     return Row(name=Path(out).stem, frames=anim.n_frames, bytes=result.bytes, bpv=result.bpv,
-               seconds=time.perf_counter() - t0, chart="" if chart.value else "(own atlas)")
+               seconds=time.perf_counter() - t0, chart="" if chart.value else "(own atlas)",
+               message=rate_missed(result.bpv, opts.overrides.get("bpv")))
+
+
+RATE_PROMISE = 0.05  # --bpv lands within 5 % where the preset can reach the target at all
+
+
+def rate_missed(bpv: float, target: float | None) -> str:
+    """The summary's word on a file that missed its --bpv target by more than RATE_PROMISE (its
+    preset cannot code the input so small or so large: the sideband, a kept mesh, the knob's end),
+    else ""."""
+    if target is None or abs(bpv / target - 1) <= RATE_PROMISE:
+        return ""
+    return f"{100 * (bpv / target - 1):+.0f}% off --bpv {target:g}: the closest this preset gets"
 
 
 # ----- the client side -----

@@ -135,6 +135,18 @@ def test_without_a_size_each_input_gets_the_one_pack_chooses(inputs, tmp_path):
     assert (tmp_path / "b" / "torus.mkv").read_bytes() == (tmp_path / "torus.mkv").read_bytes()
 
 
+def test_a_file_that_missed_its_target_rate_says_so(inputs, tmp_path):
+    """An ok row whose --bpv its preset cannot reach (the sideband alone is more) says by how much."""
+    from geovideo_bridge.batch import BatchOptions, Outcome, pack_input, rate_missed
+
+    opts = BatchOptions(preset="wavelet", size=65, overrides={"bpv": 0.05, "gop": 4})
+    row = pack_input(inputs["torus"], opts, Outcome(value=""), str(tmp_path / "torus.mkv"))
+    assert row.status == "ok" and row.bpv > 0.05 * 1.05
+    assert row.message == rate_missed(row.bpv, 0.05) and "off --bpv 0.05: the closest this preset gets" in row.message
+    assert row.message in row.line()
+    assert rate_missed(4.1, 4.0) == "" and rate_missed(4.1, None) == ""
+
+
 @pytest.mark.parametrize("path, name", [("a/walk.npz", "walk"), ("frames/", "frames"),
                                         ("frames/walk_*.obj", "walk"), ("frames/*.obj", "frames")])
 def test_output_names(path, name):
