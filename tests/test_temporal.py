@@ -86,6 +86,8 @@ def test_the_transform_runs_blas_on_one_thread_whatever_the_callers(sheet, packe
     (matmul, encoder and decoder) see one thread under a caller's limit of two."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
+    if not any(i["user_api"] == "blas" for i in threadpool_info()):
+        pytest.skip("numpy's BLAS is not one that threadpoolctl controls")
     seen = {}
 
     def spy(name, fn):
