@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, stretch_summary
+from geovideo_bridge.chart.chart import ChartOptions, build_chart, stretch_summary
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.gim.gridmesh import grid_mesh
 from geovideo_bridge.gim.quantize import dequantize, quantize, sequence_bbox

@@ -17,7 +17,8 @@ import numpy as np
 import trimesh
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 
 
 def fingers(subdivisions: int, frames: int) -> Animation:

@@ -69,10 +69,10 @@ def frame_errors_of(anim: Animation, positions, faces: np.ndarray, frames: list[
 def closed_parts_watertight(atlas, closed: np.ndarray) -> bool:
     """True when every closed part (its charts together) meshes to a closed surface at every level."""
     from geovideo_bridge.gim import atlas as at
-    from geovideo_bridge.gim.gridmesh import atlas_grid_mesh
+    from geovideo_bridge.gim.gridmesh import atlas_grid_mesh, chart_labels
 
     groups = at.atlas_seam_groups(atlas)
-    labels = at.chart_labels(atlas.size, atlas.rects).ravel()
+    labels = chart_labels(atlas.size, atlas.rects).ravel()
     part_of = np.array([c.part for c in atlas.charts])
     for level in range(atlas.levels + 1):
         mesh = atlas_grid_mesh(atlas.size, atlas.rects, groups, 1 << level)

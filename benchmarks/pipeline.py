@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.compare.measure import eval_frames
 from geovideo_bridge.pipeline import pack, unpack
 

@@ -33,7 +33,8 @@ from geovideo_bridge.samples import torus_geometry_image
 
 def mesh_codes(path: str, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Frames 0 and 1 of a real animation as geometry images (the pipeline's chart and sampling)."""
-    from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+    from geovideo_bridge.chart.chart import ChartOptions, build_chart
+    from geovideo_bridge.chart.grid import chart_grid
     from geovideo_bridge.formats import load_animation
     from geovideo_bridge.gim.quantize import quantize, sequence_bbox
     from geovideo_bridge.gim.sampling import sampling_matrix

@@ -171,7 +171,8 @@ def make_chart(path: str, opts: BatchOptions, chart_path: str, anim=None) -> str
     """Build the chart from the input's welded frames as `gvb pack` does and save it; returns
     chart_path, or "" for an input of several parts (each of its kind is charted by pack itself).
     anim: the input already read (None: read it)."""
-    from .chart.chart import build_chart, chart_grid
+    from .chart.chart import build_chart
+    from .chart.grid import chart_grid
     from .chart.io import save_chart
     from .pipeline import image_size, prepare_input
 

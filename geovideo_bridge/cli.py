@@ -172,7 +172,8 @@ def cmd_batch(args) -> int:
 
 
 def cmd_chart(args) -> int:
-    from .chart.chart import build_chart, chart_grid
+    from .chart.chart import build_chart
+    from .chart.grid import chart_grid
     from .atomic import refuse_overwrite
     from .chart.io import save_chart
     from .pipeline import image_size, one_part, prepare_input

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import Chart, ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.cli import main
 from geovideo_bridge.container.sideband import Sideband
 from geovideo_bridge.container.track import check_track, open_gvb

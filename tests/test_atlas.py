@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid, pixel_scale
+from geovideo_bridge.chart.chart import ChartOptions, build_chart, pixel_scale
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.formats import load_animation
 from geovideo_bridge.gim import atlas as at
-from geovideo_bridge.gim.gridmesh import (atlas_grid_mesh, chart_mask, grid_mesh, level_rects, nearest_chart_pixel,
-                                           packing_efficiency)
+from geovideo_bridge.gim.gridmesh import (atlas_grid_mesh, chart_labels, chart_mask, grid_mesh, level_rects,
+                                           nearest_chart_pixel, packing_efficiency)
 from geovideo_bridge.gim.original import sample, vertex_places
 from geovideo_bridge.gim.sampling import sampling_matrix
 from geovideo_bridge.gim.seams import cut_nodes, seam_groups
@@ -106,7 +107,7 @@ def test_every_vertex_is_read_back_near_itself(built, name):
 def test_seams_stay_in_their_chart_and_closed_parts_are_watertight_at_every_level(built, name):
     anim, parts, atlas = built[name]
     groups = at.atlas_seam_groups(atlas)
-    labels = at.chart_labels(SIZE, atlas.rects).ravel()
+    labels = chart_labels(SIZE, atlas.rects).ravel()
     for g in groups:
         assert len(set(labels[g].tolist())) == 1 and labels[g[0]] >= 0
     nodes = at.atlas_cut_nodes(atlas)

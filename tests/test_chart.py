@@ -8,8 +8,9 @@ import trimesh
 
 from geovideo_bridge.animation import Animation
 from geovideo_bridge.chart.boundary import Segment, allocate_lengths, keep_loops_open
-from geovideo_bridge.chart.chart import (AUTO_STRETCH_RATIO, ChartOptions, build_chart, chart_grid, frames_stretch_ratio,
+from geovideo_bridge.chart.chart import (AUTO_STRETCH_RATIO, ChartOptions, build_chart, frames_stretch_ratio,
                                          stretch_summary)
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.chart.cut import grow_cut, initial_cut
 from geovideo_bridge.chart.floater import mean_value_weights, solve_fixed_boundary
 from geovideo_bridge.chart.stretch import face_stretch, mean_l2_stretch, signed_areas

@@ -9,7 +9,8 @@ import pytest
 import trimesh
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.pipeline import pack, unpack
 from geovideo_bridge.repair import prepare

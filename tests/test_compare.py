@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from geovideo_bridge.animation import Animation
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.cli import main
 from geovideo_bridge.compare.claims import bpv_at, psnr_at
 from geovideo_bridge.compare.driver import CompareOptions, compare, animation_frames

@@ -15,6 +15,7 @@ from geovideo_bridge.chart.topology import check_chartable, face_components
 from geovideo_bridge.container.track import open_gvb
 from geovideo_bridge.errors import GvbError
 from geovideo_bridge.gim import atlas as at
+from geovideo_bridge.gim.gridmesh import chart_labels
 from geovideo_bridge.pipeline import pack, unpack
 from geovideo_bridge.repair import prepare
 from geovideo_bridge.samples import bending_torus
@@ -68,7 +69,7 @@ def test_linked_pixels_read_identical_samples(split_atlas):
     prep, atlas = split_atlas
     s = at.atlas_sampling_matrix(atlas, prep.anim.n_vertices)
     image = s @ prep.anim.positions[1]
-    labels = at.chart_labels(SIZE, atlas.rects).ravel()
+    labels = chart_labels(SIZE, atlas.rects).ravel()
     across = [g for g in at.atlas_seam_groups(atlas) if len(set(labels[g])) > 1]
     assert across
     for g in across:

@@ -10,7 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from geovideo_bridge.chart.chart import ChartOptions, build_chart, chart_grid
+from geovideo_bridge.chart.chart import ChartOptions, build_chart
+from geovideo_bridge.chart.grid import chart_grid
 from geovideo_bridge.coding import get_codec
 from geovideo_bridge.coding.depth import from_10bit, round_to_depth, to_10bit
 from geovideo_bridge.coding.tiled import from_luma, tile_side, to_picture

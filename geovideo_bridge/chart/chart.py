@@ -17,7 +17,7 @@ from .boundary import (Segment, keep_loops_open, lay_out, perimeter_to_uv, small
 from .cut import check_disk, edge_id_matrix, grow_cut, initial_cut, lookup_edges
 from .cutmesh import open_along_cut
 from .floater import mean_value_weights, solve_fixed_boundary
-from .grid import chart_grid, check_size, default_lod_levels  # noqa: F401 (the stage's names too)
+from .grid import check_size
 from .stretch import face_stretch, mean_l2_stretch, signed_areas
 from .stretch_param import stretch_minimize
 from .topology import boundary_loops, check_chartable, edge_topology

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..animation import Animation
-from ..chart.chart import ChartOptions, chart_grid
+from ..chart.chart import ChartOptions
+from ..chart.grid import chart_grid
 from ..coding import get_codec
 from ..errors import GvbError
 from ..gim.atlas import Atlas, build_atlas

@@ -34,10 +34,10 @@ import scipy.sparse as sp
 
 from ..animation import Animation
 from ..chart.boundary import lay_out
-from ..chart.chart import (Chart, ChartCut, ChartOptions, chart_grid, chart_on_grid, check_size, cut_chart,
-                           default_lod_levels, pixel_scale, side_scale)
+from ..chart.chart import Chart, ChartCut, ChartOptions, chart_on_grid, cut_chart, pixel_scale, side_scale
+from ..chart.grid import chart_grid, check_size, default_lod_levels
 from ..errors import GvbError
-from .gridmesh import chart_labels, nearest_chart_pixel, to_image
+from .gridmesh import nearest_chart_pixel, to_image
 from .original import vertex_places
 from .partsplit import SPLIT_MIN_VERTICES, Split, link_lengths, plan_split, sub_animation
 from .sampling import sampling_matrix

@@ -14,7 +14,8 @@ import numpy as np
 
 from ..animation import Animation
 from ..atomic import AtomicOutput
-from ..chart.chart import Chart, ChartOptions, chart_grid, stretch_summary
+from ..chart.chart import Chart, ChartOptions
+from ..chart.grid import chart_grid
 from ..chart.io import chart_weld, load_chart
 from ..chart.stretch import ParamTerms, map_stretch, normalized_l2
 from ..coding import CODECS, get_codec
