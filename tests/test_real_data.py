@@ -117,7 +117,7 @@ def test_chicken_crossing_packs_its_41_parts_into_one_image(shared_data, tmp_pat
         assert e["rms_rel"] < 1e-3
 
 
-def test_a_transform_file_has_the_same_bytes_on_one_and_two_blas_threads(shared_data, tmp_path):
+def test_a_transform_file_has_the_same_bytes_and_frames_on_one_and_two_blas_threads(shared_data, tmp_path):
     """wavelet-pca of pcow's first 96 frames at 257, packed in two processes with OpenBLAS on one and
     on two threads: the same file (the transform runs BLAS on one thread itself; before, its sums
     rounded differently, and gvb batch, whose Dask workers have one thread, wrote other files than
@@ -143,3 +143,13 @@ def test_a_transform_file_has_the_same_bytes_on_one_and_two_blas_threads(shared_
         assert done.returncode == 0, done.stderr
         files.append(out.read_bytes())
     assert files[0] == files[1]
+    decoded = []  # and its frames the same (the forked decode: the child's products and this process's)
+    for threads in ("1", "2"):
+        npz = tmp_path / f"back-{threads}.npz"
+        done = subprocess.run([sys.executable, "-c", "import sys; from geovideo_bridge.cli import main; sys.exit(main())",
+                               "unpack", str(tmp_path / "pca-1.mkv"), "-o", str(npz), "--format", "npz", "-q"],
+                              env={**os.environ, "OPENBLAS_NUM_THREADS": threads}, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr
+        decoded.append(np.load(npz)["positions"])
+    assert np.array_equal(decoded[0], decoded[1])

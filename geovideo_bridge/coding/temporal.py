@@ -53,7 +53,7 @@ import threading
 import weakref
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable, Iterable, Iterator
@@ -313,8 +313,7 @@ class Segment:
         """(n, D) float32 coefficients x bases of frames first .. first + n - 1 (batch), into out[:n]
         if given (BATCH, D) float32 (the same bits: the same matrix product)."""
         coef = self.coef[first:first + BATCH]
-        with one_blas_thread():
-            return np.matmul(coef, self.bases, out=None if out is None else out[:len(coef)])
+        return np.matmul(coef, self.bases, out=None if out is None else out[:len(coef)])
 
     def finish(self, first: int, product: np.ndarray | None) -> np.ndarray:
         """batch's frames from their product (self.product; None without bases)."""
@@ -334,7 +333,7 @@ class Segment:
         next batch reconstructed on a worker thread while the caller takes this one's frames."""
         wanted = list(wanted)
         firsts = sorted({t - t % BATCH for t in wanted})
-        with ThreadPoolExecutor(1) as pool:
+        with one_blas_thread(), ThreadPoolExecutor(1) as pool:  # (set on this thread: the worker has it too)
             ahead = deque(pool.submit(self.batch, f) for f in firsts[:AHEAD])
             try:
                 for i, first in enumerate(firsts):
@@ -529,9 +528,8 @@ def encode(codes_of: Callable[[int], np.ndarray], n_frames: int, size: int, code
         keys += [True] + [False] * (b - a - 1)
         ks.append(len(seg.bases))
         if recon_out is not None:
-            with one_blas_thread():  # (set on this thread: the products' worker thread then has it too)
-                for t, image in seg.frames(range(b - a)):
-                    recon_out[a + t] = image
+            for t, image in seg.frames(range(b - a)):
+                recon_out[a + t] = image
         if progress:
             progress(b, n_frames)
     return TemporalCoded(blocks, keys, starts, ks, segment_length(n_frames, size, plan.segment))
@@ -566,24 +564,15 @@ def decode(codec: Codec, track, sideband, path, wanted: Iterable[int] | None = N
             here = seg.frames(t - a for t in mine)
         return here
 
-    # BLAS on one thread (one_blas_thread) from now until the frames are out: set on this thread,
-    # so that the child forked below and the products' worker threads have it too (a worker thread's
-    # own setting does not hold against one this thread made)
-    with ExitStack() as stack:
-        stack.enter_context(one_blas_thread())
-        # the first segment starts now, before the caller starts threads of its own (which rule out a fork)
-        head = started(*needed[0]) if needed else None
-        held = stack.pop_all()
+    # the first segment starts now, before the caller starts threads of its own (which rule out a fork)
+    head = started(*needed[0]) if needed else None
 
     def frames() -> Iterator[tuple[int, np.ndarray]]:
-        with held:
-            for i, segment in enumerate(needed):  # one segment's bases held at a time
-                for t, image in head if i == 0 else started(*segment):
-                    yield segment[0] + t, image
+        for i, segment in enumerate(needed):  # one segment's bases held at a time
+            for t, image in head if i == 0 else started(*segment):
+                yield segment[0] + t, image
 
-    out = frames()
-    weakref.finalize(out, held.close)  # (a generator dropped before its first frame: the caller's threads back)
-    return out
+    return frames()
 
 
 AHEAD_BYTES = 64 << 20  # shared memory for the products made ahead (two at least)
@@ -605,18 +594,20 @@ def forked_frames(seg: Segment, image: Callable[[int], None], wanted: list[int]
     image(0)  # the mean, here before the fork: the child shares the codec's tables this builds
     shape = (BATCH, seg.bases.shape[1])
     slots = min(max(AHEAD_BYTES // (4 * shape[0] * shape[1]), 2), AHEAD_SLOTS)  # 5 at 257
-    ahead = fork_ahead(lambda i, out: seg.product(firsts[i], out), len(firsts), shape, np.float32, slots,
-                       prepare=(lambda j: image(j + 1), len(seg.bases)))
+    with one_blas_thread():  # the child's products: BLAS on one thread from the fork on
+        ahead = fork_ahead(lambda i, out: seg.product(firsts[i], out), len(firsts), shape, np.float32, slots,
+                           prepare=(lambda j: image(j + 1), len(seg.bases)))
     if ahead is None:
         return None
 
     def frames() -> Iterator[tuple[int, np.ndarray]]:
         try:
-            for first, product in zip(firsts, ahead):
-                images = seg.finish(first, product)
-                for t in wanted:
-                    if first <= t < first + BATCH:
-                        yield t, images[t - first]
+            with one_blas_thread():  # and the products this process makes itself when the child is behind
+                for first, product in zip(firsts, ahead):
+                    images = seg.finish(first, product)
+                    for t in wanted:
+                        if first <= t < first + BATCH:
+                            yield t, images[t - first]
         finally:
             ahead.close()
 
