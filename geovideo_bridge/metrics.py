@@ -8,19 +8,14 @@ import numpy as np
 
 def surface_samples(verts: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     """(V' + n, 3) points of the surface (verts (V, 3), faces (F, 3)): its V' vertices that faces
-    use, then n points uniform by area on its triangles, drawn from a generator seeded with seed:
-    the same points at every call (as MeshLab's Hausdorff filter samples, vertices and Monte Carlo
-    faces, but with its own generator, whose state goes on from call to call in a process, so that
-    gvb compare's figures changed with --jobs and with the runs measured before)."""
+    use, then n points uniform by area on its triangles (trimesh.sample.sample_surface, seeded: the
+    same points at every call). MeshLab's Hausdorff filter samples so too, vertices and Monte Carlo
+    faces, but its generator's state goes on from call to call in a process, so that gvb compare's
+    figures changed with --jobs and with the runs measured before."""
+    import trimesh
+
     verts = np.asarray(verts, np.float64)
-    tri = verts[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    rng = np.random.default_rng(seed)
-    picked = tri[rng.choice(len(faces), size=n, p=area / area.sum())]
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1  # the square's other half folded onto the triangle: uniform in it
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    inside = picked[:, 0] + u[:, None] * (picked[:, 1] - picked[:, 0]) + v[:, None] * (picked[:, 2] - picked[:, 0])
+    inside, _ = trimesh.sample.sample_surface(trimesh.Trimesh(verts, faces, process=False), n, seed=seed)
     return np.concatenate([verts[np.unique(faces)], inside])
 
 
