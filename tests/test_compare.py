@@ -93,6 +93,21 @@ def test_the_surface_distance_is_the_same_at_every_call_and_close_to_meshlabs():
     assert min(theirs) * 0.97 < one_sided_rms(v, f, w, f, 20000)[0] < max(theirs) * 1.03
 
 
+def test_a_reconstruction_collapsed_onto_its_centre_is_a_radius_away():
+    """No area to sample (frame_errors' collapsed_distance): the original's surface points to the
+    one reconstructed point, about the radius, the same at every call."""
+    anim = deforming_sphere(frames=1, subdivisions=3)
+    v = anim.positions[0]
+    centre = (v.max(0) + v.min(0)) / 2
+    point = np.repeat(centre[None], len(v), axis=0)
+    first = frame_errors(anim, [0], [(point, anim.faces)])
+    again = frame_errors(anim, [0], [(point, anim.faces)])
+    radius = np.linalg.norm(v - centre, axis=1)
+    diag = np.linalg.norm(np.ptp(v, axis=0))
+    assert first == again
+    assert first["rms_pct"][0] == pytest.approx(100 * radius.mean() / diag, rel=0.05)
+
+
 def test_a_scaled_sphere_is_about_the_radius_difference_away():
     anim = deforming_sphere(frames=1, subdivisions=4)
     v = anim.positions[0]

@@ -7,7 +7,7 @@ from typing import Iterable
 import numpy as np
 
 from ..animation import Animation
-from ..metrics import surface_distance
+from ..metrics import surface_distance, surface_samples
 
 
 def eval_frames(n_frames: int, k: int) -> list[int]:
@@ -43,12 +43,9 @@ def collapsed_distance(orig_verts: np.ndarray, orig_faces: np.ndarray, verts: np
     """surface_distance's figures for a reconstruction without area (a codec collapsed it onto points or
     lines), where surface sampling is impossible: the original's surface samples to the nearest
     reconstructed vertex, and every reconstructed vertex to the original surface."""
-    import trimesh
     from scipy.spatial import cKDTree
 
-    original = trimesh.Trimesh(orig_verts, orig_faces, process=False)
-    points = np.concatenate([orig_verts, trimesh.sample.sample_surface(original, samples, seed=0)[0]])
-    ab = cKDTree(verts).query(points)[0]
+    ab = cKDTree(verts).query(surface_samples(orig_verts, orig_faces, samples))[0]
     ba = vertex_errors(orig_verts, orig_faces, verts, faces)
     rms = max(float(np.sqrt(np.mean(ab ** 2))), float(np.sqrt(np.mean(ba ** 2))))
     diag = diagonal(orig_verts[np.unique(orig_faces)])
