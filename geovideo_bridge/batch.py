@@ -213,14 +213,13 @@ def pack_input(path: str, opts: BatchOptions, chart: Outcome, out: str) -> Row:
                message=rate_missed(result.bpv, opts.overrides.get("bpv")))
 
 
-RATE_PROMISE = 0.05  # --bpv lands within 5 % where the preset can reach the target at all
-
-
 def rate_missed(bpv: float, target: float | None) -> str:
-    """The summary's word on a file that missed its --bpv target by more than RATE_PROMISE (its
-    preset cannot code the input so small or so large: the sideband, a kept mesh, the knob's end),
-    else ""."""
-    if target is None or abs(bpv / target - 1) <= RATE_PROMISE:
+    """The summary's word on a file that missed its --bpv target by more than the rate search
+    promises (pipeline/rate.py PROMISE: its preset cannot code the input so small or so large, for
+    the sideband, a kept mesh or the knob's end), else ""."""
+    from .pipeline.rate import PROMISE
+
+    if target is None or abs(bpv / target - 1) <= PROMISE:
         return ""
     return f"{100 * (bpv / target - 1):+.0f}% off --bpv {target:g}: the closest this preset gets"
 

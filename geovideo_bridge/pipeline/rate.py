@@ -23,7 +23,8 @@ from ..coding.sequence import Plan
 from ..errors import GvbError
 
 SETTLE = 0.02   # a probe this close to the target (relative) ends a search
-LANDED = 0.03   # a final pass this close to the target needs no correction (--bpv promises 5 %)
+LANDED = 0.03   # a final pass this close to the target needs no correction
+PROMISE = 0.05  # --bpv lands this close to the target where the preset can reach it at all
 
 
 def quality_knob(codec_name: str) -> Quality:
@@ -156,7 +157,7 @@ def search_rate(write, plan: Plan, knob: Quality, target_bytes: float, settings:
                 f"({100 * (b2 / target_bytes - 1):+.1f}% off the target)")
             passes.append((q2, b2, plan2))
     best = closest(passes, target_bytes)
-    if abs(best[1] - target_bytes) > 0.05 * target_bytes:
+    if abs(best[1] - target_bytes) > PROMISE * target_bytes:
         say(f"rate search: the closest this codec gets is {best[1]:.0f} bytes, "
             f"{100 * (best[1] / target_bytes - 1):+.0f}% off the target")
     return best[2]
