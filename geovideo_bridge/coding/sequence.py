@@ -171,9 +171,7 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                                 progress, recon_out)
         return Coded(specs=[FrameSpec(t, "I") for t in range(n_frames)], maps={}, track=coded.blocks,
                      transform=coded)
-    if plan.affine == "chart" and regions is None:
-        raise ValueError("one affine map per chart needs the charts (regions)")
-    regions = regions if plan.affine == "chart" else None
+    regions = used_regions(plan, regions)
     reuse = reuse if recon_out is None else None
     runs = coded_runs_of(n_frames, codec, plan, frames)
     specs = [spec for run in runs for spec in run]
@@ -217,6 +215,16 @@ def encode_sequence(codes_of: Callable[[int], np.ndarray], n_frames: int, size: 
                  track=track_path)
 
 
+def used_regions(plan: Plan, regions: Regions | None) -> Regions | None:
+    """The charts' regions a plan codes with: regions for one affine map per chart (ValueError
+    without them), None for one map per frame."""
+    if plan.affine != "chart":
+        return None
+    if regions is None:
+        raise ValueError("one affine map per chart needs the charts (regions)")
+    return regions
+
+
 def coded_runs_of(n_frames: int, codec: Codec, plan: Plan, frames: Collection[int] | None = None
                   ) -> list[list[FrameSpec]]:
     """The frame structure's runs that code alone (each from an I-frame to the next), in order;
@@ -248,13 +256,10 @@ def encode_sequences(jobs: list[tuple[Callable[[int], np.ndarray], int, int, Col
     pixels), so that neither process waits for the other at the end of one sequence or of all."""
     if plan.temporal is not None:
         raise ValueError("encode_sequences codes closed GOPs, not a temporal transform")
-    if plan.affine == "chart" and any(job[4] is None for job in jobs):
-        raise ValueError("one affine map per chart needs the charts (regions)")
     runs = [coded_runs_of(n, codec, plan, frames) for _, n, _, frames, _ in jobs]
     items = sorted(((j, run) for j, job_runs in enumerate(runs) for run in job_runs),
                    key=lambda item: -len(item[1]) * jobs[item[0]][2] ** 2)
-    chart = plan.affine == "chart"
-    context = ([(codes_of, regions if chart else None) for codes_of, _, _, _, regions in jobs], codec, plan)
+    context = ([(codes_of, used_regions(plan, regions)) for codes_of, _, _, _, regions in jobs], codec, plan)
     mapped = pool.map(_coded_job_run, context, items) if pool is not None else \
         fork_map(lambda item: _coded_job_run(context, item), items)
     done = {(j, run[0].index): out for (j, run), out in zip(items, mapped)}
